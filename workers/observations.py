@@ -223,7 +223,8 @@ class PointObservations:
         vals = as_finite_array(values, "observations.values", ndim=1)
         if vals.shape != (pts.shape[0],):
             raise ValidationError("observations.values",
-                                  f"must have one value per point ({pts.shape[0]}), got {vals.shape}")
+                                  f"must have one value per point ({pts.shape[0]}), "
+                                  f"got {vals.shape}")
         noise_arr = _noise_array(noise, (pts.shape[0],), "observations.noise")
         if isinstance(workspace, dict):
             workspace = Workspace.from_dict(workspace)

@@ -1,0 +1,355 @@
+"""The Gaussian process implicit surface (SPEC §2).
+
+Written after scikit-learn's ``GaussianProcessRegressor``: the constructor only
+stores parameters; :meth:`GPIS.fit` estimates what was not given and keeps the
+learned state in trailing-underscore attributes (``params_``, ``factor_``,
+``alpha_``); all solves go through a Cholesky (or, for numerically singular
+covariances, an eigen) factor, never an explicit inverse.
+
+The fitted model is summarised by :class:`GPParams`, a plain JSON-serialisable
+record from which the same posterior is rebuilt exactly:
+``GPIS.from_params(params).fit(observations)`` fits nothing and reproduces it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import optimize
+
+from graspbandit.workers.errors import ValidationError
+from graspbandit.workers.kernel import se_joint_prior, se_kernel, se_value_gradient_cross
+from graspbandit.workers.linalg import PSDFactor, psd_factor
+from graspbandit.workers.means import PriorMean, estimate_radial
+from graspbandit.workers.observations import GridObservations, PointObservations, Workspace
+
+__all__ = ["GPIS", "GPParams"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GPParams:
+    """The full GPIS model: prior mean and kernel hyperparameters.
+
+    Attributes
+    ----------
+    mean : PriorMean
+        Complete (every parameter set) once fitted.
+    variance : float
+        Kernel signal variance ``s2``, m².
+    lengthscale : float
+        Kernel lengthscale ``l``, metres.
+    noise_floor : float
+        Variance added to every measurement's own noise, m², ≥ 0.
+    """
+
+    mean: PriorMean
+    variance: float
+    lengthscale: float
+    noise_floor: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean.to_dict(), "variance": self.variance,
+                "lengthscale": self.lengthscale, "noise_floor": self.noise_floor}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GPParams:
+        return cls(mean=PriorMean.from_dict(d["mean"]), variance=float(d["variance"]),
+                   lengthscale=float(d["lengthscale"]), noise_floor=float(d["noise_floor"]))
+
+
+def _positive(value: float | None, field: str, *, allow_zero: bool = False) -> float | None:
+    if value is None:
+        return None
+    v = float(value)
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValidationError(field, f"must be {'non-negative' if allow_zero else 'positive'} "
+                              f"and finite, got {value}")
+    return v
+
+
+class GPIS:
+    """Gaussian process implicit surface over a 2-D workspace.
+
+    Parameters
+    ----------
+    mean : PriorMean, dict, str or None
+        Prior mean (default ``radial`` estimated from the data, SPEC §2).
+    variance, lengthscale, noise_floor : float or None
+        Fixed hyperparameters; the ones left ``None`` are fitted by maximising
+        the log marginal likelihood (analytic gradients, L-BFGS-B in log space).
+    n_restarts : int
+        Extra optimiser starts drawn log-uniformly inside the bounds.
+    max_fit_points : int
+        Hyperparameters are fitted on at most this many training points (a
+        seeded random subset) since each likelihood evaluation costs O(N³);
+        the posterior always uses every point.
+    seed : int
+        Seeds the restarts and the subset.
+    lengthscale_bounds : tuple of float
+        Bounds as multiples of the workspace resolution (lower) and diagonal (upper).
+
+    Attributes
+    ----------
+    params_ : GPParams
+        The complete fitted model.
+    X_train_ : ndarray of shape (N, 2)
+    y_train_ : ndarray of shape (N,)
+    noise_ : ndarray of shape (N,)
+        Per-point variance ``noise_i + noise_floor``.
+    factor_ : PSDFactor
+        Factor of ``K(X, X) + diag(noise_)``.
+    alpha_ : ndarray of shape (N,)
+        ``K⁻¹ (y - m(X))``.
+    workspace_ : Workspace
+    log_marginal_likelihood_value_ : float
+    """
+
+    def __init__(self, mean: PriorMean | dict[str, Any] | str | None = None,
+                 variance: float | None = None, lengthscale: float | None = None,
+                 noise_floor: float | None = None, *, n_restarts: int = 2,
+                 max_fit_points: int = 800, seed: int = 0,
+                 lengthscale_bounds: tuple[float, float] = (0.5, 1.0)) -> None:
+        self.mean = PriorMean.from_dict(mean)
+        self.variance = _positive(variance, "gp.variance")
+        self.lengthscale = _positive(lengthscale, "gp.lengthscale")
+        self.noise_floor = _positive(noise_floor, "gp.noise_floor", allow_zero=True)
+        self.n_restarts = int(n_restarts)
+        self.max_fit_points = int(max_fit_points)
+        self.seed = int(seed)
+        self.lengthscale_bounds = lengthscale_bounds
+
+    @classmethod
+    def from_params(cls, params: GPParams | dict[str, Any], **kwargs: Any) -> GPIS:
+        """A GPIS that fits nothing: rebuilds exactly the posterior ``params`` describe."""
+        if isinstance(params, dict):
+            params = GPParams.from_dict(params)
+        return cls(mean=params.mean, variance=params.variance,
+                   lengthscale=params.lengthscale, noise_floor=params.noise_floor, **kwargs)
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, observations: GridObservations | PointObservations) -> GPIS:
+        """Estimate the missing parameters and condition on ``observations``."""
+        X, y, noise = observations.training_set()
+        self.workspace_: Workspace = observations.workspace
+        mean = self.mean
+        if mean.kind == "radial" and not mean.is_complete:
+            center, radius = estimate_radial(X, y)
+            mean = PriorMean(kind="radial",
+                             center=center if mean.center is None else mean.center,
+                             radius=radius if mean.radius is None else mean.radius)
+        free = [name for name in ("variance", "lengthscale", "noise_floor")
+                if getattr(self, name) is None]
+        fit_constant = mean.kind == "constant" and mean.value is None
+        if free or fit_constant:
+            params = self._optimise(X, y, noise, mean, free, fit_constant)
+        else:
+            params = GPParams(mean=mean, variance=self.variance,
+                              lengthscale=self.lengthscale, noise_floor=self.noise_floor)
+        self._condition(X, y, noise, params)
+        return self
+
+    def _condition(self, X: np.ndarray, y: np.ndarray, noise: np.ndarray,
+                   params: GPParams) -> None:
+        self.params_ = params
+        self.X_train_ = X
+        self.y_train_ = y
+        self.noise_ = noise + params.noise_floor
+        K = se_kernel(X, X, params.variance, params.lengthscale)
+        K[np.diag_indices_from(K)] += self.noise_
+        self.factor_: PSDFactor = psd_factor(K)
+        resid = y - params.mean(X)
+        self.alpha_ = self.factor_.solve(resid)
+        self.log_marginal_likelihood_value_ = float(
+            -0.5 * resid @ self.alpha_ - 0.5 * self.factor_.logdet()
+            - 0.5 * len(y) * math.log(2 * math.pi))
+        if self.factor_.method != "cholesky" or self.factor_.jitter > 0:
+            log.info("GPIS covariance needed %s (jitter %.3g)", self.factor_.method,
+                     self.factor_.jitter)
+
+    # --------------------------------------------------- marginal likelihood
+    def _bounds(self, X: np.ndarray, y_scale: float) -> dict[str, tuple[float, float]]:
+        ws = self.workspace_
+        lo_l = self.lengthscale_bounds[0] * ws.resolution
+        hi_l = self.lengthscale_bounds[1] * max(ws.diagonal, 2 * lo_l)
+        v = max(y_scale, 1e-12)
+        return {"variance": (1e-4 * v, 1e2 * v), "lengthscale": (lo_l, hi_l),
+                "noise_floor": (1e-10 * v, 1e-1 * v)}
+
+    def _optimise(self, X: np.ndarray, y: np.ndarray, noise: np.ndarray, mean: PriorMean,
+                  free: list[str], fit_constant: bool) -> GPParams:
+        rng = np.random.default_rng(self.seed)
+        if X.shape[0] > self.max_fit_points:
+            idx = np.sort(rng.choice(X.shape[0], self.max_fit_points, replace=False))
+            Xf, yf, nf = X[idx], y[idx], noise[idx]
+        else:
+            Xf, yf, nf = X, y, noise
+        base = mean if not fit_constant else PriorMean(kind="constant", value=0.0)
+        y_scale = float(np.mean((yf - base(Xf)) ** 2)) + float(np.var(yf)) * 1e-2
+        bounds = self._bounds(Xf, y_scale)
+        fixed = {"variance": self.variance, "lengthscale": self.lengthscale,
+                 "noise_floor": self.noise_floor}
+        # The constant mean is searched on the data's range in raw units.
+        c_bounds = (float(yf.min()), float(yf.max()))
+        D2 = np.sum((Xf[:, None, :] - Xf[None, :, :]) ** 2, axis=-1)
+
+        def unpack(theta: np.ndarray) -> tuple[dict[str, float], float]:
+            vals = dict(fixed)
+            for i, name in enumerate(free):
+                vals[name] = float(np.exp(theta[i]))
+            c = float(theta[len(free)]) if fit_constant else 0.0
+            return vals, c
+
+        def neg_lml(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            vals, c = unpack(theta)
+            m = PriorMean(kind="constant", value=c) if fit_constant else mean
+            lml, grad = _lml_and_grad(D2, yf - m(Xf), nf, vals, free, fit_constant)
+            return -lml, -grad
+
+        log_bounds = [tuple(np.log(bounds[name])) for name in free]
+        if fit_constant:
+            log_bounds.append(c_bounds)
+        starts = [self._initial(free, bounds, fit_constant, yf)]
+        for _ in range(self.n_restarts):
+            starts.append(np.array([rng.uniform(lo, hi) for lo, hi in log_bounds]))
+        best = None
+        for x0 in starts:
+            try:
+                res = optimize.minimize(neg_lml, x0, jac=True, method="L-BFGS-B",
+                                        bounds=log_bounds)
+            except (np.linalg.LinAlgError, FloatingPointError) as exc:  # pragma: no cover
+                log.warning("GPIS restart failed: %s", exc)
+                continue
+            if best is None or res.fun < best.fun:
+                best = res
+        vals, c = unpack(best.x)
+        if fit_constant:
+            mean = PriorMean(kind="constant", value=c)
+        return GPParams(mean=mean, variance=vals["variance"], lengthscale=vals["lengthscale"],
+                        noise_floor=vals["noise_floor"])
+
+    def _initial(self, free: list[str], bounds: dict[str, tuple[float, float]],
+                 fit_constant: bool, y: np.ndarray) -> np.ndarray:
+        guess = {"variance": bounds["variance"][0] * 1e4,
+                 "lengthscale": 4.0 * self.workspace_.resolution,
+                 "noise_floor": bounds["noise_floor"][0] * 1e6}
+        theta = [np.log(np.clip(guess[n], *bounds[n])) for n in free]
+        if fit_constant:
+            theta.append(float(np.median(y)))
+        return np.array(theta)
+
+    def log_marginal_likelihood(self, params: GPParams | None = None) -> float:
+        """Log marginal likelihood of the training data under ``params`` (default: fitted)."""
+        params = params or self.params_
+        X = self.X_train_
+        D2 = np.sum((X[:, None, :] - X[None, :, :]) ** 2, axis=-1)
+        vals = {"variance": params.variance, "lengthscale": params.lengthscale,
+                "noise_floor": params.noise_floor}
+        noise = self.noise_ - self.params_.noise_floor
+        lml, _ = _lml_and_grad(D2, self.y_train_ - params.mean(X), noise, vals, [], False)
+        return lml
+
+    # ------------------------------------------------------------ posterior
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "params_"):
+            raise RuntimeError("GPIS is not fitted; call fit(observations) first")
+
+    def predict(self, P: np.ndarray, *, return_std: bool = False,
+                return_cov: bool = False) -> tuple[np.ndarray, ...] | np.ndarray:
+        """Posterior of the latent SDF (no measurement noise) at points P.
+
+        Parameters
+        ----------
+        P : ndarray of shape (n, 2)
+
+        Returns
+        -------
+        mean : ndarray of shape (n,)
+        std : ndarray of shape (n,), if ``return_std``
+        cov : ndarray of shape (n, n), if ``return_cov``
+        """
+        self._check_fitted()
+        p = self.params_
+        P = np.asarray(P, dtype=float)
+        Ks = se_kernel(P, self.X_train_, p.variance, p.lengthscale)  # (n, N)
+        mu = p.mean(P) + Ks @ self.alpha_
+        if not (return_std or return_cov):
+            return mu
+        V = self.factor_.whiten(Ks.T)  # (r, n)
+        out: list[np.ndarray] = [mu]
+        if return_std:
+            var = p.variance - np.einsum("ij,ij->j", V, V)
+            out.append(np.sqrt(np.maximum(var, 0.0)))
+        if return_cov:
+            out.append(se_kernel(P, P, p.variance, p.lengthscale) - V.T @ V)
+        return tuple(out)
+
+    def predict_joint(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint posterior of values and gradients ``[f(P), ∂xf(P), ∂yf(P)]``.
+
+        Parameters
+        ----------
+        P : ndarray of shape (L, 2)
+
+        Returns
+        -------
+        mean : ndarray of shape (3L,)
+            Values, then x-derivatives, then y-derivatives.
+        cov : ndarray of shape (3L, 3L)
+        """
+        self._check_fitted()
+        p = self.params_
+        P = np.asarray(P, dtype=float)
+        L = P.shape[0]
+        cross = se_value_gradient_cross(P, self.X_train_, p.variance, p.lengthscale)
+        cross = cross.reshape(3 * L, -1)  # (3L, N)
+        prior_mean = np.concatenate([p.mean(P), p.mean.gradient(P).T.ravel()])
+        mu = prior_mean + cross @ self.alpha_
+        V = self.factor_.whiten(cross.T)  # (r, 3L)
+        cov = se_joint_prior(P, p.variance, p.lengthscale) - V.T @ V
+        return mu, cov
+
+
+def _lml_and_grad(D2: np.ndarray, resid: np.ndarray, noise: np.ndarray,
+                  vals: dict[str, float], free: list[str],
+                  fit_constant: bool) -> tuple[float, np.ndarray]:
+    """Log marginal likelihood and its gradient in log hyperparameters (and raw c).
+
+    Parameters
+    ----------
+    D2 : ndarray of shape (N, N)
+        Squared distances between training points.
+    resid : ndarray of shape (N,)
+        ``y - m(X)``.
+    noise : ndarray of shape (N,)
+        Per-point measurement variances, without the noise floor.
+    """
+    s2, l, nf = vals["variance"], vals["lengthscale"], vals["noise_floor"]
+    Kf = s2 * np.exp(-0.5 * D2 / l**2)
+    K = Kf.copy()
+    K[np.diag_indices_from(K)] += noise + nf
+    F = psd_factor(K)
+    alpha = F.solve(resid)
+    n = resid.shape[0]
+    lml = -0.5 * resid @ alpha - 0.5 * F.logdet() - 0.5 * n * math.log(2 * math.pi)
+    grad: list[float] = []
+    if free or fit_constant:
+        # d lml / d θ = ½ tr((ααᵀ - K⁻¹) dK/dθ)
+        inner = np.outer(alpha, alpha) - F.solve(np.eye(n))
+        for name in free:
+            if name == "variance":
+                dK = Kf
+                grad.append(0.5 * float(np.sum(inner * dK)))
+            elif name == "lengthscale":
+                dK = Kf * (D2 / l**2)
+                grad.append(0.5 * float(np.sum(inner * dK)))
+            else:
+                grad.append(0.5 * nf * float(np.trace(inner)))
+        if fit_constant:
+            grad.append(float(np.sum(alpha)))
+    return float(lml), np.asarray(grad)

@@ -1,0 +1,92 @@
+"""The squared-exponential kernel and the derivative covariances the GPIS needs (SPEC §2).
+
+``k(x, x') = s2 · exp(-|x - x'|² / (2 l²))``. With ``d = x - x'``:
+
+* ``cov(f(x), f(x'))            = k``
+* ``cov(∂f(x)/∂x_k, f(x'))      = ∂k/∂x_k          = -d_k / l² · k``
+* ``cov(∂f/∂x_k, ∂f/∂x'_l)      = ∂²k/∂x_k ∂x'_l   = (δ_kl / l² - d_k d_l / l⁴) · k``
+
+All functions are pure and vectorised; shapes are in the docstrings.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["se_joint_prior", "se_kernel", "se_value_gradient_cross"]
+
+
+def _sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    # Direct differences, not the |a|²+|b|²-2ab expansion: exact for nearby
+    # points, which matters when the covariance is nearly singular.
+    d = A[:, None, :] - B[None, :, :]
+    return np.einsum("ijk,ijk->ij", d, d)
+
+
+def se_kernel(A: np.ndarray, B: np.ndarray, variance: float, lengthscale: float) -> np.ndarray:
+    """Kernel matrix ``k(A_i, B_j)``.
+
+    Parameters
+    ----------
+    A : ndarray of shape (n, 2)
+    B : ndarray of shape (p, 2)
+
+    Returns
+    -------
+    ndarray of shape (n, p)
+    """
+    return variance * np.exp(-0.5 * _sqdist(A, B) / lengthscale**2)
+
+
+def se_value_gradient_cross(P: np.ndarray, X: np.ndarray, variance: float,
+                            lengthscale: float) -> np.ndarray:
+    """Prior covariance of ``[f(P), ∂f/∂x(P), ∂f/∂y(P)]`` with the values ``f(X)``.
+
+    Parameters
+    ----------
+    P : ndarray of shape (L, 2)
+        Test points.
+    X : ndarray of shape (N, 2)
+        Training points.
+
+    Returns
+    -------
+    ndarray of shape (3, L, N)
+        Block 0 is ``k(P, X)``; blocks 1 and 2 are ``∂k/∂p_x`` and ``∂k/∂p_y``.
+    """
+    d = P[:, None, :] - X[None, :, :]  # (L, N, 2)
+    k = variance * np.exp(-0.5 * np.einsum("ijk,ijk->ij", d, d) / lengthscale**2)
+    out = np.empty((3, *k.shape))
+    out[0] = k
+    out[1] = -d[..., 0] / lengthscale**2 * k
+    out[2] = -d[..., 1] / lengthscale**2 * k
+    return out
+
+
+def se_joint_prior(P: np.ndarray, variance: float, lengthscale: float) -> np.ndarray:
+    """Prior covariance of ``[f(P), ∂f/∂x(P), ∂f/∂y(P)]`` with itself.
+
+    Parameters
+    ----------
+    P : ndarray of shape (L, 2)
+
+    Returns
+    -------
+    ndarray of shape (3L, 3L)
+        Ordered as all values, then all x-derivatives, then all y-derivatives.
+    """
+    L = P.shape[0]
+    d = P[:, None, :] - P[None, :, :]  # (L, L, 2), d = p - p'
+    l2 = lengthscale**2
+    k = variance * np.exp(-0.5 * np.einsum("ijk,ijk->ij", d, d) / l2)
+    out = np.empty((3 * L, 3 * L))
+    out[:L, :L] = k
+    for a in range(2):
+        # cov(∂_a f(p), f(p')) = -d_a/l² k; the transpose block follows by symmetry.
+        gf = -d[..., a] / l2 * k
+        out[(a + 1) * L:(a + 2) * L, :L] = gf
+        out[:L, (a + 1) * L:(a + 2) * L] = gf.T
+        for b in range(2):
+            gg = ((a == b) / l2 - d[..., a] * d[..., b] / l2**2) * k
+            out[(a + 1) * L:(a + 2) * L, (b + 1) * L:(b + 2) * L] = gg
+    return out
