@@ -293,8 +293,12 @@ def sample_contacts(dist: LineDistributions, count: int, rng: np.random.Generato
     all_rows = np.arange(dist.factor.shape[0]) if rows is None else np.asarray(rows, np.intp)
     # Layout (line, point, sample): the product A (L, r) @ z (r, B) is one
     # well-shaped GEMM per line, several times faster than z (B, r) @ Aᵀ here.
-    factor_t = dist.factor[all_rows].transpose(0, 2, 1)  # (n, L, r)
-    n, L, r = factor_t.shape
+    # The draw's width is the largest rank among the requested lines, not the
+    # cache's padding, so the same request and seed give the same samples in
+    # any worker, whatever else it has cached.
+    r = int(dist.rank[all_rows].max()) if all_rows.size else 1
+    factor_t = dist.factor[all_rows, :r].transpose(0, 2, 1)  # (n, L, r)
+    n, L, _ = factor_t.shape
     z = rng.standard_normal((n, r, count))
     f = np.matmul(factor_t, z)
     f += dist.mean_f[all_rows][:, :, None]
