@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from graspbandit.workers.gpis import GPIS
-from graspbandit.workers.lines import DEFAULT_LINE_POINTS, discretise_lines
 from graspbandit.workers.linalg import PSDFactor, psd_factor
+from graspbandit.workers.lines import DEFAULT_LINE_POINTS, discretise_lines
 from graspbandit.workers.quality import ferrari_canny
 
 __all__ = ["FieldDistribution", "field_distribution", "march_lines", "shape_route_quality"]
