@@ -100,3 +100,23 @@ def test_row_subset_equals_building_that_subset(ellipse_gpis: GPIS,
     b = sample_contacts(sub, 50, np.random.default_rng(5))
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(x, y, atol=1e-12)
+
+
+def test_measuring_cup_handle_gives_two_contact_modes() -> None:
+    """Paper Fig. 6: a line through the handle lands on the handle or, past its hole, the body."""
+    from graspbandit.workers.objects import make_object
+
+    cup = make_object("measuring_cup", 25)
+    gp = GPIS(seed=0).fit(cup.observations)
+    y = 0.15  # a row through the handle, its hole and the body
+    row = cup.occupancy[round(y / cup.workspace.resolution)]
+    assert np.count_nonzero(np.diff(row.astype(int))) >= 4  # body | hole | handle
+    line = np.array([[[0.295, y], [0.10, y]]])
+    c, _, v = sample_contacts(build_line_distributions(gp, line), 4000, np.random.default_rng(0))
+    x = c[0][v[0], 0]
+    handle = np.mean((x > 0.21) & (x < 0.26))
+    body = np.mean((x > 0.14) & (x < 0.19))
+    gap = np.mean((x > 0.19) & (x < 0.205))
+    assert handle > 0.5 and body > 0.01
+    # Two separate modes: the hole between them holds less mass per metre than the body mode.
+    assert gap / 0.015 < 0.5 * body / 0.05
