@@ -15,11 +15,11 @@ import matplotlib
 
 matplotlib.use("Agg")  # headless: workers and servers have no display
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from graspbandit.workers.gpis import GPIS  # noqa: E402
-from graspbandit.workers.shape_sampling import field_distribution  # noqa: E402
+from graspbandit.workers.gpis import GPIS
+from graspbandit.workers.shape_sampling import field_distribution
 
 __all__ = ["draw_gpis", "render_png"]
 
