@@ -1,0 +1,43 @@
+"""Best-arm policies (SPEC §6): see :mod:`.base` for the protocol and ``docs/policies.md``.
+
+Registered API names: ``uniform``, ``successive_elimination``,
+``anytime_elimination``, ``lucb``, ``top_two_thompson``, ``sequential_halving``.
+"""
+
+from graspbandit.service.policies.base import (
+    RECOMMENDATION_RULES,
+    Policy,
+    get_policy_class,
+    make_policy,
+    policy_names,
+    register,
+    restore_policy,
+)
+from graspbandit.service.policies.bounds import anytime_intervals, normal_intervals
+from graspbandit.service.policies.elimination import AnytimeElimination, SuccessiveElimination
+from graspbandit.service.policies.halving import SequentialHalving
+from graspbandit.service.policies.lucb import LUCB
+from graspbandit.service.policies.top_two import TopTwoThompson
+from graspbandit.service.policies.uniform import Uniform
+
+DEFAULT_POLICY = "top_two_thompson"
+"""The policy a job gets when it names none (chosen by the benchmark, docs/policies.md)."""
+
+__all__ = [
+    "DEFAULT_POLICY",
+    "LUCB",
+    "RECOMMENDATION_RULES",
+    "AnytimeElimination",
+    "Policy",
+    "SequentialHalving",
+    "SuccessiveElimination",
+    "TopTwoThompson",
+    "Uniform",
+    "anytime_intervals",
+    "get_policy_class",
+    "make_policy",
+    "normal_intervals",
+    "policy_names",
+    "register",
+    "restore_policy",
+]

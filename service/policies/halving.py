@@ -1,0 +1,126 @@
+"""``sequential_halving``: sequential halving with sample reuse, for fixed budgets."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from graspbandit.service.policies.base import IntArray, Policy, check_int, register
+
+__all__ = ["SequentialHalving"]
+
+
+@register
+class SequentialHalving(Policy):
+    """Sequential halving (Karnin et al. 2013) that reuses earlier samples.
+
+    With budget T and ``R = ceil(log2 K)`` rounds, round r brings every arm of
+    the active set ``S_r`` to ``t_r = Σ_{s ≤ r} floor(T / (|S_s| R))`` completed
+    pulls (samples from earlier rounds count), then keeps the ``ceil(|S_r|/2)``
+    arms with the highest means. The total never exceeds T. Without a budget
+    (``budget=None``) it runs the doubling trick: phases with budgets
+    ``initial_budget · 2^p``, each restarting from all arms and reusing every
+    sample, so it has an answer at any time.
+
+    While a round waits for pulls in flight, further requests go to the
+    current top half (likely survivors, whose samples are reused), so parallel
+    workers never idle; with a fixed budget, never beyond it (results nobody
+    asked for, e.g. prior data, still count towards it). May return no pulls
+    when the budget is spent.
+
+    Recommendation: highest mean in the active set (the last survivor at the
+    end of a fixed budget).
+
+    Parameters
+    ----------
+    budget : int or None
+        Total pulls T (fixed-budget mode), or None for the doubling trick.
+    initial_budget : int or None
+        First phase budget of the doubling trick, default ``2 K R``.
+    **kwargs
+        See :class:`~graspbandit.service.policies.base.Policy`.
+    """
+
+    name = "sequential_halving"
+
+    def __init__(self, num_arms: int, reward_bound: float, *, budget: int | None = None,
+                 initial_budget: int | None = None, **kwargs: Any) -> None:
+        super().__init__(num_arms, reward_bound, **kwargs)
+        K = self.num_arms
+        self.rounds = max(1, math.ceil(math.log2(K))) if K > 1 else 1
+        self.budget = None if budget is None else check_int(budget, "policy.budget", 1)
+        self.initial_budget = (2 * K * self.rounds if initial_budget is None
+                               else check_int(initial_budget, "policy.initial_budget", 1))
+        self._params.update(budget=self.budget, initial_budget=self.initial_budget)
+        self.phase_ = 0
+        self.round_ = 0
+        self.target_ = self._increment(K)
+
+    @property
+    def phase_budget(self) -> int:
+        """Budget T of the current phase."""
+        if self.budget is not None:
+            return self.budget
+        return self.initial_budget * 2 ** self.phase_
+
+    def _increment(self, size: int) -> int:
+        return max(1, self.phase_budget // (size * self.rounds))
+
+    def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
+        if self.budget is not None:  # speculative pulls must not overspend either
+            max_pulls = min(max_pulls, self.budget - self.total_pulls - self.total_in_flight)
+            if max_pulls <= 0:
+                return np.empty(0, np.int64), np.empty(0, np.int64)
+        act = np.flatnonzero(self.active_)
+        v = self._virtual(act)
+        short = act[v < self.target_]
+        if short.size:
+            need = int((self.target_ - self._virtual(short)).sum())
+            arms, counts = self._spread(short, min(max_pulls, need))
+            rest = max_pulls - int(counts.sum())
+            if rest == 0:
+                return arms, counts
+            more_arms, more = self._speculate(act, rest)
+            merged = np.zeros(self.num_arms, dtype=np.int64)
+            merged[arms] += counts
+            merged[more_arms] += more
+            nz = np.flatnonzero(merged)
+            return nz.astype(np.int64), merged[nz]
+        return self._speculate(act, max_pulls)
+
+    def _speculate(self, act: IntArray, total: int) -> tuple[IntArray, IntArray]:
+        keep = max(1, math.ceil(act.size / 2))
+        if keep < act.size:
+            top = act[np.argpartition(-self.means_[act], keep - 1)[:keep]]
+        else:
+            top = act
+        return self._spread(np.sort(top), total)
+
+    def _after_update(self, arms: IntArray) -> None:
+        while True:
+            act = np.flatnonzero(self.active_)
+            if int(self.counts_[act].min()) < self.target_:
+                return
+            if act.size == 1:
+                if self.budget is not None:
+                    return  # fixed budget spent: the survivor is the answer
+                self.phase_ += 1
+                self.round_ = 0
+                self.active_[:] = True
+                self.target_ = self._increment(self.num_arms)
+                continue
+            keep = math.ceil(act.size / 2)
+            order = np.lexsort((self.rng_.random(act.size), -self.means_[act]))
+            self.active_[act[order[keep:]]] = False
+            self.round_ += 1
+            self.target_ += self._increment(keep)
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {"phase": self.phase_, "round": self.round_, "target": self.target_}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        self.phase_ = int(state["phase"])
+        self.round_ = int(state["round"])
+        self.target_ = int(state["target"])

@@ -1,0 +1,94 @@
+"""``lucb``: LUCB-style sampling with valid anytime bounds (fixed confidence)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from graspbandit.service.policies.base import IntArray, Policy, aggregate, check_int, register
+
+__all__ = ["LUCB"]
+
+
+@register
+class LUCB(Policy):
+    """LUCB on the anytime empirical-Bernstein intervals (Kalyanakrishnan et al. 2012).
+
+    After ``n_init`` pulls per arm, each pull goes to one of two arms: the
+    leader ``h`` (highest mean) and the challenger ``l`` (highest upper bound
+    among the other active arms) — whichever has the wider interval (the
+    UGapE choice, which lets one batch hold many pulls). For batches and pulls
+    in flight, intervals are recomputed as if pending pulls had returned with
+    the same variance, so a batch spreads over successive challengers. Arms
+    whose upper bound falls below the best lower bound leave the active set.
+    Stops on the confidence target or when one arm is left; built for
+    fixed-confidence identification, not for fast anytime answers.
+
+    Recommendation: highest mean in the active set.
+
+    Parameters
+    ----------
+    n_init : int
+        Pulls per arm before the leader/challenger rule (default 2: the
+        empirical-Bernstein interval needs two samples).
+    **kwargs
+        See :class:`~graspbandit.service.policies.base.Policy`.
+    """
+
+    name = "lucb"
+
+    def __init__(self, num_arms: int, reward_bound: float, *, n_init: int = 2,
+                 **kwargs: Any) -> None:
+        super().__init__(num_arms, reward_bound, **kwargs)
+        self.n_init = check_int(n_init, "policy.n_init", 1)
+        self._params.update(n_init=self.n_init)
+
+    def _after_update(self, arms: IntArray) -> None:
+        self._eliminate_dominated(arms)
+
+    def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
+        act = np.flatnonzero(self.active_)
+        v = self._virtual(act)
+        short = act[v < self.n_init]
+        picks: list[IntArray] = []
+        if short.size:
+            need = int((self.n_init - self._virtual(short)).sum())
+            arms, counts = self._spread(short, min(max_pulls, need))
+            max_pulls -= int(counts.sum())
+            picks.append(np.repeat(arms, counts))
+        if max_pulls > 0 and act.size == 1:
+            picks.append(np.full(max_pulls, act[0], dtype=np.int64))
+        elif max_pulls > 0:
+            picks.append(self._leader_challenger(act, max_pulls, picks))
+        if not picks:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        return aggregate(np.concatenate(picks))
+
+    def _leader_challenger(self, act: IntArray, total: int, earlier: list[IntArray]) -> IntArray:
+        extra = np.zeros(self.num_arms, dtype=np.int64)
+        for p in earlier:
+            np.add.at(extra, p, 1)
+        n = self.counts_[act]
+        nv = (n + self.in_flight_[act] + extra[act]).astype(np.float64)
+        var = np.where(n >= 2, self.m2_[act] / np.maximum(n - 1, 1), 0.0)
+        mu = self.means_[act]
+        r = self.bernstein.radius(nv, var)
+        b = self.reward_bound
+        upper = np.minimum(self.upper_[act], np.minimum(mu + r, b))
+        lower = np.maximum(self.lower_[act], np.maximum(mu - r, 0.0))
+        h = int(np.argmax(np.where(n > 0, mu, -1.0)))
+        out = np.empty(total, dtype=np.int64)
+        for t in range(total):
+            ucb = upper[h]
+            upper[h] = -math.inf
+            c = int(np.argmax(upper))
+            upper[h] = ucb
+            pick = h if ucb - lower[h] >= upper[c] - lower[c] else c
+            out[t] = act[pick]
+            nv[pick] += 1.0
+            rp = self.bernstein.radius_one(float(nv[pick]), float(var[pick]))
+            upper[pick] = min(upper[pick], mu[pick] + rp, b)
+            lower[pick] = max(lower[pick], mu[pick] - rp, 0.0)
+        return out

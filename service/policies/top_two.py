@@ -1,0 +1,166 @@
+"""``top_two_thompson``: top-two Thompson sampling for fixed budgets and deadlines."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from graspbandit.service.policies.base import (
+    FloatArray,
+    IntArray,
+    Policy,
+    aggregate,
+    check_float,
+    check_int,
+    register,
+)
+from graspbandit.workers.errors import ValidationError
+
+__all__ = ["PRIORS", "TopTwoThompson"]
+
+PRIORS = ("bound", "max_reward")
+
+
+@register
+class TopTwoThompson(Policy):
+    """Top-two Thompson sampling (Russo 2016) with a posterior for bounded rewards.
+
+    Posterior of arm i: the Gaussian approximation of non-parametric Thompson
+    sampling for bounded rewards (Riou & Honda 2020): a Dirichlet(1, …, 1)
+    weighting of the arm's n rewards plus one optimistic pseudo-reward ``u``,
+    whose mean and variance are::
+
+        m_i = (n μ̂ + u) / (n + 1)
+        v_i = (m2 + n (μ̂ - m_i)² + (u - m_i)²) / ((n + 1) (n + 2 + f_i))
+
+    with ``f_i`` the arm's pulls in flight (a pending pull shrinks the spread as
+    if it had come back, so a batch does not pile on one uncertain arm). The
+    pseudo-reward keeps every arm's posterior wide until it has been pulled
+    enough, so a grasp whose first pulls all failed is not starved for ever.
+    ``prior="bound"`` uses ``u = b`` (the a-priori bound, conservative);
+    ``prior="max_reward"`` uses the largest reward seen so far in the job.
+
+    Each pull: draw θ from the posterior; the leader is ``argmax θ``; with
+    probability ``beta`` pull it, otherwise pull the challenger, the argmax of
+    a fresh draw with the leader excluded. After ``n_init`` pulls per arm.
+    Arms whose valid upper bound is below the best valid lower bound leave the
+    active set; the valid intervals also give the confidence target, though
+    this rule rarely meets it (it does not pull bad arms enough to certify
+    them — use ``lucb`` for fixed confidence).
+
+    Recommendation: ``recommend`` rule, default ``mean`` (highest empirical
+    mean among active arms); see ``docs/policies.md`` for the benchmark.
+
+    Parameters
+    ----------
+    beta : float
+        Probability of pulling the leader, in (0, 1), default 0.5.
+    n_init : int
+        Pulls per arm before Thompson sampling (default 1).
+    prior : {"bound", "max_reward"}
+        The optimistic pseudo-reward ``u``.
+    **kwargs
+        See :class:`~graspbandit.service.policies.base.Policy`.
+    """
+
+    name = "top_two_thompson"
+
+    def __init__(self, num_arms: int, reward_bound: float, *, beta: float = 0.5,
+                 n_init: int = 1, prior: str = "max_reward", **kwargs: Any) -> None:
+        super().__init__(num_arms, reward_bound, **kwargs)
+        self.beta = check_float(beta, "policy.beta", 0.0, 1.0, low_open=True, high_open=True)
+        self.n_init = check_int(n_init, "policy.n_init", 1)
+        if prior not in PRIORS:
+            raise ValidationError("policy.prior", f"must be one of {', '.join(PRIORS)}, "
+                                                  f"got {prior!r}")
+        self.prior = prior
+        self._params.update(beta=self.beta, n_init=self.n_init, prior=self.prior)
+        self.max_reward_ = 0.0
+        self.initialised_ = False  # every arm has n_init completed pulls
+
+    def _after_update(self, arms: IntArray) -> None:
+        self._eliminate_dominated(arms)
+
+    def update(self, arm: int, rewards: Any) -> None:
+        super().update(arm, rewards)
+        self._track_max([rewards])
+
+    def update_many(self, arms: Any, rewards: Any) -> None:
+        super().update_many(arms, rewards)
+        self._track_max(rewards)
+
+    def _track_max(self, rewards: Any) -> None:
+        # Called after validation, so every value is finite and within [0, b].
+        for r in rewards:
+            r = np.asarray(r, dtype=np.float64)
+            if r.size:
+                self.max_reward_ = max(self.max_reward_, min(float(r.max()), self.reward_bound))
+
+    def posterior(self, arms: IntArray, pending: IntArray | None = None
+                  ) -> tuple[FloatArray, FloatArray]:
+        """Posterior mean and standard deviation of ``arms``, shapes (A,), (A,).
+
+        ``pending`` (A,) adds pulls not yet recorded as in flight.
+        """
+        n = self.counts_[arms].astype(np.float64)
+        f = self.in_flight_[arms] if pending is None else self.in_flight_[arms] + pending
+        u = self.reward_bound if self.prior == "bound" else max(self.max_reward_, 1e-12)
+        mu = self.means_[arms]
+        n1 = n + 1.0
+        gap = u - mu
+        m = u - n * gap / n1
+        # m2 + n (μ̂ - m)² + (u - m)² simplifies to m2 + n (u - μ̂)² / (n + 1).
+        sd = np.sqrt((self.m2_[arms] + n * gap * gap / n1) / (n1 * (n1 + 1.0 + f)))
+        return m, sd
+
+    def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
+        act = np.flatnonzero(self.active_)
+        if max_pulls == 1 and self.initialised_ and act.size > 1:
+            # The sequential hot path; draws the same random numbers as the general one.
+            m, sd = self.posterior(act)
+            lead = int(np.argmax(m + sd * self.rng_.standard_normal(act.size)))
+            pick = lead
+            if self.rng_.random() >= self.beta:
+                theta2 = m + sd * self.rng_.standard_normal(act.size)
+                theta2[lead] = -np.inf
+                pick = int(np.argmax(theta2))
+            return act[pick:pick + 1], np.ones(1, dtype=np.int64)
+        picks: list[IntArray] = []
+        short = act[:0]
+        if not self.initialised_:
+            short = act[self._virtual(act) < self.n_init]
+            self.initialised_ = int(self.counts_.min()) >= self.n_init
+        if short.size:
+            need = int((self.n_init - self._virtual(short)).sum())
+            arms, counts = self._spread(short, min(max_pulls, need))
+            max_pulls -= int(counts.sum())
+            picks.append(np.repeat(arms, counts))
+        if max_pulls > 0 and act.size == 1:
+            picks.append(np.full(max_pulls, act[0], dtype=np.int64))
+        elif max_pulls > 0:
+            pending = None
+            if picks:  # the initial pulls just chosen count as in flight
+                extra = np.zeros(self.num_arms, dtype=np.int64)
+                np.add.at(extra, picks[0], 1)
+                pending = extra[act]
+            m, sd = self.posterior(act, pending)
+            theta = m + sd * self.rng_.standard_normal((max_pulls, act.size))
+            leaders = np.argmax(theta, axis=1)
+            chosen = leaders.copy()
+            tails = np.flatnonzero(self.rng_.random(max_pulls) >= self.beta)
+            if tails.size:
+                theta2 = m + sd * self.rng_.standard_normal((tails.size, act.size))
+                theta2[np.arange(tails.size), leaders[tails]] = -np.inf
+                chosen[tails] = np.argmax(theta2, axis=1)
+            picks.append(act[chosen])
+        if not picks:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        return aggregate(np.concatenate(picks))
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {"max_reward": self.max_reward_, "initialised": self.initialised_}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        self.max_reward_ = float(state["max_reward"])
+        self.initialised_ = bool(state["initialised"])

@@ -1,0 +1,81 @@
+"""Confidence bounds: the anytime intervals hold over all arms and times; the normal ones do not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspbandit.service.policies.bounds import (
+    EmpiricalBernstein,
+    anytime_intervals,
+    normal_intervals,
+    sample_variance,
+)
+from graspbandit.service.rewards import ZeroInflatedArms
+
+B = float(np.sqrt(1.25))
+
+
+def _running_stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Counts, means and m2 after each sample along the last axis (two-pass per prefix)."""
+    T = x.shape[-1]
+    n = np.arange(1, T + 1, dtype=np.float64)
+    s = np.cumsum(x, axis=-1)
+    mean = s / n
+    m2 = np.maximum(np.cumsum(x * x, axis=-1) - n * mean * mean, 0.0)  # x in [0, 1.2]: fine
+    return np.broadcast_to(n, x.shape), mean, m2
+
+
+def test_normal_interval_is_the_papers_formula() -> None:
+    counts = np.array([0, 1, 2, 10])
+    means = np.array([0.0, 0.3, 0.2, 0.1])
+    m2 = np.array([0.0, 0.0, 0.02, 0.09])
+    lo, hi = normal_intervals(counts, means, m2, B)
+    assert lo[0] == 0 and hi[0] == B and lo[1] == 0 and hi[1] == B
+    r = 1.96 * np.sqrt(0.02 / 1) / np.sqrt(2)
+    assert hi[2] == pytest.approx(0.2 + r)
+    assert lo[3] == pytest.approx(0.1 - 1.96 * np.sqrt(0.01 / 10))
+
+
+def test_two_zeros_give_a_zero_width_normal_interval() -> None:
+    lo, hi = normal_intervals([2], [0.0], [0.0], B)
+    assert lo[0] == hi[0] == 0.0
+
+
+def test_scalar_radius_matches_vectorised() -> None:
+    eb = EmpiricalBernstein(1000, B, 0.05)
+    n = np.array([2, 3, 10, 1000, 123456])
+    var = np.array([0.0, 0.01, 0.02, 0.003, 0.1])
+    vec = eb.radius(n, var)
+    one = [eb.radius_one(float(a), float(v)) for a, v in zip(n, var, strict=True)]
+    np.testing.assert_allclose(vec, one, rtol=1e-12)
+    assert np.isinf(eb.radius([0, 1], [0.0, 0.0])).all()
+
+
+def test_anytime_intervals_match_the_class() -> None:
+    n = np.array([5, 50, 500])
+    mu = np.array([0.1, 0.2, 0.3])
+    m2 = np.array([0.1, 0.5, 2.0])
+    lo, hi = anytime_intervals(n, mu, m2, B, 10, 0.1)
+    r = EmpiricalBernstein(10, B, 0.1).radius(n, sample_variance(n, m2))
+    np.testing.assert_allclose(hi, np.minimum(mu + r, B))
+    np.testing.assert_allclose(lo, np.maximum(mu - r, 0))
+
+
+def test_anytime_bounds_cover_all_arms_at_all_times_normal_bounds_do_not() -> None:
+    """Over 200 runs × 8 zero-inflated arms × 400 samples, the anytime intervals never miss
+    (at most delta of runs may); the paper's normal intervals miss in most runs."""
+    rng = np.random.default_rng(0)
+    arms = ZeroInflatedArms(np.array([0.3, 0.5, 0.1, 0.9, 0.05, 0.6, 0.2, 0.4]),
+                            np.array([0.3, 0.2, 0.5, 0.1, 0.4, 0.25, 0.15, 0.35]), B, 6.0)
+    runs, T, delta = 200, 400, 0.1
+    K = arms.num_arms
+    x = np.stack([np.stack(arms.pull(np.arange(K), np.full(K, T), rng)) for _ in range(runs)])
+    n, mean, m2 = _running_stats(x)  # (runs, K, T)
+    mu = arms.means[None, :, None]
+    lo, hi = anytime_intervals(n, mean, m2, B, K, delta)
+    anytime_miss = np.any((lo > mu) | (hi < mu), axis=(1, 2))
+    nlo, nhi = normal_intervals(n, mean, m2, B)
+    normal_miss = np.any((nlo > mu) | (nhi < mu), axis=(1, 2))
+    assert anytime_miss.mean() <= delta
+    assert normal_miss.mean() > 0.9
