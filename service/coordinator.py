@@ -1,0 +1,581 @@
+"""The coordinator core: one job's asyncio loop between a policy and a sampler.
+
+:class:`Coordinator` keeps up to ``max_in_flight`` batches of at most
+``batch_size`` pulls running against a :class:`~graspbandit.service.sampling.Sampler`,
+feeds every batch that comes back (in whatever order) to the policy, asks the
+policy for the next batch, and stops on the first of (checked in this order
+when several hold at once):
+
+``cancelled``   :meth:`Coordinator.cancel` was called (or the task was cancelled);
+``confidence``  the policy certified an arm for its (epsilon, delta) target;
+``single_arm``  the active set has one arm left;
+``budget``      the job's sample budget is spent (no pull beyond it is asked for);
+``deadline``    the wall-clock deadline passed (batches still out are abandoned);
+``exhausted``   the policy has nothing left to pull and nothing is in flight;
+``failed``      a batch failed ``max_retries + 1`` times (:class:`SamplerError`).
+
+Batch ``i`` is always sampled with ``batch_seed(job_seed, i)``, so a retried
+batch returns the same rewards, and a job resumed from :meth:`Coordinator.checkpoint`
+re-dispatches its unfinished batches with their original seeds.
+
+Subscribers (:meth:`Coordinator.subscribe`) receive :class:`Snapshot` objects —
+the anytime answer — at most every ``snapshot_interval_s`` and always at the
+end. Each subscriber holds only the latest snapshot: a slow reader misses
+intermediate ones, it never slows sampling.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from graspbandit.service.policies import Policy, make_policy, restore_policy
+from graspbandit.service.sampling import Sampler, SamplerError, batch_seed, policy_seed
+from graspbandit.workers.errors import ValidationError
+
+__all__ = [
+    "ArmSummary",
+    "Coordinator",
+    "JobConfig",
+    "Snapshot",
+    "StopReason",
+    "Subscription",
+    "make_job_policy",
+    "run_job",
+]
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_VERSION = 1
+_REWARD_SLACK = 1e-6
+
+
+class StopReason(StrEnum):
+    """Why a job stopped (API values)."""
+
+    CANCELLED = "cancelled"
+    CONFIDENCE = "confidence"
+    SINGLE_ARM = "single_arm"
+    BUDGET = "budget"
+    DEADLINE = "deadline"
+    EXHAUSTED = "exhausted"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class JobConfig:
+    """How one job runs (all but ``seed`` may change on resume).
+
+    Attributes
+    ----------
+    seed : int
+        Job seed: batch ``i`` uses ``batch_seed(seed, i)``.
+    budget : int or None
+        Sample budget (pulls), or None.
+    deadline_s : float or None
+        Wall-clock limit in seconds from the start (a resumed job counts the
+        time it already ran), or None.
+    stop_on_confidence : bool
+        Stop when the policy certifies its confidence target (default True).
+    stop_on_single_arm : bool
+        Stop when one arm is left in the active set (default True).
+    batch_size : int
+        Most pulls per batch (default 16).
+    max_in_flight : int
+        Most batches out at once (default 4).
+    max_retries : int
+        Retries of a failed batch, each with the same seed (default 2).
+    snapshot_interval_s : float
+        Least time between published snapshots (default 0.1 s).
+    top_k : int
+        Arms listed in each snapshot (default 5).
+    """
+
+    seed: int = 0
+    budget: int | None = None
+    deadline_s: float | None = None
+    stop_on_confidence: bool = True
+    stop_on_single_arm: bool = True
+    batch_size: int = 16
+    max_in_flight: int = 4
+    max_retries: int = 2
+    snapshot_interval_s: float = 0.1
+    top_k: int = 5
+
+    def __post_init__(self) -> None:
+        def positive_int(name: str, minimum: int) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+                raise ValidationError(f"job.{name}", f"must be an integer >= {minimum}, "
+                                                     f"got {v!r}")
+
+        positive_int("seed", 0)
+        positive_int("batch_size", 1)
+        positive_int("max_in_flight", 1)
+        positive_int("max_retries", 0)
+        positive_int("top_k", 1)
+        if self.budget is not None:
+            positive_int("budget", 1)
+        if self.deadline_s is not None and not (math.isfinite(self.deadline_s)
+                                                and self.deadline_s > 0):
+            raise ValidationError("job.deadline_s", f"must be a positive number of seconds, "
+                                                    f"got {self.deadline_s!r}")
+        if not (math.isfinite(self.snapshot_interval_s) and self.snapshot_interval_s >= 0):
+            raise ValidationError("job.snapshot_interval_s", "must be >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class ArmSummary:
+    """One arm in a snapshot: its mean reward, interval, completed pulls, and whether it is
+    still in the active set."""
+
+    arm: int
+    mean: float
+    lower: float
+    upper: float
+    pulls: int
+    active: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The anytime answer of a job (SPEC §6).
+
+    Attributes
+    ----------
+    seq : int
+        Increases by one per published snapshot.
+    recommendation : ArmSummary
+        The arm the policy names now.
+    samples : int
+        Rewards received by this job so far.
+    in_flight : int
+        Pulls out (at the end: pulls abandoned by the stop).
+    active : int
+        Size of the active set.
+    top_k : tuple of ArmSummary
+        Best arms under the policy's recommendation rule, best first.
+    elapsed_s : float
+        Wall-clock seconds the job has run (over all resumes).
+    batches : int
+        Batches completed.
+    retries : int
+        Batches re-sent after a failure.
+    stop_reason : StopReason or None
+        None while the job runs.
+    error : str or None
+        Why the job failed (``stop_reason == "failed"``).
+    """
+
+    seq: int
+    recommendation: ArmSummary
+    samples: int
+    in_flight: int
+    active: int
+    top_k: tuple[ArmSummary, ...]
+    elapsed_s: float
+    batches: int
+    retries: int
+    stop_reason: StopReason | None = None
+    error: str | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.stop_reason is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["stop_reason"] = None if self.stop_reason is None else self.stop_reason.value
+        d["done"] = self.done
+        return d
+
+
+class Subscription:
+    """A subscriber's view of a job: an async iterator over snapshots, latest only.
+
+    Holds at most one snapshot: publishing replaces an unread one, so the
+    producer never waits. Iteration ends after the final snapshot.
+    """
+
+    def __init__(self) -> None:
+        self._queue: asyncio.Queue[Snapshot] = asyncio.Queue(maxsize=1)
+        self._finished = False
+        self.dropped = 0
+
+    def offer(self, snapshot: Snapshot) -> None:
+        """Make ``snapshot`` the next one read, dropping an unread older one."""
+        if self._queue.full():
+            self._queue.get_nowait()
+            self.dropped += 1
+        self._queue.put_nowait(snapshot)
+
+    def __aiter__(self) -> Subscription:
+        return self
+
+    async def __anext__(self) -> Snapshot:
+        if self._finished:
+            raise StopAsyncIteration
+        snap = await self._queue.get()
+        if snap.done:
+            self._finished = True
+        return snap
+
+
+@dataclass
+class _Batch:
+    index: int
+    arms: NDArray[np.int64]
+    counts: NDArray[np.int64]
+    attempt: int = 0
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def pulls(self) -> int:
+        return int(self.counts.sum())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"batch": self.index, "arms": self.arms.tolist(), "counts": self.counts.tolist()}
+
+
+def make_job_policy(name: str, sampler: Sampler, config: JobConfig, **params: Any) -> Policy:
+    """Build policy ``name`` for a job: seeded from the job seed, sized from the sampler.
+
+    A policy that plans around a budget (``sequential_halving``) is given the
+    job's budget unless ``params`` sets one.
+    """
+    params.setdefault("seed", policy_seed(config.seed))
+    if name == "sequential_halving" and config.budget is not None:
+        params.setdefault("budget", config.budget)
+    return make_policy(name, sampler.num_arms, sampler.reward_bound, **params)
+
+
+class Coordinator:
+    """Runs one job: a policy driven against a sampler (see the module docstring).
+
+    Parameters
+    ----------
+    policy : Policy
+    sampler : Sampler
+        Must have ``num_arms == policy.num_arms`` and a reward bound no larger
+        than the policy's.
+    config : JobConfig
+    clock : callable
+        Monotonic seconds (injectable for tests).
+    """
+
+    def __init__(self, policy: Policy, sampler: Sampler, config: JobConfig | None = None, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        config = JobConfig() if config is None else config
+        if sampler.num_arms != policy.num_arms:
+            raise ValidationError("sampler", f"has {sampler.num_arms} arms, the policy "
+                                             f"{policy.num_arms}")
+        if sampler.reward_bound > policy.reward_bound * (1 + _REWARD_SLACK):
+            raise ValidationError("sampler", f"reward bound {sampler.reward_bound} exceeds "
+                                             f"the policy's {policy.reward_bound}")
+        targeted = config.stop_on_confidence and policy.has_target and policy.valid_bounds
+        if config.budget is None and config.deadline_s is None and not targeted:
+            raise ValidationError("job", "needs a budget, a deadline or a confidence target "
+                                         "(epsilon/epsilon_rel on a policy with valid bounds)")
+        self.policy = policy
+        self.sampler = sampler
+        self.config = config
+        self._clock = clock
+        self._next_batch = 0
+        self._queued: list[_Batch] = []  # unfinished batches of a checkpoint, to re-send
+        self._pending: dict[asyncio.Future[Any], _Batch] = {}
+        self._samples = 0
+        self._batches = 0
+        self._retries = 0
+        self._elapsed_before = 0.0
+        self._started: float | None = None
+        self._subscribers: list[Subscription] = []
+        self._seq = 0
+        self._last_publish = -math.inf
+        self._cancel_requested = False
+        self._wakeup: asyncio.Event | None = None
+        self._running = False
+        self.latest: Snapshot | None = None
+        self.final: Snapshot | None = None
+
+    # ------------------------------------------------------------ public API
+    def subscribe(self) -> Subscription:
+        """A new subscription; it first holds the latest snapshot, if any."""
+        sub = Subscription()
+        if self.latest is not None:
+            sub.offer(self.latest)
+        self._subscribers.append(sub)
+        return sub
+
+    def unsubscribe(self, sub: Subscription) -> None:
+        with contextlib.suppress(ValueError):
+            self._subscribers.remove(sub)
+
+    def cancel(self) -> None:
+        """Ask the job to stop (reason ``cancelled``); call from the job's event loop."""
+        self._cancel_requested = True
+        if self._wakeup is not None:
+            self._wakeup.set()
+
+    @property
+    def elapsed_s(self) -> float:
+        if self._started is None:
+            return self._elapsed_before
+        return self._elapsed_before + (self._clock() - self._started)
+
+    @property
+    def samples(self) -> int:
+        return self._samples
+
+    async def run(self) -> Snapshot:
+        """Run the job to its stop; returns the final snapshot.
+
+        Raises
+        ------
+        SamplerError
+            A batch failed more than ``max_retries`` times (after the final
+            snapshot, reason ``failed``, was published).
+        asyncio.CancelledError
+            If the task running this was cancelled (final snapshot: ``cancelled``).
+        """
+        if self._running or self.final is not None:
+            raise RuntimeError("a Coordinator runs once; resume from a checkpoint instead")
+        self._running = True
+        self._wakeup = asyncio.Event()
+        if self._cancel_requested:
+            self._wakeup.set()
+        waker = asyncio.ensure_future(self._wakeup.wait())
+        self._started = self._clock()
+        reason: StopReason | None = None
+        error: SamplerError | None = None
+        try:
+            self._publish(force=True)
+            while True:
+                reason = self._stop_reason()
+                if reason is not None:
+                    break
+                self._fill()
+                if not self._pending:
+                    reason = StopReason.EXHAUSTED
+                    break
+                timeout = None
+                if self.config.deadline_s is not None:
+                    timeout = max(0.0, self.config.deadline_s - self.elapsed_s)
+                done, _ = await asyncio.wait([*self._pending, waker], timeout=timeout,
+                                             return_when=asyncio.FIRST_COMPLETED)
+                for fut in done:
+                    if fut is not waker:
+                        self._complete(fut)
+                self._publish()
+        except SamplerError as exc:
+            reason, error = StopReason.FAILED, exc
+        except asyncio.CancelledError:
+            reason = StopReason.CANCELLED
+            await self._abandon()
+            waker.cancel()
+            self._finish(reason, None)
+            raise
+        await self._abandon()
+        waker.cancel()
+        final = self._finish(reason, error)
+        if error is not None:
+            raise error
+        return final
+
+    def checkpoint(self) -> dict[str, Any]:
+        """JSON-serialisable state to resume this job with :meth:`from_checkpoint`.
+
+        Unfinished batches (out now, or abandoned at the stop) are listed so a
+        resumed job re-sends them with their seeds; the policy still counts
+        them in flight.
+        """
+        unfinished = sorted([*self._queued, *self._pending.values()], key=lambda b: b.index)
+        return {
+            "version": CHECKPOINT_VERSION,
+            "config": self.config.to_dict(),
+            "policy": self.policy.snapshot(),
+            "next_batch": self._next_batch,
+            "unfinished": [b.to_dict() for b in unfinished],
+            "samples": self._samples,
+            "batches": self._batches,
+            "retries": self._retries,
+            "elapsed_s": self.elapsed_s,
+            "seq": self._seq,
+        }
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: dict[str, Any], sampler: Sampler,
+                        config: JobConfig | None = None, *,
+                        clock: Callable[[], float] = time.monotonic) -> Coordinator:
+        """Resume a job; ``config`` may change limits (not the seed)."""
+        if checkpoint.get("version") != CHECKPOINT_VERSION:
+            raise ValidationError("checkpoint.version",
+                                  f"unsupported version {checkpoint.get('version')!r}")
+        saved = JobConfig(**checkpoint["config"])
+        if config is not None and config.seed != saved.seed:
+            raise ValidationError("job.seed", "a resumed job keeps its seed")
+        coord = cls(restore_policy(checkpoint["policy"]), sampler, config or saved, clock=clock)
+        coord._next_batch = int(checkpoint["next_batch"])
+        coord._queued = [_Batch(int(b["batch"]), np.asarray(b["arms"], dtype=np.int64),
+                                np.asarray(b["counts"], dtype=np.int64))
+                         for b in checkpoint["unfinished"]]
+        coord._samples = int(checkpoint["samples"])
+        coord._batches = int(checkpoint["batches"])
+        coord._retries = int(checkpoint["retries"])
+        coord._elapsed_before = float(checkpoint["elapsed_s"])
+        coord._seq = int(checkpoint["seq"])
+        return coord
+
+    # ------------------------------------------------------------- internals
+    def _stop_reason(self) -> StopReason | None:
+        cfg = self.config
+        if self._cancel_requested:
+            return StopReason.CANCELLED
+        if cfg.stop_on_confidence and self.policy.confidence_reached():
+            return StopReason.CONFIDENCE
+        if cfg.stop_on_single_arm and self.policy.num_active == 1:
+            return StopReason.SINGLE_ARM
+        if cfg.budget is not None and self._samples >= cfg.budget:
+            return StopReason.BUDGET
+        if cfg.deadline_s is not None and self.elapsed_s >= cfg.deadline_s:
+            return StopReason.DEADLINE
+        return None
+
+    def _out(self) -> int:
+        return sum(b.pulls for b in self._pending.values())
+
+    def _fill(self) -> None:
+        cfg = self.config
+        while len(self._pending) < cfg.max_in_flight:
+            if self._queued:
+                self._launch(self._queued.pop(0))
+                continue
+            room = cfg.batch_size
+            if cfg.budget is not None:
+                room = min(room, cfg.budget - self._samples - self._out())
+            if room <= 0:
+                return
+            acts = self.policy.actions(room)
+            if acts.shape[0] == 0:
+                return
+            batch = _Batch(self._next_batch, acts[:, 0].copy(), acts[:, 1].copy())
+            self._next_batch += 1
+            self._launch(batch)
+
+    def _launch(self, batch: _Batch) -> None:
+        seed = batch_seed(self.config.seed, batch.index)
+        fut = asyncio.ensure_future(self.sampler.sample(batch.arms, batch.counts, seed))
+        self._pending[fut] = batch
+
+    def _complete(self, fut: asyncio.Future[Any]) -> None:
+        batch = self._pending.pop(fut)
+        problem: str | None = None
+        rewards: list[NDArray[np.float64]] = []
+        if fut.cancelled():
+            problem = "the sampler cancelled the batch"
+        elif fut.exception() is not None:
+            exc = fut.exception()
+            problem = f"{type(exc).__name__}: {exc}"
+        else:
+            rewards, problem = self._check(batch, fut.result())
+        if problem is None:
+            self.policy.update_many(batch.arms, rewards)
+            self._samples += batch.pulls
+            self._batches += 1
+            return
+        batch.errors.append(problem)
+        if batch.attempt >= self.config.max_retries:
+            raise SamplerError(f"batch {batch.index} failed {batch.attempt + 1} time(s): "
+                               f"{'; '.join(batch.errors)}")
+        batch.attempt += 1
+        self._retries += 1
+        log.warning("batch %d failed (%s); retry %d with the same seed", batch.index,
+                    problem, batch.attempt)
+        self._launch(batch)
+
+    def _check(self, batch: _Batch, result: Any) -> tuple[list[NDArray[np.float64]], str | None]:
+        try:
+            rewards = [np.asarray(r, dtype=np.float64).ravel() for r in result]
+        except (TypeError, ValueError) as exc:
+            return [], f"malformed rewards ({exc})"
+        if len(rewards) != batch.arms.size:
+            return [], f"{len(rewards)} reward arrays for {batch.arms.size} arms"
+        b = self.policy.reward_bound * (1 + _REWARD_SLACK)
+        for arm, count, r in zip(batch.arms.tolist(), batch.counts.tolist(), rewards,
+                                 strict=True):
+            if r.size != count:
+                return [], f"arm {arm}: {r.size} rewards for {count} pulls"
+            if r.size and not (np.all(np.isfinite(r)) and r.min() >= -b * _REWARD_SLACK
+                               and r.max() <= b):
+                return [], f"arm {arm}: rewards outside [0, {self.policy.reward_bound}]"
+        return rewards, None
+
+    async def _abandon(self) -> None:
+        futs = list(self._pending)
+        for fut in futs:
+            fut.cancel()
+        if futs:
+            await asyncio.gather(*futs, return_exceptions=True)
+
+    def _snapshot(self, reason: StopReason | None, error: str | None) -> Snapshot:
+        p = self.policy
+
+        def summary(arm: int) -> ArmSummary:
+            return ArmSummary(arm=int(arm), mean=float(p.means_[arm]),
+                              lower=float(p.lower_[arm]), upper=float(p.upper_[arm]),
+                              pulls=int(p.counts_[arm]), active=bool(p.active_[arm]))
+
+        self._seq += 1
+        return Snapshot(
+            seq=self._seq, recommendation=summary(p.recommendation()), samples=self._samples,
+            in_flight=p.total_in_flight, active=p.num_active,
+            top_k=tuple(summary(a) for a in p.top_k(self.config.top_k).tolist()),
+            elapsed_s=self.elapsed_s, batches=self._batches, retries=self._retries,
+            stop_reason=reason, error=error)
+
+    def _publish(self, force: bool = False) -> None:
+        now = self._clock()
+        if not force and now - self._last_publish < self.config.snapshot_interval_s:
+            return
+        self._last_publish = now
+        self._offer(self._snapshot(None, None))
+
+    def _offer(self, snap: Snapshot) -> None:
+        self.latest = snap
+        for sub in self._subscribers:
+            sub.offer(snap)
+
+    def _finish(self, reason: StopReason, error: SamplerError | None) -> Snapshot:
+        # The pending map is now the set of abandoned batches: keep them for checkpoint().
+        self._queued = sorted([*self._queued, *self._pending.values()], key=lambda b: b.index)
+        self._pending = {}
+        self._elapsed_before = self.elapsed_s
+        self._started = None
+        self._running = False
+        final = self._snapshot(reason, None if error is None else str(error))
+        self.final = final
+        self._offer(final)
+        log.info("job stopped: %s after %d samples, %.3f s", reason.value, self._samples,
+                 final.elapsed_s)
+        return final
+
+
+async def run_job(policy: Policy, sampler: Sampler, config: JobConfig | None = None) -> Snapshot:
+    """Run one job to its stop and return the final snapshot."""
+    return await Coordinator(policy, sampler, config).run()

@@ -1,0 +1,295 @@
+"""The coordinator core: every stop reason, out-of-order batches, retries, snapshots, resume."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+
+from graspbandit.service.coordinator import (
+    Coordinator,
+    JobConfig,
+    Snapshot,
+    StopReason,
+    make_job_policy,
+    run_job,
+)
+from graspbandit.service.policies import Policy, make_policy
+from graspbandit.service.rewards import ZeroInflatedArms
+from graspbandit.service.sampling import LocalSampler, SamplerError
+from graspbandit.workers.errors import ValidationError
+
+B = float(np.sqrt(1.25))
+
+
+class SlowSampler:
+    """Every batch takes ``delay`` seconds (and can be made to wait on an event)."""
+
+    def __init__(self, inner: LocalSampler, delay: float) -> None:
+        self.inner, self.delay = inner, delay
+        self.cancelled = 0
+
+    num_arms = property(lambda self: self.inner.num_arms)
+    reward_bound = property(lambda self: self.inner.reward_bound)
+
+    async def sample(self, arms, counts, seed):
+        try:
+            await asyncio.sleep(self.delay)
+        except asyncio.CancelledError:
+            self.cancelled += 1
+            raise
+        return self.inner.pull_now(arms, counts, seed)
+
+
+class BrokenSampler(SlowSampler):
+    def __init__(self, inner: LocalSampler, result) -> None:
+        super().__init__(inner, 0.0)
+        self.result = result
+
+    async def sample(self, arms, counts, seed):
+        return self.result(arms, counts)
+
+
+async def test_budget_is_spent_exactly(arms20: ZeroInflatedArms) -> None:
+    sampler = LocalSampler(arms20)
+    cfg = JobConfig(seed=1, budget=1000, batch_size=7, max_in_flight=3)
+    final = await run_job(make_job_policy("top_two_thompson", sampler, cfg), sampler, cfg)
+    assert final.stop_reason is StopReason.BUDGET and final.done
+    assert final.samples == 1000 and final.in_flight == 0
+
+
+async def test_deadline_stops_and_abandons_batches(arms20: ZeroInflatedArms) -> None:
+    sampler = SlowSampler(LocalSampler(arms20), delay=0.03)
+    cfg = JobConfig(seed=1, deadline_s=0.2, batch_size=4, max_in_flight=2)
+    coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+    final = await coord.run()
+    assert final.stop_reason is StopReason.DEADLINE
+    assert 0.2 <= final.elapsed_s < 1.0
+    assert 0 < final.samples < 200
+    assert final.in_flight > 0 and sampler.cancelled > 0  # abandoned, kept for a resume
+    assert len(coord.checkpoint()["unfinished"]) > 0
+
+
+async def test_confidence_target_stops_with_a_right_answer(easy5: ZeroInflatedArms) -> None:
+    sampler = LocalSampler(easy5)
+    cfg = JobConfig(seed=2, batch_size=32, max_in_flight=4)
+    policy = make_job_policy("lucb", sampler, cfg, epsilon_rel=0.5, delta=0.1)
+    final = await run_job(policy, sampler, cfg)
+    assert final.stop_reason is StopReason.CONFIDENCE
+    assert easy5.means[final.recommendation.arm] >= 0.5 * easy5.means.max()
+    assert final.recommendation.lower >= 0.5 * max(
+        s.upper for s in final.top_k if s.arm != final.recommendation.arm)
+
+
+async def test_single_arm_left_stops() -> None:
+    arms = ZeroInflatedArms(np.ones(6), np.array([0.7, 0.2, 0.2, 0.1, 0.1, 0.1]), B, 300.0)
+    sampler = LocalSampler(arms)
+    cfg = JobConfig(seed=3, budget=100_000)
+    final = await run_job(make_job_policy("successive_elimination", sampler, cfg), sampler, cfg)
+    assert final.stop_reason is StopReason.SINGLE_ARM
+    assert final.active == 1 and final.recommendation.arm == 0
+    assert final.samples < 1000
+
+
+async def test_cancel_stops_the_job(arms20: ZeroInflatedArms) -> None:
+    sampler = SlowSampler(LocalSampler(arms20), delay=0.005)
+    cfg = JobConfig(seed=4, budget=10**9)
+    coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+    asyncio.get_running_loop().call_later(0.1, coord.cancel)
+    final = await coord.run()
+    assert final.stop_reason is StopReason.CANCELLED
+    assert final.elapsed_s < 1.0
+
+
+async def test_cancelling_the_task_publishes_a_final_snapshot(arms20) -> None:
+    sampler = SlowSampler(LocalSampler(arms20), delay=0.005)
+    cfg = JobConfig(seed=4, budget=10**9)
+    coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+    task = asyncio.create_task(coord.run())
+    await asyncio.sleep(0.05)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert coord.final is not None and coord.final.stop_reason is StopReason.CANCELLED
+
+
+class _Stingy(Policy):
+    """Asks for ten pulls in all, then nothing."""
+
+    name = ""
+
+    def _select(self, max_pulls):
+        left = 10 - self.total_pulls - self.total_in_flight
+        return self._spread(np.arange(self.num_arms), min(max_pulls, max(left, 0)))
+
+
+async def test_exhausted_when_the_policy_has_nothing_to_pull(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    cfg = JobConfig(seed=0, budget=100, batch_size=3)
+    final = await run_job(_Stingy(arms20.num_arms, B), sampler, cfg)
+    assert final.stop_reason is StopReason.EXHAUSTED and final.samples == 10
+
+
+async def test_failing_batches_are_retried_then_fail_the_job(arms20, flaky_sampler) -> None:
+    sampler = flaky_sampler(LocalSampler(arms20), failures=10)
+    cfg = JobConfig(seed=0, budget=100, max_retries=2, max_in_flight=1)
+    coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+    with pytest.raises(SamplerError, match="failed 3 time"):
+        await coord.run()
+    assert coord.final.stop_reason is StopReason.FAILED
+    assert "worker lost" in coord.final.error
+    assert coord.final.retries == 2
+
+
+@pytest.mark.parametrize("result", [
+    lambda arms, counts: [np.full(c, np.nan) for c in counts],
+    lambda arms, counts: [np.full(c, 5.0) for c in counts],
+    lambda arms, counts: [np.zeros(c + 1) for c in counts],
+    lambda arms, counts: [np.zeros(1)],
+])
+async def test_malformed_rewards_fail_the_job(arms20, result) -> None:
+    sampler = BrokenSampler(LocalSampler(arms20), result)
+    cfg = JobConfig(seed=0, budget=100, max_retries=0, batch_size=8)
+    with pytest.raises(SamplerError):
+        await run_job(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+
+
+async def test_a_retried_batch_returns_the_same_rewards(arms20, flaky_sampler) -> None:
+    """Every batch fails once and is re-sent with its seed: the job is unchanged."""
+    cfg = JobConfig(seed=9, budget=600, batch_size=8, max_in_flight=1)
+    clean = LocalSampler(arms20)
+    flaky = flaky_sampler(LocalSampler(arms20), failures=1)
+    a = make_job_policy("top_two_thompson", clean, cfg)
+    b = make_job_policy("top_two_thompson", flaky, cfg)
+    fa = await run_job(a, clean, cfg)
+    fb = await run_job(b, flaky, cfg)
+    assert all(len(s) == 2 and s[0] == s[1] for s in flaky.attempts.values())
+    assert fb.retries == len(flaky.attempts)
+    assert a.snapshot() == b.snapshot()
+    assert fa.recommendation == fb.recommendation
+
+
+async def test_out_of_order_delayed_batches(arms20, delayed_sampler) -> None:
+    sampler = delayed_sampler(LocalSampler(arms20))
+    cfg = JobConfig(seed=5, budget=2000, batch_size=8, max_in_flight=8)
+    policy = make_job_policy("top_two_thompson", sampler, cfg)
+    final = await run_job(policy, sampler, cfg)
+    assert sampler.finished != sorted(sampler.finished)  # they did come back out of order
+    assert final.samples == 2000 == policy.total_pulls
+    assert policy.total_in_flight == 0
+
+
+async def test_same_seed_same_job_different_seed_different_job(arms20) -> None:
+    async def once(seed: int) -> dict:
+        sampler = LocalSampler(arms20)
+        cfg = JobConfig(seed=seed, budget=500, batch_size=5, max_in_flight=1)
+        policy = make_job_policy("top_two_thompson", sampler, cfg)
+        await run_job(policy, sampler, cfg)
+        return policy.snapshot()
+
+    first, again, other = await once(1), await once(1), await once(2)
+    assert first == again and first != other
+
+
+async def test_subscribers_get_latest_snapshots_and_never_block(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    cfg = JobConfig(seed=6, budget=3000, batch_size=4, max_in_flight=2,
+                    snapshot_interval_s=0.0)
+    coord = Coordinator(make_job_policy("top_two_thompson", sampler, cfg), sampler, cfg)
+    fast, slow = coord.subscribe(), coord.subscribe()
+    seen: list[Snapshot] = []
+
+    async def read_fast() -> None:
+        async for snap in fast:
+            seen.append(snap)
+
+    reader = asyncio.create_task(read_fast())
+    final = await coord.run()  # nobody reads `slow`: the job must not wait for it
+    await reader
+    assert seen[-1] is final and final.done
+    assert [s.seq for s in seen] == sorted({s.seq for s in seen})
+    assert slow.dropped > 100
+    late = [s async for s in slow]
+    assert late == [final]
+    for s in seen:
+        assert s.top_k[0].mean >= s.top_k[-1].mean or s.top_k[0].arm == s.recommendation.arm
+        assert s.recommendation.lower <= s.recommendation.mean <= s.recommendation.upper
+    json.dumps(final.to_dict())
+    assert final.to_dict()["stop_reason"] == "budget"
+
+
+async def test_resume_from_checkpoint_is_bit_for_bit(arms20) -> None:
+    """Cancel mid-run (a batch out), checkpoint through JSON, resume: same job as uncut."""
+    cfg = JobConfig(seed=7, budget=1500, batch_size=6, max_in_flight=1)
+    ref_sampler = LocalSampler(arms20)
+    ref = make_job_policy("top_two_thompson", ref_sampler, cfg)
+    ref_final = await run_job(ref, ref_sampler, cfg)
+
+    slow = SlowSampler(LocalSampler(arms20), delay=0.001)
+    first = Coordinator(make_job_policy("top_two_thompson", slow, cfg), slow, cfg)
+    sub = first.subscribe()
+
+    async def stop_midway() -> None:
+        async for snap in sub:
+            if snap.samples >= 500:
+                first.cancel()
+                return
+
+    watcher = asyncio.create_task(stop_midway())
+    cut = await first.run()
+    await watcher
+    assert cut.stop_reason is StopReason.CANCELLED and cut.samples < 1500
+    ckpt = json.loads(json.dumps(first.checkpoint()))
+    assert ckpt["unfinished"]
+    resumed = Coordinator.from_checkpoint(ckpt, LocalSampler(arms20))
+    final = await resumed.run()
+    assert final.stop_reason is StopReason.BUDGET and final.samples == 1500
+    assert resumed.policy.snapshot() == ref.snapshot()
+    assert final.recommendation == ref_final.recommendation
+
+
+async def test_resume_with_a_larger_budget(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    cfg = JobConfig(seed=8, budget=300)
+    coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+    await coord.run()
+    more = Coordinator.from_checkpoint(coord.checkpoint(), sampler,
+                                       JobConfig(seed=8, budget=900))
+    final = await more.run()
+    assert final.samples == 900 and final.elapsed_s >= coord.final.elapsed_s
+    with pytest.raises(ValidationError):
+        Coordinator.from_checkpoint(coord.checkpoint(), sampler, JobConfig(seed=9, budget=9))
+    with pytest.raises(RuntimeError):
+        await more.run()
+
+
+def test_job_config_is_validated() -> None:
+    for kwargs in ({"budget": 0}, {"deadline_s": -1.0}, {"batch_size": 0},
+                   {"max_in_flight": 0}, {"seed": -1}, {"max_retries": -1},
+                   {"deadline_s": float("nan")}):
+        with pytest.raises(ValidationError):
+            JobConfig(**kwargs)
+
+
+def test_a_job_needs_a_stop_rule_and_matching_arms(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    with pytest.raises(ValidationError, match="budget, a deadline or a confidence"):
+        Coordinator(make_policy("uniform", arms20.num_arms, B), sampler, JobConfig())
+    with pytest.raises(ValidationError):
+        Coordinator(make_policy("successive_elimination", arms20.num_arms, B, epsilon=0.1),
+                    sampler, JobConfig())
+    Coordinator(make_policy("lucb", arms20.num_arms, B, epsilon=0.1), sampler, JobConfig())
+    with pytest.raises(ValidationError):
+        Coordinator(make_policy("uniform", 3, B), sampler, JobConfig(budget=10))
+
+
+async def test_sequential_halving_gets_the_job_budget(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    cfg = JobConfig(seed=0, budget=800, batch_size=16, max_in_flight=4)
+    policy = make_job_policy("sequential_halving", sampler, cfg)
+    assert policy.budget == 800
+    final = await run_job(policy, sampler, cfg)
+    assert final.stop_reason in (StopReason.SINGLE_ARM, StopReason.BUDGET)
+    assert final.samples <= 800
