@@ -1,0 +1,141 @@
+"""Reward tables for the best-arm benchmark (paper Fig. 8): one per bundled object.
+
+Run from the repository root (about a minute per object on one core)::
+
+    nice .venv/bin/python bench/make_reward_tables.py [--objects a,b] [--plans 1000] \
+        [--samples 5000] [--out bench/data]
+
+For each object: fit the GPIS to the object's simulated (noisy, occluded)
+observations, draw ``--plans`` random two-finger grasp plans around its expected
+centre of mass (:func:`graspbandit.workers.candidates.random_grasp_plans`, radius
+= torque scale), and draw ``--samples`` independent Ferrari–Canny qualities of
+every plan with :class:`graspbandit.workers.evaluator.GraspEvaluator`. Writes
+``<out>/<object>.npz`` with
+
+``samples``  float32 (G, S)
+    the qualities; their row means are the ground truth E[Q] of the benchmark,
+``plans``  float64 (G, 2, 2, 2)
+    the grasp plans,
+``reward_bound``  float64 ()
+    ``sqrt(1 + mu²)``,
+``meta``  str ()
+    JSON: object, seeds, friction, line points, fitted GPIS, timings, versions.
+
+Seeds are fixed per object (``SeedSequence([seed, crc32(name)])``), so a table is
+reproducible from its metadata.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import logging
+import platform
+import subprocess
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
+from graspbandit.workers.gpis import GPIS
+from graspbandit.workers.mass import mass_properties
+from graspbandit.workers.objects import make_object
+
+DEFAULT_OBJECTS = ("measuring_cup", "water_bottle", "stapler", "tape_roll")
+DATA = Path(__file__).resolve().parent / "data"
+log = logging.getLogger("make_reward_tables")
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def make_table(name: str, *, plans: int, samples: int, seed: int, grid: int, friction: float,
+               line_points: int, chunk: int) -> dict[str, np.ndarray]:
+    """Draw the (plans, samples) reward table of one object; returns the npz fields."""
+    ss = np.random.SeedSequence([seed, zlib.crc32(name.encode())])
+    plan_ss, sample_ss, gp_ss = ss.spawn(3)
+    t0 = time.perf_counter()
+    obj = make_object(name, n=grid, seed=seed)
+    gpis = GPIS(seed=int(gp_ss.generate_state(1)[0])).fit(obj.observations)
+    mp = mass_properties(gpis)
+    plan_arr = random_grasp_plans(mp.center_of_mass, mp.torque_scale, plans,
+                                  np.random.default_rng(plan_ss))
+    ev = GraspEvaluator(gpis, validate_plans(plan_arr), friction=friction,
+                        line_points=line_points)
+    ev.prepare(np.arange(plans))
+    t_setup = time.perf_counter() - t0
+    rng = np.random.default_rng(sample_ss)
+    table = np.empty((plans, samples), dtype=np.float32)
+    arms = np.arange(plans)
+    done = 0
+    t1 = time.perf_counter()
+    while done < samples:
+        step = min(chunk, samples - done)
+        rewards = ev.pull(arms, np.full(plans, step), rng)
+        table[:, done:done + step] = np.stack(rewards)
+        done += step
+        log.info("%s: %d/%d samples per plan", name, done, samples)
+    t_sample = time.perf_counter() - t1
+    means = table.mean(axis=1, dtype=np.float64)
+    meta = {
+        "object": name, "plans": plans, "samples": samples, "seed": seed, "grid": grid,
+        "friction": friction, "line_points": line_points,
+        "gp": gpis.params_.to_dict(), "center_of_mass": mp.center_of_mass.tolist(),
+        "torque_scale": mp.torque_scale,
+        "observed_fraction": float(obj.observations.observed.mean()),
+        "setup_s": round(t_setup, 2), "sampling_s": round(t_sample, 2),
+        "best_mean": float(means.max()), "zero_fraction": float((table == 0).mean()),
+        "commit": _commit(), "python": platform.python_version(), "numpy": np.__version__,
+    }
+    return {"samples": table, "plans": plan_arr, "reward_bound": np.float64(ev.reward_bound),
+            "meta": np.array(json.dumps(meta))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--objects", default=",".join(DEFAULT_OBJECTS),
+                   help="comma-separated bundled object names")
+    p.add_argument("--plans", type=int, default=1000, help="grasp plans (arms) per object")
+    p.add_argument("--samples", type=int, default=5000, help="qualities drawn per plan")
+    p.add_argument("--seed", type=int, default=20150824)
+    p.add_argument("--grid", type=int, default=25, help="workspace grid size n (n×n)")
+    p.add_argument("--friction", type=float, default=0.5)
+    p.add_argument("--line-points", type=int, default=50)
+    p.add_argument("--chunk", type=int, default=250, help="samples per plan per evaluator call")
+    p.add_argument("--out", type=Path, default=DATA)
+    p.add_argument("--force", action="store_true", help="overwrite existing tables")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name in [s.strip() for s in args.objects.split(",") if s.strip()]:
+        path = args.out / f"{name}.npz"
+        if path.exists() and not args.force:
+            log.info("%s exists; skipping (use --force to redo)", path)
+            continue
+        fields = make_table(name, plans=args.plans, samples=args.samples, seed=args.seed,
+                            grid=args.grid, friction=args.friction,
+                            line_points=args.line_points, chunk=args.chunk)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **fields)
+        tmp.replace(path)
+        meta = json.loads(str(fields["meta"]))
+        log.info("wrote %s: best E[Q] %.4f, zero fraction %.2f, %.0f s", path,
+                 meta["best_mean"], meta["zero_fraction"], meta["setup_s"] + meta["sampling_s"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
