@@ -66,6 +66,9 @@ def discretise_lines(lines: np.ndarray, line_points: int) -> np.ndarray:
 class LineDistributions:
     """Pre-computed sampling factors for a stack of lines of action.
 
+    The gradient tables are stored per *segment* ``(k-1, k)``, k = 1..L-1, so
+    the conditional step reads one contiguous record per crossing.
+
     Attributes
     ----------
     points : ndarray of shape (n, L, 2)
@@ -73,24 +76,22 @@ class LineDistributions:
         Posterior mean of the SDF values.
     factor : ndarray of shape (n, r, L)
         Transposed value factor ``Aᵀ`` (zero rows beyond each line's rank).
-    mean_g : ndarray of shape (n, L, 2)
-        Posterior mean of the gradients.
-    gain : ndarray of shape (n, L, 2, r)
-        ``G``: gradient mean shift per unit of ``z``.
-    cond_diag : ndarray of shape (n, L, 2, 2)
-        ``Cov(g_k, g_k | f)``.
-    cond_off : ndarray of shape (n, L-1, 2, 2)
-        ``Cov(g_{k-1}, g_k | f)``.
+    seg_mean : ndarray of shape (n, L-1, 4)
+        Posterior gradient means ``[g_{k-1}, g_k]`` (x, y each).
+    seg_gain : ndarray of shape (n, L-1, 4, r)
+        Rows of ``G`` for ``[g_{k-1}, g_k]``: the conditional mean shift per unit of ``z``.
+    seg_cov : ndarray of shape (n, L-1, 3, 3)
+        Entries ``(xx, xy, yy)`` of ``Cov((1-s) g_{k-1} + s g_k | f)`` as linear
+        combinations of ``((1-s)², s(1-s), s²)``.
     rank : ndarray of int, shape (n,)
     """
 
     points: np.ndarray
     mean_f: np.ndarray
     factor: np.ndarray
-    mean_g: np.ndarray
-    gain: np.ndarray
-    cond_diag: np.ndarray
-    cond_off: np.ndarray
+    seg_mean: np.ndarray
+    seg_gain: np.ndarray
+    seg_cov: np.ndarray
     rank: np.ndarray
 
     @property
@@ -100,6 +101,9 @@ class LineDistributions:
     @property
     def max_rank(self) -> int:
         return self.factor.shape[1]
+
+    def __len__(self) -> int:
+        return self.points.shape[0]
 
     def take(self, idx: np.ndarray) -> LineDistributions:
         """The distributions of lines ``idx`` (a copy)."""
@@ -118,7 +122,7 @@ class LineDistributions:
         return sum(getattr(self, f).nbytes for f in _FIELDS)
 
 
-_FIELDS = ("points", "mean_f", "factor", "mean_g", "gain", "cond_diag", "cond_off", "rank")
+_FIELDS = ("points", "mean_f", "factor", "seg_mean", "seg_gain", "seg_cov", "rank")
 
 
 def _pad_rank(d: LineDistributions, r: int) -> LineDistributions:
@@ -128,8 +132,8 @@ def _pad_rank(d: LineDistributions, r: int) -> LineDistributions:
     return LineDistributions(
         points=d.points, mean_f=d.mean_f,
         factor=np.pad(d.factor, ((0, 0), (0, extra), (0, 0))),
-        mean_g=d.mean_g, gain=np.pad(d.gain, ((0, 0), (0, 0), (0, 0), (0, extra))),
-        cond_diag=d.cond_diag, cond_off=d.cond_off, rank=d.rank)
+        seg_mean=d.seg_mean, seg_gain=np.pad(d.seg_gain, ((0, 0), (0, 0), (0, 0), (0, extra))),
+        seg_cov=d.seg_cov, rank=d.rank)
 
 
 def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -204,25 +208,32 @@ def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float) -> LineDistri
         ranks.append(A.shape[1])
     r = max(ranks)
     factor = np.zeros((n, r, L))
-    gain = np.zeros((n, L, 2, r))
-    cond_diag = np.empty((n, L, 2, 2))
-    cond_off = np.empty((n, L - 1, 2, 2))
-    idx = np.arange(L)
+    seg_gain = np.zeros((n, L - 1, 4, r))
+    seg_cov = np.empty((n, L - 1, 3, 3))
+    k = np.arange(1, L)
     for i in range(n):
         factor[i, :ranks[i]] = factors[i]
-        G = gains[i]
-        gain[i, :, 0, :ranks[i]] = G[:L]
-        gain[i, :, 1, :ranks[i]] = G[L:]
+        G = gains[i]  # (2L, r): x rows then y rows
+        seg_gain[i, :, 0, :ranks[i]] = G[k - 1]
+        seg_gain[i, :, 1, :ranks[i]] = G[L + k - 1]
+        seg_gain[i, :, 2, :ranks[i]] = G[k]
+        seg_gain[i, :, 3, :ranks[i]] = G[L + k]
         C = cov[i, L:, L:] - G @ G.T  # (2L, 2L) conditional gradient covariance
-        for a in range(2):
-            for b in range(2):
-                block = C[a * L:(a + 1) * L, b * L:(b + 1) * L]
-                cond_diag[i, :, a, b] = block[idx, idx]
-                cond_off[i, :, a, b] = block[idx[:-1], idx[1:]]
-    return LineDistributions(
-        points=points, mean_f=mean[:, :L], factor=factor,
-        mean_g=mean[:, L:].reshape(n, 2, L).transpose(0, 2, 1), gain=gain,
-        cond_diag=cond_diag, cond_off=cond_off, rank=np.asarray(ranks))
+
+        def c(a: int, b: int, ka: np.ndarray, kb: np.ndarray, C: np.ndarray = C) -> np.ndarray:
+            return C[a * L + ka, b * L + kb]
+
+        # Var of (1-s) g_{k-1} + s g_k, entry (a, b):
+        #   (1-s)² C_aa' + s(1-s) (C_{k-1,k} + C_{k,k-1}) + s² C_bb'
+        for e, (a, b) in enumerate(((0, 0), (0, 1), (1, 1))):
+            seg_cov[i, :, e, 0] = c(a, b, k - 1, k - 1)
+            seg_cov[i, :, e, 1] = c(a, b, k - 1, k) + c(a, b, k, k - 1)
+            seg_cov[i, :, e, 2] = c(a, b, k, k)
+    mean_g = mean[:, L:].reshape(n, 2, L).transpose(0, 2, 1)  # (n, L, 2)
+    seg_mean = np.concatenate([mean_g[:, :-1], mean_g[:, 1:]], axis=2)  # (n, L-1, 4)
+    return LineDistributions(points=points, mean_f=mean[:, :L], factor=factor,
+                             seg_mean=seg_mean, seg_gain=seg_gain, seg_cov=seg_cov,
+                             rank=np.asarray(ranks))
 
 
 def apply_contact_rule(points: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray,
@@ -303,31 +314,22 @@ def sample_contacts(dist: LineDistributions, count: int, rng: np.random.Generato
     f = np.matmul(factor_t, z)
     f += dist.mean_f[all_rows][:, :, None]
     hit, k, s = _first_crossing(f)
-    z = z.transpose(0, 2, 1)  # (n, B, r) view, gathered only at the hits
+    z = np.ascontiguousarray(z.transpose(0, 2, 1))  # (n, B, r) for the gradient step
     a = dist.points[all_rows, 0][:, None, :]
     step = ((dist.points[all_rows, -1] - dist.points[all_rows, 0]) / (L - 1))[:, None, :]
     contact = a + ((k - 1) + s)[..., None] * step
-    g = np.zeros((n, count, 2))
-    li, si = np.nonzero(hit)
-    if li.size:
-        kh, sh = k[li, si], s[li, si]
-        w0, w1 = 1.0 - sh, sh
-        # Flat row indices into the (lines·L) tables avoid multi-axis fancy indexing.
-        lines = all_rows[li]
-        i0 = lines * L + (kh - 1)
-        i1 = i0 + 1
-        gain = dist.gain.reshape(-1, 2, dist.gain.shape[-1])[:, :, :r]
-        mean_g = dist.mean_g.reshape(-1, 2)
-        diag = dist.cond_diag.reshape(-1, 2, 2)
-        off = dist.cond_off.reshape(-1, 2, 2)[lines * (L - 1) + (kh - 1)]
-        zh = z[li, si]
-        # Conditional mean of the interpolated gradient: μ_g + G z at k-1 and k.
-        mean = (w0[:, None] * (mean_g[i0] + np.einsum("hir,hr->hi", gain[i0], zh))
-                + w1[:, None] * (mean_g[i1] + np.einsum("hir,hr->hi", gain[i1], zh)))
-        cov = ((w0**2)[:, None, None] * diag[i0]
-               + (w0 * w1)[:, None, None] * (off + off.transpose(0, 2, 1))
-               + (w1**2)[:, None, None] * diag[i1])
-        g[li, si] = mean + _sample_2x2(cov, rng)
+    # Dense over every (line, sample): most lines hit, and skipping the
+    # compaction saves more than the wasted work on misses costs.
+    seg = (all_rows[:, None] * (L - 1) + (k - 1)).ravel()  # (n·B,)
+    w1 = s.ravel()
+    w0 = 1.0 - w1
+    gain = dist.seg_gain.reshape(-1, 4, dist.seg_gain.shape[-1])[seg, :, :r]  # (n·B, 4, r)
+    gz = np.einsum("hjr,hr->hj", gain, z.reshape(n * count, r))
+    gz += dist.seg_mean.reshape(-1, 4)[seg]
+    mean = w0[:, None] * gz[:, :2] + w1[:, None] * gz[:, 2:]
+    weights = np.stack([w0 * w0, w0 * w1, w1 * w1], axis=1)  # (n·B, 3)
+    cov = np.einsum("hew,hw->he", dist.seg_cov.reshape(-1, 3, 3)[seg], weights)
+    g = (mean + _sample_2x2(cov, rng)).reshape(n, count, 2)
     normals, valid = _inward_normals(g, hit)
     return contact, normals, valid
 
@@ -347,14 +349,14 @@ def _first_crossing(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _sample_2x2(cov: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One draw from N(0, cov) for each 2×2 PSD matrix in ``cov`` (h, 2, 2)."""
+    """One draw from N(0, C) per row of ``cov`` (h, 3) = entries (xx, xy, yy) of C."""
     # Closed-form Cholesky; tiny negative pivots from rounding are clipped to 0.
-    a = np.sqrt(np.maximum(cov[:, 0, 0], 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        b = np.where(a > 0, cov[:, 1, 0] / a, 0.0)
-    d = np.sqrt(np.maximum(cov[:, 1, 1] - b * b, 0.0))
-    e = rng.standard_normal((cov.shape[0], 2))
-    return np.stack([a * e[:, 0], b * e[:, 0] + d * e[:, 1]], axis=1)
+    a = np.sqrt(np.maximum(cov[:, 0], 0.0))
+    safe = np.where(a > 0, a, 1.0)
+    b = np.where(a > 0, cov[:, 1] / safe, 0.0)
+    d = np.sqrt(np.maximum(cov[:, 2] - b * b, 0.0))
+    e = rng.standard_normal((2, cov.shape[0]))
+    return np.stack([a * e[0], b * e[0] + d * e[1]], axis=1)
 
 
 def sample_contacts_joint(gpis: GPIS, lines: np.ndarray, count: int, rng: np.random.Generator,
