@@ -15,7 +15,7 @@ import random
 import time
 import urllib.parse
 import uuid
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any, TypeVar
@@ -69,9 +69,10 @@ log = logging.getLogger("graspbandit.client")
 M = TypeVar("M", bound=pydantic.BaseModel)
 
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
-DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
-"""30 s to read, write or get a pooled connection, 5 s to connect. Creating a
-shape fits the GPIS on the server, which is the slowest ordinary call."""
+DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
+"""60 s to read, write or get a pooled connection, 5 s to connect. Creating a
+shape fits the GPIS on the server, the slowest ordinary call (seconds for a few
+hundred training points on a busy laptop; pass ``timeout=`` for large ones)."""
 
 STREAM_READ_TIMEOUT = 300.0
 """Longest silence tolerated on an event stream (a queued job sends nothing)."""
@@ -303,6 +304,18 @@ def build_job(job: JobCreate | Mapping[str, Any] | None = None, **fields: Any) -
         data["budget"] = Budget.model_validate(to_jsonable(data["budget"]))
     return JobCreate.model_validate(
         {k: v if isinstance(v, pydantic.BaseModel) else to_jsonable(v) for k, v in data.items()})
+
+
+def image_params(job: Any, top: int | None, grasps: Sequence[Any] | None,
+                 samples: int | None) -> dict[str, Any]:
+    """Query parameters of ``GET /v1/shapes/{id}/image.png``."""
+    params: dict[str, Any] = {"top": top, "samples": samples}
+    if job is not None:
+        params["job"] = job if isinstance(job, str) else job.id
+    if grasps is not None:
+        plans = [g.model_dump(mode="json") for g in _grasps_field(grasps)]
+        params["grasps"] = json.dumps(plans, separators=(",", ":"))
+    return params
 
 
 # ------------------------------------------------------------------------ events

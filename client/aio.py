@@ -8,11 +8,12 @@ import asyncio
 import contextlib
 import itertools
 import time
-from collections.abc import AsyncIterator, Mapping
+from collections.abc import AsyncIterator, Mapping, Sequence
 from types import TracebackType
 from typing import Any
 
 import httpx
+import pydantic
 
 from graspbandit.client._base import (
     DEFAULT_BASE_URL,
@@ -27,6 +28,7 @@ from graspbandit.client._base import (
     build_job,
     build_shape,
     decode,
+    image_params,
     quote_id,
     snapshot_from_event,
     transport_error,
@@ -36,9 +38,12 @@ from graspbandit.client.models import (
     API_VERSION,
     ArmsOut,
     GPSpec,
+    HealthOut,
     JobCreate,
     JobList,
     JobOut,
+    ReadyOut,
+    ServerInfo,
     ShapeOut,
 )
 
@@ -124,8 +129,8 @@ class AsyncClient(BaseClient):
         return decode(await self._send(call), model)
 
     # -- shapes
-    async def create_shape(self, observations: Any, gp: GPSpec | Mapping[str, Any] | None = None
-                     ) -> ShapeOut:
+    async def create_shape(self, observations: Any, gp: GPSpec | Mapping[str, Any] | None = None,
+                     *, timeout: Any = USE_CLIENT_DEFAULT) -> ShapeOut:
         """Fit a GPIS to observations on the server (``POST /v1/shapes``).
 
         Parameters
@@ -134,21 +139,37 @@ class AsyncClient(BaseClient):
             the core's observation object (numpy arrays allowed in dicts).
         gp : GPSpec or dict, optional
             GPIS parameters to hold fixed; the others are fitted.
+        timeout : httpx.Timeout, float or None, optional
+            Overrides the client's timeout: fitting is O(N³) in the training
+            points, so large shapes may need a longer read timeout.
 
         Returns
         -------
         ShapeOut
             ``id``, the full fitted ``gp``, ``center_of_mass``, ``torque_scale``, …
         """
-        call = self._call("POST", f"{V}/shapes", body=build_shape(observations, gp))
+        call = self._call("POST", f"{V}/shapes", body=build_shape(observations, gp),
+                          timeout=timeout)
         return await self._request(call, ShapeOut)
 
     async def get_shape(self, shape_id: str) -> ShapeOut:
         return await self._request(self._call("GET", f"{V}/shapes/{quote_id(shape_id)}"), ShapeOut)
 
-    async def shape_image(self, shape_id: str, params: Mapping[str, Any] | None = None) -> bytes:
-        """The PNG picture of a shape (``GET /v1/shapes/{id}/image.png``); ``params`` go in
-        the query string."""
+    async def shape_image(self, shape_id: str, *, job: str | AsyncJob | None = None,
+                    top: int | None = None, grasps: Sequence[Any] | None = None,
+                    samples: int | None = None) -> bytes:
+        """The GPIS picture as PNG (``GET /v1/shapes/{id}/image.png``).
+
+        Parameters
+        ----------
+        job : str or job handle, optional
+            Draw this job's ``top`` best grasps (the first as the recommendation).
+        grasps : sequence of grasp plans, optional
+            Further plans to draw (models, dicts or ``(m, 2, 2)`` arrays).
+        samples : int, optional
+            Sampled outlines drawn to show the shape's uncertainty.
+        """
+        params = image_params(job, top, grasps, samples)
         call = self._call("GET", f"{V}/shapes/{quote_id(shape_id)}/image.png", params=params,
                           headers={"Accept": "image/png"})
         response = await self._send(call)
@@ -190,8 +211,11 @@ class AsyncClient(BaseClient):
     async def get_job(self, job_id: str) -> JobOut:
         return await self._request(self._call("GET", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
 
-    async def get_arms(self, job_id: str) -> ArmsOut:
-        return await self._request(self._call("GET", f"{V}/jobs/{quote_id(job_id)}/arms"), ArmsOut)
+    async def get_arms(self, job_id: str, *, lines: bool = False) -> ArmsOut:
+        """Every arm's statistics; ``lines=True`` adds each grasp plan's lines."""
+        call = self._call("GET", f"{V}/jobs/{quote_id(job_id)}/arms",
+                          params={"lines": "true"} if lines else None)
+        return await self._request(call, ArmsOut)
 
     async def cancel(self, job_id: str) -> JobOut:
         return await self._request(self._call("DELETE", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
@@ -236,22 +260,32 @@ class AsyncClient(BaseClient):
             await response.aclose()
 
     # -- service
-    async def health(self) -> dict[str, Any]:
-        """``GET /healthz`` (the process is up)."""
-        response = await self._send(self._call("GET", "/healthz"))
-        if response.is_error:
-            raise api_error(response)
-        return response.json()
+    async def health(self) -> HealthOut:
+        """``GET /healthz``: the process is up."""
+        return await self._request(self._call("GET", "/healthz"), HealthOut)
 
-    async def ready(self) -> bool:
-        """``GET /readyz``: True once the server can take jobs (no retry on 503)."""
+    async def ready(self) -> ReadyOut:
+        """``GET /readyz``: whether the server takes jobs (503 reads as ``ready=False``).
+
+        Sent once, without retries. Raises :class:`TransportError` if the server
+        cannot be reached.
+        """
         call = self._call("GET", "/readyz")
+        request = self._http.build_request(call.method, call.url, headers=call.headers,
+                                           timeout=call.timeout)
         try:
-            response = await self._http.send(self._http.build_request(
-                call.method, call.url, headers=call.headers, timeout=call.timeout))
-        except httpx.TransportError:
-            return False
-        return response.status_code == 200
+            response = await self._http.send(request)
+        except httpx.TransportError as exc:
+            raise transport_error(request, exc) from exc
+        if response.status_code == 503:
+            with contextlib.suppress(pydantic.ValidationError):
+                return ReadyOut.model_validate_json(response.content)
+            return ReadyOut(ready=False, sampler="unknown", detail=response.text[:200])
+        return decode(response, ReadyOut)
+
+    async def info(self) -> ServerInfo:
+        """``GET /v1/info``: policies, defaults and limits of this server."""
+        return await self._request(self._call("GET", f"{V}/info"), ServerInfo)
 
     async def metrics(self) -> str:
         """``GET /metrics`` (Prometheus text)."""
@@ -289,9 +323,9 @@ class AsyncJob:
         self.last = await self.client.get_job(self.id)
         return self.last
 
-    async def arms(self) -> ArmsOut:
-        """Every arm's statistics (``GET /v1/jobs/{id}/arms``)."""
-        return await self.client.get_arms(self.id)
+    async def arms(self, *, lines: bool = False) -> ArmsOut:
+        """Every arm's statistics (``GET /v1/jobs/{id}/arms``), optionally with the lines."""
+        return await self.client.get_arms(self.id, lines=lines)
 
     async def cancel(self) -> JobOut:
         """Cancel the job (``DELETE /v1/jobs/{id}``); the result so far is kept."""

@@ -5,11 +5,12 @@ from __future__ import annotations
 import contextlib
 import itertools
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from types import TracebackType
 from typing import Any
 
 import httpx
+import pydantic
 
 from graspbandit.client._base import (
     DEFAULT_BASE_URL,
@@ -24,6 +25,7 @@ from graspbandit.client._base import (
     build_job,
     build_shape,
     decode,
+    image_params,
     quote_id,
     snapshot_from_event,
     transport_error,
@@ -33,9 +35,12 @@ from graspbandit.client.models import (
     API_VERSION,
     ArmsOut,
     GPSpec,
+    HealthOut,
     JobCreate,
     JobList,
     JobOut,
+    ReadyOut,
+    ServerInfo,
     ShapeOut,
 )
 
@@ -120,8 +125,8 @@ class Client(BaseClient):
         return decode(self._send(call), model)
 
     # -- shapes
-    def create_shape(self, observations: Any, gp: GPSpec | Mapping[str, Any] | None = None
-                     ) -> ShapeOut:
+    def create_shape(self, observations: Any, gp: GPSpec | Mapping[str, Any] | None = None,
+                     *, timeout: Any = USE_CLIENT_DEFAULT) -> ShapeOut:
         """Fit a GPIS to observations on the server (``POST /v1/shapes``).
 
         Parameters
@@ -130,21 +135,37 @@ class Client(BaseClient):
             the core's observation object (numpy arrays allowed in dicts).
         gp : GPSpec or dict, optional
             GPIS parameters to hold fixed; the others are fitted.
+        timeout : httpx.Timeout, float or None, optional
+            Overrides the client's timeout: fitting is O(N³) in the training
+            points, so large shapes may need a longer read timeout.
 
         Returns
         -------
         ShapeOut
             ``id``, the full fitted ``gp``, ``center_of_mass``, ``torque_scale``, …
         """
-        call = self._call("POST", f"{V}/shapes", body=build_shape(observations, gp))
+        call = self._call("POST", f"{V}/shapes", body=build_shape(observations, gp),
+                          timeout=timeout)
         return self._request(call, ShapeOut)
 
     def get_shape(self, shape_id: str) -> ShapeOut:
         return self._request(self._call("GET", f"{V}/shapes/{quote_id(shape_id)}"), ShapeOut)
 
-    def shape_image(self, shape_id: str, params: Mapping[str, Any] | None = None) -> bytes:
-        """The PNG picture of a shape (``GET /v1/shapes/{id}/image.png``); ``params`` go in
-        the query string."""
+    def shape_image(self, shape_id: str, *, job: str | Job | None = None,
+                    top: int | None = None, grasps: Sequence[Any] | None = None,
+                    samples: int | None = None) -> bytes:
+        """The GPIS picture as PNG (``GET /v1/shapes/{id}/image.png``).
+
+        Parameters
+        ----------
+        job : str or job handle, optional
+            Draw this job's ``top`` best grasps (the first as the recommendation).
+        grasps : sequence of grasp plans, optional
+            Further plans to draw (models, dicts or ``(m, 2, 2)`` arrays).
+        samples : int, optional
+            Sampled outlines drawn to show the shape's uncertainty.
+        """
+        params = image_params(job, top, grasps, samples)
         call = self._call("GET", f"{V}/shapes/{quote_id(shape_id)}/image.png", params=params,
                           headers={"Accept": "image/png"})
         response = self._send(call)
@@ -186,8 +207,11 @@ class Client(BaseClient):
     def get_job(self, job_id: str) -> JobOut:
         return self._request(self._call("GET", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
 
-    def get_arms(self, job_id: str) -> ArmsOut:
-        return self._request(self._call("GET", f"{V}/jobs/{quote_id(job_id)}/arms"), ArmsOut)
+    def get_arms(self, job_id: str, *, lines: bool = False) -> ArmsOut:
+        """Every arm's statistics; ``lines=True`` adds each grasp plan's lines."""
+        call = self._call("GET", f"{V}/jobs/{quote_id(job_id)}/arms",
+                          params={"lines": "true"} if lines else None)
+        return self._request(call, ArmsOut)
 
     def cancel(self, job_id: str) -> JobOut:
         return self._request(self._call("DELETE", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
@@ -231,22 +255,32 @@ class Client(BaseClient):
             response.close()
 
     # -- service
-    def health(self) -> dict[str, Any]:
-        """``GET /healthz`` (the process is up)."""
-        response = self._send(self._call("GET", "/healthz"))
-        if response.is_error:
-            raise api_error(response)
-        return response.json()
+    def health(self) -> HealthOut:
+        """``GET /healthz``: the process is up."""
+        return self._request(self._call("GET", "/healthz"), HealthOut)
 
-    def ready(self) -> bool:
-        """``GET /readyz``: True once the server can take jobs (no retry on 503)."""
+    def ready(self) -> ReadyOut:
+        """``GET /readyz``: whether the server takes jobs (503 reads as ``ready=False``).
+
+        Sent once, without retries. Raises :class:`TransportError` if the server
+        cannot be reached.
+        """
         call = self._call("GET", "/readyz")
+        request = self._http.build_request(call.method, call.url, headers=call.headers,
+                                           timeout=call.timeout)
         try:
-            response = self._http.send(self._http.build_request(
-                call.method, call.url, headers=call.headers, timeout=call.timeout))
-        except httpx.TransportError:
-            return False
-        return response.status_code == 200
+            response = self._http.send(request)
+        except httpx.TransportError as exc:
+            raise transport_error(request, exc) from exc
+        if response.status_code == 503:
+            with contextlib.suppress(pydantic.ValidationError):
+                return ReadyOut.model_validate_json(response.content)
+            return ReadyOut(ready=False, sampler="unknown", detail=response.text[:200])
+        return decode(response, ReadyOut)
+
+    def info(self) -> ServerInfo:
+        """``GET /v1/info``: policies, defaults and limits of this server."""
+        return self._request(self._call("GET", f"{V}/info"), ServerInfo)
 
     def metrics(self) -> str:
         """``GET /metrics`` (Prometheus text)."""
@@ -284,9 +318,9 @@ class Job:
         self.last = self.client.get_job(self.id)
         return self.last
 
-    def arms(self) -> ArmsOut:
-        """Every arm's statistics (``GET /v1/jobs/{id}/arms``)."""
-        return self.client.get_arms(self.id)
+    def arms(self, *, lines: bool = False) -> ArmsOut:
+        """Every arm's statistics (``GET /v1/jobs/{id}/arms``), optionally with the lines."""
+        return self.client.get_arms(self.id, lines=lines)
 
     def cancel(self) -> JobOut:
         """Cancel the job (``DELETE /v1/jobs/{id}``); the result so far is kept."""

@@ -81,3 +81,28 @@ class AsyncFakeSleep(FakeSleep):
 NO_JITTER = Retry(retries=3, backoff_factor=0.5, backoff_max=30.0, jitter=0.0)
 
 
+
+
+class SyncASGITransport(httpx.BaseTransport):
+    """A blocking transport onto an ASGI app that runs in an anyio blocking portal.
+
+    ``httpx.ASGITransport`` is async only; this lets the blocking :class:`Client`
+    talk to the real app in-process (the body is buffered, as ASGITransport does).
+    """
+
+    def __init__(self, app: Any, portal: Any) -> None:
+        self._inner = httpx.ASGITransport(app=app)
+        self._portal = portal
+
+    def handle_request(self, request: httpx.Request) -> httpx.Response:
+        content = request.read()
+
+        async def send() -> tuple[int, list[tuple[bytes, bytes]], bytes]:
+            inner = httpx.Request(request.method, request.url, headers=request.headers,
+                                  content=content, extensions=request.extensions)
+            response = await self._inner.handle_async_request(inner)
+            body = await response.aread()
+            return response.status_code, response.headers.raw, body
+
+        status, headers, body = self._portal.call(send)
+        return httpx.Response(status, headers=headers, content=body, request=request)
