@@ -385,6 +385,11 @@ class Coordinator:
                 self._publish()
         except SamplerError as exc:
             reason, error = StopReason.FAILED, exc
+        except Exception as exc:  # a bug in a policy or sampler: report it, then re-raise
+            await self._abandon()
+            waker.cancel()
+            self._finish(StopReason.FAILED, SamplerError(f"{type(exc).__name__}: {exc}"))
+            raise
         except asyncio.CancelledError:
             reason = StopReason.CANCELLED
             await self._abandon()

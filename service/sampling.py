@@ -123,7 +123,8 @@ class LocalSampler:
         if concurrency < 1:
             raise ValueError(f"concurrency must be >= 1, got {concurrency}")
         self.evaluator = evaluator
-        self._limit = asyncio.Semaphore(concurrency)
+        self.concurrency = concurrency
+        self._limits: dict[asyncio.AbstractEventLoop, asyncio.Semaphore] = {}
 
     @property
     def num_arms(self) -> int:
@@ -135,7 +136,13 @@ class LocalSampler:
 
     async def sample(self, arms: NDArray[np.int64], counts: NDArray[np.int64],
                      seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
-        async with self._limit:
+        # One semaphore per event loop: a sampler may outlive the loop it first ran on.
+        loop = asyncio.get_running_loop()
+        limit = self._limits.get(loop)
+        if limit is None:
+            self._limits = {lp: sem for lp, sem in self._limits.items() if not lp.is_closed()}
+            limit = self._limits[loop] = asyncio.Semaphore(self.concurrency)
+        async with limit:
             return await asyncio.to_thread(self.pull_now, arms, counts, seed)
 
     def pull_now(self, arms: NDArray[np.int64], counts: NDArray[np.int64],

@@ -18,7 +18,7 @@ from graspbandit.service.coordinator import (
 )
 from graspbandit.service.policies import Policy, make_policy
 from graspbandit.service.rewards import ZeroInflatedArms
-from graspbandit.service.sampling import LocalSampler, SamplerError
+from graspbandit.service.sampling import LocalSampler, SamplerError, batch_seed
 from graspbandit.workers.errors import ValidationError
 
 B = float(np.sqrt(1.25))
@@ -293,3 +293,31 @@ async def test_sequential_halving_gets_the_job_budget(arms20) -> None:
     final = await run_job(policy, sampler, cfg)
     assert final.stop_reason in (StopReason.SINGLE_ARM, StopReason.BUDGET)
     assert final.samples <= 800
+
+
+class _Broken(Policy):
+    name = ""
+
+    def _select(self, max_pulls):
+        if self.total_pulls >= 5:
+            raise ZeroDivisionError("policy bug")
+        return self._spread(np.arange(self.num_arms), max_pulls)
+
+
+async def test_a_policy_bug_is_reported_not_swallowed(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    coord = Coordinator(_Broken(arms20.num_arms, B), sampler, JobConfig(budget=100, batch_size=5))
+    with pytest.raises(ZeroDivisionError):
+        await coord.run()
+    assert coord.final.stop_reason is StopReason.FAILED and "policy bug" in coord.final.error
+
+
+async def test_a_sampler_can_serve_several_event_loops(arms20) -> None:
+    sampler = LocalSampler(arms20)
+
+    def other_loop() -> list:
+        return asyncio.run(sampler.sample(np.array([0]), np.array([2]), batch_seed(0, 0)))
+
+    first = await sampler.sample(np.array([0]), np.array([2]), batch_seed(0, 0))
+    second = await asyncio.to_thread(other_loop)
+    np.testing.assert_array_equal(first[0], second[0])
