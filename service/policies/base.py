@@ -298,12 +298,24 @@ class Policy(ABC):
         flat = self._check_rewards(np.concatenate(parts))
         if flat.size == 0:
             return
-        owner = np.repeat(arms, lengths)
-        uniq, inv = np.unique(owner, return_inverse=True)
-        nb = np.bincount(inv).astype(np.float64)
-        mb = np.bincount(inv, weights=flat) / nb
-        dev = flat - mb[inv]
-        m2b = np.bincount(inv, weights=dev * dev)
+        some = lengths > 0
+        arms, lengths = arms[some], lengths[some]
+        if np.unique(arms).size == arms.size:
+            # The usual case (one entry per arm, as actions() hands them out):
+            # contiguous segments, no sort over the rewards.
+            uniq = arms
+            starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+            nb = lengths.astype(np.float64)
+            mb = np.add.reduceat(flat, starts) / nb
+            dev = flat - np.repeat(mb, lengths)
+            m2b = np.add.reduceat(dev * dev, starts)
+        else:
+            owner = np.repeat(arms, lengths)
+            uniq, inv = np.unique(owner, return_inverse=True)
+            nb = np.bincount(inv).astype(np.float64)
+            mb = np.bincount(inv, weights=flat) / nb
+            dev = flat - mb[inv]
+            m2b = np.bincount(inv, weights=dev * dev)
         na = self.counts_[uniq].astype(np.float64)
         n = na + nb
         ma = self.means_[uniq]

@@ -67,7 +67,8 @@ class TopTwoThompson(Policy):
     name = "top_two_thompson"
 
     def __init__(self, num_arms: int, reward_bound: float, *, beta: float = 0.5,
-                 n_init: int = 1, prior: str = "max_reward", **kwargs: Any) -> None:
+                 n_init: int = 1, prior: str = "max_reward", prior_weight: float = 1.0,
+                 **kwargs: Any) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.beta = check_float(beta, "policy.beta", 0.0, 1.0, low_open=True, high_open=True)
         self.n_init = check_int(n_init, "policy.n_init", 1)
@@ -75,7 +76,10 @@ class TopTwoThompson(Policy):
             raise ValidationError("policy.prior", f"must be one of {', '.join(PRIORS)}, "
                                                   f"got {prior!r}")
         self.prior = prior
-        self._params.update(beta=self.beta, n_init=self.n_init, prior=self.prior)
+        self.prior_weight = check_float(prior_weight, "policy.prior_weight", 0.0, 1e6,
+                                        low_open=True)
+        self._params.update(beta=self.beta, n_init=self.n_init, prior=self.prior,
+                            prior_weight=self.prior_weight)
         self.max_reward_ = 0.0
         self.initialised_ = False  # every arm has n_init completed pulls
 
@@ -107,11 +111,12 @@ class TopTwoThompson(Policy):
         f = self.in_flight_[arms] if pending is None else self.in_flight_[arms] + pending
         u = self.reward_bound if self.prior == "bound" else max(self.max_reward_, 1e-12)
         mu = self.means_[arms]
-        n1 = n + 1.0
         gap = u - mu
-        m = u - n * gap / n1
-        # m2 + n (μ̂ - m)² + (u - m)² simplifies to m2 + n (u - μ̂)² / (n + 1).
-        sd = np.sqrt((self.m2_[arms] + n * gap * gap / n1) / (n1 * (n1 + 1.0 + f)))
+        w = self.prior_weight
+        nw = n + w
+        m = u - n * gap / nw
+        # m2 + n (μ̂ - m)² + w (u - m)² simplifies to m2 + n w (u - μ̂)² / (n + w).
+        sd = np.sqrt((self.m2_[arms] + w * n * gap * gap / nw) / (nw * (nw + 1.0 + f)))
         return m, sd
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
