@@ -1,0 +1,169 @@
+"""JSON errors: every 4xx/5xx body is an :class:`~graspbandit.client.models.ErrorBody`.
+
+One handler set maps
+
+* request validation (pydantic)        → 422 ``invalid_request``, one detail per field;
+* the core's :class:`ValidationError`  → 422 ``invalid_input``, naming the field;
+* :class:`ApiError` (limits, auth, ids) → its own status, code and details;
+* Starlette's ``HTTPException``         → its status (404 unknown route, 405, ...);
+* anything else                        → 500 ``internal_error`` (logged, never bad input).
+
+Field names are dotted request paths with list indices in brackets, e.g.
+``body.shape.observations.sdf`` or ``body.grasps[3].lines``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from graspbandit.client.models import ErrorBody, ErrorDetail
+from graspbandit.workers.errors import ValidationError
+
+__all__ = ["ERROR_RESPONSES", "ApiError", "field_prefix", "format_loc", "install_handlers"]
+
+log = logging.getLogger(__name__)
+
+# Union tags pydantic puts into locations; they are not request fields.
+_TAGS_AFTER = {"shape": {"inline", "ref"}, "observations": {"grid", "points"}}
+
+_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
+          405: "method_not_allowed", 406: "not_acceptable", 409: "conflict",
+          413: "too_large", 415: "unsupported_media_type", 422: "invalid_request",
+          429: "too_many_requests", 503: "unavailable"}
+
+
+class ApiError(StarletteHTTPException):
+    """An error with an HTTP status, a stable ``code``, a message and field details.
+
+    A Starlette ``HTTPException``, so it passes through FastAPI's body reading
+    (the body-size limit raises it mid-stream) to its own handler.
+
+    Parameters
+    ----------
+    status : int
+    code : str
+        Machine-readable, e.g. ``"limit_exceeded"``.
+    message : str
+    details : sequence of (field, reason)
+    headers : dict, optional
+        E.g. ``Retry-After`` for 429 and 503.
+    """
+
+    def __init__(self, status: int, code: str, message: str,
+                 details: Sequence[tuple[str, str]] = (),
+                 headers: dict[str, str] | None = None) -> None:
+        super().__init__(status_code=status, detail=message, headers=headers)
+        self.status = status
+        self.code = code
+        self.message = message
+        self.details = list(details)
+        self.headers = headers or {}
+
+    def body(self) -> ErrorBody:
+        return ErrorBody(code=self.code, message=self.message,
+                         details=[ErrorDetail(field=f, reason=r) for f, r in self.details])
+
+    @classmethod
+    def not_found(cls, what: str, ident: str, field: str | None = None) -> ApiError:
+        details = [(field, f"no {what} {ident!r}")] if field else []
+        return cls(404, f"{what}_not_found", f"no {what} {ident!r}", details)
+
+    @classmethod
+    def limit(cls, status: int, field: str, reason: str) -> ApiError:
+        return cls(status, "limit_exceeded", f"{field}: {reason}", [(field, reason)])
+
+
+def format_loc(loc: Sequence[Any]) -> str:
+    """A pydantic error location as a dotted field name (tags dropped, indices bracketed)."""
+    out = ""
+    prev: Any = None
+    for part in loc:
+        if isinstance(prev, str) and part in _TAGS_AFTER.get(prev, ()):
+            prev = None  # a tag is skipped once; "points.points" keeps the field
+            continue
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+        prev = part
+    return out
+
+
+@contextlib.contextmanager
+def field_prefix(prefix: str) -> Iterator[None]:
+    """Re-raise core :class:`ValidationError` with ``prefix.`` before its field."""
+    try:
+        yield
+    except ValidationError as exc:
+        raise ValidationError(f"{prefix}.{exc.field}" if prefix else exc.field,
+                              exc.reason) from None
+
+
+def _response(status: int, body: ErrorBody, headers: dict[str, str] | None = None
+              ) -> JSONResponse:
+    return JSONResponse(body.model_dump(mode="json"), status_code=status, headers=headers)
+
+
+async def _request_validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+    details = []
+    for err in exc.errors():
+        reason = str(err.get("msg", "invalid"))
+        reason = reason.removeprefix("Value error, ").removeprefix("Assertion failed, ")
+        details.append(ErrorDetail(field=format_loc(err.get("loc", ())), reason=reason))
+    first = details[0] if details else None
+    message = f"{first.field}: {first.reason}" if first else "invalid request"
+    if len(details) > 1:
+        message += f" (and {len(details) - 1} more)"
+    return _response(422, ErrorBody(code="invalid_request", message=message, details=details))
+
+
+async def _core_validation(_: Request, exc: ValidationError) -> JSONResponse:
+    return _response(422, ErrorBody(code="invalid_input", message=str(exc),
+                                    details=[ErrorDetail(field=exc.field, reason=exc.reason)]))
+
+
+async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
+    return _response(exc.status, exc.body(), exc.headers)
+
+
+async def _http_exception(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+    return _response(exc.status_code,
+                     ErrorBody(code=_CODES.get(exc.status_code, "error"), message=message),
+                     dict(exc.headers or {}))
+
+
+async def _unhandled(request: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error on %s %s", request.method, request.url.path)
+    return _response(500, ErrorBody(code="internal_error",
+                                    message=f"internal error ({type(exc).__name__})"))
+
+
+def install_handlers(app: FastAPI) -> None:
+    """Register the handler set on ``app``."""
+    app.add_exception_handler(RequestValidationError, _request_validation)
+    app.add_exception_handler(ValidationError, _core_validation)
+    app.add_exception_handler(ApiError, _api_error)
+    app.add_exception_handler(StarletteHTTPException, _http_exception)
+    app.add_exception_handler(Exception, _unhandled)
+
+
+def _described(description: str) -> dict[str, Any]:
+    return {"model": ErrorBody, "description": description}
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: _described("missing or unknown API key"),
+    404: _described("no such resource (or it belongs to another key)"),
+    413: _described("a size limit was exceeded"),
+    422: _described("invalid input: the fields and reasons are in 'details'"),
+}
+"""OpenAPI ``responses`` shared by every authenticated route."""
