@@ -33,12 +33,15 @@ __all__ = [
     "GenerateSpec",
     "GraspIn",
     "GridObservationsIn",
+    "HealthOut",
     "JobCreate",
     "JobList",
     "JobOut",
     "JobStatus",
     "MeanSpec",
     "PointObservationsIn",
+    "ReadyOut",
+    "ServerInfo",
     "ShapeCreate",
     "ShapeOut",
     "ShapeRef",
@@ -186,6 +189,9 @@ class ShapeOut(_Out):
     workspace: WorkspaceIn
     training_points: int
     created_at: float
+    cached: bool = Field(default=False, description="an identical shape was already fitted")
+    fit_seconds: float | None = None
+    log_marginal_likelihood: float | None = None
 
 
 # ------------------------------------------------------------------------- jobs
@@ -227,7 +233,7 @@ class JobCreate(_Model):
 
     shape: Annotated[ShapeRef, Tag("ref")] | Annotated[ShapeCreate, Tag("inline")] = Field(
         discriminator=Discriminator(
-            lambda v: "ref" if isinstance(v, dict) and "id" in v or isinstance(v, ShapeRef)
+            lambda v: "ref" if (isinstance(v, dict) and "id" in v) or isinstance(v, ShapeRef)
             else "inline"))
     grasps: list[GraspIn] | None = None
     generate: GenerateSpec | None = None
@@ -267,6 +273,8 @@ class ArmOut(_Out):
 class ArmsOut(_Out):
     job_id: str
     arms: list[ArmOut]
+    status: JobStatus | None = None
+    samples: int = 0
 
 
 class JobOut(_Out):
@@ -285,6 +293,8 @@ class JobOut(_Out):
     shape_id: str | None = None
     created_at: float | None = None
     updated_at: float | None = None
+    started_at: float | None = None
+    finished_at: float | None = None
 
     @property
     def done(self) -> bool:
@@ -307,3 +317,32 @@ class ErrorBody(_Out):
     code: str
     message: str
     details: list[ErrorDetail] = Field(default_factory=list)
+
+
+# ----------------------------------------------------------------------- server
+class HealthOut(_Out):
+    """``GET /healthz``: the process is up."""
+
+    status: Literal["ok"] = "ok"
+
+
+class ReadyOut(_Out):
+    """``GET /readyz``: whether the sampler (the Ray pool, or local threads) takes jobs."""
+
+    ready: bool
+    sampler: str
+    pool_size: int = 0
+    detail: str | None = None
+
+
+class ServerInfo(_Out):
+    """``GET /v1/info``: what this server accepts."""
+
+    api_version: str = API_VERSION
+    version: str
+    policies: list[str]
+    default_policy: str
+    confidence_policy: str
+    sampler: str
+    auth: bool
+    limits: dict[str, float | int]
