@@ -1,0 +1,295 @@
+"""Shapes: observations → fitted GPIS + centre of mass, content-addressed and cached.
+
+A shape's id is a hash of its canonical request (observations and GPIS spec),
+so identical observations always name the same shape and are fitted once. The
+fitted record (the full ``gp``, centre of mass, torque scale) is stored with
+the observations; a shape not in memory — after a restart, or evicted from the
+LRU — is rebuilt with ``GPIS.from_params(record).fit(observations)``, which
+fits nothing and gives the same posterior bit for bit.
+
+Fitting runs in a worker thread (bounded by ``max_concurrent_fits``) so the
+event loop keeps serving; two requests for the same new shape share one fit.
+A shape is visible to the keys that created (or referenced it by content);
+others get a 404.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import hashlib
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from graspbandit.client.models import (
+    GPSpec,
+    GridObservationsIn,
+    PointObservationsIn,
+    ShapeCreate,
+    ShapeOut,
+    WorkspaceIn,
+)
+from graspbandit.service.errors import ApiError, field_prefix
+from graspbandit.service.metrics import Metrics
+from graspbandit.service.settings import Settings
+from graspbandit.service.store import ShapeRow, Store
+from graspbandit.workers.errors import GraspBanditError, ValidationError
+from graspbandit.workers.gpis import GPIS
+from graspbandit.workers.mass import mass_properties
+from graspbandit.workers.observations import GridObservations, PointObservations
+
+__all__ = ["FittedShape", "ShapeService", "check_shape_limits", "shape_id",
+           "to_core_observations"]
+
+log = logging.getLogger(__name__)
+
+FIT_SEED = 0
+"""Seed of every server-side GPIS fit (restarts and subsets), so a fit is reproducible."""
+
+# matplotlib's pyplot keeps global state: one picture at a time.
+_RENDER_LOCK = threading.Lock()
+
+
+def canonical_json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def shape_id(body: ShapeCreate) -> str:
+    """Content address of a shape request: ``shp_`` + 24 hex digits of SHA-256."""
+    digest = hashlib.sha256(canonical_json(body.model_dump(mode="json")).encode()).hexdigest()
+    return f"shp_{digest[:24]}"
+
+
+def check_shape_limits(settings: Settings, body: ShapeCreate, prefix: str) -> None:
+    """413 for a workspace or training set over the limits (before any numpy work)."""
+    obs = body.observations
+    field = f"{prefix}.observations"
+    if obs.cells > settings.max_grid_cells:
+        name = "sdf" if isinstance(obs, GridObservationsIn) else "workspace.size"
+        raise ApiError.limit(413, f"{field}.{name}",
+                             f"{obs.cells} workspace cells exceed the limit of "
+                             f"{settings.max_grid_cells}")
+    if isinstance(obs, GridObservationsIn):
+        n = obs.cells if obs.observed is None else sum(sum(r) for r in obs.observed)
+        name = "observed"
+    else:
+        n = len(obs.points)
+        name = "points"
+    if n > settings.max_training_points:
+        raise ApiError.limit(413, f"{field}.{name}",
+                             f"{n} observed cells or points exceed the limit of "
+                             f"{settings.max_training_points} (the GPIS costs O(N³))")
+
+
+def to_core_observations(obs: GridObservationsIn | PointObservationsIn, prefix: str
+                         ) -> GridObservations | PointObservations:
+    """Validate wire observations into the core's (``ValidationError`` names the field)."""
+    with field_prefix(prefix):
+        if isinstance(obs, GridObservationsIn):
+            return GridObservations.create(obs.sdf, obs.origin, obs.resolution,
+                                           observed=obs.observed, noise=obs.noise)
+        return PointObservations.create(obs.points, obs.values, obs.workspace.model_dump(),
+                                        noise=obs.noise)
+
+
+def _gpis_for(spec: GPSpec | None) -> GPIS:
+    if spec is None:
+        return GPIS(seed=FIT_SEED)
+    mean = None if spec.mean is None else spec.mean.model_dump(exclude_none=True)
+    return GPIS(mean=mean, variance=spec.variance, lengthscale=spec.lengthscale,
+                noise_floor=spec.noise_floor, seed=FIT_SEED)
+
+
+@dataclass
+class FittedShape:
+    """A shape ready for jobs: the conditioned GPIS and its mass properties."""
+
+    id: str
+    gpis: GPIS
+    center_of_mass: np.ndarray
+    torque_scale: float
+    observed: np.ndarray | None  # grid form: which cells were measured (for pictures)
+
+
+def _finite(value: Any) -> bool:
+    try:
+        return bool(np.all(np.isfinite(np.asarray(value, dtype=float))))
+    except (TypeError, ValueError):
+        return False
+
+
+def _fit(sid: str, body: ShapeCreate, record: dict[str, Any] | None, prefix: str
+         ) -> tuple[FittedShape, dict[str, Any]]:
+    """Fit (or, given a stored ``record``, rebuild) one shape; runs in a worker thread."""
+    obs = to_core_observations(body.observations, prefix)
+    t0 = time.perf_counter()
+    try:
+        if record is not None:
+            gpis = GPIS.from_params(record["gp"], seed=FIT_SEED).fit(obs)
+            com = np.asarray(record["center_of_mass"], dtype=float)
+            rho = float(record["torque_scale"])
+        else:
+            with field_prefix(prefix):
+                gpis = _gpis_for(body.gp).fit(obs)
+            mp = mass_properties(gpis)
+            com, rho = mp.center_of_mass, float(mp.torque_scale)
+    except ValidationError:
+        raise
+    except (GraspBanditError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        raise ApiError(422, "fit_failed", f"the GPIS could not be fitted to these observations "
+                       f"({type(exc).__name__}: {exc})",
+                       [(f"{prefix}.observations", str(exc) or type(exc).__name__)]) from None
+    seconds = time.perf_counter() - t0
+    gp = gpis.params_.to_dict()
+    if not (_finite([gp["variance"], gp["lengthscale"], gp["noise_floor"]]) and _finite(com)
+            and np.isfinite(rho) and rho > 0):
+        raise ApiError(422, "fit_failed", "the GPIS fit to these observations is not finite "
+                       "(check their scale)", [(f"{prefix}.observations", "non-finite fit")])
+    observed = obs.observed if isinstance(obs, GridObservations) else None
+    fitted = FittedShape(sid, gpis, com, rho, observed)
+    out = record or {
+        "gp": gp, "center_of_mass": com.tolist(), "torque_scale": rho,
+        "workspace": obs.workspace.to_dict(), "training_points": int(gpis.X_train_.shape[0]),
+        "log_marginal_likelihood": float(gpis.log_marginal_likelihood_value_),
+        "fit_seconds": seconds,
+    }
+    return fitted, out
+
+
+class ShapeService:
+    """Creates, caches and draws shapes."""
+
+    def __init__(self, store: Store, settings: Settings, metrics: Metrics) -> None:
+        self.store = store
+        self.settings = settings
+        self.metrics = metrics
+        self._cache: collections.OrderedDict[str, FittedShape] = collections.OrderedDict()
+        self._inflight: dict[str, asyncio.Future[FittedShape]] = {}
+        self._fits = asyncio.Semaphore(settings.max_concurrent_fits)
+
+    # ----------------------------------------------------------- creation
+    def prepare(self, body: ShapeCreate, prefix: str) -> str:
+        """Limits and validation of a shape request (cheap); returns its id."""
+        check_shape_limits(self.settings, body, prefix)
+        if body.gp is not None:
+            with field_prefix(prefix):
+                _gpis_for(body.gp)  # parameter checks only
+        to_core_observations(body.observations, prefix)
+        return shape_id(body)
+
+    async def ensure(self, owner: str, body: ShapeCreate, prefix: str = "body"
+                     ) -> tuple[ShapeRow, bool]:
+        """The shape of ``body``, fitted now or found; returns ``(row, cached)``."""
+        sid = self.prepare(body, prefix)
+        row = await asyncio.to_thread(self.store.get_shape, sid)
+        if row is not None:
+            self.metrics.shape_cache.labels("hit").inc()
+            await asyncio.to_thread(self.store.add_shape_owner, sid, owner)
+            return row, True
+        await self._fitted(sid, body, None, prefix, owner)
+        row = await asyncio.to_thread(self.store.get_shape, sid)
+        assert row is not None
+        return row, False
+
+    async def fitted(self, sid: str) -> FittedShape:
+        """The fitted shape ``sid`` from memory, or rebuilt from its stored record."""
+        hit = self._cache.get(sid)
+        if hit is not None:
+            self._cache.move_to_end(sid)
+            return hit
+        row = await asyncio.to_thread(self.store.get_shape, sid)
+        if row is None:
+            raise ApiError.not_found("shape", sid)
+        return await self._fitted(sid, ShapeCreate.model_validate(row.request), row.record,
+                                  "shape", None)
+
+    async def _fitted(self, sid: str, body: ShapeCreate, record: dict[str, Any] | None,
+                      prefix: str, owner: str | None) -> FittedShape:
+        hit = self._cache.get(sid)
+        if hit is not None:
+            self._cache.move_to_end(sid)
+            if owner is not None:
+                await asyncio.to_thread(self.store.add_shape_owner, sid, owner)
+            return hit
+        pending = self._inflight.get(sid)
+        if pending is not None:
+            fitted = await asyncio.shield(pending)
+            if owner is not None:
+                await asyncio.to_thread(self.store.add_shape_owner, sid, owner)
+            return fitted
+        fut: asyncio.Future[FittedShape] = asyncio.get_running_loop().create_future()
+        self._inflight[sid] = fut
+        try:
+            async with self._fits:
+                t0 = time.perf_counter()
+                fitted, rec = await asyncio.to_thread(_fit, sid, body, record, prefix)
+                if record is None:
+                    self.metrics.fit_seconds.observe(time.perf_counter() - t0)
+                    self.metrics.shape_cache.labels("miss").inc()
+                    row = ShapeRow(id=sid, request=body.model_dump(mode="json"), record=rec,
+                                   created_at=time.time())
+                    await asyncio.to_thread(self.store.put_shape, row, owner or "")
+                else:
+                    self.metrics.shape_cache.labels("refit").inc()
+            self._remember(fitted)
+            fut.set_result(fitted)
+            return fitted
+        except BaseException as exc:
+            fut.set_exception(exc)
+            fut.exception()  # consumed here: waiters re-raise it
+            raise
+        finally:
+            self._inflight.pop(sid, None)
+
+    def _remember(self, fitted: FittedShape) -> None:
+        self._cache[fitted.id] = fitted
+        self._cache.move_to_end(fitted.id)
+        while len(self._cache) > self.settings.shape_cache_size:
+            self._cache.popitem(last=False)
+
+    # --------------------------------------------------------------- reads
+    def get(self, sid: str, owner: str) -> ShapeRow:
+        row = self.store.get_shape(sid, owner)
+        if row is None:
+            raise ApiError.not_found("shape", sid)
+        return row
+
+    @staticmethod
+    def to_out(row: ShapeRow, cached: bool = False) -> ShapeOut:
+        rec = row.record
+        return ShapeOut(id=row.id, gp=GPSpec.model_validate(rec["gp"]),
+                        center_of_mass=tuple(rec["center_of_mass"]),
+                        torque_scale=rec["torque_scale"],
+                        workspace=WorkspaceIn.model_validate(rec["workspace"]),
+                        training_points=rec["training_points"], created_at=row.created_at,
+                        cached=cached, fit_seconds=rec.get("fit_seconds"),
+                        log_marginal_likelihood=rec.get("log_marginal_likelihood"))
+
+    async def render(self, sid: str, grasps: list[np.ndarray], labels: list[str],
+                     samples: int) -> tuple[bytes, int]:
+        """The GPIS picture as PNG; returns ``(png, sampled outlines drawn)``.
+
+        Sampled outlines need the joint posterior over every workspace cell
+        (O(cells³)); above ``max_image_cells`` only the mean outline is drawn.
+        """
+        from graspbandit.workers.render import render_png  # matplotlib: load on first use
+
+        fitted = await self.fitted(sid)
+        rows, cols = fitted.gpis.workspace_.size
+        if rows * cols > self.settings.max_image_cells:
+            samples = 0
+
+        def draw() -> bytes:
+            with _RENDER_LOCK:
+                return render_png(fitted.gpis, center_of_mass=fitted.center_of_mass,
+                                  grasps=grasps, labels=labels or None, shape_samples=samples,
+                                  observed=fitted.observed, rng=np.random.default_rng(0))
+
+        async with self._fits:
+            return await asyncio.to_thread(draw), samples
