@@ -1,0 +1,171 @@
+"""The graspbandit HTTP service (API v1): the app factory and the server runner.
+
+``create_app(settings)`` builds the FastAPI app; its ``lifespan`` opens the
+store, loads the API-key hashes, starts the sampler backend and resumes the
+jobs the store lists as queued or running, and at shutdown checkpoints every
+live job so the next start resumes it. ``run_server(settings, host, port)``
+serves it with uvicorn, refusing a non-loopback address without an API key.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from importlib import metadata
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.responses import JSONResponse
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from graspbandit.client.models import ErrorBody, ErrorDetail
+from graspbandit.service import routes
+from graspbandit.service.auth import check_bind, hash_key
+from graspbandit.service.errors import ApiError, install_handlers
+from graspbandit.service.jobs import JobManager, load_backend
+from graspbandit.service.metrics import Metrics, MetricsMiddleware
+from graspbandit.service.settings import Settings
+from graspbandit.service.shapes import ShapeService
+from graspbandit.service.store import open_store
+
+__all__ = ["VERSION", "BodyLimitMiddleware", "create_app", "run_server"]
+
+log = logging.getLogger(__name__)
+
+try:
+    VERSION = metadata.version("graspbandit")
+except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare checkout
+    VERSION = "0+unknown"
+
+
+class BodyLimitMiddleware:
+    """413 for request bodies over ``max_bytes`` (by Content-Length, or while streaming)."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    def _error(self) -> ApiError:
+        return ApiError.limit(413, "body", f"the request body exceeds the limit of "
+                                           f"{self.max_bytes} bytes")
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        length = dict(scope.get("headers") or ()).get(b"content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
+            exc = self._error() if length.isdigit() else ApiError(
+                400, "bad_request", "invalid Content-Length")
+            body = ErrorBody(code=exc.code, message=exc.message,
+                             details=[ErrorDetail(field=f, reason=r) for f, r in exc.details])
+            await JSONResponse(body.model_dump(mode="json"), status_code=exc.status,
+                               headers={"Connection": "close"})(scope, receive, send)
+            return
+        seen = 0
+
+        async def limited() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    raise self._error()
+            return message
+
+        await self.app(scope, limited, send)
+
+
+def _key_hashes(settings: Settings) -> set[str]:
+    return ({hash_key(k.get_secret_value()) for k in settings.api_keys}
+            | set(settings.api_key_hashes))
+
+
+@contextlib.asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    settings: Settings = app.state.settings
+    metrics: Metrics = app.state.metrics
+    store = await asyncio.to_thread(open_store, settings.db)
+    await asyncio.to_thread(store.set_api_key_hashes, _key_hashes(settings))
+    app.state.key_hashes = frozenset(store.api_key_hashes())
+    app.state.store = store
+    backend = load_backend(settings)
+    app.state.backend = backend
+    app.state.backend_error = None
+    metrics.pool_size.set_function(lambda: backend.size if backend.ready else 0)
+    metrics.pool_ready.set_function(lambda: 1.0 if backend.ready else 0.0)
+    shapes = ShapeService(store, settings, metrics)
+    jobs = JobManager(settings, store, shapes, backend, metrics)
+    app.state.shapes = shapes
+    app.state.jobs = jobs
+    resumed = await jobs.start()
+    if resumed:
+        log.info("resuming %d job(s) from the store", resumed)
+
+    async def bring_up() -> None:
+        try:
+            await backend.start()
+        except Exception as exc:  # /readyz reports it; jobs stay queued
+            log.exception("the %s sampler did not start", backend.name)
+            app.state.backend_error = f"{type(exc).__name__}: {exc}"
+            return
+        jobs.backend_ready()
+
+    up = asyncio.create_task(bring_up(), name="sampler start")
+    try:
+        yield
+    finally:
+        up.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await up
+        await jobs.close()
+        with contextlib.suppress(Exception):
+            await backend.close()
+        store.close()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The API v1 app; ``settings`` default to the environment (``GRASPBANDIT_*``)."""
+    settings = Settings() if settings is None else settings
+    app = FastAPI(
+        title="graspbandit",
+        version=VERSION,
+        summary="Grasp planning under shape uncertainty: GPIS, Ferrari–Canny quality, "
+                "best-arm bandits",
+        description="API v1. Errors are JSON `ErrorBody` objects naming the field and the "
+                    "reason. With API keys configured every `/v1` call needs "
+                    "`Authorization: Bearer <key>`. See docs/api.md.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    metrics = Metrics()
+    app.state.metrics = metrics
+    metrics.watch_store(lambda: app.state.store.count_jobs_by_status()
+                        if hasattr(app.state, "store") else {})
+    install_handlers(app)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    for module in (routes.shapes, routes.jobs, routes.plan, routes.health):
+        app.include_router(module.router)
+    return app
+
+
+def run_server(settings: Settings | None = None, host: str = "127.0.0.1", port: int = 8000,
+               **uvicorn_options: Any) -> None:
+    """Serve the app with uvicorn (blocks until stopped).
+
+    Raises
+    ------
+    ValueError
+        ``host`` is not a loopback address and no API key is configured.
+    """
+    import uvicorn
+
+    settings = Settings() if settings is None else settings
+    check_bind(settings, host)
+    options: dict[str, Any] = {"timeout_graceful_shutdown": settings.shutdown_grace_s,
+                               "log_level": "info"}
+    options.update(uvicorn_options)
+    uvicorn.run(create_app(settings), host=host, port=port, **options)
