@@ -88,3 +88,16 @@ def test_submit_sends_json_without_nulls(client: Client, script: Script) -> None
 def test_base_url_must_be_absolute() -> None:
     with pytest.raises(ValueError, match="absolute"):
         Client("localhost:8000")
+
+
+def test_shape_image_query_carries_the_job_and_grasps_as_json(client: Client,
+                                                              script: Script) -> None:
+    script.add(*[httpx.Response(200, content=b"\x89PNG...",
+                                headers={"Content-Type": "image/png"})] * 2)
+    plans = np.array([[[[0, 1], [0, 0.1]], [[0, -1], [0, -0.1]]]])
+    assert client.shape_image("s1", job=client.job("job-7"), top=3, grasps=plans) == b"\x89PNG..."
+    params = script.requests[0].url.params
+    assert params["job"] == "job-7" and params["top"] == "3" and "samples" not in params
+    assert json.loads(params["grasps"]) == [{"lines": plans[0].tolist()}]
+    client.shape_image("s1")
+    assert not script.requests[1].url.params

@@ -6,6 +6,7 @@ nothing is fitted and every test takes well under a second of sampling."""
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 from typing import Any
@@ -14,8 +15,8 @@ import httpx
 import numpy as np
 import pytest
 
-pytest.importorskip("graspbandit.service.app", reason="the server (graspbandit.service.app) "
-                                                       "has not landed")
+if importlib.util.find_spec("graspbandit.service.app") is None:  # skip only if absent
+    pytest.skip("the server (graspbandit.service.app) has not landed", allow_module_level=True)
 
 from anyio.from_thread import start_blocking_portal
 from client_fakes import SyncASGITransport

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import socket
 import time
 from collections.abc import Iterator
@@ -10,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("graspbandit.service.app", reason="the server (graspbandit.service.app) "
-                                                       "has not landed")
+if importlib.util.find_spec("graspbandit.service.app") is None:  # skip only if absent
+    pytest.skip("the server (graspbandit.service.app) has not landed", allow_module_level=True)
 
 from graspbandit.client import (
     AsyncClient,

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,11 @@ import pytest
 from graspbandit.service import cli
 from graspbandit.service.cli import main
 
+needs_server = pytest.mark.skipif(importlib.util.find_spec("graspbandit.service.app") is None,
+                                  reason="the server (graspbandit.service.app) has not landed")
 
+
+@needs_server
 def test_demo_runs_the_service_end_to_end(tmp_path: Path, capsys) -> None:
     rc = main(["demo", "--n", "12", "--grasps", "10", "--budget", "1500", "--deadline", "5",
                "--out", str(tmp_path)])
@@ -70,6 +75,7 @@ def job_file(tmp_path: Path, **changes: Any) -> Path:
     return path
 
 
+@needs_server
 def test_plan_prints_the_final_result(tmp_path: Path, server_url: str, capsys) -> None:
     rc = main(["plan", str(job_file(tmp_path)), "--url", server_url])
     out = capsys.readouterr().out
@@ -78,6 +84,7 @@ def test_plan_prints_the_final_result(tmp_path: Path, server_url: str, capsys) -
     assert result["status"] == "done" and result["samples"] <= 120
 
 
+@needs_server
 def test_plan_reports_server_errors_with_the_field(tmp_path: Path, server_url: str,
                                                    capsys) -> None:
     rc = main(["plan", str(job_file(tmp_path, budget={"deadline_s": 1e6})), "--url", server_url])
@@ -98,6 +105,7 @@ def test_plan_without_a_server_fails_cleanly(tmp_path: Path, capsys) -> None:
     assert "ConnectError" in capsys.readouterr().err
 
 
+@needs_server
 def test_serve_passes_settings_to_run_server(monkeypatch: pytest.MonkeyPatch) -> None:
     import graspbandit.service.app as app
 
