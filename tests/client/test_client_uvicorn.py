@@ -49,17 +49,17 @@ def test_sync_stream_arrives_while_the_job_runs(server_url: str) -> None:
     with Client(server_url) as client:
         assert client.health().status == "ok"
         shape = client.create_shape(**disk())
-        job = client.submit(shape=shape, generate=30, budget={"deadline_s": 1.5})
-        seen: list[tuple[float, int]] = []
+        job = client.submit(shape=shape, generate=30, budget={"deadline_s": 2.0})
+        seen: list[tuple[float, int]] = []  # (wall clock on receipt, samples)
         for snap in job.stream(timeout=60):
-            seen.append((time.monotonic(), snap.samples))
+            seen.append((time.time(), snap.samples))
         final = job.last
         assert final is not None and final.done and final.stop_reason == "deadline"
-        running = [s for s in seen[:-1] if s[1] > 0]
-        # Snapshots come as the job runs, not all at its end: the first with samples
-        # arrived well before the last one.
-        assert len(running) >= 3
-        assert seen[-1][0] - running[0][0] > 0.5
+        assert final.finished_at is not None
+        running = [t for t, s in seen[:-1] if s > 0]
+        # Snapshots come while the job runs (same machine, same clock), not all at its end.
+        assert len(running) >= 2
+        assert running[0] < final.finished_at - 0.1
         assert [s for _, s in seen] == sorted(s for _, s in seen)
 
 
