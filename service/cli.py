@@ -215,15 +215,22 @@ def _embedded_settings(db: Path) -> Settings:
 
 
 def serve(args: argparse.Namespace) -> int:
-    """``graspbandit serve``: the API server in the foreground until interrupted."""
+    """``graspbandit serve``: the API server in the foreground until interrupted.
+
+    Pulls run on a Ray pool (a local Ray, or ``--ray-address``), unless
+    ``--sampler local`` or ``GRASPBANDIT_SAMPLER`` says otherwise; the other
+    settings come from the environment (``GRASPBANDIT_*``).
+    """
     from graspbandit.service.app import run_server
     from graspbandit.service.settings import Settings
 
     overrides: dict[str, Any] = {}
-    if args.ray_address is not None:
-        overrides.update(sampler="ray", ray_address=args.ray_address)
     if args.sampler is not None:
         overrides["sampler"] = args.sampler
+    elif args.ray_address is not None or "GRASPBANDIT_SAMPLER" not in os.environ:
+        overrides["sampler"] = "ray"
+    if args.ray_address is not None:
+        overrides["ray_address"] = args.ray_address
     if args.db is not None:
         overrides["db"] = args.db
     run_server(Settings(**overrides), args.host, args.port)
@@ -361,9 +368,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback)")
     s.add_argument("--port", type=int, default=8000)
     s.add_argument("--ray-address", default=None,
-                   help="join this Ray cluster (implies --sampler ray)")
+                   help="join this Ray cluster (default: start a local Ray)")
     s.add_argument("--sampler", choices=("local", "ray"), default=None,
-                   help="where pulls run (default: GRASPBANDIT_SAMPLER or the settings' default)")
+                   help="where pulls run: the Ray pool or in-process threads "
+                        "(default: GRASPBANDIT_SAMPLER, else ray)")
     s.add_argument("--db", default=None, help="SQLite store (default: GRASPBANDIT_DB)")
     s.set_defaults(func=serve)
 

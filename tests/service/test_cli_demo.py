@@ -105,15 +105,34 @@ def test_plan_without_a_server_fails_cleanly(tmp_path: Path, capsys) -> None:
     assert "ConnectError" in capsys.readouterr().err
 
 
-@needs_server
-def test_serve_passes_settings_to_run_server(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.fixture
+def run_server_calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Any, str, int]]:
     import graspbandit.service.app as app
 
     calls: list[tuple[Any, str, int]] = []
     monkeypatch.setattr(app, "run_server", lambda s, h, p: calls.append((s, h, p)))
+    monkeypatch.delenv("GRASPBANDIT_SAMPLER", raising=False)
+    return calls
+
+
+@needs_server
+def test_serve_joins_a_ray_cluster(run_server_calls: list) -> None:
     assert main(["serve", "--host", "127.0.0.1", "--port", "8123", "--ray-address",
                  "ray://head:10001", "--db", ":memory:"]) == 0
-    settings, host, port = calls[0]
+    settings, host, port = run_server_calls[0]
     assert (host, port) == ("127.0.0.1", 8123)
     assert (settings.sampler, settings.ray_address, settings.db) == ("ray", "ray://head:10001",
                                                                      ":memory:")
+
+
+@needs_server
+def test_serve_defaults_to_a_local_ray_unless_told_otherwise(
+        run_server_calls: list, monkeypatch: pytest.MonkeyPatch) -> None:
+    main(["serve"])
+    assert (run_server_calls[-1][0].sampler, run_server_calls[-1][0].ray_address) == ("ray", None)
+    main(["serve", "--sampler", "local"])
+    assert run_server_calls[-1][0].sampler == "local"
+    monkeypatch.setenv("GRASPBANDIT_SAMPLER", "local")
+    main(["serve"])
+    assert run_server_calls[-1][0].sampler == "local"
+    assert run_server_calls[-1][1:] == ("127.0.0.1", 8000)
