@@ -1,0 +1,117 @@
+"""Settings of the Ray actor pool, read once from ``GRASPBANDIT_RAY_*`` variables.
+
+Defaults work on a laptop: with nothing set, :func:`connect` starts a local Ray
+sized to the machine, with a small object store and no dashboard, and the pool
+runs one sampler actor per CPU Ray reports.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["PoolSettings", "connect"]
+
+log = logging.getLogger(__name__)
+
+MIB = 2**20
+
+
+class PoolSettings(BaseSettings):
+    """How the pool connects to Ray and sizes its work (env prefix ``GRASPBANDIT_RAY_``).
+
+    Attributes
+    ----------
+    address : str or None
+        ``GRASPBANDIT_RAY_ADDRESS``: an existing cluster (``auto`` on a cluster
+        node, or ``host:port`` of its GCS). None starts a local Ray.
+    num_actors : int or None
+        Sampler actors; default the CPUs Ray reports (rounded down by ``actor_cpus``).
+    actor_cpus : float
+        CPUs each actor reserves (default 1).
+    actor_resources : dict of str to float
+        Extra custom resources each actor reserves (pins actors to labelled nodes).
+    spread : bool
+        Place actors with the ``SPREAD`` strategy, one per node first (default True).
+    local_cpus : int or None
+        CPUs of the embedded local Ray (default ``os.cpu_count()``).
+    object_store_mb : int
+        Object store of the embedded local Ray, MiB (default 256).
+    cache_mb : float
+        Bound of one job's line-distribution cache in one actor, MiB (default 256).
+    max_jobs_per_actor : int
+        Jobs whose state one actor keeps; the least recently used is dropped (default 8).
+    target_call_s : float
+        Sampling time one actor call aims at, seconds (default 0.04).
+    max_calls_per_actor : int
+        Calls in flight per actor: one running, one queued behind it (default 2).
+    call_timeout_s : float
+        A call not back after this long is presumed lost and its work re-sent (default 60).
+    task_retries : int
+        Ray-level retries of a sample call (default 0: the pool re-sends lost
+        work itself, to any live actor, instead of waiting for the same actor).
+    blas_threads : int
+        BLAS threads per actor (``OPENBLAS_NUM_THREADS`` etc., default 1).
+    log_to_driver : bool
+        Forward actor logs to the driver (default True).
+    namespace : str or None
+        Ray namespace of the driver.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="GRASPBANDIT_RAY_", frozen=True,
+                                      extra="ignore")
+
+    address: str | None = None
+    num_actors: int | None = Field(default=None, ge=1)
+    actor_cpus: float = Field(default=1.0, ge=0)
+    actor_resources: dict[str, float] = Field(default_factory=dict)
+    spread: bool = True
+    local_cpus: int | None = Field(default=None, ge=1)
+    object_store_mb: int = Field(default=256, ge=64)
+    cache_mb: float = Field(default=256.0, gt=0)
+    max_jobs_per_actor: int = Field(default=8, ge=1)
+    target_call_s: float = Field(default=0.04, gt=0)
+    max_calls_per_actor: int = Field(default=2, ge=1)
+    call_timeout_s: float = Field(default=60.0, gt=0)
+    task_retries: int = Field(default=0, ge=-1)
+    blas_threads: int = Field(default=1, ge=1)
+    log_to_driver: bool = True
+    namespace: str | None = None
+
+    @property
+    def cache_bytes(self) -> int:
+        return int(self.cache_mb * MIB)
+
+    def actor_env(self) -> dict[str, str]:
+        """Environment of the actor processes (thread counts of the numeric libraries)."""
+        n = str(self.blas_threads)
+        return {"OPENBLAS_NUM_THREADS": n, "OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n}
+
+
+def connect(settings: PoolSettings | None = None) -> bool:
+    """Connect this process to Ray unless it already is; returns whether it connected now.
+
+    With ``settings.address`` set, joins that cluster; otherwise starts the
+    embedded local Ray (``local_cpus`` CPUs, ``object_store_mb`` of object
+    store, no dashboard, warnings only).
+    """
+    import ray
+
+    settings = PoolSettings() if settings is None else settings
+    if ray.is_initialized():
+        return False
+    common = {"logging_level": logging.WARNING, "log_to_driver": settings.log_to_driver,
+              "namespace": settings.namespace}
+    if settings.address:
+        log.info("joining the Ray cluster at %s", settings.address)
+        ray.init(address=settings.address, **common)
+    else:
+        cpus = settings.local_cpus or os.cpu_count() or 1
+        log.info("starting a local Ray: %d CPUs, %d MiB object store", cpus,
+                 settings.object_store_mb)
+        ray.init(num_cpus=cpus, include_dashboard=False,
+                 object_store_memory=settings.object_store_mb * MIB, **common)
+    return True

@@ -1,0 +1,287 @@
+"""What a sampler actor does, as a plain class (the Ray actor is a thin subclass).
+
+:class:`SamplerWorker` holds, per job, a :class:`GraspEvaluator` rebuilt from the
+job's :class:`~graspbandit.workers.pool.pieces.JobSpec` on first use and a
+least-recently-used set of the arms whose line distributions it keeps, bounded
+in bytes (``LineCache.nbytes``). A call runs a list of pieces of one or more
+jobs and reports their rewards with the time spent building and sampling.
+
+Evicting arms never changes rewards: a draw depends only on the lines it asks
+for and its seed (:func:`graspbandit.workers.lines.sample_contacts`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from graspbandit.workers.evaluator import GraspEvaluator, LineCache
+from graspbandit.workers.pool.pieces import JobSpec, pull_piece
+
+__all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "PieceWork",
+           "SamplerWorker", "WorkerInfo", "rss_bytes"]
+
+log = logging.getLogger(__name__)
+
+_EVICT_TO = 0.75  # after an eviction the cache holds at most this share of its bound
+
+
+@dataclass(frozen=True)
+class PieceWork:
+    """One piece as shipped to an actor.
+
+    Attributes
+    ----------
+    key : tuple of int
+        Opaque to the actor, echoed back (the driver's request and piece ids).
+    arms, counts : ndarray of int64, shape (A_p,)
+    seed : numpy.random.SeedSequence
+        The piece's own seed (:func:`~graspbandit.workers.pool.pieces.piece_seed`).
+    """
+
+    key: tuple[int, int]
+    arms: NDArray[np.int64]
+    counts: NDArray[np.int64]
+    seed: np.random.SeedSequence
+
+
+@dataclass(frozen=True)
+class JobWork:
+    """The pieces of one job in a call, with the handle of the job's spec.
+
+    ``spec`` is a :class:`JobSpec` or a one-element list holding its object
+    reference (nested, so Ray does not fetch it on every call: the actor
+    fetches it only when it does not hold the job yet).
+    """
+
+    job_id: str
+    spec: Any
+    pieces: list[PieceWork]
+
+
+@dataclass(frozen=True)
+class JobReport:
+    """What a call did for one job.
+
+    Attributes
+    ----------
+    rewards : list of lists of ndarray
+        ``rewards[p][i]``, shape (counts[i],), for piece ``p`` of the job's work.
+    sample_s, build_s : float
+        Seconds spent drawing samples and building line distributions.
+    samples : int
+    built_arms : ndarray of int64
+        Arms whose lines this call built.
+    evicted_arms : int
+        Arms dropped from the cache by this call.
+    cache_bytes : int
+        The job's cache after the call.
+    """
+
+    job_id: str
+    keys: list[tuple[int, int]]
+    rewards: list[list[NDArray[np.float64]]]
+    sample_s: float
+    build_s: float
+    samples: int
+    built_arms: NDArray[np.int64]
+    evicted_arms: int
+    cache_bytes: int
+
+
+@dataclass(frozen=True)
+class CallReport:
+    """The answer to one call: per-job reports and who answered."""
+
+    jobs: list[JobReport]
+    busy_s: float
+    pid: int
+    node_id: str
+
+
+@dataclass(frozen=True)
+class WorkerInfo:
+    pid: int
+    node_id: str
+    jobs: int
+
+
+@dataclass(frozen=True)
+class MemoryReport:
+    """Memory of one actor process.
+
+    Attributes
+    ----------
+    pid : int
+    node_id : str
+    rss_bytes : int
+        Resident set size of the process.
+    cache_bytes : dict of str to int
+        Line-distribution cache of each job held.
+    cached_arms : dict of str to int
+    """
+
+    pid: int
+    node_id: str
+    rss_bytes: int
+    cache_bytes: dict[str, int] = field(default_factory=dict)
+    cached_arms: dict[str, int] = field(default_factory=dict)
+
+
+def rss_bytes(pid: int | None = None) -> int:
+    """Resident set size of process ``pid`` (default: this one), bytes."""
+    pid = os.getpid() if pid is None else pid
+    try:
+        import psutil
+
+        return int(psutil.Process(pid).memory_info().rss)
+    except ImportError:  # pragma: no cover - psutil ships with ray[default]
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    return 0  # pragma: no cover
+
+
+class _JobCache:
+    """One job's evaluator and the LRU order of the arms it has built."""
+
+    def __init__(self, spec: JobSpec, cache_bytes: int) -> None:
+        self.evaluator: GraspEvaluator = spec.evaluator()
+        self.cache_bytes = cache_bytes
+        self.lru: OrderedDict[int, None] = OrderedDict()  # arm ids, least recent first
+
+    def _line_ids(self, arms: list[int]) -> NDArray[np.intp]:
+        ev = self.evaluator
+        if not arms:
+            return np.empty(0, np.intp)
+        return np.concatenate([np.arange(ev.line_start[a], ev.line_start[a] + ev.arm_lines[a])
+                               for a in arms]).astype(np.intp)
+
+    def prepare(self, arms: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Build the arms of ``arms`` not cached (one batched build); returns them."""
+        wanted = np.unique(arms).tolist()
+        new = [a for a in wanted if a not in self.lru]
+        self.evict(protect=set(wanted), incoming=len(new))
+        if new:
+            self.evaluator.prepare(np.asarray(new, dtype=np.intp))
+        for a in wanted:
+            self.lru[a] = None
+            self.lru.move_to_end(a)
+        return np.asarray(new, dtype=np.int64)
+
+    def evict(self, protect: set[int], incoming: int = 0) -> int:
+        """Drop least recently used arms until the cache fits its bound; returns how many."""
+        cache = self.evaluator.cache
+        if cache.dist is None or not self.lru:
+            return 0
+        rows = cache.dist.factor.shape[0]
+        per_line = cache.nbytes / max(rows, 1)
+        ev = self.evaluator
+        mean_lines = rows / len(self.lru)
+        projected = cache.nbytes + incoming * mean_lines * per_line
+        if projected <= self.cache_bytes:
+            return 0
+        target = _EVICT_TO * self.cache_bytes
+        drop: list[int] = []
+        for arm in self.lru:
+            if projected <= target:
+                break
+            if arm in protect:
+                continue
+            drop.append(arm)
+            projected -= ev.arm_lines[arm] * per_line
+        if not drop:
+            return 0
+        for arm in drop:
+            del self.lru[arm]
+        keep = self._line_ids(list(self.lru))
+        fresh = LineCache()
+        if keep.size:
+            fresh.add(keep, cache.dist.take(cache.rows(keep)))
+        ev.cache = fresh
+        log.debug("evicted %d arms, cache now %d bytes", len(drop), fresh.nbytes)
+        return len(drop)
+
+
+class SamplerWorker:
+    """The state and work of one sampler actor (no Ray in here but :meth:`_resolve`).
+
+    Parameters
+    ----------
+    cache_bytes : int
+        Bound of one job's line-distribution cache, bytes.
+    max_jobs : int
+        Jobs held at once; the least recently used is dropped beyond it.
+    """
+
+    def __init__(self, cache_bytes: int, max_jobs: int = 8) -> None:
+        self.cache_bytes = int(cache_bytes)
+        self.max_jobs = int(max_jobs)
+        self._jobs: OrderedDict[str, _JobCache] = OrderedDict()
+
+    # -------------------------------------------------------------- hooks
+    def _resolve(self, spec: Any) -> JobSpec:
+        """The job spec behind ``spec`` (the Ray actor fetches object references)."""
+        if isinstance(spec, JobSpec):
+            return spec
+        raise TypeError(f"cannot resolve a job spec from {type(spec).__name__}")
+
+    def _node_id(self) -> str:
+        return "local"
+
+    # --------------------------------------------------------------- API
+    def info(self) -> WorkerInfo:
+        return WorkerInfo(pid=os.getpid(), node_id=self._node_id(), jobs=len(self._jobs))
+
+    def _job(self, job_id: str, spec: Any) -> _JobCache:
+        job = self._jobs.get(job_id)
+        if job is None:
+            job = _JobCache(self._resolve(spec), self.cache_bytes)
+            self._jobs[job_id] = job
+            while len(self._jobs) > self.max_jobs:
+                old, _ = self._jobs.popitem(last=False)
+                log.info("dropped the state of job %s (more than %d jobs)", old, self.max_jobs)
+        self._jobs.move_to_end(job_id)
+        return job
+
+    def run(self, work: list[JobWork]) -> CallReport:
+        """Sample every piece of ``work``; rewards come back in the pieces' order."""
+        t0 = time.perf_counter()
+        reports = []
+        for jw in work:
+            job = self._job(jw.job_id, jw.spec)
+            all_arms = (np.concatenate([p.arms for p in jw.pieces]) if jw.pieces
+                        else np.empty(0, np.int64))
+            tb = time.perf_counter()
+            evicted_before = len(job.lru)
+            built = job.prepare(all_arms)
+            evicted = max(0, evicted_before + built.size - len(job.lru))
+            ts = time.perf_counter()
+            rewards = [pull_piece(job.evaluator, p.arms, p.counts, p.seed) for p in jw.pieces]
+            te = time.perf_counter()
+            reports.append(JobReport(
+                job_id=jw.job_id, keys=[p.key for p in jw.pieces], rewards=rewards,
+                sample_s=te - ts, build_s=ts - tb,
+                samples=int(sum(int(p.counts.sum()) for p in jw.pieces)),
+                built_arms=built, evicted_arms=evicted,
+                cache_bytes=job.evaluator.cache.nbytes))
+        return CallReport(jobs=reports, busy_s=time.perf_counter() - t0, pid=os.getpid(),
+                          node_id=self._node_id())
+
+    def end_job(self, job_id: str) -> bool:
+        """Drop a job's state; returns whether it was held."""
+        return self._jobs.pop(job_id, None) is not None
+
+    def memory(self) -> MemoryReport:
+        return MemoryReport(
+            pid=os.getpid(), node_id=self._node_id(), rss_bytes=rss_bytes(),
+            cache_bytes={j: c.evaluator.cache.nbytes for j, c in self._jobs.items()},
+            cached_arms={j: len(c.lru) for j, c in self._jobs.items()})
