@@ -1,0 +1,84 @@
+"""How a batch is cut into pieces, and that a batch's rewards depend on nothing else."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspbandit.workers.errors import ValidationError
+from graspbandit.workers.pool import JobSpec, PieceSampler, plan_pieces, sample_batch
+from graspbandit.workers.pool.pieces import piece_seed
+
+SEED = np.random.SeedSequence(7, spawn_key=(1, 3))
+
+
+def test_pieces_cover_every_requested_sample_once() -> None:
+    rng = np.random.default_rng(0)
+    arms = rng.permutation(40)[:25]
+    counts = rng.integers(0, 900, arms.size)
+    pieces = plan_pieces(arms, counts, block_arms=4, piece_samples=1000)
+    got = np.zeros(arms.size, dtype=np.int64)
+    for p in pieces:
+        assert np.all(arms[p.entries] // 4 == p.block)
+        assert np.all(p.counts >= 1)
+        got[p.entries] += p.counts
+    np.testing.assert_array_equal(got, counts)
+
+
+def test_parts_of_a_block_are_balanced_and_bounded() -> None:
+    arms = np.array([8, 9, 10, 11])
+    counts = np.array([5000, 7, 3001, 1])
+    pieces = plan_pieces(arms, counts, block_arms=4, piece_samples=1000)
+    sizes = [p.samples for p in pieces]
+    assert len(pieces) == 9  # ceil(8009 / 1000)
+    assert max(sizes) - min(sizes) <= 2
+    assert max(sizes) <= 1000 + arms.size
+    assert [p.part for p in pieces] == list(range(9))
+
+
+def test_plan_is_ordered_by_block_and_part() -> None:
+    pieces = plan_pieces([13, 0, 5, 1], [10, 20, 30, 40], block_arms=4, piece_samples=25)
+    keys = [(p.block, p.part) for p in pieces]
+    assert keys == sorted(keys)
+    assert {p.block for p in pieces} == {0, 1, 3}
+
+
+def test_empty_and_zero_count_batches_have_no_pieces() -> None:
+    assert plan_pieces([], [], block_arms=2, piece_samples=10) == []
+    assert plan_pieces([3, 4], [0, 0], block_arms=2, piece_samples=10) == []
+
+
+def test_bad_batches_are_rejected() -> None:
+    with pytest.raises(ValidationError):
+        plan_pieces([1, 2], [3], block_arms=2, piece_samples=10)
+    with pytest.raises(ValidationError):
+        plan_pieces([1], [-1], block_arms=2, piece_samples=10)
+
+
+def test_piece_seeds_are_distinct_children_of_the_batch_seed() -> None:
+    a, b = piece_seed(SEED, 0, 1), piece_seed(SEED, 1, 0)
+    assert a.spawn_key == (1, 3, 0, 1)
+    assert a.entropy == SEED.entropy
+    assert not np.array_equal(a.generate_state(4), b.generate_state(4))
+
+
+def test_rewards_do_not_depend_on_what_is_cached(spec: JobSpec) -> None:
+    arms = np.array([0, 5, 6, 17, 30])
+    counts = np.array([300, 5000, 20, 700, 1])
+    cold = spec.evaluator()
+    warm = spec.evaluator()
+    warm.prepare(np.arange(spec.num_arms))  # every line cached: different padding and rows
+    a = sample_batch(cold, arms, counts, SEED, block_arms=4, piece_samples=4096)
+    b = sample_batch(warm, arms, counts, SEED, block_arms=4, piece_samples=4096)
+    for x, y, c in zip(a, b, counts, strict=True):
+        assert x.shape == (c,)
+        np.testing.assert_array_equal(x, y)
+
+
+def test_piece_sampler_matches_sample_batch(spec: JobSpec) -> None:
+    arms, counts = np.array([2, 3]), np.array([10, 4000])
+    want = sample_batch(spec.evaluator(), arms, counts, SEED, block_arms=4, piece_samples=4096)
+    got = PieceSampler(spec).pull_now(arms, counts, SEED)
+    assert PieceSampler(spec).num_arms == spec.num_arms
+    for x, y in zip(got, want, strict=True):
+        np.testing.assert_array_equal(x, y)

@@ -1,0 +1,141 @@
+"""The pool's decisions without Ray: slots, call sizes, affinity, stealing, fairness."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from graspbandit.workers.pool import Scheduler
+from graspbandit.workers.pool.scheduler import PieceTask
+
+SEED = np.random.SeedSequence(0)
+
+
+def _tasks(job: str, blocks: list[int], samples: int = 1000, request: int = 0
+           ) -> list[PieceTask]:
+    return [PieceTask(job, request, i, b, np.array([4 * b]), np.array([samples]), SEED)
+            for i, b in enumerate(blocks)]
+
+
+def _sched(actors: int = 2, **kw: float) -> Scheduler:
+    s = Scheduler(**kw)
+    for aid in range(actors):
+        s.add_actor(aid)
+    return s
+
+
+def test_homes_are_balanced_with_bounded_load() -> None:
+    s = _sched(actors=3)
+    s.add_job("j", 12)
+    homes = Counter(s.home("j", b) for b in range(12))
+    assert sorted(homes.values()) == [4, 4, 4]
+
+
+def test_only_a_dead_actors_blocks_move() -> None:
+    s = _sched(actors=4)
+    s.add_job("j", 64)
+    before = [s.home("j", b) for b in range(64)]
+    s.set_healthy(2, False)
+    after = [s.home("j", b) for b in range(64)]
+    assert 2 not in after
+    moved = sum(x != y for x, y in zip(before, after, strict=True))
+    lost = before.count(2)
+    assert lost <= moved <= lost + 64 // 4  # its blocks, plus a little load levelling
+
+
+def test_call_carries_the_target_cost_and_adapts_to_measured_cost() -> None:
+    s = _sched(actors=1, target_call_s=0.04)
+    s.add_job("j", 1)
+    s.enqueue(_tasks("j", [0] * 100, samples=1000))
+    s.actors[0].built["j"] = {0}
+    first = s.next_call(0)
+    # prior 2 us/sample: 40 ms is 20 pieces of 1000 samples
+    assert 18 <= len(first) <= 21
+    s.record(0, "j", samples=20_000, sample_s=0.2, built_arms=np.empty(0, np.int64),
+             build_s=0.0, served_arms=np.array([0]))
+    for _ in range(5):
+        s.record(0, "j", samples=20_000, sample_s=0.2, built_arms=np.empty(0, np.int64),
+                 build_s=0.0, served_arms=np.array([0]))
+    assert s.sec_per_sample("j") == pytest.approx(1e-5)
+    second = s.next_call(0)
+    assert len(second) in (4, 5, 6)  # 10 us/sample: 4 pieces, one more within the overshoot
+
+
+def test_at_most_max_calls_in_flight() -> None:
+    s = _sched(actors=1, max_calls=2)
+    s.add_job("j", 1)
+    s.enqueue(_tasks("j", [0] * 1000, samples=5000))
+    assert s.next_call(0) and s.next_call(0)
+    assert s.next_call(0) == []
+    assert s.free_actors() == []
+    s.call_finished(0)
+    assert s.free_actors() == [0]
+    assert s.actors[0].max_in_flight == 2
+
+
+def test_pieces_go_to_their_owner_and_others_steal_only_when_it_is_busy() -> None:
+    s = _sched(actors=2, max_calls=2, target_call_s=0.009)  # 2 pieces + one build per call
+    s.add_job("j", 2)
+    home0 = s.home("j", 0)
+    other = 1 - home0
+    s.enqueue(_tasks("j", [0] * 8))
+    assert s.next_call(other) == []  # not its block, owner has free slots
+    assert s.next_call(other, steal=True) == []
+    assert len(s.next_call(home0)) == 2
+    assert s.next_call(other, steal=True) == []  # owner still has a free slot
+    assert len(s.next_call(home0)) == 2  # owner now saturated
+    stolen = s.next_call(other, steal=True)
+    assert len(stolen) == 2
+    assert s.owners("j", 0) == {0, 1}  # the thief owns the block now
+
+
+def test_forgotten_actor_owns_nothing() -> None:
+    s = _sched(actors=2)
+    s.add_job("j", 1)
+    s.jobs["j"].owners[0] = {0, 1}
+    s.actors[1].built["j"] = {0}
+    s.forget_actor(1)
+    assert 1 not in s.jobs["j"].owners[0]
+    assert s.actors[1].built == {}
+
+
+def test_jobs_are_served_round_robin() -> None:
+    s = _sched(actors=1, max_calls=100, target_call_s=0.002)  # one piece per call
+    for job in ("big", "small"):
+        s.add_job(job, 1)
+    s.enqueue(_tasks("big", [0] * 50))
+    s.enqueue(_tasks("small", [0] * 3))
+    order = [s.next_call(0)[0].job for _ in range(8)]
+    assert order[:6] == ["big", "small"] * 3
+    assert order[6:] == ["big", "big"]
+
+
+def test_requeued_pieces_go_first_and_delivered_ones_are_skipped() -> None:
+    s = _sched(actors=1, target_call_s=0.002)
+    s.add_job("j", 1)
+    a, b, c = _tasks("j", [0, 0, 0])
+    s.enqueue([b, c])
+    a.done = False
+    b.done = True
+    assert s.requeue([a, b]) == 1
+    assert s.next_call(0) == [a]
+    assert s.next_call(0) == [c]  # b was delivered meanwhile: dropped
+
+
+def test_removed_job_returns_its_waiting_pieces() -> None:
+    s = _sched(actors=1)
+    s.add_job("j", 1)
+    s.enqueue(_tasks("j", [0, 0]))
+    assert len(s.remove_job("j")) == 2
+    assert s.remove_job("j") == []
+    assert s.next_call(0) == []
+
+
+def test_no_healthy_actor_means_no_home() -> None:
+    s = _sched(actors=1)
+    s.add_job("j", 3)
+    s.set_healthy(0, False)
+    assert s.home("j", 0) is None
+    assert s.free_actors() == []
