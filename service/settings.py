@@ -63,7 +63,7 @@ class Settings(BaseSettings):
         default="lucb", description="policy of jobs that set 'confidence' but name no policy")
     default_deadline_s: float = Field(
         default=60.0, gt=0, description="deadline of jobs that give none, seconds")
-    batch_size: int = Field(default=32, ge=1, description="most pulls per batch (local)")
+    batch_size: int = Field(default=256, ge=1, description="most pulls per batch (local)")
     pool_batch_size: int = Field(default=1024, ge=1,
                                  description="most pulls per batch on the Ray pool")
     max_in_flight: int = Field(default=2, ge=1, description="batches out at once per job")
