@@ -114,6 +114,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         jobs.backend_ready()
 
     up = asyncio.create_task(bring_up(), name="sampler start")
+    # A local sampler is up at once; a Ray pool keeps starting while /readyz says 503.
+    await asyncio.wait({up}, timeout=1.0)
     try:
         yield
     finally:

@@ -426,6 +426,10 @@ class JobManager:
     async def submit(self, owner: str, body: JobCreate, idempotency_key: str | None = None
                      ) -> JobRow:
         """Validate, admit and start a job; returns its row at once (status ``queued``)."""
+        if not self.backend.ready:
+            raise ApiError(503, "not_ready", f"the {self.backend.name} sampler is starting; "
+                           "retry shortly (see /readyz)",
+                           headers={"Retry-After": str(self.settings.retry_after_s)})
         check_job_limits(self.settings, body)
         name, params = resolve_policy(self.settings, body)
         plans: list[np.ndarray] | None = None
@@ -727,13 +731,16 @@ class JobManager:
         live = self._live.get(job_id)
         table: dict[str, list[Any]] | None = None
         plans = live.plans if live is not None else None
+        full: JobRow | None = None
         if live is not None and live.coordinator is not None:
             table = _arms_table(live.coordinator.policy)
-        elif row.result is not None:
-            table = row.result.get("arms")
+        else:
+            full = self.store.get_job(job_id)
+            assert full is not None
+            if full.result is not None:
+                table = full.result.get("arms")
         samples = int((row.snapshot or {}).get("samples", 0))
         if table is None:
-            full = self.store.get_job(job_id)
             assert full is not None
             ckpt = full.checkpoint
             if ckpt:
@@ -748,7 +755,7 @@ class JobManager:
         if live is not None and live.coordinator is not None and live.coordinator.latest:
             samples = live.coordinator.latest.samples
         if include_lines and plans is None:
-            full = self.store.get_job(job_id)
+            full = full or self.store.get_job(job_id)
             if full is not None and full.plans is not None:
                 plans = [np.asarray(p) for p in full.plans]
         arms = [ArmOut(index=i, mean=m, ci=(lo, hi), pulls=n, active=a,

@@ -143,7 +143,7 @@ class Store(ABC):
 
     @abstractmethod
     def get_job(self, job_id: str, *, light: bool = False) -> JobRow | None:
-        """The job; ``light`` leaves out the request, plans and checkpoint (``{}``/None)."""
+        """The job; ``light`` leaves out the request, plans, checkpoint and result."""
 
     @abstractmethod
     def update_job(self, job_id: str, **fields: Any) -> None: ...
@@ -167,9 +167,10 @@ _JSON_COLUMNS = ("request", "settings", "plans", "snapshot", "checkpoint", "resu
 _JOB_COLUMNS = ("id", "owner", "status", "shape_id", "request", "settings", "plans", "snapshot",
                 "checkpoint", "result", "error", "created_at", "updated_at", "started_at",
                 "finished_at")
-# What a listing or a status read needs: not the request body, plans or checkpoint.
-_LIGHT_COLUMNS = ("seq", "id", "owner", "status", "shape_id", "settings", "snapshot", "result",
-                  "error", "created_at", "updated_at", "started_at", "finished_at")
+# What a listing or a status read needs: not the request body, plans, checkpoint or the
+# final arm table (each can be megabytes for thousands of arms).
+_LIGHT_COLUMNS = ("seq", "id", "owner", "status", "shape_id", "settings", "snapshot", "error",
+                  "created_at", "updated_at", "started_at", "finished_at")
 
 
 def _dumps(value: Any) -> str | None:

@@ -159,3 +159,41 @@ class UvicornProcess:
                 self.proc.wait(15)
             except subprocess.TimeoutExpired:
                 self.kill()
+
+
+class GatedBackend:
+    """A local sampler backend that comes up only when ``GatedBackend.gate`` is set
+    (or fails to, with ``GatedBackend.fail``): for readiness tests."""
+
+    name = "local"
+    gate: asyncio.Event | None = None
+    fail: str | None = None
+
+    def __init__(self, settings: Settings) -> None:
+        from graspbandit.service.jobs import LocalBackend
+
+        self.inner = LocalBackend(settings)
+
+    async def start(self) -> None:
+        assert GatedBackend.gate is not None
+        await GatedBackend.gate.wait()
+        if GatedBackend.fail:
+            raise RuntimeError(GatedBackend.fail)
+        await self.inner.start()
+
+    async def close(self) -> None:
+        await self.inner.close()
+
+    @property
+    def ready(self) -> bool:
+        return self.inner.ready
+
+    @property
+    def size(self) -> int:
+        return self.inner.size
+
+    def sampler(self, evaluator: Any, *, job_id: str) -> Any:
+        return self.inner.sampler(evaluator, job_id=job_id)
+
+    def release(self, sampler: Any) -> None:
+        self.inner.release(sampler)
