@@ -10,11 +10,18 @@
 
 from __future__ import annotations
 
+import os
+
+# Parallelism comes from jobs and sampler actors, not from BLAS threads: a
+# multi-threaded BLAS on a busy machine oversubscribes the cores and made a
+# GPIS fit 10x slower in our measurements. Set before numpy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import contextlib
 import json
 import logging
-import os
 import socket
 import sys
 import tempfile
