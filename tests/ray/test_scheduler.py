@@ -80,15 +80,38 @@ def test_pieces_go_to_their_owner_and_others_steal_only_when_it_is_busy() -> Non
     s.add_job("j", 2)
     home0 = s.home("j", 0)
     other = 1 - home0
-    s.enqueue(_tasks("j", [0] * 8))
+    s.enqueue(_tasks("j", [0] * 40))
     assert s.next_call(other) == []  # not its block, owner has free slots
     assert s.next_call(other, steal=True) == []
     assert len(s.next_call(home0)) == 2
     assert s.next_call(other, steal=True) == []  # owner still has a free slot
-    assert len(s.next_call(home0)) == 2  # owner now saturated
+    assert len(s.next_call(home0)) == 2  # owner now saturated, 36 pieces (72 ms) behind
     stolen = s.next_call(other, steal=True)
     assert len(stolen) == 2
     assert s.owners("j", 0) == {0, 1}  # the thief owns the block now
+
+
+def test_no_steal_when_the_owner_gets_to_it_sooner() -> None:
+    s = _sched(actors=2, max_calls=2, target_call_s=0.009)
+    s.add_job("j", 2)
+    home0 = s.home("j", 0)
+    s.actors[home0].built["j"] = {0}
+    s.enqueue(_tasks("j", [0] * 3))
+    assert len(s.next_call(home0)) == 1
+    assert len(s.next_call(home0)) == 1
+    # One piece (2 ms) left: its owner gets to it before a thief could build the arm.
+    assert s.next_call(1 - home0, steal=True) == []
+
+
+def test_a_small_batch_is_shared_by_every_actor() -> None:
+    s = _sched(actors=2, max_calls=2, target_call_s=0.04)
+    s.add_job("j", 1)
+    s.jobs["j"].owners[0] = {0, 1}
+    for aid in (0, 1):
+        s.actors[aid].built["j"] = {0}
+    s.enqueue(_tasks("j", [0] * 8, samples=4000))  # 64 ms of work: under 4 calls' target
+    sizes = [len(s.next_call(aid)) for aid in (0, 1, 0, 1)]
+    assert sizes == [2, 2, 2, 2]
 
 
 def test_forgotten_actor_owns_nothing() -> None:

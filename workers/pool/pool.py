@@ -105,6 +105,9 @@ class ActorStats:
         Completed by this slot.
     busy_s : float
         Seconds the actor spent in calls (building and sampling), as it measured.
+    cpu_s : float
+        CPU seconds of the actor process in those calls (less than ``busy_s``
+        when other processes took its core).
     restarts : int
         Incarnations after the first (Ray restarts and replacements).
     max_in_flight : int
@@ -119,6 +122,7 @@ class ActorStats:
     pieces: int
     samples: int
     busy_s: float
+    cpu_s: float
     restarts: int
     max_in_flight: int
 
@@ -238,6 +242,7 @@ class _Slot:
     pieces: int = 0
     samples: int = 0
     busy_s: float = 0.0
+    cpu_s: float = 0.0
     restarts: int = 0
     probing: bool = False
     generation: int = 0  # bumps when the actor is replaced by a new one
@@ -426,7 +431,7 @@ class SamplerPool:
             actors=tuple(ActorStats(
                 aid=s.aid, pid=s.pid, node_id=s.node_id, healthy=sched[s.aid].healthy,
                 calls=s.calls, pieces=s.pieces, samples=s.samples, busy_s=s.busy_s,
-                restarts=s.restarts, max_in_flight=sched[s.aid].max_in_flight)
+                cpu_s=s.cpu_s, restarts=s.restarts, max_in_flight=sched[s.aid].max_in_flight)
                 for s in self._slots),
             wall_s=time.monotonic() - self._started, lost_calls=self._lost_calls,
             resent_pieces=self._resent, discarded_pieces=self._discarded)
@@ -606,6 +611,7 @@ class SamplerPool:
         self._answered(slot, report.pid, report.node_id)
         slot.calls += 1
         slot.busy_s += report.busy_s
+        slot.cpu_s += report.cpu_s
         now = time.monotonic()
         by_key = {(t.job, t.key): t for t in tasks}
         for jr in report.jobs:

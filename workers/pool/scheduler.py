@@ -6,21 +6,27 @@ slot — what should its next call carry?* The rules:
 
 - **Slots**: an actor has at most ``max_calls`` calls in flight (one running,
   the rest queued behind it in the actor, so it never idles between calls).
-- **Size**: a call carries pieces until their estimated cost reaches
-  ``target_call_s``. Cost = samples × the job's measured seconds per sample +
-  arms to build × its measured build seconds per arm (exponentially weighted,
-  per job), so call sizes follow the measured sample cost.
+- **Size**: a call carries pieces until their estimated cost reaches its
+  budget: ``target_call_s``, or, when little work is waiting, the waiting
+  work split evenly over the free slots (never below a quarter of the
+  target) — so one batch is shared by every idle actor instead of filling
+  one actor's call. Cost = samples × the job's measured seconds per sample + arms
+  to build × its measured build seconds per arm (exponentially weighted, per
+  job), so call sizes follow the measured sample cost.
 - **Affinity**: each block of a job has a *home* actor — rendezvous hashing of
   ``(job, block)`` over the healthy actors, with bounded load (no actor gets
   more than ``ceil(blocks / actors)`` homes) — and a set of actors that already
   ran it. Pieces go to their owners, so an arm's line distributions are built
   in about one actor of the cluster. When an actor is unhealthy its blocks get
   new homes among the others; a restarted actor is forgotten as an owner.
-- **Stealing**: an actor with nothing of its own may take pieces of blocks whose
-  owners are all busy (every slot taken). It becomes an owner of that block.
-  This keeps every core busy when the active set has shrunk to a few arms
-  whose blocks happen to live on one actor; the price (a duplicate build) is
-  counted.
+- **Stealing**: an actor with nothing of its own may take a piece of a block
+  whose owners are all busy (every slot taken) *and* whose least-loaded owner
+  has more work queued than the thief needs to build and sample the piece
+  plus one call — so a steal happens only when it finishes the piece sooner
+  than waiting would. The thief becomes an owner of the block. This keeps
+  every core busy when the active set has shrunk to a few arms whose blocks
+  live on one actor, or when one actor straggles; the price (a duplicate
+  build) is counted.
 - **Fairness**: jobs are served round-robin by call: the job that supplied the
   first piece of a call goes to the back of the line. Calls have about the
   same duration, so jobs share the pool's time about equally, and a small job
@@ -46,7 +52,8 @@ DEFAULT_BUILD_S = 5e-3
 """Prior cost of building one arm's line distributions until measured."""
 
 _DECAY = 0.7  # weight of the past in the cost estimates, per call
-_OVERSHOOT = 1.5  # a call may exceed its target by this factor to take one more piece
+_OVERSHOOT = 1.5  # a call may exceed its budget by this factor to take one more piece
+_MIN_SHARE = 0.25  # smallest call budget, as a share of target_call_s
 
 
 @dataclass(eq=False)
@@ -111,9 +118,13 @@ class _Cost:
 class _Actor:
     aid: int
     healthy: bool = True
-    in_flight: int = 0
     max_in_flight: int = 0
+    outstanding: deque[float] = field(default_factory=deque)  # estimated s of each call out
     built: dict[str, set[int]] = field(default_factory=dict)  # job -> arms it holds
+
+    @property
+    def in_flight(self) -> int:
+        return len(self.outstanding)
 
 
 @dataclass
@@ -182,8 +193,10 @@ class Scheduler:
         return [a.aid for a in sorted(free, key=lambda a: (a.in_flight, a.aid))]
 
     def call_finished(self, aid: int) -> None:
+        """A call of ``aid`` came back or was lost (an actor runs its calls in order)."""
         actor = self.actors[aid]
-        actor.in_flight = max(0, actor.in_flight - 1)
+        if actor.outstanding:
+            actor.outstanding.popleft()
 
     # --------------------------------------------------------------- jobs
     def add_job(self, job_id: str, num_blocks: int) -> None:
@@ -283,10 +296,11 @@ class Scheduler:
         actor = self.actors[aid]
         if not actor.healthy or actor.in_flight >= self.max_calls:
             return []
-        budget = self.target_call_s
+        budget = self._budget()
         spent = 0.0
         out: list[PieceTask] = []
         first: str | None = None
+        backlog = self._backlogs() if steal else {}
         for job_id in list(self._rr):
             job = self.jobs[job_id]
             keep: list[PieceTask] = []
@@ -305,12 +319,20 @@ class Scheduler:
                     continue
                 trial = set(planned)
                 cost = self._cost(job, t, actor, trial)
+                if not mine and min((backlog.get(o, 0.0) for o in owners), default=math.inf
+                                    ) <= cost + budget:
+                    keep.append(t)  # its owner gets to it sooner than a steal would
+                    continue
                 if out and spent + cost > budget * _OVERSHOOT:
                     keep.append(t)
                     continue
                 planned = trial
                 out.append(t)
                 spent += cost
+                if not mine:
+                    share = t.samples * job.sample_cost.value / len(owners)
+                    for o in owners:
+                        backlog[o] = backlog.get(o, 0.0) - share
                 job.owners.setdefault(t.block, set()).add(aid)
                 if first is None:
                     first = job_id
@@ -321,10 +343,38 @@ class Scheduler:
             self._rr.remove(first)
             self._rr.append(first)
         if out:
-            actor.in_flight += 1
+            actor.outstanding.append(spent)
             actor.max_in_flight = max(actor.max_in_flight, actor.in_flight)
             for t in out:
                 t.sends += 1
+        return out
+
+    def _budget(self) -> float:
+        """Seconds of work for the next call: the target, or what waits split over free slots."""
+        slots = sum(self.max_calls - a.in_flight for a in self.actors.values() if a.healthy)
+        waiting = sum(t.samples * j.sample_cost.value for j in self.jobs.values()
+                      for t in j.pending if not t.done)
+        share = waiting / max(slots, 1)
+        return min(self.target_call_s, max(_MIN_SHARE * self.target_call_s, share))
+
+    def _backlogs(self) -> dict[int, float]:
+        """Estimated seconds of work ahead of each healthy actor.
+
+        Its calls out count in full but the running one, which counts half; a
+        pending piece is shared evenly among its owners.
+        """
+        out = {a.aid: sum(a.outstanding) - (a.outstanding[0] / 2 if a.outstanding else 0.0)
+               for a in self.actors.values() if a.healthy}
+        for job in self.jobs.values():
+            for t in job.pending:
+                if t.done:
+                    continue
+                owners = self.owners(job.job_id, t.block)
+                if not owners:
+                    continue
+                share = t.samples * job.sample_cost.value / len(owners)
+                for o in owners:
+                    out[o] += share
         return out
 
     def record(self, aid: int, job_id: str, *, samples: int, sample_s: float,

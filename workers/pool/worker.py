@@ -98,10 +98,11 @@ class JobReport:
 
 @dataclass(frozen=True)
 class CallReport:
-    """The answer to one call: per-job reports and who answered."""
+    """The answer to one call: per-job reports, wall and CPU seconds, who answered."""
 
     jobs: list[JobReport]
     busy_s: float
+    cpu_s: float
     pid: int
     node_id: str
 
@@ -255,6 +256,7 @@ class SamplerWorker:
     def run(self, work: list[JobWork]) -> CallReport:
         """Sample every piece of ``work``; rewards come back in the pieces' order."""
         t0 = time.perf_counter()
+        c0 = time.process_time()
         reports = []
         for jw in work:
             job = self._job(jw.job_id, jw.spec)
@@ -273,7 +275,8 @@ class SamplerWorker:
                 samples=int(sum(int(p.counts.sum()) for p in jw.pieces)),
                 built_arms=built, evicted_arms=evicted,
                 cache_bytes=job.evaluator.cache.nbytes))
-        return CallReport(jobs=reports, busy_s=time.perf_counter() - t0, pid=os.getpid(),
+        return CallReport(jobs=reports, busy_s=time.perf_counter() - t0,
+                          cpu_s=time.process_time() - c0, pid=os.getpid(),
                           node_id=self._node_id())
 
     def end_job(self, job_id: str) -> bool:
