@@ -1,0 +1,347 @@
+"""Ray actor pool: scaling, efficiency against the in-process sampler, latency, memory.
+
+Run from the repository root::
+
+    .venv/bin/python bench/bench_pool.py            # about 1–2 minutes on 2 cores
+
+One GPIS (a bundled object), 64 random two-finger grasp plans, and the same
+coordinator workload for every sampler: the ``uniform`` policy, batches of
+``BATCH`` pulls, ``IN_FLIGHT`` batches out, ``BUDGET`` samples, on warm caches
+(a warm-up job builds every arm first). Samplers, all in this one run:
+
+* ``in-process``: :class:`~graspbandit.service.sampling.LocalSampler` over
+  :class:`~graspbandit.workers.evaluator.GraspEvaluator` (one thread);
+* ``in-process pieces``: :class:`~graspbandit.workers.pool.PieceSampler` (the
+  pool's pieces and rewards, one thread, no Ray);
+* ``pool, 1 actor`` and ``pool, 2 actors``: :class:`~graspbandit.workers.pool.RaySampler`.
+
+Rounds alternate the samplers and each keeps its best round (the machine is
+shared). Also measured: time from a cold job's start to its first anytime
+result, actor memory per job (RSS and cache, 64 and 512 arms), per-actor
+utilisation and duplicate builds under ``successive_elimination`` (the active
+set shrinks). ``OPENBLAS_NUM_THREADS=1`` everywhere (set here, before numpy
+loads, and for the actors by the pool's settings). Writes
+``bench/results/pool.md`` and ``bench/results/pool.png``; exits with status 1
+if 2 actors are less than 1.8× one actor or the pool keeps less than 85 % of
+the in-process throughput per core.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import asyncio
+import datetime
+import logging
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+import ray
+
+from graspbandit.service.coordinator import Coordinator, JobConfig, make_job_policy
+from graspbandit.service.sampling import LocalSampler
+from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.workers.evaluator import GraspEvaluator
+from graspbandit.workers.gpis import GPIS
+from graspbandit.workers.mass import mass_properties
+from graspbandit.workers.objects import make_object
+from graspbandit.workers.pool import JobSpec, PieceSampler, PoolSettings, SamplerPool
+
+log = logging.getLogger("bench_pool")
+
+OBJECT = "measuring_cup"
+ARMS = 64
+BIG_ARMS = 512
+BATCH = 65_536
+IN_FLIGHT = 4
+BUDGET = 2_000_000
+ROUNDS = 3
+TARGET_SCALING = 1.8
+TARGET_EFFICIENCY = 0.85
+OUT = Path(__file__).resolve().parent / "results"
+
+
+@dataclass
+class Run:
+    name: str
+    cores: int
+    samples_per_s: float
+    wall_s: float
+    driver_cpu_s: float
+    actor_cpu_s: float
+    samples: int
+
+    @property
+    def samples_per_cpu_s(self) -> float:
+        """Samples per CPU second of every process doing the work (driver and actors)."""
+        return self.samples / (self.driver_cpu_s + self.actor_cpu_s)
+
+
+def _config(seed: int, budget: int = BUDGET) -> JobConfig:
+    return JobConfig(seed=seed, budget=budget, batch_size=BATCH, max_in_flight=IN_FLIGHT,
+                     stop_on_single_arm=False, stop_on_confidence=False,
+                     snapshot_interval_s=0.0)
+
+
+async def _job(sampler: Any, config: JobConfig, policy: str = "uniform") -> tuple[float, Any]:
+    coord = Coordinator(make_job_policy(policy, sampler, config), sampler, config)
+    t0 = time.perf_counter()
+    final = await coord.run()
+    return time.perf_counter() - t0, final
+
+
+async def _first_result(sampler: Any, config: JobConfig) -> float:
+    """Seconds from a job's start to its first snapshot with samples."""
+    coord = Coordinator(make_job_policy("uniform", sampler, config), sampler, config)
+    sub = coord.subscribe()
+    t0 = time.perf_counter()
+    task = asyncio.ensure_future(coord.run())
+    first = None
+    async for snap in sub:
+        if snap.samples > 0 and first is None:
+            first = time.perf_counter() - t0
+            coord.cancel()
+    await task
+    assert first is not None
+    return first
+
+
+def _throughput(name: str, cores: int, run: Callable[[], Any],
+                pool: SamplerPool | None = None) -> Run:
+    before = pool.stats() if pool is not None else None
+    cpu0 = time.process_time()
+    wall, final = asyncio.run(run())
+    driver = time.process_time() - cpu0
+    actors = 0.0
+    if pool is not None and before is not None:
+        actors = sum(a.cpu_s - b.cpu_s for a, b in zip(pool.stats().actors, before.actors,
+                                                       strict=True))
+    return Run(name, cores, final.samples / wall, wall, driver, actors, final.samples)
+
+
+def _evaluator(gpis: GPIS, n: int, seed: int) -> GraspEvaluator:
+    mp = mass_properties(gpis)
+    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, n,
+                               np.random.default_rng(seed))
+    return GraspEvaluator(gpis, list(plans), center_of_mass=mp.center_of_mass,
+                          torque_scale=mp.torque_scale)
+
+
+def main() -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    logging.getLogger("graspbandit").setLevel(logging.WARNING)
+    load0 = os.getloadavg()
+    obj = make_object(OBJECT, 25, seed=0)
+    gpis = GPIS(seed=0).fit(obj.observations)
+    ev = _evaluator(gpis, ARMS, 1)
+    spec = JobSpec.from_evaluator(ev)
+    warm = _config(99, budget=ARMS * 256)
+
+    # In-process samplers, warmed once (their caches then stay warm).
+    local = LocalSampler(ev)
+    pieces = PieceSampler(spec)
+    asyncio.run(_job(local, warm))
+    asyncio.run(_job(pieces, warm))
+
+    pool1 = SamplerPool(PoolSettings(num_actors=1))
+    pool2: SamplerPool | None = None
+    runs: dict[str, list[Run]] = {}
+    pool_stats: dict[str, Any] = {}
+    try:
+        s1 = pool1.open_job(spec, job_id="bench-1")
+        asyncio.run(_job(s1, warm))
+        for r in range(ROUNDS):
+            log.info("round %d/%d", r + 1, ROUNDS)
+            runs.setdefault("in-process", []).append(_throughput(
+                "in-process", 1, lambda r=r: _job(local, _config(r))))
+            runs.setdefault("in-process pieces", []).append(_throughput(
+                "in-process pieces", 1, lambda r=r: _job(pieces, _config(r))))
+            runs.setdefault("pool, 1 actor", []).append(_throughput(
+                "pool, 1 actor", 1, lambda r=r: _job(s1, _config(r)), pool1))
+        s1.close()
+        pool1.close()
+        pool2 = SamplerPool(PoolSettings(num_actors=2))
+        s2 = pool2.open_job(spec, job_id="bench-2")
+        asyncio.run(_job(s2, warm))
+        before = pool2.stats()
+        for r in range(ROUNDS):
+            runs.setdefault("pool, 2 actors", []).append(_throughput(
+                "pool, 2 actors", 2, lambda r=r: _job(s2, _config(r)), pool2))
+        after = pool2.stats()
+        pool_stats["uniform_util"] = after.utilisation(before)
+        pool_stats["uniform_job"] = s2.stats()
+        s2.close()
+
+        # Shrinking active set: successive elimination on a cold job.
+        before = pool2.stats()
+        se = pool2.open_job(spec, job_id="bench-se")
+        se_wall, se_final = asyncio.run(_job(se, _config(7, budget=4_000_000),
+                                             "successive_elimination"))
+        pool_stats["se_util"] = pool2.stats().utilisation(before)
+        pool_stats["se_job"] = se.stats()
+        pool_stats["se_final"] = se_final
+        pool_stats["se_wall"] = se_wall
+        se.close()
+
+        # Time to the first anytime result on a cold job (builds included).
+        first = {
+            "in-process": asyncio.run(_first_result(LocalSampler(spec.evaluator()),
+                                                    _config(5))),
+            "in-process pieces": asyncio.run(_first_result(PieceSampler(spec), _config(5))),
+        }
+        cold = pool2.open_job(spec, job_id="bench-cold")
+        first["pool, 2 actors"] = asyncio.run(_first_result(cold, _config(5)))
+        cold.close()
+
+        memory = _memory(pool2, gpis)
+    finally:
+        if not pool1.closed:
+            pool1.close()
+        if pool2 is not None:
+            pool2.close()
+    load1 = os.getloadavg()
+    return _report(runs, pool_stats, first, memory, spec, (load0, load1))
+
+
+def _memory(pool: SamplerPool, gpis: GPIS) -> list[dict[str, Any]]:
+    """RSS of the actors before, while and after holding one job of 64 and 512 arms."""
+    out = []
+    for n in (ARMS, BIG_ARMS):
+        ev = _evaluator(gpis, n, 3)
+        idle = asyncio.run(pool.memory())
+        sampler = pool.open_job(ev, job_id=f"mem-{n}")
+        asyncio.run(_job(sampler, _config(11, budget=n * 256)))
+        held = asyncio.run(pool.memory())
+        stats = sampler.stats()
+        sampler.close()
+        time.sleep(0.3)
+        freed = asyncio.run(pool.memory())
+        out.append({
+            "arms": n, "spec_mb": stats.spec_bytes / 2**20,
+            "cache_mb": sum(m.cache_bytes.get(f"mem-{n}", 0) for m in held) / 2**20,
+            "rss_idle_mb": sum(m.rss_bytes for m in idle) / 2**20,
+            "rss_held_mb": sum(m.rss_bytes for m in held) / 2**20,
+            "rss_after_mb": sum(m.rss_bytes for m in freed) / 2**20,
+            "actors": len(held), "dup": stats.duplicate_build_ratio,
+        })
+    return out
+
+
+def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, float],
+            memory: list[dict[str, Any]], spec: JobSpec,
+            load: tuple[tuple[float, ...], tuple[float, ...]]) -> int:
+    best = {k: max(v, key=lambda r: r.samples_per_s) for k, v in runs.items()}
+    base = best["in-process"].samples_per_s
+    base_pieces = best["in-process pieces"].samples_per_s
+    strict = max(base, base_pieces)
+    one, two = best["pool, 1 actor"].samples_per_s, best["pool, 2 actors"].samples_per_s
+    scaling = two / one
+    efficiency = {k: r.samples_per_s / r.cores / strict for k, r in best.items()}
+    cpu = platform.processor() or platform.machine()
+    with open("/proc/cpuinfo") as f:
+        for line in f:
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    lines = [
+        "# Ray actor pool benchmark", "",
+        f"`.venv/bin/python bench/bench_pool.py` — {datetime.date.today().isoformat()}, "
+        f"{cpu}, {os.cpu_count()} cores shared with other jobs (load average "
+        f"{load[0][0]:.1f} at the start, {load[1][0]:.1f} at the end); Python "
+        f"{platform.python_version()}, numpy {np.__version__}, ray {ray.__version__}.", "",
+        f"Workload: {OBJECT} GPIS, {ARMS} grasp plans ({spec.num_blocks} blocks of "
+        f"{spec.block_arms} arms, pieces of at most {spec.piece_samples} samples), `uniform` "
+        f"policy, batches of {BATCH:,} pulls, {IN_FLIGHT} in flight, {BUDGET:,} samples per "
+        f"run, warm caches; best of {ROUNDS} alternating rounds.", "",
+        "| sampler | cores | samples/s | per core vs best in-process | best run (s) | "
+        "driver CPU (s) | actor CPU (s) | samples per CPU-s | vs best in-process |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    cpu_base = max(best["in-process"].samples_per_cpu_s,
+                   best["in-process pieces"].samples_per_cpu_s)
+    for k, r in best.items():
+        lines.append(f"| {k} | {r.cores} | {r.samples_per_s:,.0f} | {efficiency[k]:.0%} | "
+                     f"{r.wall_s:.2f} | {r.driver_cpu_s:.2f} | {r.actor_cpu_s:.2f} | "
+                     f"{r.samples_per_cpu_s:,.0f} | {r.samples_per_cpu_s / cpu_base:.0%} |")
+    uj, sj = ps["uniform_job"], ps["se_job"]
+    lines += [
+        "", f"- Scaling 1 → 2 actors: **{scaling:.2f}×** (target ≥ {TARGET_SCALING}×).",
+        f"- Per-core throughput of 2 actors: **{efficiency['pool, 2 actors']:.0%}** of the "
+        f"best in-process sampler (target ≥ {TARGET_EFFICIENCY:.0%}); in-process pieces vs "
+        f"the plain evaluator: {base_pieces / base:.2f}×.",
+        f"- Utilisation, 2 actors, uniform runs: "
+        f"{', '.join(f'{u:.0%}' for u in ps['uniform_util'])}; duplicate-build ratio "
+        f"{uj.duplicate_build_ratio:.2f} ({uj.builds} builds of {uj.arms_built} arms).",
+        f"- Shrinking active set (`successive_elimination`, cold job, "
+        f"{ps['se_final'].samples:,} samples in {ps['se_wall']:.2f} s, "
+        f"{ps['se_final'].active} arm(s) left): utilisation "
+        f"{', '.join(f'{u:.0%}' for u in ps['se_util'])}; duplicate-build ratio "
+        f"{sj.duplicate_build_ratio:.2f} ({sj.builds} builds of {sj.arms_built} arms); "
+        f"busy s by actor {', '.join(f'{v:.2f}' for v in sj.busy_by_actor.values())}.",
+        "", "Time from a cold job's start to its first anytime result (first batch of "
+        f"{BATCH:,} pulls over {ARMS} arms; every arm is built first):", "",
+        "| sampler | first result (s) |", "|---|---:|",
+    ]
+    lines += [f"| {k} | {v:.3f} |" for k, v in first.items()]
+    lines += ["", "Actor memory per job (2 actors, summed; RSS from psutil):", "",
+              "| arms | spec (MB) | line cache (MB) | RSS idle (MB) | RSS holding the job "
+              "(MB) | RSS after it ended (MB) | duplicate builds |",
+              "|---:|---:|---:|---:|---:|---:|---:|"]
+    for m in memory:
+        lines.append(f"| {m['arms']} | {m['spec_mb']:.2f} | {m['cache_mb']:.1f} | "
+                     f"{m['rss_idle_mb']:.0f} | {m['rss_held_mb']:.0f} | "
+                     f"{m['rss_after_mb']:.0f} | {m['dup']:.2f} |")
+    text = "\n".join(lines) + "\n"
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "pool.md").write_text(text)
+    sys.stdout.write(text)
+    _plot(best, ps, efficiency)
+    ok = scaling >= TARGET_SCALING and efficiency["pool, 2 actors"] >= TARGET_EFFICIENCY
+    if not ok:
+        log.error("below target: scaling %.2f, efficiency %.2f", scaling,
+                  efficiency["pool, 2 actors"])
+    return 0 if ok else 1
+
+
+def _plot(best: dict[str, Run], ps: dict[str, Any], efficiency: dict[str, float]) -> None:
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    names = list(best)
+    vals = [best[k].samples_per_s / 1e3 for k in names]
+    bars = ax1.bar(range(len(names)), vals, color=["#888", "#aaa", "#4a7ab5", "#2b5b95"])
+    for b, k in zip(bars, names, strict=True):
+        ax1.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{efficiency[k]:.0%}/core",
+                 ha="center", va="bottom", fontsize=8)
+    ax1.set_xticks(range(len(names)), [n.replace(", ", "\n") for n in names], fontsize=8)
+    ax1.set_ylabel("thousand samples / s")
+    ax1.set_title("throughput (warm caches)")
+    width = 0.35
+    for i, (key, label) in enumerate((("uniform_util", "uniform"),
+                                      ("se_util", "successive elimination"))):
+        u = ps[key]
+        ax2.bar(np.arange(len(u)) + i * width, [100 * x for x in u], width, label=label)
+    ax2.set_xticks(np.arange(len(ps["uniform_util"])) + width / 2,
+                   [f"actor {i}" for i in range(len(ps["uniform_util"]))])
+    ax2.set_ylabel("busy %")
+    ax2.set_ylim(0, 105)
+    ax2.set_title("utilisation, 2 actors")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(OUT / "pool.png", dpi=120)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
