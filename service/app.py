@@ -28,7 +28,7 @@ from graspbandit.service.jobs import JobManager, load_backend
 from graspbandit.service.metrics import Metrics, MetricsMiddleware
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
-from graspbandit.service.store import open_store
+from graspbandit.service.store import StoreThread, open_store
 
 __all__ = ["VERSION", "BodyLimitMiddleware", "create_app", "run_server"]
 
@@ -87,8 +87,9 @@ def _key_hashes(settings: Settings) -> set[str]:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     metrics: Metrics = app.state.metrics
-    store = await asyncio.to_thread(open_store, settings.db)
-    await asyncio.to_thread(store.set_api_key_hashes, _key_hashes(settings))
+    db = StoreThread()
+    store = await db(open_store, settings.db)
+    await db(store.set_api_key_hashes, _key_hashes(settings))
     app.state.key_hashes = frozenset(store.api_key_hashes())
     app.state.store = store
     backend = load_backend(settings)
@@ -96,8 +97,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.backend_error = None
     metrics.pool_size.set_function(lambda: backend.size if backend.ready else 0)
     metrics.pool_ready.set_function(lambda: 1.0 if backend.ready else 0.0)
-    shapes = ShapeService(store, settings, metrics)
-    jobs = JobManager(settings, store, shapes, backend, metrics)
+    shapes = ShapeService(store, settings, metrics, db)
+    jobs = JobManager(settings, store, shapes, backend, metrics, db)
     app.state.shapes = shapes
     app.state.jobs = jobs
     resumed = await jobs.start()
@@ -125,6 +126,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await jobs.close()
         with contextlib.suppress(Exception):
             await backend.close()
+        db.close()
         store.close()
 
 

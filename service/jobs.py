@@ -36,6 +36,7 @@ import threading
 import time
 import weakref
 from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -56,7 +57,13 @@ from graspbandit.service.policies import DEFAULT_POLICY, get_policy_class, make_
 from graspbandit.service.sampling import LocalSampler, Sampler, SamplerError
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import FittedShape, ShapeService, canonical_json
-from graspbandit.service.store import ACTIVE_STATUSES, IdempotencyConflict, JobRow, Store
+from graspbandit.service.store import (
+    ACTIVE_STATUSES,
+    IdempotencyConflict,
+    JobRow,
+    Store,
+    StoreThread,
+)
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.errors import GraspBanditError, ValidationError
 from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
@@ -115,34 +122,87 @@ class _SerialEvaluator:
             return self.inner.pull(arms, counts, rng)
 
 
+class _LocalJobSampler:
+    """One job's in-process sampler on the backend's thread pool.
+
+    Rewards are exactly :class:`LocalSampler`'s (``pull_now`` with the batch
+    seed); the difference is where it runs and what an abandoned batch costs:
+    one the coordinator cancels (the deadline passed) before a worker thread
+    picked it up is skipped, not computed for nobody.
+    """
+
+    def __init__(self, evaluator: _SerialEvaluator, executor: ThreadPoolExecutor,
+                 concurrency: int) -> None:
+        self.local = LocalSampler(evaluator, concurrency=concurrency)
+        self.executor = executor
+        self._limit = asyncio.Semaphore(concurrency)
+
+    @property
+    def num_arms(self) -> int:
+        return self.local.num_arms
+
+    @property
+    def reward_bound(self) -> float:
+        return self.local.reward_bound
+
+    async def sample(self, arms: Any, counts: Any, seed: np.random.SeedSequence
+                     ) -> list[np.ndarray]:
+        abandoned = threading.Event()
+
+        def work() -> list[np.ndarray] | None:
+            if abandoned.is_set():
+                return None
+            return self.local.pull_now(arms, counts, seed)
+
+        async with self._limit:
+            fut = asyncio.get_running_loop().run_in_executor(self.executor, work)
+            try:
+                out = await fut
+            except asyncio.CancelledError:
+                abandoned.set()
+                raise
+        if out is None:  # pragma: no cover - only after a cancellation
+            raise asyncio.CancelledError
+        return out
+
+
 class LocalBackend:
-    """In-process sampling: each job's batches run in worker threads (no Ray)."""
+    """In-process sampling: each job's batches run on a pool of worker threads (no Ray).
+
+    The pool (``local_workers`` threads, default one per CPU) is the backend's
+    own, so sampling never queues behind store writes or shape fits.
+    """
 
     name = "local"
 
     def __init__(self, settings: Settings) -> None:
         self.threads = settings.local_threads
-        self._ready = False
+        self.workers = settings.local_workers or os.cpu_count() or 1
+        self._executor: ThreadPoolExecutor | None = None
         self._locks: weakref.WeakKeyDictionary[GraspEvaluator, threading.Lock] = (
             weakref.WeakKeyDictionary())
 
     async def start(self) -> None:
-        self._ready = True
+        self._executor = ThreadPoolExecutor(self.workers, thread_name_prefix="graspbandit-pull")
 
     async def close(self) -> None:
-        self._ready = False
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = None
 
     @property
     def ready(self) -> bool:
-        return self._ready
+        return self._executor is not None
 
     @property
     def size(self) -> int:
-        return os.cpu_count() or 1
+        return self.workers
 
     def sampler(self, evaluator: GraspEvaluator, *, job_id: str) -> Sampler:
+        assert self._executor is not None, "the backend is not started"
         lock = self._locks.setdefault(evaluator, threading.Lock())
-        return LocalSampler(_SerialEvaluator(evaluator, lock), concurrency=self.threads)
+        return _LocalJobSampler(_SerialEvaluator(evaluator, lock), self._executor,
+                                self.threads)
 
     def release(self, sampler: Sampler) -> None:
         pass
@@ -381,9 +441,10 @@ class JobManager:
     """Submits, runs, checkpoints, resumes, cancels and reports jobs."""
 
     def __init__(self, settings: Settings, store: Store, shapes: ShapeService,
-                 backend: SamplerBackend, metrics: Metrics) -> None:
+                 backend: SamplerBackend, metrics: Metrics, db: StoreThread) -> None:
         self.settings = settings
         self.store = store
+        self.db = db
         self.shapes = shapes
         self.backend = backend
         self.metrics = metrics
@@ -402,7 +463,7 @@ class JobManager:
     # ---------------------------------------------------------- lifecycle
     async def start(self) -> int:
         """Resume every job the store lists as queued or running; returns how many."""
-        rows = await asyncio.to_thread(self.store.jobs_with_status, ACTIVE_STATUSES)
+        rows = await self.db(self.store.jobs_with_status, ACTIVE_STATUSES)
         for row in rows:
             log.info("resuming job %s (%s, %s)", row.id, row.status,
                      "from its checkpoint" if row.checkpoint else "from scratch")
@@ -437,7 +498,7 @@ class JobManager:
             plans = validate_plans([g.lines for g in body.grasps], "body.grasps")
         if isinstance(body.shape, ShapeRef):
             sid = body.shape.id
-            if await asyncio.to_thread(self.store.get_shape, sid, owner) is None:
+            if await self.db(self.store.get_shape, sid, owner) is None:
                 raise ApiError.not_found("shape", sid, "body.shape.id")
         else:
             sid = self.shapes.prepare(body.shape, "body.shape")
@@ -476,7 +537,7 @@ class JobManager:
                      request=body.model_dump(mode="json"), settings=resolved, shape_id=sid,
                      plans=None if plans is None else [p.tolist() for p in plans])
         try:
-            stored = await asyncio.to_thread(self.store.create_job, row, idem)
+            stored = await self.db(self.store.create_job, row, idem)
         except IdempotencyConflict as exc:
             raise self._idempotency_conflict(exc) from None
         if stored.id != row.id:  # a concurrent retry under the same key won the race
@@ -508,7 +569,7 @@ class JobManager:
         fields.setdefault("updated_at", time.time())
         for k, v in fields.items():
             setattr(live.row, k, v)
-        await asyncio.to_thread(self.store.update_job, live.id, **fields)
+        await self.db(self.store.update_job, live.id, **fields)
 
     async def _run(self, live: _Live) -> None:
         coord: Coordinator | None = None
@@ -559,7 +620,7 @@ class JobManager:
         """Shape, plans, arms, sampler and policy of a job (restored from its checkpoint)."""
         row = live.row
         if not row.request:  # a light row: load the body
-            full = await asyncio.to_thread(self.store.get_job, row.id)
+            full = await self.db(self.store.get_job, row.id)
             assert full is not None
             row.request, row.plans, row.checkpoint = full.request, full.plans, full.checkpoint
         body = JobCreate.model_validate(row.request)
@@ -584,7 +645,8 @@ class JobManager:
         if row.plans is None:
             update["plans"] = [p.tolist() for p in plans]
         await self._set(live, **update)
-        evaluator = await asyncio.to_thread(self._evaluator, fitted, plans, body, com, rho)
+        # Cheap (no line set-up happens here): on the loop, not behind numpy work in a pool.
+        evaluator = self._evaluator(fitted, plans, body, com, rho)
         live.sampler = self.backend.sampler(evaluator, job_id=row.id)
         sampler = _CountingSampler(live.sampler, self.metrics)
         s = row.settings
@@ -626,7 +688,7 @@ class JobManager:
             ckpt = coord.checkpoint()
             now = time.time()
             live.row.snapshot, live.row.updated_at = fields, now
-            await asyncio.to_thread(self.store.update_job, live.id, snapshot=fields,
+            await self.db(self.store.update_job, live.id, snapshot=fields,
                                     checkpoint=ckpt, updated_at=now)
 
     async def _finish(self, live: _Live, coord: Coordinator, final: Snapshot) -> None:
@@ -770,7 +832,7 @@ class JobManager:
         live = self._live.get(job_id)
         if live is not None and live.plans is not None:
             return live.plans
-        full = await asyncio.to_thread(self.store.get_job, job_id)
+        full = await self.db(self.store.get_job, job_id)
         if full is None or full.plans is None:
             return None
         return [np.asarray(p, dtype=float) for p in full.plans]

@@ -56,7 +56,10 @@ class Settings(BaseSettings):
     ray_address: str | None = Field(default=None,
                                     description="Ray cluster to join (None: start a local one)")
     local_threads: int = Field(default=1, ge=1,
-                               description="threads one job's local sampler may use at once")
+                               description="batches one job samples at once (local)")
+    local_workers: int | None = Field(default=None, ge=1,
+                                      description="sampling threads of the local backend "
+                                                  "(None: one per CPU)")
     default_policy: str | None = Field(
         default=None, description="policy of jobs that name none (None: the engine's default)")
     confidence_policy: str = Field(

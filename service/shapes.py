@@ -38,7 +38,7 @@ from graspbandit.client.models import (
 from graspbandit.service.errors import ApiError, field_prefix
 from graspbandit.service.metrics import Metrics
 from graspbandit.service.settings import Settings
-from graspbandit.service.store import ShapeRow, Store
+from graspbandit.service.store import ShapeRow, Store, StoreThread
 from graspbandit.workers.errors import GraspBanditError, ValidationError
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -165,8 +165,10 @@ def _fit(sid: str, body: ShapeCreate, record: dict[str, Any] | None, prefix: str
 class ShapeService:
     """Creates, caches and draws shapes."""
 
-    def __init__(self, store: Store, settings: Settings, metrics: Metrics) -> None:
+    def __init__(self, store: Store, settings: Settings, metrics: Metrics,
+                 db: StoreThread) -> None:
         self.store = store
+        self.db = db
         self.settings = settings
         self.metrics = metrics
         self._cache: collections.OrderedDict[str, FittedShape] = collections.OrderedDict()
@@ -187,13 +189,13 @@ class ShapeService:
                      ) -> tuple[ShapeRow, bool]:
         """The shape of ``body``, fitted now or found; returns ``(row, cached)``."""
         sid = self.prepare(body, prefix)
-        row = await asyncio.to_thread(self.store.get_shape, sid)
+        row = await self.db(self.store.get_shape, sid)
         if row is not None:
             self.metrics.shape_cache.labels("hit").inc()
-            await asyncio.to_thread(self.store.add_shape_owner, sid, owner)
+            await self.db(self.store.add_shape_owner, sid, owner)
             return row, True
         await self._fitted(sid, body, None, prefix, owner)
-        row = await asyncio.to_thread(self.store.get_shape, sid)
+        row = await self.db(self.store.get_shape, sid)
         assert row is not None
         return row, False
 
@@ -203,7 +205,7 @@ class ShapeService:
         if hit is not None:
             self._cache.move_to_end(sid)
             return hit
-        row = await asyncio.to_thread(self.store.get_shape, sid)
+        row = await self.db(self.store.get_shape, sid)
         if row is None:
             raise ApiError.not_found("shape", sid)
         return await self._fitted(sid, ShapeCreate.model_validate(row.request), row.record,
@@ -215,13 +217,13 @@ class ShapeService:
         if hit is not None:
             self._cache.move_to_end(sid)
             if owner is not None:
-                await asyncio.to_thread(self.store.add_shape_owner, sid, owner)
+                await self.db(self.store.add_shape_owner, sid, owner)
             return hit
         pending = self._inflight.get(sid)
         if pending is not None:
             fitted = await asyncio.shield(pending)
             if owner is not None:
-                await asyncio.to_thread(self.store.add_shape_owner, sid, owner)
+                await self.db(self.store.add_shape_owner, sid, owner)
             return fitted
         fut: asyncio.Future[FittedShape] = asyncio.get_running_loop().create_future()
         self._inflight[sid] = fut
@@ -234,7 +236,7 @@ class ShapeService:
                     self.metrics.shape_cache.labels("miss").inc()
                     row = ShapeRow(id=sid, request=body.model_dump(mode="json"), record=rec,
                                    created_at=time.time())
-                    await asyncio.to_thread(self.store.put_shape, row, owner or "")
+                    await self.db(self.store.put_shape, row, owner or "")
                 else:
                     self.metrics.shape_cache.labels("refit").inc()
             self._remember(fitted)

@@ -10,20 +10,24 @@ a restarted server can list finished jobs and resume running ones.
 
 from __future__ import annotations
 
+import asyncio
+import functools
 import json
 import sqlite3
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 __all__ = ["ACTIVE_STATUSES", "IdempotencyConflict", "JobRow", "SQLiteStore", "ShapeRow",
-           "Store", "open_store"]
+           "Store", "StoreThread", "open_store"]
 
 ACTIVE_STATUSES = ("queued", "running")
+T = TypeVar("T")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS api_keys (
@@ -354,6 +358,24 @@ class SQLiteStore(Store):
     def close(self) -> None:
         with self._lock:
             self._db.close()
+
+
+class StoreThread:
+    """Runs store calls from the event loop on one dedicated thread.
+
+    Not the loop's default executor: abandoned sampling or a long fit there
+    must never delay a job's final write (``/v1/plan`` answers after it).
+    """
+
+    def __init__(self) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="graspbandit-store")
+
+    async def __call__(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._pool, functools.partial(fn, *args, **kwargs))
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
 
 
 def open_store(path: str | Path | None) -> Store:
