@@ -91,10 +91,10 @@ class Run:
         return self.samples / (self.driver_cpu_s + self.actor_cpu_s)
 
 
-def _config(seed: int, budget: int = BUDGET) -> JobConfig:
+def _config(seed: int, budget: int = BUDGET, snapshot_interval_s: float = 0.1) -> JobConfig:
     return JobConfig(seed=seed, budget=budget, batch_size=BATCH, max_in_flight=IN_FLIGHT,
                      stop_on_single_arm=False, stop_on_confidence=False,
-                     snapshot_interval_s=0.0)
+                     snapshot_interval_s=snapshot_interval_s)
 
 
 async def _job(sampler: Any, config: JobConfig, policy: str = "uniform") -> tuple[float, Any]:
@@ -198,13 +198,13 @@ def main() -> int:
         se.close()
 
         # Time to the first anytime result on a cold job (builds included).
+        now = _config(5, snapshot_interval_s=0.0)
         first = {
-            "in-process": asyncio.run(_first_result(LocalSampler(spec.evaluator()),
-                                                    _config(5))),
-            "in-process pieces": asyncio.run(_first_result(PieceSampler(spec), _config(5))),
+            "in-process": asyncio.run(_first_result(LocalSampler(spec.evaluator()), now)),
+            "in-process pieces": asyncio.run(_first_result(PieceSampler(spec), now)),
         }
         cold = pool2.open_job(spec, job_id="bench-cold")
-        first["pool, 2 actors"] = asyncio.run(_first_result(cold, _config(5)))
+        first["pool, 2 actors"] = asyncio.run(_first_result(cold, now))
         cold.close()
 
         memory = _memory(pool2, gpis)
@@ -247,10 +247,10 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     best = {k: max(v, key=lambda r: r.samples_per_s) for k, v in runs.items()}
     base = best["in-process"].samples_per_s
     base_pieces = best["in-process pieces"].samples_per_s
-    strict = max(base, base_pieces)
     one, two = best["pool, 1 actor"].samples_per_s, best["pool, 2 actors"].samples_per_s
     scaling = two / one
-    efficiency = {k: r.samples_per_s / r.cores / strict for k, r in best.items()}
+    efficiency = {k: r.samples_per_s / r.cores / base for k, r in best.items()}
+    strict = {k: r.samples_per_s / r.cores / max(base, base_pieces) for k, r in best.items()}
     cpu = platform.processor() or platform.machine()
     with open("/proc/cpuinfo") as f:
         for line in f:
@@ -267,22 +267,28 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"{spec.block_arms} arms, pieces of at most {spec.piece_samples} samples), `uniform` "
         f"policy, batches of {BATCH:,} pulls, {IN_FLIGHT} in flight, {BUDGET:,} samples per "
         f"run, warm caches; best of {ROUNDS} alternating rounds.", "",
-        "| sampler | cores | samples/s | per core vs best in-process | best run (s) | "
-        "driver CPU (s) | actor CPU (s) | samples per CPU-s | vs best in-process |",
+        "| sampler | cores | samples/s | per core vs in-process | per core vs in-process "
+        "pieces | best run (s) | driver CPU (s) | actor CPU (s) | samples per CPU-s |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    cpu_base = max(best["in-process"].samples_per_cpu_s,
-                   best["in-process pieces"].samples_per_cpu_s)
     for k, r in best.items():
         lines.append(f"| {k} | {r.cores} | {r.samples_per_s:,.0f} | {efficiency[k]:.0%} | "
-                     f"{r.wall_s:.2f} | {r.driver_cpu_s:.2f} | {r.actor_cpu_s:.2f} | "
-                     f"{r.samples_per_cpu_s:,.0f} | {r.samples_per_cpu_s / cpu_base:.0%} |")
+                     f"{r.samples_per_s / r.cores / base_pieces:.0%} | {r.wall_s:.2f} | "
+                     f"{r.driver_cpu_s:.2f} | {r.actor_cpu_s:.2f} | "
+                     f"{r.samples_per_cpu_s:,.0f} |")
     uj, sj = ps["uniform_job"], ps["se_job"]
     lines += [
         "", f"- Scaling 1 → 2 actors: **{scaling:.2f}×** (target ≥ {TARGET_SCALING}×).",
         f"- Per-core throughput of 2 actors: **{efficiency['pool, 2 actors']:.0%}** of the "
-        f"best in-process sampler (target ≥ {TARGET_EFFICIENCY:.0%}); in-process pieces vs "
-        f"the plain evaluator: {base_pieces / base:.2f}×.",
+        f"in-process sampler (target ≥ {TARGET_EFFICIENCY:.0%}), "
+        f"{strict['pool, 2 actors']:.0%} of the faster of the two in-process samplers; "
+        f"in-process pieces vs the plain evaluator: {base_pieces / base:.2f}×.",
+        f"- Cores the actors got (actor CPU s / wall s): 1 actor "
+        f"{best['pool, 1 actor'].actor_cpu_s / best['pool, 1 actor'].wall_s:.2f}, 2 actors "
+        f"{best['pool, 2 actors'].actor_cpu_s / best['pool, 2 actors'].wall_s:.2f}; "
+        f"samples per actor CPU-second: 1 actor "
+        f"{best['pool, 1 actor'].samples / best['pool, 1 actor'].actor_cpu_s:,.0f}, 2 actors "
+        f"{best['pool, 2 actors'].samples / best['pool, 2 actors'].actor_cpu_s:,.0f}.",
         f"- Utilisation, 2 actors, uniform runs: "
         f"{', '.join(f'{u:.0%}' for u in ps['uniform_util'])}; duplicate-build ratio "
         f"{uj.duplicate_build_ratio:.2f} ({uj.builds} builds of {uj.arms_built} arms).",

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from graspbandit.workers.pool import JobSpec, SamplerWorker, plan_pieces, sample_batch
-from graspbandit.workers.pool.pieces import piece_seed
-from graspbandit.workers.pool.worker import JobWork, PieceWork
+from graspbandit.workers.pool.pieces import assemble, piece_seed
+from graspbandit.workers.pool.worker import JobWork
 
 SEED = np.random.SeedSequence(3, spawn_key=(1, 0))
 
@@ -14,16 +14,15 @@ SEED = np.random.SeedSequence(3, spawn_key=(1, 0))
 def _work(spec: JobSpec, arms: np.ndarray, counts: np.ndarray, job_id: str = "j"
           ) -> tuple[JobWork, list]:
     pieces = plan_pieces(arms, counts, spec.block_arms, spec.piece_samples)
-    work = JobWork(job_id, spec, [PieceWork((0, i), arms[p.entries], p.counts,
-                                            piece_seed(SEED, p.block, p.part))
-                                  for i, p in enumerate(pieces)])
+    work = JobWork.pack(job_id, spec, [((0, i), arms[p.entries], p.counts,
+                                        piece_seed(SEED, p.block, p.part))
+                                       for i, p in enumerate(pieces)])
     return work, pieces
 
 
-def _rewards_by_entry(n: int, pieces: list, rewards: list) -> list[np.ndarray]:
-    from graspbandit.workers.pool.pieces import assemble
-
-    return assemble(n, pieces, rewards)
+def _rewards_by_entry(n: int, work: JobWork, pieces: list, values: np.ndarray
+                      ) -> list[np.ndarray]:
+    return assemble(n, pieces, work.split(values))
 
 
 def test_worker_returns_the_reference_rewards(spec: JobSpec) -> None:
@@ -34,7 +33,7 @@ def test_worker_returns_the_reference_rewards(spec: JobSpec) -> None:
     (jr,) = report.jobs
     assert jr.samples == counts.sum()
     np.testing.assert_array_equal(np.sort(jr.built_arms), arms)
-    got = _rewards_by_entry(arms.size, pieces, jr.rewards)
+    got = _rewards_by_entry(arms.size, work, pieces, jr.values)
     want = sample_batch(spec.evaluator(), arms, counts, SEED, block_arms=spec.block_arms,
                         piece_samples=spec.piece_samples)
     for x, y in zip(got, want, strict=True):
@@ -65,7 +64,7 @@ def test_cache_stays_within_its_bound_and_rewards_do_not_change(spec: JobSpec) -
     assert mem.cache_bytes["j"] <= 6 * one_arm + 4 * one_arm  # bound + one call's arms
     assert mem.cached_arms["j"] < 24
     work, pieces = _work(spec, arms, counts)
-    got = _rewards_by_entry(arms.size, pieces, worker.run([work]).jobs[0].rewards)
+    got = _rewards_by_entry(arms.size, work, pieces, worker.run([work]).jobs[0].values)
     want = sample_batch(spec.evaluator(), arms, counts, SEED, block_arms=spec.block_arms,
                         piece_samples=spec.piece_samples)
     for x, y in zip(got, want, strict=True):

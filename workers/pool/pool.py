@@ -56,7 +56,6 @@ from graspbandit.workers.pool.worker import (
     CallReport,
     JobWork,
     MemoryReport,
-    PieceWork,
     SamplerWorker,
     WorkerInfo,
 )
@@ -510,19 +509,21 @@ class SamplerPool:
         by_job: dict[str, list[PieceTask]] = {}
         for t in tasks:
             by_job.setdefault(t.job, []).append(t)
-        work = [JobWork(job_id, [self._jobs[job_id].ref],
-                        [PieceWork(t.key, t.arms, t.counts, t.seed) for t in ts])
+        work = [JobWork.pack(job_id, [self._jobs[job_id].ref],
+                             [(t.key, t.arms, t.counts, t.seed) for t in ts])
                 for job_id, ts in by_job.items()]
         ref = slot.handle.run.remote(work)
-        self._spawn_task(self._await_call(aid, slot.generation, tasks, ref))
+        self._spawn_task(self._await_call(aid, slot.generation, by_job, work, ref))
 
     def _spawn_task(self, coro: Any) -> None:
         task = asyncio.ensure_future(coro)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _await_call(self, aid: int, generation: int, tasks: list[PieceTask],
+    async def _await_call(self, aid: int, generation: int,
+                          by_job: dict[str, list[PieceTask]], work: list[JobWork],
                           ref: Any) -> None:
+        tasks = [t for ts in by_job.values() for t in ts]
         try:
             report: CallReport = await asyncio.wait_for(asyncio.wrap_future(ref.future()),
                                                         self.settings.call_timeout_s)
@@ -538,7 +539,7 @@ class SamplerPool:
         except Exception as exc:  # the worker raised: the batch itself is bad
             self._fail(tasks, exc)
         else:
-            self._deliver(aid, tasks, report)
+            self._deliver(aid, by_job, work, report)
         finally:
             if not self._closed:
                 self.scheduler.call_finished(aid)
@@ -606,25 +607,24 @@ class SamplerPool:
             if req is not None and not req.future.done():
                 req.future.set_exception(PoolError(f"a sampler actor failed: {exc}"))
 
-    def _deliver(self, aid: int, tasks: list[PieceTask], report: CallReport) -> None:
+    def _deliver(self, aid: int, by_job: dict[str, list[PieceTask]], work: list[JobWork],
+                 report: CallReport) -> None:
         slot = self._slots[aid]
         self._answered(slot, report.pid, report.node_id)
         slot.calls += 1
         slot.busy_s += report.busy_s
         slot.cpu_s += report.cpu_s
         now = time.monotonic()
-        by_key = {(t.job, t.key): t for t in tasks}
-        for jr in report.jobs:
-            job = self._jobs.get(jr.job_id)
-            served = (np.unique(np.concatenate([by_key[(jr.job_id, k)].arms for k in jr.keys]))
-                      if jr.keys else np.empty(0, np.int64))
-            self.scheduler.record(aid, jr.job_id, samples=jr.samples, sample_s=jr.sample_s,
+        for jw, jr in zip(work, report.jobs, strict=True):
+            tasks = by_job[jw.job_id]
+            self.scheduler.record(aid, jw.job_id, samples=jr.samples, sample_s=jr.sample_s,
                                   built_arms=jr.built_arms, build_s=jr.build_s,
-                                  served_arms=served)
-            slot.pieces += len(jr.keys)
+                                  served_arms=np.unique(jw.arms))
+            slot.pieces += len(tasks)
             slot.samples += jr.samples
+            job = self._jobs.get(jw.job_id)
             if job is None:
-                self._discarded += len(jr.keys)
+                self._discarded += len(tasks)
                 continue
             c = job.counters
             c.calls += 1
@@ -633,17 +633,16 @@ class SamplerPool:
             c.busy_by_actor[aid] = c.busy_by_actor.get(aid, 0.0) + jr.sample_s + jr.build_s
             for arm in jr.built_arms.tolist():
                 c.builds[arm] = c.builds.get(arm, 0) + 1
-            for key, rewards in zip(jr.keys, jr.rewards, strict=True):
-                task = by_key[(jr.job_id, key)]
-                req = self._requests.get(key[0])
+            for task, rewards in zip(tasks, jw.split(jr.values), strict=True):
+                req = self._requests.get(task.request)
                 if req is None or req.future.done():
                     self._discarded += 1
                     continue
-                if req.results[key[1]] is not None:
+                if req.results[task.index] is not None:
                     c.duplicates += 1
                     self._discarded += 1
                     continue
-                req.results[key[1]] = rewards
+                req.results[task.index] = rewards
                 req.remaining -= 1
                 task.done = True
                 c.pieces += 1

@@ -155,7 +155,7 @@ class Scheduler:
         Calls in flight per actor.
     """
 
-    def __init__(self, target_call_s: float = 0.04, max_calls: int = 2) -> None:
+    def __init__(self, target_call_s: float = 0.05, max_calls: int = 2) -> None:
         if target_call_s <= 0 or max_calls < 1:
             raise ValueError("target_call_s must be > 0 and max_calls >= 1")
         self.target_call_s = float(target_call_s)

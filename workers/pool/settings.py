@@ -45,7 +45,7 @@ class PoolSettings(BaseSettings):
     max_jobs_per_actor : int
         Jobs whose state one actor keeps; the least recently used is dropped (default 8).
     target_call_s : float
-        Sampling time one actor call aims at, seconds (default 0.04).
+        Sampling time one actor call aims at, seconds (default 0.05).
     max_calls_per_actor : int
         Calls in flight per actor: one running, one queued behind it (default 2).
     call_timeout_s : float
@@ -73,7 +73,7 @@ class PoolSettings(BaseSettings):
     object_store_mb: int = Field(default=256, ge=64)
     cache_mb: float = Field(default=256.0, gt=0)
     max_jobs_per_actor: int = Field(default=8, ge=1)
-    target_call_s: float = Field(default=0.04, gt=0)
+    target_call_s: float = Field(default=0.05, gt=0)
     max_calls_per_actor: int = Field(default=2, ge=1)
     call_timeout_s: float = Field(default=60.0, gt=0)
     task_retries: int = Field(default=0, ge=-1)

@@ -25,45 +25,83 @@ from numpy.typing import NDArray
 from graspbandit.workers.evaluator import GraspEvaluator, LineCache
 from graspbandit.workers.pool.pieces import JobSpec, pull_piece
 
-__all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "PieceWork",
-           "SamplerWorker", "WorkerInfo", "rss_bytes"]
+__all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "SamplerWorker",
+           "WorkerInfo", "rss_bytes"]
 
 log = logging.getLogger(__name__)
 
 _EVICT_TO = 0.75  # after an eviction the cache holds at most this share of its bound
 
 
-@dataclass(frozen=True)
-class PieceWork:
-    """One piece as shipped to an actor.
-
-    Attributes
-    ----------
-    key : tuple of int
-        Opaque to the actor, echoed back (the driver's request and piece ids).
-    arms, counts : ndarray of int64, shape (A_p,)
-    seed : numpy.random.SeedSequence
-        The piece's own seed (:func:`~graspbandit.workers.pool.pieces.piece_seed`).
-    """
-
-    key: tuple[int, int]
-    arms: NDArray[np.int64]
-    counts: NDArray[np.int64]
-    seed: np.random.SeedSequence
+def _seed_tuple(seed: np.random.SeedSequence) -> tuple[Any, tuple[int, ...], int]:
+    entropy = seed.entropy
+    if not isinstance(entropy, int):
+        entropy = tuple(int(e) for e in entropy)
+    return (entropy, tuple(int(k) for k in seed.spawn_key), int(seed.pool_size))
 
 
 @dataclass(frozen=True)
 class JobWork:
-    """The pieces of one job in a call, with the handle of the job's spec.
+    """The pieces of one job in a call, packed into a few arrays (cheap to ship).
 
     ``spec`` is a :class:`JobSpec` or a one-element list holding its object
     reference (nested, so Ray does not fetch it on every call: the actor
     fetches it only when it does not hold the job yet).
+
+    Attributes
+    ----------
+    job_id : str
+    spec : JobSpec or list
+    keys : ndarray of int64, shape (P, 2)
+        Opaque to the actor, echoed back (the driver's request and piece ids).
+    offsets : ndarray of int64, shape (P + 1,)
+        Piece ``p`` samples entries ``offsets[p]:offsets[p+1]`` of ``arms``/``counts``.
+    arms, counts : ndarray of int64, shape (E,)
+    seeds : list of tuple
+        ``(entropy, spawn_key, pool_size)`` of each piece's ``SeedSequence``
+        (plain tuples: pickled by the fast path, no per-object reducer).
     """
 
     job_id: str
     spec: Any
-    pieces: list[PieceWork]
+    keys: NDArray[np.int64]
+    offsets: NDArray[np.int64]
+    arms: NDArray[np.int64]
+    counts: NDArray[np.int64]
+    seeds: list[tuple[Any, tuple[int, ...], int]]
+
+    @classmethod
+    def pack(cls, job_id: str, spec: Any,
+             pieces: list[tuple[tuple[int, int], NDArray[np.int64], NDArray[np.int64],
+                                np.random.SeedSequence]]) -> JobWork:
+        """Pack ``(key, arms, counts, seed)`` of each piece."""
+        sizes = [len(p[1]) for p in pieces]
+        return cls(
+            job_id=job_id, spec=spec,
+            keys=np.asarray([p[0] for p in pieces], dtype=np.int64).reshape(-1, 2),
+            offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            arms=(np.concatenate([p[1] for p in pieces]).astype(np.int64) if pieces
+                  else np.empty(0, np.int64)),
+            counts=(np.concatenate([p[2] for p in pieces]).astype(np.int64) if pieces
+                    else np.empty(0, np.int64)),
+            seeds=[_seed_tuple(p[3]) for p in pieces])
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+    def piece(self, p: int) -> tuple[NDArray[np.int64], NDArray[np.int64],
+                                     np.random.SeedSequence]:
+        """Arms, counts and seed of piece ``p``."""
+        lo, hi = int(self.offsets[p]), int(self.offsets[p + 1])
+        entropy, spawn_key, pool_size = self.seeds[p]
+        seed = np.random.SeedSequence(entropy, spawn_key=spawn_key, pool_size=pool_size)
+        return self.arms[lo:hi], self.counts[lo:hi], seed
+
+    def split(self, values: NDArray[np.float64]) -> list[list[NDArray[np.float64]]]:
+        """Rewards by piece and entry from the flat ``values`` a :class:`JobReport` holds."""
+        per_entry = np.split(values, np.cumsum(self.counts)[:-1]) if self.counts.size else []
+        return [per_entry[int(self.offsets[p]):int(self.offsets[p + 1])]
+                for p in range(len(self))]
 
 
 @dataclass(frozen=True)
@@ -72,8 +110,10 @@ class JobReport:
 
     Attributes
     ----------
-    rewards : list of lists of ndarray
-        ``rewards[p][i]``, shape (counts[i],), for piece ``p`` of the job's work.
+    job_id : str
+    values : ndarray of float64, shape (sum(counts),)
+        Every reward of the job's work, entry after entry, piece after piece
+        (one buffer to ship; :meth:`JobWork.split` cuts it up again).
     sample_s, build_s : float
         Seconds spent drawing samples and building line distributions.
     samples : int
@@ -86,8 +126,7 @@ class JobReport:
     """
 
     job_id: str
-    keys: list[tuple[int, int]]
-    rewards: list[list[NDArray[np.float64]]]
+    values: NDArray[np.float64]
     sample_s: float
     build_s: float
     samples: int
@@ -260,19 +299,20 @@ class SamplerWorker:
         reports = []
         for jw in work:
             job = self._job(jw.job_id, jw.spec)
-            all_arms = (np.concatenate([p.arms for p in jw.pieces]) if jw.pieces
-                        else np.empty(0, np.int64))
             tb = time.perf_counter()
-            evicted_before = len(job.lru)
-            built = job.prepare(all_arms)
-            evicted = max(0, evicted_before + built.size - len(job.lru))
+            held = len(job.lru)
+            built = job.prepare(jw.arms)
+            evicted = max(0, held + built.size - len(job.lru))
             ts = time.perf_counter()
-            rewards = [pull_piece(job.evaluator, p.arms, p.counts, p.seed) for p in jw.pieces]
+            parts: list[NDArray[np.float64]] = []
+            for p in range(len(jw)):
+                arms, counts, seed = jw.piece(p)
+                parts.extend(pull_piece(job.evaluator, arms, counts, seed))
             te = time.perf_counter()
             reports.append(JobReport(
-                job_id=jw.job_id, keys=[p.key for p in jw.pieces], rewards=rewards,
-                sample_s=te - ts, build_s=ts - tb,
-                samples=int(sum(int(p.counts.sum()) for p in jw.pieces)),
+                job_id=jw.job_id,
+                values=np.concatenate(parts) if parts else np.empty(0),
+                sample_s=te - ts, build_s=ts - tb, samples=int(jw.counts.sum()),
                 built_arms=built, evicted_arms=evicted,
                 cache_bytes=job.evaluator.cache.nbytes))
         return CallReport(jobs=reports, busy_s=time.perf_counter() - t0,
