@@ -452,6 +452,7 @@ class JobManager:
         self._slots = asyncio.Semaphore(settings.max_running_jobs)
         self._backend_ready = asyncio.Event()
         self._closing = False
+        self._writes: set[asyncio.Future[None]] = set()
         self._evaluators: collections.OrderedDict[tuple[Any, ...], GraspEvaluator] = (
             collections.OrderedDict())
         metrics.jobs_running.set_function(lambda: self._count("running"))
@@ -565,11 +566,23 @@ class JobManager:
         return live
 
     # ---------------------------------------------------------- execution
-    async def _set(self, live: _Live, **fields: Any) -> None:
+    async def _set(self, live: _Live, *, wait: bool = True, **fields: Any) -> None:
+        """Update the live row now and the store after; ``wait=False`` does not wait for
+        the write (writes run in order on one thread, so a later awaited write implies it)."""
         fields.setdefault("updated_at", time.time())
         for k, v in fields.items():
             setattr(live.row, k, v)
-        await self.db(self.store.update_job, live.id, **fields)
+        write = asyncio.ensure_future(self.db(self.store.update_job, live.id, **fields))
+        if wait:
+            await write
+            return
+        self._writes.add(write)
+        write.add_done_callback(self._written)
+
+    def _written(self, write: asyncio.Future[None]) -> None:
+        self._writes.discard(write)
+        if not write.cancelled() and write.exception() is not None:
+            log.error("a job update failed: %r", write.exception())
 
     async def _run(self, live: _Live) -> None:
         coord: Coordinator | None = None
@@ -578,8 +591,8 @@ class JobManager:
             async with self._slots:
                 if live.cancel_requested:
                     raise asyncio.CancelledError
-                await self._set(live, status="running", started_at=live.row.started_at
-                                or time.time())
+                await self._set(live, wait=False, status="running",
+                                started_at=live.row.started_at or time.time())
                 coord = await self._prepare(live)
                 live.coordinator = coord
                 live.started.set()
@@ -644,7 +657,7 @@ class JobManager:
         update: dict[str, Any] = {"settings": settings}
         if row.plans is None:
             update["plans"] = [p.tolist() for p in plans]
-        await self._set(live, **update)
+        await self._set(live, wait=False, **update)
         # Cheap (no line set-up happens here): on the loop, not behind numpy work in a pool.
         evaluator = self._evaluator(fitted, plans, body, com, rho)
         live.sampler = self.backend.sampler(evaluator, job_id=row.id)
