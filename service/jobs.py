@@ -105,9 +105,26 @@ class SamplerBackend(Protocol):
 class _SerialEvaluator:
     """An evaluator shared by several jobs, one pull at a time (its line cache grows)."""
 
+    PREPARE_CHUNK = 8
+    """Arms whose line distributions are built between two looks at ``abandoned``."""
+
     def __init__(self, inner: GraspEvaluator, lock: threading.Lock) -> None:
         self.inner = inner
         self.lock = lock
+
+    def prepare(self, arms: Any, abandoned: threading.Event) -> bool:
+        """Build the line distributions of ``arms`` a chunk at a time; False once abandoned.
+
+        Rewards do not depend on what was built before (docs/core.md), so this
+        only moves the set-up out of ``pull`` to where it can stop early.
+        """
+        todo = np.unique(np.asarray(arms, dtype=np.intp))
+        for i in range(0, todo.size, self.PREPARE_CHUNK):
+            if abandoned.is_set():
+                return False
+            with self.lock:
+                self.inner.prepare(todo[i:i + self.PREPARE_CHUNK])
+        return not abandoned.is_set()
 
     @property
     def num_arms(self) -> int:
@@ -127,12 +144,15 @@ class _LocalJobSampler:
 
     Rewards are exactly :class:`LocalSampler`'s (``pull_now`` with the batch
     seed); the difference is where it runs and what an abandoned batch costs:
-    one the coordinator cancels (the deadline passed) before a worker thread
-    picked it up is skipped, not computed for nobody.
+    once the coordinator cancels it (the deadline passed) a batch stops after
+    the chunk of line set-up in progress, or is skipped if no thread had
+    picked it up, instead of being computed for nobody (and holding the GIL
+    the server's event loop needs).
     """
 
     def __init__(self, evaluator: _SerialEvaluator, executor: ThreadPoolExecutor,
                  concurrency: int) -> None:
+        self.evaluator = evaluator
         self.local = LocalSampler(evaluator, concurrency=concurrency)
         self.executor = executor
         self._limit = asyncio.Semaphore(concurrency)
@@ -150,7 +170,7 @@ class _LocalJobSampler:
         abandoned = threading.Event()
 
         def work() -> list[np.ndarray] | None:
-            if abandoned.is_set():
+            if not self.evaluator.prepare(arms, abandoned):
                 return None
             return self.local.pull_now(arms, counts, seed)
 
@@ -453,6 +473,7 @@ class JobManager:
         self._backend_ready = asyncio.Event()
         self._closing = False
         self._writes: set[asyncio.Future[None]] = set()
+        self._reserved: collections.Counter[str] = collections.Counter()
         self._evaluators: collections.OrderedDict[tuple[Any, ...], GraspEvaluator] = (
             collections.OrderedDict())
         metrics.jobs_running.set_function(lambda: self._count("running"))
@@ -483,6 +504,8 @@ class JobManager:
             t.cancel()
         if tasks:
             await asyncio.gather(*tasks, return_exceptions=True)
+        if self._writes:
+            await asyncio.gather(*self._writes, return_exceptions=True)
 
     # ---------------------------------------------------------- admission
     async def submit(self, owner: str, body: JobCreate, idempotency_key: str | None = None
@@ -510,13 +533,14 @@ class JobManager:
             if existing is not None:
                 return existing
         mine = sum(1 for j in self._live.values() if j.row.owner == owner)
+        mine += self._reserved[owner]
         if mine >= self.settings.max_jobs_per_key:
             raise ApiError(429, "too_many_jobs",
                            f"this key already has {mine} queued or running jobs (the limit is "
                            f"{self.settings.max_jobs_per_key}); wait for one to finish",
                            headers={"Retry-After": str(self.settings.retry_after_s)})
         capacity = self.settings.max_running_jobs + self.settings.max_queued_jobs
-        if len(self._live) >= capacity:
+        if len(self._live) + sum(self._reserved.values()) >= capacity:
             raise ApiError(503, "saturated", f"the server is running and queueing {capacity} "
                            "jobs; retry later",
                            headers={"Retry-After": str(self.settings.retry_after_s)})
@@ -537,15 +561,18 @@ class JobManager:
         row = JobRow(id=f"job_{secrets.token_hex(10)}", owner=owner, status="queued",
                      request=body.model_dump(mode="json"), settings=resolved, shape_id=sid,
                      plans=None if plans is None else [p.tolist() for p in plans])
+        self._reserved[owner] += 1  # counted by concurrent submits while the row is written
         try:
             stored = await self.db(self.store.create_job, row, idem)
+            if stored.id != row.id:  # a concurrent retry under the same key won the race
+                return stored
+            self.metrics.jobs_submitted.inc()
+            self._launch(stored, plans)
+            return stored
         except IdempotencyConflict as exc:
             raise self._idempotency_conflict(exc) from None
-        if stored.id != row.id:  # a concurrent retry under the same key won the race
-            return stored
-        self.metrics.jobs_submitted.inc()
-        self._launch(stored, plans)
-        return stored
+        finally:
+            self._reserved[owner] -= 1
 
     def _idempotent(self, owner: str, idem: tuple[str, str]) -> JobRow | None:
         try:

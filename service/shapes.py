@@ -172,7 +172,7 @@ class ShapeService:
         self.settings = settings
         self.metrics = metrics
         self._cache: collections.OrderedDict[str, FittedShape] = collections.OrderedDict()
-        self._inflight: dict[str, asyncio.Future[FittedShape]] = {}
+        self._inflight: dict[str, asyncio.Task[FittedShape]] = {}
         self._fits = asyncio.Semaphore(settings.max_concurrent_fits)
 
     # ----------------------------------------------------------- creation
@@ -214,40 +214,37 @@ class ShapeService:
     async def _fitted(self, sid: str, body: ShapeCreate, record: dict[str, Any] | None,
                       prefix: str, owner: str | None) -> FittedShape:
         hit = self._cache.get(sid)
-        if hit is not None:
+        if hit is None:
+            task = self._inflight.get(sid)
+            if task is None:
+                # Its own task: a caller that gives up (a cancelled job) does not cancel a
+                # fit that other callers of the same shape wait for.
+                task = asyncio.create_task(self._fit(sid, body, record, prefix, owner),
+                                           name=f"fit {sid}")
+                self._inflight[sid] = task
+                task.add_done_callback(lambda _: self._inflight.pop(sid, None))
+            hit = await asyncio.shield(task)
+        else:
             self._cache.move_to_end(sid)
-            if owner is not None:
-                await self.db(self.store.add_shape_owner, sid, owner)
-            return hit
-        pending = self._inflight.get(sid)
-        if pending is not None:
-            fitted = await asyncio.shield(pending)
-            if owner is not None:
-                await self.db(self.store.add_shape_owner, sid, owner)
-            return fitted
-        fut: asyncio.Future[FittedShape] = asyncio.get_running_loop().create_future()
-        self._inflight[sid] = fut
-        try:
-            async with self._fits:
-                t0 = time.perf_counter()
-                fitted, rec = await asyncio.to_thread(_fit, sid, body, record, prefix)
-                if record is None:
-                    self.metrics.fit_seconds.observe(time.perf_counter() - t0)
-                    self.metrics.shape_cache.labels("miss").inc()
-                    row = ShapeRow(id=sid, request=body.model_dump(mode="json"), record=rec,
-                                   created_at=time.time())
-                    await self.db(self.store.put_shape, row, owner or "")
-                else:
-                    self.metrics.shape_cache.labels("refit").inc()
-            self._remember(fitted)
-            fut.set_result(fitted)
-            return fitted
-        except BaseException as exc:
-            fut.set_exception(exc)
-            fut.exception()  # consumed here: waiters re-raise it
-            raise
-        finally:
-            self._inflight.pop(sid, None)
+        if owner is not None:
+            await self.db(self.store.add_shape_owner, sid, owner)
+        return hit
+
+    async def _fit(self, sid: str, body: ShapeCreate, record: dict[str, Any] | None,
+                   prefix: str, owner: str | None) -> FittedShape:
+        async with self._fits:
+            t0 = time.perf_counter()
+            fitted, rec = await asyncio.to_thread(_fit, sid, body, record, prefix)
+            if record is None:
+                self.metrics.fit_seconds.observe(time.perf_counter() - t0)
+                self.metrics.shape_cache.labels("miss").inc()
+                row = ShapeRow(id=sid, request=body.model_dump(mode="json"), record=rec,
+                               created_at=time.time())
+                await self.db(self.store.put_shape, row, owner or "")
+            else:
+                self.metrics.shape_cache.labels("refit").inc()
+        self._remember(fitted)
+        return fitted
 
     def _remember(self, fitted: FittedShape) -> None:
         self._cache[fitted.id] = fitted

@@ -100,3 +100,24 @@ async def test_openapi_lists_the_fixed_names(api: httpx.AsyncClient) -> None:
         assert path in paths, path
     assert set(paths["/v1/jobs/{job_id}"]) == {"get", "delete"}
     assert (await api.get("/docs")).status_code == 200
+
+
+async def test_local_backend_rewards_equal_the_local_sampler(ellipse_gpis) -> None:
+    import numpy as np
+    from api_helpers import two_finger_grasps
+
+    from graspbandit.service.sampling import LocalSampler, batch_seed
+    from graspbandit.workers.evaluator import GraspEvaluator
+
+    plans = [np.asarray(g["lines"]) for g in two_finger_grasps(5, seed=2)]
+    arms, counts = np.array([0, 3, 4]), np.array([7, 2, 5])
+    reference = await LocalSampler(GraspEvaluator(ellipse_gpis, plans)).sample(
+        arms, counts, batch_seed(3, 1))
+    backend = load_backend(Settings(db=":memory:"))
+    await backend.start()
+    try:
+        sampler = backend.sampler(GraspEvaluator(ellipse_gpis, plans), job_id="j")
+        got = await sampler.sample(arms, counts, batch_seed(3, 1))
+    finally:
+        await backend.close()
+    assert all(np.array_equal(a, b) for a, b in zip(got, reference, strict=True))

@@ -232,3 +232,26 @@ async def test_confidence_target(api: httpx.AsyncClient, shape: dict) -> None:
     done = await wait_for(api, job["id"])
     assert done["stop_reason"] in ("confidence", "single_arm")
     assert done["best"]["index"] == 0
+
+
+async def test_concurrent_submits_respect_the_key_limit(tmp_path) -> None:
+    async with serve(settings(tmp_path, max_jobs_per_key=2)) as api:
+        sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
+        body = job_body({"id": sid}, budget={"deadline_s": 30})
+        rs = await asyncio.gather(*[api.post("/v1/jobs", json=body) for _ in range(6)])
+        codes = sorted(r.status_code for r in rs)
+        assert codes == [202, 202, 429, 429, 429, 429]
+        for r in rs:
+            if r.status_code == 202:
+                await api.delete(f"/v1/jobs/{r.json()['id']}")
+
+
+async def test_cancelling_one_job_does_not_cancel_a_shared_fit(api: httpx.AsyncClient) -> None:
+    body = {"shape": shape_body(fit=True), "grasps": two_finger_grasps(1) * 2,
+            "budget": {"samples": 100}}
+    a = (await api.post("/v1/jobs", json=body)).json()
+    b = (await api.post("/v1/jobs", json=dict(body, seed=1))).json()
+    await asyncio.sleep(0.05)  # both wait for the one fit of their shape
+    assert (await api.delete(f"/v1/jobs/{a['id']}")).json()["status"] == "cancelled"
+    done = await wait_for(api, b["id"])
+    assert done["status"] == "done" and done["samples"] == 100
