@@ -15,8 +15,9 @@ coordinator workload for every sampler: the ``uniform`` policy, batches of
   pool's pieces and rewards, one thread, no Ray);
 * ``pool, 1 actor`` and ``pool, 2 actors``: :class:`~graspbandit.workers.pool.RaySampler`.
 
-Rounds alternate the samplers and each keeps its best round (the machine is
-shared). Also measured: time from a cold job's start to its first anytime
+Rounds alternate the four samplers (both pools live side by side) and each
+keeps its best round: the machine is shared, so the best round is the one
+least disturbed by other jobs. Also measured: time from a cold job's start to its first anytime
 result, actor memory per job (RSS and cache, 64 and 512 arms), per-actor
 utilisation and duplicate builds under ``successive_elimination`` (the active
 set shrinks). ``OPENBLAS_NUM_THREADS=1`` everywhere (set here, before numpy
@@ -59,7 +60,7 @@ from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.objects import make_object
-from graspbandit.workers.pool import JobSpec, PieceSampler, PoolSettings, SamplerPool
+from graspbandit.workers.pool import JobSpec, PieceSampler, PoolSettings, SamplerPool, connect
 
 log = logging.getLogger("bench_pool")
 
@@ -68,8 +69,8 @@ ARMS = 64
 BIG_ARMS = 512
 BATCH = 65_536
 IN_FLIGHT = 4
-BUDGET = 2_000_000
-ROUNDS = 3
+BUDGET = 1_500_000
+ROUNDS = 4
 TARGET_SCALING = 1.8
 TARGET_EFFICIENCY = 0.85
 OUT = Path(__file__).resolve().parent / "results"
@@ -157,13 +158,20 @@ def main() -> int:
     asyncio.run(_job(local, warm))
     asyncio.run(_job(pieces, warm))
 
+    # Both pools live side by side (3 logical CPUs; idle actors cost nothing), so
+    # their rounds interleave with the in-process ones under the same load.
+    connect(PoolSettings(local_cpus=3))
     pool1 = SamplerPool(PoolSettings(num_actors=1))
-    pool2: SamplerPool | None = None
+    pool2 = SamplerPool(PoolSettings(num_actors=2))
     runs: dict[str, list[Run]] = {}
     pool_stats: dict[str, Any] = {}
     try:
         s1 = pool1.open_job(spec, job_id="bench-1")
+        s2 = pool2.open_job(spec, job_id="bench-2")
         asyncio.run(_job(s1, warm))
+        asyncio.run(_job(s2, warm))
+        util_before = pool2.stats()
+        two_wall = 0.0
         for r in range(ROUNDS):
             log.info("round %d/%d", r + 1, ROUNDS)
             runs.setdefault("in-process", []).append(_throughput(
@@ -172,19 +180,17 @@ def main() -> int:
                 "in-process pieces", 1, lambda r=r: _job(pieces, _config(r))))
             runs.setdefault("pool, 1 actor", []).append(_throughput(
                 "pool, 1 actor", 1, lambda r=r: _job(s1, _config(r)), pool1))
-        s1.close()
-        pool1.close()
-        pool2 = SamplerPool(PoolSettings(num_actors=2))
-        s2 = pool2.open_job(spec, job_id="bench-2")
-        asyncio.run(_job(s2, warm))
-        before = pool2.stats()
-        for r in range(ROUNDS):
             runs.setdefault("pool, 2 actors", []).append(_throughput(
                 "pool, 2 actors", 2, lambda r=r: _job(s2, _config(r)), pool2))
+            two_wall += runs["pool, 2 actors"][-1].wall_s
         after = pool2.stats()
-        pool_stats["uniform_util"] = after.utilisation(before)
+        pool_stats["uniform_util"] = [
+            (a.busy_s - b.busy_s) / two_wall
+            for a, b in zip(after.actors, util_before.actors, strict=True)]
         pool_stats["uniform_job"] = s2.stats()
+        s1.close()
         s2.close()
+        pool1.close()
 
         # Shrinking active set: successive elimination on a cold job.
         before = pool2.stats()
@@ -209,10 +215,8 @@ def main() -> int:
 
         memory = _memory(pool2, gpis)
     finally:
-        if not pool1.closed:
-            pool1.close()
-        if pool2 is not None:
-            pool2.close()
+        pool1.close()
+        pool2.close()
     load1 = os.getloadavg()
     return _report(runs, pool_stats, first, memory, spec, (load0, load1))
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -253,7 +254,8 @@ class PieceSampler:
     """In-process :class:`~graspbandit.service.sampling.Sampler` with the pool's rewards.
 
     The reference the pool is tested against, and the baseline of its
-    benchmark: same pieces, same seeds, one thread, no Ray.
+    benchmark: same pieces, same seeds, one batch at a time in a worker
+    thread (the evaluator's cache is not thread-safe), no Ray.
 
     Parameters
     ----------
@@ -263,6 +265,7 @@ class PieceSampler:
     def __init__(self, spec: JobSpec) -> None:
         self.spec = spec
         self.evaluator = spec.evaluator()
+        self._lock = threading.Lock()
 
     @property
     def num_arms(self) -> int:
@@ -278,7 +281,8 @@ class PieceSampler:
 
     def pull_now(self, arms: ArrayLike, counts: ArrayLike,
                  seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
-        """The synchronous work of :meth:`sample`."""
-        return sample_batch(self.evaluator, arms, counts, seed,
-                            block_arms=self.spec.block_arms,
-                            piece_samples=self.spec.piece_samples)
+        """The synchronous work of :meth:`sample` (one caller at a time)."""
+        with self._lock:
+            return sample_batch(self.evaluator, arms, counts, seed,
+                                block_arms=self.spec.block_arms,
+                                piece_samples=self.spec.piece_samples)
