@@ -9,7 +9,7 @@ import pytest
 
 from graspbandit.service.coordinator import Coordinator, JobConfig, make_job_policy
 from graspbandit.workers.errors import ValidationError
-from graspbandit.workers.pool import JobSpec, PieceSampler, PoolError, SamplerPool
+from graspbandit.workers.pool import JobSpec, PieceSampler, PoolError, PoolSettings, SamplerPool
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -136,3 +136,10 @@ async def test_a_small_job_behind_a_large_one_finishes_first(pool: SamplerPool,
     assert big_final.samples == 1_500_000
     # Fair share: the small job ran at about half the pool, not behind the big one.
     assert small_stats.wall_s < 0.5 * big_stats.wall_s
+
+
+def test_a_pool_that_cannot_be_placed_fails_fast(ray_cluster: object) -> None:
+    settings = PoolSettings(num_actors=1, actor_resources={"no_such_node": 1.0},
+                            start_timeout_s=1.5)
+    with pytest.raises(PoolError, match="did not start"):
+        SamplerPool(settings)

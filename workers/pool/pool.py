@@ -297,7 +297,16 @@ class SamplerPool:
         self.scheduler = Scheduler(self.settings.target_call_s,
                                    self.settings.max_calls_per_actor)
         self._slots = [_Slot(aid, self._spawn()) for aid in range(n)]
-        infos: list[WorkerInfo] = ray.get([s.handle.info.remote() for s in self._slots])
+        try:
+            infos: list[WorkerInfo] = ray.get([s.handle.info.remote() for s in self._slots],
+                                              timeout=self.settings.start_timeout_s)
+        except ray.exceptions.GetTimeoutError:
+            for slot in self._slots:
+                with contextlib.suppress(Exception):
+                    ray.kill(slot.handle, no_restart=True)
+            raise PoolError(f"{n} sampler actors did not start within "
+                            f"{self.settings.start_timeout_s} s; the cluster has "
+                            f"{ray.available_resources()} free") from None
         for slot, info in zip(self._slots, infos, strict=True):
             slot.pid, slot.node_id = info.pid, info.node_id
             self.scheduler.add_actor(slot.aid)
@@ -386,11 +395,15 @@ class SamplerPool:
                  spec.num_blocks)
         return RaySampler(self, job_id, spec)
 
-    def end_job(self, job_id: str) -> None:
-        """Forget a job: fail its open batches, drop its state in every actor."""
+    def end_job(self, job_id: str) -> JobStats | None:
+        """Forget a job: fail its open batches, drop its state in every actor.
+
+        Returns the job's final statistics (None if it was not open).
+        """
         job = self._jobs.pop(job_id, None)
         if job is None:
-            return
+            return None
+        final = self._job_stats(job)
         self.scheduler.remove_job(job_id)
         for rid in list(job.requests):
             req = self._requests.pop(rid, None)
@@ -400,6 +413,7 @@ class SamplerPool:
             with contextlib.suppress(Exception):
                 slot.handle.end_job.remote(job_id)  # fire and forget
         log.info("job %s ended", job_id)
+        return final
 
     def job_stats(self, job_id: str) -> JobStats:
         job = self._jobs.get(job_id)
@@ -697,9 +711,7 @@ class RaySampler:
         if self._closed:
             return None
         self._closed = True
-        stats = self.pool.job_stats(self.job_id) if self.job_id in self.pool._jobs else None
-        self.pool.end_job(self.job_id)
-        return stats
+        return self.pool.end_job(self.job_id)
 
     def __enter__(self) -> RaySampler:
         return self

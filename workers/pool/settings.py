@@ -50,6 +50,8 @@ class PoolSettings(BaseSettings):
         Calls in flight per actor: one running, one queued behind it (default 2).
     call_timeout_s : float
         A call not back after this long is presumed lost and its work re-sent (default 60).
+    start_timeout_s : float
+        The actors must all answer within this long at start-up (default 120).
     task_retries : int
         Ray-level retries of a sample call (default 0: the pool re-sends lost
         work itself, to any live actor, instead of waiting for the same actor).
@@ -76,6 +78,7 @@ class PoolSettings(BaseSettings):
     target_call_s: float = Field(default=0.05, gt=0)
     max_calls_per_actor: int = Field(default=2, ge=1)
     call_timeout_s: float = Field(default=60.0, gt=0)
+    start_timeout_s: float = Field(default=120.0, gt=0)
     task_retries: int = Field(default=0, ge=-1)
     blas_threads: int = Field(default=1, ge=1)
     log_to_driver: bool = True
