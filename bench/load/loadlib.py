@@ -318,6 +318,7 @@ class FleetResult:
     timeouts: int = 0
     transport_errors: int = 0
     poll_errors: int = 0
+    retried: int = 0  # idempotent re-sends after a connection failure
     stop_reasons: Counter[str] = dataclasses.field(default_factory=Counter)
     # (wall time, latency) of each served plan, for recovery curves
     timeline: list[tuple[float, float]] = dataclasses.field(default_factory=list)
@@ -352,6 +353,7 @@ class FleetResult:
             "rejected_503": self.rejected_503, "retry_after_missing": self.retry_after_missing,
             "rejected_429": self.rejected_429, "timeouts": self.timeouts,
             "transport_errors": self.transport_errors, "poll_errors": self.poll_errors,
+            "retried": self.retried,
             "samples_per_s": float(np.sum(self.samples)) / self.duration_s,
             "samples_per_plan_p50": float(np.median(self.samples)) if self.samples else 0.0,
             "stop_reasons": dict(self.stop_reasons),
@@ -360,25 +362,46 @@ class FleetResult:
 
 async def _robot(i: int, client: httpx.AsyncClient, shape_id: str, end: float,
                  res: FleetResult, *, grasp_seed: int | None, max_plans: int,
-                 stop_on_errors: int, keys: list[str], poll: bool) -> None:
+                 stop_on_errors: int, keys: list[str], poll: bool,
+                 idempotent: str | None, retry_s: float) -> None:
+    """One robot. With ``idempotent`` (a tag), every plan carries an Idempotency-Key
+    and a connection failure is retried with the same key (for at most ``retry_s``),
+    as a robot riding out a server restart does; the answer is then the job the
+    first attempt made."""
     key = keys[i % len(keys)]
-    headers = auth(key)
     gseed = i if grasp_seed is None else grasp_seed
     n = 0
     while time.monotonic() < end and n < max_plans and res.error_count < stop_on_errors:
         n += 1
         body = plan_body(shape_id, gseed, job_seed=i * 100_000 + n)
+        headers = auth(key)
+        if idempotent:
+            headers["Idempotency-Key"] = f"{idempotent}-r{i}-p{n}"
         t0 = time.monotonic()
-        try:
-            r = await client.post("/v1/plan", json=body, headers=headers)
-        except httpx.TimeoutException as exc:
-            res.timeouts += 1
-            res.fail_times.append((time.time(), f"timeout {type(exc).__name__}"))
-            continue
-        except httpx.TransportError as exc:
-            res.transport_errors += 1
-            res.fail_times.append((time.time(), f"transport {type(exc).__name__}"))
-            await asyncio.sleep(0.2)
+        give_up = t0 + retry_s
+        r = None
+        while r is None:
+            try:
+                r = await client.post("/v1/plan", json=body, headers=headers)
+            except httpx.HTTPError as exc:
+                timeout = isinstance(exc, httpx.TimeoutException)
+                res.fail_times.append((time.time(), f"{type(exc).__name__}"))
+                if idempotent and time.monotonic() < give_up:
+                    res.retried += 1
+                    await asyncio.sleep(0.2)
+                    continue
+                if timeout:
+                    res.timeouts += 1
+                else:
+                    res.transport_errors += 1
+                    await asyncio.sleep(0.2)
+                break
+            if idempotent and r.status_code == 503 and time.monotonic() < give_up:
+                # not_ready while a restarted server's sampler starts: same key again.
+                res.retried += 1
+                await asyncio.sleep(min(float(r.headers.get("Retry-After", 1)), 5.0))
+                r = None
+        if r is None:
             continue
         lat = time.monotonic() - t0
         res.statuses[str(r.status_code)] += 1
@@ -390,9 +413,11 @@ async def _robot(i: int, client: httpx.AsyncClient, shape_id: str, end: float,
             res.job_keys[job["id"]] = key
             res.stop_reasons[str(job["stop_reason"])] += 1
             res.timeline.append((time.time(), lat))
+            if job["status"] != "done":
+                res.errors.append(f"200-{job['status']}: {job.get('error')}")
             if poll:
                 try:
-                    g = await client.get(f"/v1/jobs/{job['id']}", headers=headers)
+                    g = await client.get(f"/v1/jobs/{job['id']}", headers=auth(key))
                     if g.status_code != 200 or g.json()["status"] != "done":
                         res.poll_errors += 1
                         res.fail_times.append((time.time(), f"poll {g.status_code}"))
@@ -417,7 +442,8 @@ async def _robot(i: int, client: httpx.AsyncClient, shape_id: str, end: float,
 async def run_fleet(url: str, shape_id: str, robots: int, duration_s: float, *,
                     grasp_seed: int | None = 0, max_plans: int = 100_000,
                     stop_on_errors: int = 50, keys: list[str] | None = None,
-                    poll: bool = True, ramp_s: float = 0.0) -> FleetResult:
+                    poll: bool = True, ramp_s: float = 0.0, idempotent: str | None = None,
+                    retry_s: float = 90.0) -> FleetResult:
     """``robots`` robots for ``duration_s`` seconds (each stops by itself at the end).
 
     ``grasp_seed``: the ``generate.seed`` of every robot (one grasp set, as a fleet
@@ -435,10 +461,10 @@ async def run_fleet(url: str, shape_id: str, robots: int, duration_s: float, *,
                 await asyncio.sleep(ramp_s * i / robots)
             await _robot(i, client, shape_id, end, res, grasp_seed=grasp_seed,
                          max_plans=max_plans, stop_on_errors=stop_on_errors, keys=keys,
-                         poll=poll)
+                         poll=poll, idempotent=idempotent, retry_s=retry_s)
         # Bounded: every robot stops at `end`; in-flight calls end within the client timeout.
         await asyncio.wait_for(asyncio.gather(*(staggered(i) for i in range(robots))),
-                               timeout=duration_s + CLIENT_TIMEOUT_S + 30)
+                               timeout=duration_s + CLIENT_TIMEOUT_S + retry_s + 30)
     res.duration_s = time.monotonic() - t0
     return res
 

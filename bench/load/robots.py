@@ -172,6 +172,8 @@ def main() -> int:
     ap.add_argument("--step-s", type=float, default=30.0)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--no-wait", action="store_true", help="do not wait for a quiet machine")
+    ap.add_argument("--max-wait-s", type=float, default=1200.0,
+                    help="longest wait for a quiet machine (load average < 1)")
     ap.add_argument("--grasp-set-per-robot", action="store_true",
                     help="each robot its own grasp set (evaluator cache misses)")
     args = ap.parse_args()
@@ -179,7 +181,7 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     steps = [int(s) for s in args.steps.split(",")]
     quiet = ({"quiet": False, "loadavg": os.getloadavg(), "waited_s": 0.0} if args.no_wait
-             else wait_quiet())
+             else wait_quiet(max_s=args.max_wait_s))
     results: dict[str, Any] = {
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "

@@ -1,0 +1,51 @@
+"""Malformed and oversized requests while a robot plans: every answer a 4xx ErrorBody."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import fuzz
+import httpx
+import pytest
+from loadlib import KEYS, Server, auth, check_jobs, run_fleet
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+
+def test_fuzz_at_load_gets_only_error_bodies(local_server: Server) -> None:
+    shape_id = local_server.create_shapes()
+    box = {}
+    t = threading.Thread(target=lambda: box.setdefault(
+        "res", asyncio.run(run_fleet(local_server.url, shape_id, 1, 6.0))))
+    t.start()
+    # Every case once except the oversized body (see the next test).
+    n = len(fuzz.cases(shape_id, KEYS[-1]))
+    res = asyncio.run(fuzz.run_fuzz(local_server.url, shape_id, KEYS[-1], 30.0,
+                                    max_requests=n, concurrency=1))
+    t.join(120)
+    unexpected = [u for u in res.unexpected]
+    resets = [r for r in res.resets if not r.startswith("oversized_body")]
+    assert res.fivexx == 0, res.summary()
+    assert unexpected == [], unexpected
+    assert resets == [], resets
+    status, _ = fuzz.bad_content_length(local_server.port, KEYS[-1])
+    assert status == 400
+    robot = box["res"]
+    assert robot.error_count == 0 and robot.served > 0
+    chk = check_jobs(local_server.url, dict(robot.job_keys))
+    assert chk["by_status"] == {"done": robot.served}
+
+
+@pytest.mark.xfail(strict=False, reason="bug: BodyLimitMiddleware answers 413 from the "
+                   "Content-Length header and closes without reading the body, so a client "
+                   "still sending it gets a connection reset instead of the 413 "
+                   "(docs/reliability.md, fuzzing)")
+def test_oversized_body_gets_its_413(local_server: Server) -> None:
+    body = b'{"shape": {"id": "' + b"x" * (9 * 2**20) + b'"}}'
+    with httpx.Client(base_url=local_server.url, timeout=30) as c:
+        for _ in range(3):
+            r = c.post("/v1/plan", content=body,
+                       headers={**auth(KEYS[0]), "Content-Type": "application/json"})
+            assert r.status_code == 413
+            assert r.json()["code"] == "limit_exceeded"
