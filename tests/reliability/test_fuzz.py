@@ -24,7 +24,7 @@ def test_fuzz_at_load_gets_only_error_bodies(local_server: Server) -> None:
     res = asyncio.run(fuzz.run_fuzz(local_server.url, shape_id, KEYS[-1], 30.0,
                                     max_requests=n, concurrency=1))
     t.join(120)
-    unexpected = [u for u in res.unexpected]
+    unexpected = list(res.unexpected)
     resets = [r for r in res.resets if not r.startswith("oversized_body")]
     assert res.fivexx == 0, res.summary()
     assert unexpected == [], unexpected
@@ -37,15 +37,19 @@ def test_fuzz_at_load_gets_only_error_bodies(local_server: Server) -> None:
     assert chk["by_status"] == {"done": robot.served}
 
 
-@pytest.mark.xfail(strict=False, reason="bug: BodyLimitMiddleware answers 413 from the "
+@pytest.mark.xfail(strict=True, reason="bug: BodyLimitMiddleware answers 413 from the "
                    "Content-Length header and closes without reading the body, so a client "
-                   "still sending it gets a connection reset instead of the 413 "
-                   "(docs/reliability.md, fuzzing)")
+                   "still sending it (httpx.AsyncClient: 10 of 10 times) gets a connection "
+                   "reset instead of the 413 (docs/reliability.md, fuzzing)")
 def test_oversized_body_gets_its_413(local_server: Server) -> None:
     body = b'{"shape": {"id": "' + b"x" * (9 * 2**20) + b'"}}'
-    with httpx.Client(base_url=local_server.url, timeout=30) as c:
-        for _ in range(3):
-            r = c.post("/v1/plan", content=body,
-                       headers={**auth(KEYS[0]), "Content-Type": "application/json"})
-            assert r.status_code == 413
-            assert r.json()["code"] == "limit_exceeded"
+
+    async def send() -> list[httpx.Response]:
+        async with httpx.AsyncClient(base_url=local_server.url, timeout=30) as c:
+            return [await c.post("/v1/plan", content=body,
+                                 headers={**auth(KEYS[0]), "Content-Type": "application/json"})
+                    for _ in range(3)]
+
+    for r in asyncio.run(send()):
+        assert r.status_code == 413
+        assert r.json()["code"] == "limit_exceeded"
