@@ -95,8 +95,10 @@ class SamplerBackend(Protocol):
     def size(self) -> int:
         """Workers available (for ``graspbandit_pool_size``)."""
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str) -> Sampler:
-        """A :class:`Sampler` over ``evaluator``'s arms (it may be shared by other jobs)."""
+    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False
+                ) -> Sampler:
+        """A :class:`Sampler` over ``evaluator``'s arms; ``shared``: other jobs will reuse
+        the evaluator (and its line distributions)."""
 
     def release(self, sampler: Sampler) -> None:
         """The job of ``sampler`` has stopped: drop what the workers keep for it."""
@@ -112,15 +114,17 @@ class _SerialEvaluator:
         self.inner = inner
         self.lock = lock
 
-    def prepare(self, arms: Any, abandoned: threading.Event) -> bool:
+    def prepare(self, arms: Any, abandoned: threading.Event, *, finish: bool) -> bool:
         """Build the line distributions of ``arms`` a chunk at a time; False once abandoned.
 
-        Rewards do not depend on what was built before (docs/core.md), so this
-        only moves the set-up out of ``pull`` to where it can stop early.
+        With ``finish`` (the evaluator is cached for later jobs) an abandoned
+        set-up still completes: the next job on these grasps needs it. Rewards
+        do not depend on what was built before (docs/core.md), so this only
+        moves the set-up out of ``pull`` to where it can stop early.
         """
         todo = np.unique(np.asarray(arms, dtype=np.intp))
         for i in range(0, todo.size, self.PREPARE_CHUNK):
-            if abandoned.is_set():
+            if abandoned.is_set() and not finish:
                 return False
             with self.lock:
                 self.inner.prepare(todo[i:i + self.PREPARE_CHUNK])
@@ -151,8 +155,9 @@ class _LocalJobSampler:
     """
 
     def __init__(self, evaluator: _SerialEvaluator, executor: ThreadPoolExecutor,
-                 concurrency: int) -> None:
+                 concurrency: int, shared: bool) -> None:
         self.evaluator = evaluator
+        self.shared = shared
         self.local = LocalSampler(evaluator, concurrency=concurrency)
         self.executor = executor
         self._limit = asyncio.Semaphore(concurrency)
@@ -170,7 +175,7 @@ class _LocalJobSampler:
         abandoned = threading.Event()
 
         def work() -> list[np.ndarray] | None:
-            if not self.evaluator.prepare(arms, abandoned):
+            if not self.evaluator.prepare(arms, abandoned, finish=self.shared):
                 return None
             return self.local.pull_now(arms, counts, seed)
 
@@ -218,11 +223,12 @@ class LocalBackend:
     def size(self) -> int:
         return self.workers
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str) -> Sampler:
+    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False
+                ) -> Sampler:
         assert self._executor is not None, "the backend is not started"
         lock = self._locks.setdefault(evaluator, threading.Lock())
         return _LocalJobSampler(_SerialEvaluator(evaluator, lock), self._executor,
-                                self.threads)
+                                self.threads, shared)
 
     def release(self, sampler: Sampler) -> None:
         pass
@@ -261,7 +267,8 @@ class RayBackend:
     def size(self) -> int:
         return 0 if self.pool is None else int(self.pool.num_actors)
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str) -> Sampler:
+    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False
+                ) -> Sampler:
         return self.pool.open_job(evaluator, job_id=job_id)
 
     def release(self, sampler: Sampler) -> None:
@@ -687,7 +694,8 @@ class JobManager:
         await self._set(live, wait=False, **update)
         # Cheap (no line set-up happens here): on the loop, not behind numpy work in a pool.
         evaluator = self._evaluator(fitted, plans, body, com, rho)
-        live.sampler = self.backend.sampler(evaluator, job_id=row.id)
+        live.sampler = self.backend.sampler(evaluator, job_id=row.id,
+                                            shared=self.settings.evaluator_cache_size > 0)
         sampler = _CountingSampler(live.sampler, self.metrics)
         s = row.settings
         config = JobConfig(seed=body.seed, budget=s["budget"]["samples"],

@@ -192,8 +192,8 @@ class GatedBackend:
     def size(self) -> int:
         return self.inner.size
 
-    def sampler(self, evaluator: Any, *, job_id: str) -> Any:
-        return self.inner.sampler(evaluator, job_id=job_id)
+    def sampler(self, evaluator: Any, *, job_id: str, shared: bool = False) -> Any:
+        return self.inner.sampler(evaluator, job_id=job_id, shared=shared)
 
     def release(self, sampler: Any) -> None:
         self.inner.release(sampler)

@@ -247,11 +247,14 @@ async def test_concurrent_submits_respect_the_key_limit(tmp_path) -> None:
 
 
 async def test_cancelling_one_job_does_not_cancel_a_shared_fit(api: httpx.AsyncClient) -> None:
-    body = {"shape": shape_body(fit=True), "grasps": two_finger_grasps(1) * 2,
+    body = {"shape": shape_body(n=20, fit=True), "grasps": two_finger_grasps(1) * 2,
             "budget": {"samples": 100}}
     a = (await api.post("/v1/jobs", json=body)).json()
     b = (await api.post("/v1/jobs", json=dict(body, seed=1))).json()
-    await asyncio.sleep(0.05)  # both wait for the one fit of their shape
+    inflight = api.app.state.shapes._inflight  # type: ignore[attr-defined]
+    while not inflight:  # both wait for the one fit of their shape
+        await asyncio.sleep(0.001)
     assert (await api.delete(f"/v1/jobs/{a['id']}")).json()["status"] == "cancelled"
+    assert inflight, "the fit was still running when its first job was cancelled"
     done = await wait_for(api, b["id"])
     assert done["status"] == "done" and done["samples"] == 100
