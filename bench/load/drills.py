@@ -136,6 +136,25 @@ def _actor_pids(server_pid: int) -> list[int]:
             if "SamplerActor" in (p.name() + " ".join(p.cmdline()))]
 
 
+def _side_job(url: str, shape_id: str, deadline_s: float) -> tuple[str, str]:
+    """One long job (``POST /v1/jobs``) that samples across the fault; (id, key)."""
+    key = KEYS[-1]
+    r = httpx.post(f"{url}/v1/jobs", json=plan_body(shape_id, 0, 777, deadline_s=deadline_s),
+                   headers=auth(key), timeout=30)
+    r.raise_for_status()
+    return r.json()["id"], key
+
+
+def _side_result(url: str, job: tuple[str, str], wait_s: float = 120.0) -> dict[str, Any]:
+    end = time.monotonic() + wait_s
+    while True:
+        j = httpx.get(f"{url}/v1/jobs/{job[0]}", headers=auth(job[1]), timeout=30).json()
+        if j["status"] not in ("queued", "running") or time.monotonic() > end:
+            return {k: j.get(k) for k in ("status", "samples", "elapsed_s", "stop_reason",
+                                          "error")} | {"best": j.get("best") is not None}
+        time.sleep(0.2)
+
+
 # ---------------------------------------------------------------- drill 1
 def kill_actor(workdir: Path, robots: int = 2, before_s: float = 15.0,
                after_s: float = 25.0, log: Any = print) -> dict[str, Any]:
@@ -146,6 +165,7 @@ def kill_actor(workdir: Path, robots: int = 2, before_s: float = 15.0,
         shape_id = server.create_shapes()
         asyncio.run(run_fleet(server.url, shape_id, 1, 0.1, max_plans=1))
         actors = _actor_pids(server.pid)
+        side = _side_job(server.url, shape_id, before_s + after_s)
         t, box = _fleet_in_thread(server.url, shape_id, robots, before_s + after_s)
         time.sleep(before_s)
         victim = actors[0]
@@ -162,9 +182,12 @@ def kill_actor(workdir: Path, robots: int = 2, before_s: float = 15.0,
             time.sleep(0.2)
         t.join(before_s + after_s + 200)
         res = box["res"]
+        side_out = _side_result(server.url, side)
+        lost = _lost(server.url, res)
         out = {"drill": "kill_actor", "robots": robots, "actors": len(actors),
-               "actor_restarted_s": back, "fleet": res.summary(), **_affected(res, t_kill),
-               **_lost(server.url, res)}
+               "actor_restarted_s": back, "side_job": side_out, "fleet": res.summary(),
+               **_affected(res, t_kill), **lost,
+               "jobs_lost": lost["jobs_lost"] + (side_out["status"] != "done")}
     finally:
         server.stop()
     return out
@@ -181,7 +204,10 @@ def ray_cluster(workdir: Path, log: Any = print) -> Iterator[dict[str, Any]]:
     """
     port = free_port()
     temp = Path(tempfile.mkdtemp(prefix="gbray-", dir="/tmp"))
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OPENBLAS_NUM_THREADS": "1"}
+    # Token auth off: this machine's ~/.ray/auth_token belongs to other jobs, and
+    # every process here talks over 127.0.0.1 only.
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OPENBLAS_NUM_THREADS": "1",
+           "RAY_AUTH_MODE": "disabled"}
     before = {p.pid for p in psutil.process_iter()}
     info: dict[str, Any] = {"address": f"127.0.0.1:{port}", "temp": str(temp)}
     common = ["--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
@@ -198,11 +224,10 @@ def ray_cluster(workdir: Path, log: Any = print) -> Iterator[dict[str, Any]]:
         log(f"ray cluster at {info['address']}: worker raylet {info['worker_raylet']}")
         yield info
     finally:
-        mine = [p for p in psutil.process_iter() if p.pid not in before]
-        for p in mine:
+        # Only processes of this cluster: new since we began and naming its session dir.
+        for p in psutil.process_iter():
             with contextlib.suppress(psutil.Error):
-                cmd = " ".join(p.cmdline())
-                if "ray" in cmd or str(temp) in cmd or "gcs_server" in cmd:
+                if p.pid not in before and str(temp) in " ".join(p.cmdline()):
                     p.kill()
         shutil.rmtree(temp, ignore_errors=True)
 
@@ -219,11 +244,13 @@ def kill_node(workdir: Path, robots: int = 2, before_s: float = 15.0, after_s: f
     """SIGKILL the worker node's raylet of a two-node cluster the server joined."""
     with ray_cluster(workdir, log) as cluster:
         server = Server(workdir / "node.db", workdir / "node.log", sampler="ray",
-                        env={"GRASPBANDIT_RAY_ADDRESS": cluster["address"]})
+                        env={"GRASPBANDIT_RAY_ADDRESS": cluster["address"],
+                             "RAY_AUTH_MODE": "disabled"})
         server.start(300)
         try:
             shape_id = server.create_shapes()
             asyncio.run(run_fleet(server.url, shape_id, 1, 0.1, max_plans=1))
+            side = _side_job(server.url, shape_id, before_s + after_s)
             t, box = _fleet_in_thread(server.url, shape_id, robots, before_s + after_s)
             time.sleep(before_s)
             t_kill = time.time()
@@ -233,9 +260,12 @@ def kill_node(workdir: Path, robots: int = 2, before_s: float = 15.0, after_s: f
             t.join(before_s + after_s + 200)
             res = box["res"]
             ready = httpx.get(f"{server.url}/readyz", timeout=10).json()
+            side_out = _side_result(server.url, side)
+            lost = _lost(server.url, res)
             out = {"drill": "kill_node", "robots": robots, "cluster": cluster["address"],
-                   "readyz_after": ready, "fleet": res.summary(), **_affected(res, t_kill),
-                   **_lost(server.url, res)}
+                   "readyz_after": ready, "side_job": side_out, "fleet": res.summary(),
+                   **_affected(res, t_kill), **lost,
+                   "jobs_lost": lost["jobs_lost"] + (side_out["status"] != "done")}
         finally:
             server.stop()
     return out
