@@ -41,15 +41,34 @@ except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare 
 
 
 class BodyLimitMiddleware:
-    """413 for request bodies over ``max_bytes`` (by Content-Length, or while streaming)."""
+    """413 for request bodies over ``max_bytes`` (by Content-Length, or while streaming).
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    The rest of an oversized body is read and dropped (up to ``drain_bytes``)
+    before the 413 goes out: a client still sending would otherwise see its
+    connection reset instead of the answer.
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int, drain_bytes: int | None = None) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.drain_bytes = max(4 * max_bytes, 64 * 2**20) if drain_bytes is None else drain_bytes
 
     def _error(self) -> ApiError:
         return ApiError.limit(413, "body", f"the request body exceeds the limit of "
                                            f"{self.max_bytes} bytes")
+
+    async def _drain(self, receive: Receive, more: bool) -> bool:
+        """Read and drop the rest of the body; False if the client left or sent too much."""
+        read = 0
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                return False
+            read += len(message.get("body", b""))
+            more = bool(message.get("more_body", False))
+            if read > self.drain_bytes:
+                return False
+        return True
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -59,10 +78,13 @@ class BodyLimitMiddleware:
         if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
             exc = self._error() if length.isdigit() else ApiError(
                 400, "bad_request", "invalid Content-Length")
+            drained = length.isdigit() and int(length) <= self.drain_bytes and \
+                await self._drain(receive, True)
             body = ErrorBody(code=exc.code, message=exc.message,
                              details=[ErrorDetail(field=f, reason=r) for f, r in exc.details])
+            headers = None if drained else {"Connection": "close"}
             await JSONResponse(body.model_dump(mode="json"), status_code=exc.status,
-                               headers={"Connection": "close"})(scope, receive, send)
+                               headers=headers)(scope, receive, send)
             return
         seen = 0
 
@@ -72,6 +94,7 @@ class BodyLimitMiddleware:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
+                    await self._drain(receive, bool(message.get("more_body", False)))
                     raise self._error()
             return message
 

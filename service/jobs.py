@@ -32,6 +32,7 @@ import importlib
 import logging
 import os
 import secrets
+import sqlite3
 import threading
 import time
 import weakref
@@ -736,15 +737,23 @@ class JobManager:
             ckpt = coord.checkpoint()
             now = time.time()
             live.row.snapshot, live.row.updated_at = fields, now
-            await self.db(self.store.update_job, live.id, snapshot=fields,
-                                    checkpoint=ckpt, updated_at=now)
+            try:
+                await self.db(self.store.update_job, live.id, snapshot=fields,
+                              checkpoint=ckpt, updated_at=now)
+            except sqlite3.Error as exc:  # e.g. a full disk: keep sampling, retry next time
+                log.warning("could not checkpoint job %s: %s", live.id, exc)
 
     async def _finish(self, live: _Live, coord: Coordinator, final: Snapshot) -> None:
         status = _STATUS_OF_STOP.get(final.stop_reason, "done")
         fields = snapshot_fields(final, live.plans, coord.policy.active_)
         result = {"job": fields, "arms": _arms_table(coord.policy)}
-        await self._set(live, status=status, snapshot=fields, result=result, checkpoint=None,
-                        error=final.error, finished_at=time.time())
+        try:
+            await self._set(live, status=status, snapshot=fields, result=result,
+                            checkpoint=None, error=final.error, finished_at=time.time())
+        except sqlite3.Error as exc:
+            # The answer is in the live row for callers waiting now; the store keeps
+            # the job running with its last checkpoint, so a restart finishes it again.
+            log.error("could not record the result of job %s: %s", live.id, exc)
         self.metrics.jobs_finished.labels(status, fields["stop_reason"] or "").inc()
         self.metrics.job_duration.observe(final.elapsed_s)
 
@@ -755,7 +764,10 @@ class JobManager:
         if coord is not None and coord.latest is not None:
             update["snapshot"] = snapshot_fields(coord.latest, live.plans, coord.policy.active_)
             update["result"] = {"job": update["snapshot"], "arms": _arms_table(coord.policy)}
-        await self._set(live, **update)
+        try:
+            await self._set(live, **update)
+        except sqlite3.Error as exc:  # the answer stays in memory for waiting callers
+            log.error("could not record the end of job %s: %s", live.id, exc)
         self.metrics.jobs_finished.labels(status, status).inc()
 
     def _persist_for_resume(self, live: _Live, coord: Coordinator | None) -> None:

@@ -23,8 +23,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ACTIVE_STATUSES", "IdempotencyConflict", "JobRow", "SQLiteStore", "ShapeRow",
-           "Store", "StoreThread", "open_store"]
+__all__ = [
+    "ACTIVE_STATUSES",
+    "IdempotencyConflict",
+    "JobRow",
+    "SQLiteStore",
+    "ShapeRow",
+    "Store",
+    "StoreThread",
+    "open_store",
+    "store_unavailable",
+]
 
 ACTIVE_STATUSES = ("queued", "running")
 T = TypeVar("T")
@@ -74,6 +83,14 @@ CREATE TABLE IF NOT EXISTS idempotency (
     PRIMARY KEY (owner, key)
 );
 """
+
+
+def store_unavailable(exc: sqlite3.Error) -> tuple[int, str]:
+    """HTTP status and message for a store failure: 507 when full, else 503."""
+    text = str(exc)
+    if "full" in text.lower():
+        return 507, f"the job store is full ({text}); free disk space"
+    return 503, f"the job store is unavailable ({type(exc).__name__}: {text})"
 
 
 class IdempotencyConflict(Exception):
@@ -207,6 +224,12 @@ class SQLiteStore(Store):
             self._db.executescript(_SCHEMA)
 
     # ------------------------------------------------------------ helpers
+    def _rollback(self) -> None:
+        # SQLite may have rolled back already (SQLITE_FULL on COMMIT does): a second
+        # ROLLBACK would replace the real error with "no transaction is active".
+        if self._db.in_transaction:
+            self._db.execute("ROLLBACK")
+
     def _tx(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
         with self._lock:
             return self._db.execute(sql, args).fetchall()
@@ -233,7 +256,7 @@ class SQLiteStore(Store):
                                      "VALUES (?, ?)", [(h, now) for h in keep])
                 self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                self._rollback()
                 raise
 
     def api_key_hashes(self) -> set[str]:
@@ -252,7 +275,7 @@ class SQLiteStore(Store):
                                  (row.id, owner))
                 self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                self._rollback()
                 raise
 
     def add_shape_owner(self, shape_id: str, owner: str) -> bool:
@@ -312,7 +335,7 @@ class SQLiteStore(Store):
                                       time.time()))
                 self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                self._rollback()
                 raise
         return row
 

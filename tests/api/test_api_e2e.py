@@ -8,6 +8,7 @@ its last checkpoint.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import sqlite3
 import time
@@ -157,3 +158,26 @@ def test_ray_pool_backend(tmp_path: Path) -> None:
             assert "graspbandit_pool_size 2.0" in c.get("/metrics").text
     finally:
         proc.stop()
+
+
+def test_an_oversized_body_gets_its_413_not_a_reset(server: UvicornProcess) -> None:
+    body = b'{"shape": {"id": "' + b"x" * (9 * 2**20) + b'"}}'  # over the 8 MiB default
+
+    async def send() -> list[httpx.Response]:
+        async with httpx.AsyncClient(base_url=server.url, headers=AUTH, timeout=30) as c:
+            fixed = [await c.post("/v1/plan", content=body,
+                                  headers={"Content-Type": "application/json"})
+                     for _ in range(2)]
+
+            async def chunks():  # no Content-Length: the limit trips while streaming
+                for i in range(0, len(body), 2**20):
+                    yield body[i:i + 2**20]
+
+            streamed = await c.post("/v1/plan", content=chunks(),
+                                    headers={"Content-Type": "application/json"})
+            return [*fixed, streamed]
+
+    for r in asyncio.run(send()):
+        assert r.status_code == 413
+        assert r.json()["code"] == "limit_exceeded"
+        assert r.json()["details"][0]["field"] == "body"
