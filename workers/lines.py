@@ -21,13 +21,21 @@ so the pair (contact, normal) has the distribution the SPEC defines.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
 from graspbandit.workers.errors import ValidationError
 from graspbandit.workers.gpis import GPIS
-from graspbandit.workers.kernel import se_joint_prior, se_value_gradient_cross
+from graspbandit.workers.kernel import (
+    se_gradient_cross,
+    se_gradient_gradient_prior,
+    se_gradient_value_prior,
+    se_joint_prior,
+    se_kernel,
+    se_value_gradient_cross,
+)
 from graspbandit.workers.linalg import psd_factor
 
 __all__ = [
@@ -41,6 +49,8 @@ __all__ = [
 ]
 
 DEFAULT_LINE_POINTS = 50
+
+log = logging.getLogger(__name__)
 
 
 def discretise_lines(lines: np.ndarray, line_points: int) -> np.ndarray:
@@ -83,6 +93,8 @@ class LineDistributions:
     seg_cov : ndarray of shape (n, L-1, 3, 3)
         Entries ``(xx, xy, yy)`` of ``Cov((1-s) g_{k-1} + s g_k | f)`` as linear
         combinations of ``((1-s)², s(1-s), s²)``.
+    seg_ok : ndarray of bool, shape (n, L-1)
+        Segments whose tables were built (those that can hold the first crossing).
     rank : ndarray of int, shape (n,)
     """
 
@@ -92,6 +104,7 @@ class LineDistributions:
     seg_mean: np.ndarray
     seg_gain: np.ndarray
     seg_cov: np.ndarray
+    seg_ok: np.ndarray
     rank: np.ndarray
 
     @property
@@ -122,7 +135,7 @@ class LineDistributions:
         return sum(getattr(self, f).nbytes for f in _FIELDS)
 
 
-_FIELDS = ("points", "mean_f", "factor", "seg_mean", "seg_gain", "seg_cov", "rank")
+_FIELDS = ("points", "mean_f", "factor", "seg_mean", "seg_gain", "seg_cov", "seg_ok", "rank")
 
 
 def _pad_rank(d: LineDistributions, r: int) -> LineDistributions:
@@ -133,7 +146,7 @@ def _pad_rank(d: LineDistributions, r: int) -> LineDistributions:
         points=d.points, mean_f=d.mean_f,
         factor=np.pad(d.factor, ((0, 0), (0, extra), (0, 0))),
         seg_mean=d.seg_mean, seg_gain=np.pad(d.seg_gain, ((0, 0), (0, 0), (0, 0), (0, extra))),
-        seg_cov=d.seg_cov, rank=d.rank)
+        seg_cov=d.seg_cov, seg_ok=d.seg_ok, rank=d.rank)
 
 
 def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -166,9 +179,14 @@ def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np
     return mean, cov
 
 
+#: Default of ``crossing_sigmas``: segments whose crossing needs an 8σ event are skipped.
+DEFAULT_CROSSING_SIGMAS = 8.0
+
+
 def build_line_distributions(gpis: GPIS, lines: np.ndarray, *,
                              line_points: int = DEFAULT_LINE_POINTS,
                              rank_rtol: float = 1e-10,
+                             crossing_sigmas: float = DEFAULT_CROSSING_SIGMAS,
                              chunk: int = 32) -> LineDistributions:
     """Pre-compute the sampling factors of each line of action.
 
@@ -182,58 +200,107 @@ def build_line_distributions(gpis: GPIS, lines: np.ndarray, *,
         ``L``, points per line (SPEC §3).
     rank_rtol : float
         Eigenvalues of ``Σ_ff`` below ``rank_rtol · λ_max`` are treated as zero.
+    crossing_sigmas : float
+        Gradient tables are built only for segments ``(k-1, k)`` that can hold
+        the first crossing: ``μ_{k-1} > -c·σ_{k-1}`` and ``μ_k < c·σ_k``. Any
+        other segment needs an event rarer than ``Φ(-c)`` (6e-16 at c = 8); a
+        draw that lands there anyway is counted as no contact. ``inf`` builds
+        every segment.
     chunk : int
         Lines per batched solve (bounds memory at ``chunk · 3L · N`` floats).
     """
     lines = np.asarray(lines, dtype=float)
     points = discretise_lines(lines, line_points)
-    parts = [_build_chunk(gpis, points[i:i + chunk], rank_rtol)
+    parts = [_build_chunk(gpis, points[i:i + chunk], rank_rtol, crossing_sigmas)
              for i in range(0, points.shape[0], chunk)]
     return LineDistributions.concatenate(parts)
 
 
-def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float) -> LineDistributions:
+def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
+                 crossing_sigmas: float) -> LineDistributions:
+    """Two passes over one chunk: the values on every point, the gradients only where needed.
+
+    The triangular solve against the training factor dominates set-up; solving
+    for L value columns plus 2 columns per *needed* gradient point, instead of
+    3L, is what makes set-up cheap.
+    """
+    p = gpis.params_
+    s2, ell = p.variance, p.lengthscale
+    X = gpis.X_train_
     n, L, _ = points.shape
-    mean, cov = line_joint_posterior(gpis, points)
-    factors, gains, ranks = [], [], []
+    flat = points.reshape(n * L, 2)
+    # Pass 1: values.
+    Kf = se_kernel(flat, X, s2, ell)  # (n·L, N)
+    mean_f = (p.mean(flat) + Kf @ gpis.alpha_).reshape(n, L)
+    Vf = gpis.factor_.whiten(Kf.T)  # (R, n·L)
+    Vf = np.ascontiguousarray(Vf.reshape(-1, n, L).transpose(1, 0, 2))  # (n, R, L)
+    d = points[:, :, None, :] - points[:, None, :, :]
+    prior_ff = s2 * np.exp(-0.5 * np.einsum("nijk,nijk->nij", d, d) / ell**2)
+    S_ff = prior_ff - np.matmul(Vf.transpose(0, 2, 1), Vf)  # (n, L, L)
+    sd = np.sqrt(np.maximum(np.einsum("nii->ni", S_ff), 0.0))
+    seg_ok = ((mean_f[:, :-1] > -crossing_sigmas * sd[:, :-1])
+              & (mean_f[:, 1:] < crossing_sigmas * sd[:, 1:]))  # (n, L-1)
+    need = np.zeros((n, L), dtype=bool)
+    need[:, :-1] |= seg_ok
+    need[:, 1:] |= seg_ok
+    # Pass 2: gradients at the needed points of every line, in one solve.
+    li, ki = np.nonzero(need)  # row-major: each line's points are contiguous
+    G_pts = points[li, ki]  # (M, 2)
+    M = G_pts.shape[0]
+    if M:
+        Kg = se_gradient_cross(G_pts, X, s2, ell).reshape(2 * M, -1)  # x rows, then y rows
+        mean_g_sel = p.mean.gradient(G_pts) + (Kg @ gpis.alpha_).reshape(2, M).T  # (M, 2)
+        Vg = gpis.factor_.whiten(Kg.T)  # (R, 2M)
+    starts = np.searchsorted(li, np.arange(n + 1))
+    factors, ranks = [], []
+    eig = []
     for i in range(n):
-        S_ff = cov[i, :L, :L]
-        S_gf = cov[i, L:, :L]  # (2L, L): x-derivatives then y-derivatives
-        F = psd_factor(S_ff, prefer_eigen=True, eig_rtol=rank_rtol)
-        A = F.factor  # (L, r)
-        # G = Σ_gf A⁺ᵀ; with A = V Λ^½, A⁺ᵀ = V Λ^-½.
-        G = (S_gf @ F.eigvecs) / np.sqrt(F.eigvals)  # (2L, r)
-        factors.append(A.T)
-        gains.append(G)
-        ranks.append(A.shape[1])
+        F = psd_factor(S_ff[i], prefer_eigen=True, eig_rtol=rank_rtol)
+        eig.append(F)
+        factors.append(F.factor.T)
+        ranks.append(F.rank)
     r = max(ranks)
     factor = np.zeros((n, r, L))
     seg_gain = np.zeros((n, L - 1, 4, r))
-    seg_cov = np.empty((n, L - 1, 3, 3))
-    k = np.arange(1, L)
+    seg_cov = np.zeros((n, L - 1, 3, 3))
+    seg_mean = np.zeros((n, L - 1, 4))
     for i in range(n):
         factor[i, :ranks[i]] = factors[i]
-        G = gains[i]  # (2L, r): x rows then y rows
-        seg_gain[i, :, 0, :ranks[i]] = G[k - 1]
-        seg_gain[i, :, 1, :ranks[i]] = G[L + k - 1]
-        seg_gain[i, :, 2, :ranks[i]] = G[k]
-        seg_gain[i, :, 3, :ranks[i]] = G[L + k]
-        C = cov[i, L:, L:] - G @ G.T  # (2L, 2L) conditional gradient covariance
-
-        def c(a: int, b: int, ka: np.ndarray, kb: np.ndarray, C: np.ndarray = C) -> np.ndarray:
-            return C[a * L + ka, b * L + kb]
-
+        lo, hi = starts[i], starts[i + 1]
+        m = hi - lo
+        if m == 0:
+            continue
+        cols = np.concatenate([np.arange(lo, hi), M + np.arange(lo, hi)])
+        Vg_i = Vg[:, cols]  # (R, 2m)
+        pts_i = G_pts[lo:hi]
+        prior_gf = se_gradient_value_prior(pts_i, points[i], s2, ell).reshape(2 * m, L)
+        S_gf = prior_gf - Vg_i.T @ Vf[i]  # (2m, L)
+        S_gg = se_gradient_gradient_prior(pts_i, s2, ell) - Vg_i.T @ Vg_i  # (2m, 2m)
+        F = eig[i]
+        # G = Σ_gf A⁺ᵀ; with A = V Λ^½, A⁺ᵀ = V Λ^-½.
+        G = (S_gf @ F.eigvecs) / np.sqrt(F.eigvals)  # (2m, r_i)
+        C = S_gg - G @ G.T  # conditional gradient covariance at the needed points
+        pos = np.full(L, -1)
+        pos[ki[lo:hi]] = np.arange(m)
+        segs = np.nonzero(seg_ok[i])[0]  # segment j joins points j and j+1
+        j0, j1 = pos[segs], pos[segs + 1]
+        ri = ranks[i]
+        seg_gain[i, segs, 0, :ri] = G[j0]
+        seg_gain[i, segs, 1, :ri] = G[m + j0]
+        seg_gain[i, segs, 2, :ri] = G[j1]
+        seg_gain[i, segs, 3, :ri] = G[m + j1]
+        mg = mean_g_sel[lo:hi]
+        seg_mean[i, segs] = np.concatenate([mg[j0], mg[j1]], axis=1)
         # Var of (1-s) g_{k-1} + s g_k, entry (a, b):
-        #   (1-s)² C_aa' + s(1-s) (C_{k-1,k} + C_{k,k-1}) + s² C_bb'
+        #   (1-s)² C[a_{k-1}, b_{k-1}] + s(1-s) (C[a_{k-1}, b_k] + C[a_k, b_{k-1}]) + s² C[a_k, b_k]
         for e, (a, b) in enumerate(((0, 0), (0, 1), (1, 1))):
-            seg_cov[i, :, e, 0] = c(a, b, k - 1, k - 1)
-            seg_cov[i, :, e, 1] = c(a, b, k - 1, k) + c(a, b, k, k - 1)
-            seg_cov[i, :, e, 2] = c(a, b, k, k)
-    mean_g = mean[:, L:].reshape(n, 2, L).transpose(0, 2, 1)  # (n, L, 2)
-    seg_mean = np.concatenate([mean_g[:, :-1], mean_g[:, 1:]], axis=2)  # (n, L-1, 4)
-    return LineDistributions(points=points, mean_f=mean[:, :L], factor=factor,
+            ia0, ia1, ib0, ib1 = a * m + j0, a * m + j1, b * m + j0, b * m + j1
+            seg_cov[i, segs, e, 0] = C[ia0, ib0]
+            seg_cov[i, segs, e, 1] = C[ia0, ib1] + C[ia1, ib0]
+            seg_cov[i, segs, e, 2] = C[ia1, ib1]
+    return LineDistributions(points=points, mean_f=mean_f, factor=factor,
                              seg_mean=seg_mean, seg_gain=seg_gain, seg_cov=seg_cov,
-                             rank=np.asarray(ranks))
+                             seg_ok=seg_ok, rank=np.asarray(ranks))
 
 
 def apply_contact_rule(points: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray,
@@ -330,6 +397,12 @@ def sample_contacts(dist: LineDistributions, count: int, rng: np.random.Generato
     weights = np.stack([w0 * w0, w0 * w1, w1 * w1], axis=1)  # (n·B, 3)
     cov = np.einsum("hew,hw->he", dist.seg_cov.reshape(-1, 3, 3)[seg], weights)
     g = (mean + _sample_2x2(cov, rng)).reshape(n, count, 2)
+    built = dist.seg_ok.reshape(-1)[seg].reshape(n, count)
+    stray = hit & ~built
+    if stray.any():  # an event rarer than Φ(-crossing_sigmas): see build_line_distributions
+        log.warning("%d contact(s) fell on segments without tables; counted as no contact",
+                    int(stray.sum()))
+        hit = hit & built
     normals, valid = _inward_normals(g, hit)
     return contact, normals, valid
 

@@ -120,3 +120,16 @@ def test_measuring_cup_handle_gives_two_contact_modes() -> None:
     assert handle > 0.5 and body > 0.01
     # Two separate modes: the hole between them holds less mass per metre than the body mode.
     assert gap / 0.015 < 0.5 * body / 0.05
+
+
+def test_skipping_impossible_segments_changes_no_draw(ellipse_gpis: GPIS,
+                                                      uncertain_lines: np.ndarray) -> None:
+    """Gradient tables only where a crossing is possible give the very same samples."""
+    lean = build_line_distributions(ellipse_gpis, uncertain_lines)
+    full = build_line_distributions(ellipse_gpis, uncertain_lines, crossing_sigmas=np.inf)
+    assert full.seg_ok.all() and not lean.seg_ok.all()
+    a = sample_contacts(lean, 2000, np.random.default_rng(3))
+    b = sample_contacts(full, 2000, np.random.default_rng(3))
+    np.testing.assert_array_equal(a[2], b[2])
+    for x, y in zip(a[:2], b[:2], strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
