@@ -23,11 +23,16 @@ __all__ = [
 ]
 
 
-def _sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    # Direct differences, not the |a|²+|b|²-2ab expansion: exact for nearby
-    # points, which matters when the covariance is nearly singular.
-    d = A[:, None, :] - B[None, :, :]
-    return np.einsum("ijk,ijk->ij", d, d)
+def _diffs(P: np.ndarray, X: np.ndarray, lengthscale: float
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # Per-axis differences as 2-D arrays: far cheaper than an (L, N, 2) cube
+    # plus an einsum when N is a few thousand.
+    dx = P[:, 0, None] - X[None, :, 0]
+    dy = P[:, 1, None] - X[None, :, 1]
+    e = dx * dx
+    e += dy * dy
+    e *= -0.5 / lengthscale**2
+    return dx, dy, e
 
 
 def se_kernel(A: np.ndarray, B: np.ndarray, variance: float, lengthscale: float) -> np.ndarray:
@@ -46,18 +51,6 @@ def se_kernel(A: np.ndarray, B: np.ndarray, variance: float, lengthscale: float)
     k = np.exp(e, out=e)
     k *= variance
     return k
-
-
-def _diffs(P: np.ndarray, X: np.ndarray, lengthscale: float
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    # Per-axis differences as 2-D arrays: far cheaper than an (L, N, 2) cube
-    # plus an einsum when N is a few thousand.
-    dx = P[:, 0, None] - X[None, :, 0]
-    dy = P[:, 1, None] - X[None, :, 1]
-    e = dx * dx
-    e += dy * dy
-    e *= -0.5 / lengthscale**2
-    return dx, dy, e
 
 
 def se_gradient_cross(P: np.ndarray, X: np.ndarray, variance: float,
