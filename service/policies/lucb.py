@@ -67,17 +67,32 @@ class LUCB(Policy):
         return aggregate(np.concatenate(picks))
 
     def _leader_challenger(self, act: IntArray, total: int, earlier: list[IntArray]) -> IntArray:
+        if total == 1 and not earlier and not self.in_flight_.any():
+            # Sequential hot path: the cached intervals are the current ones.
+            mu = self.means_[act]
+            h = int(np.argmax(np.where(self.counts_[act] > 0, mu, -1.0)))
+            upper = self.upper_[act]
+            width_h = upper[h] - self.lower_[act[h]]
+            upper[h] = -math.inf
+            c = int(np.argmax(upper))
+            pick = h if width_h >= upper[c] - self.lower_[act[c]] else c
+            return act[pick:pick + 1]
         extra = np.zeros(self.num_arms, dtype=np.int64)
         for p in earlier:
             np.add.at(extra, p, 1)
         n = self.counts_[act]
-        nv = (n + self.in_flight_[act] + extra[act]).astype(np.float64)
+        pending = self.in_flight_[act] + extra[act]
+        nv = (n + pending).astype(np.float64)
         var = np.where(n >= 2, self.m2_[act] / np.maximum(n - 1, 1), 0.0)
         mu = self.means_[act]
-        r = self.bernstein.radius(nv, var)
         b = self.reward_bound
-        upper = np.minimum(self.upper_[act], np.minimum(mu + r, b))
-        lower = np.maximum(self.lower_[act], np.maximum(mu - r, 0.0))
+        upper = self.upper_[act]  # fancy indexing: copies
+        lower = self.lower_[act]
+        hall = np.flatnonzero(pending)
+        if hall.size:  # pending pulls counted as returned with the same variance
+            r = self.bernstein.radius(nv[hall], var[hall])
+            upper[hall] = np.minimum(upper[hall], np.minimum(mu[hall] + r, b))
+            lower[hall] = np.maximum(lower[hall], np.maximum(mu[hall] - r, 0.0))
         h = int(np.argmax(np.where(n > 0, mu, -1.0)))
         out = np.empty(total, dtype=np.int64)
         for t in range(total):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -67,7 +69,7 @@ class TopTwoThompson(Policy):
     name = "top_two_thompson"
 
     def __init__(self, num_arms: int, reward_bound: float, *, beta: float = 0.5,
-                 n_init: int = 1, prior: str = "max_reward", prior_weight: float = 1.0,
+                 n_init: int = 1, prior: str = "max_reward", prior_weight: float = 0.25,
                  **kwargs: Any) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.beta = check_float(beta, "policy.beta", 0.0, 1.0, low_open=True, high_open=True)
@@ -82,17 +84,29 @@ class TopTwoThompson(Policy):
                             prior_weight=self.prior_weight)
         self.max_reward_ = 0.0
         self.initialised_ = False  # every arm has n_init completed pulls
+        # Derived posterior terms (rebuilt from the state whenever u changes).
+        self._cache_u: float | None = None
+        self._post_m = self._post_a = self._post_den = self._post_sd0 = np.zeros(0)
 
     def _after_update(self, arms: IntArray) -> None:
         self._eliminate_dominated(arms)
 
     def update(self, arm: int, rewards: Any) -> None:
         super().update(arm, rewards)
+        u = self._u()
         self._track_max([rewards])
+        if self._cache_u == u == self._u():  # patch one arm; same ops as the full rebuild
+            m, a, den, sd0 = _terms(float(self.counts_[arm]), float(self.means_[arm]),
+                                    float(self.m2_[arm]), u, self.prior_weight, math.sqrt)
+            self._post_m[arm], self._post_a[arm] = m, a
+            self._post_den[arm], self._post_sd0[arm] = den, sd0
+        else:
+            self._cache_u = None
 
     def update_many(self, arms: Any, rewards: Any) -> None:
         super().update_many(arms, rewards)
         self._track_max(rewards)
+        self._cache_u = None
 
     def _track_max(self, rewards: Any) -> None:
         # Called after validation, so every value is finite and within [0, b].
@@ -101,23 +115,34 @@ class TopTwoThompson(Policy):
             if r.size:
                 self.max_reward_ = max(self.max_reward_, min(float(r.max()), self.reward_bound))
 
+    def _u(self) -> float:
+        return self.reward_bound if self.prior == "bound" else max(self.max_reward_, 1e-12)
+
+    def _posterior_terms(self) -> None:
+        u = self._u()
+        if self._cache_u != u:
+            self._post_m, self._post_a, self._post_den, self._post_sd0 = _terms(
+                self.counts_.astype(np.float64), self.means_, self.m2_, u, self.prior_weight,
+                np.sqrt)
+            self._cache_u = u
+
     def posterior(self, arms: IntArray, pending: IntArray | None = None
                   ) -> tuple[FloatArray, FloatArray]:
         """Posterior mean and standard deviation of ``arms``, shapes (A,), (A,).
 
         ``pending`` (A,) adds pulls not yet recorded as in flight.
         """
-        n = self.counts_[arms].astype(np.float64)
-        f = self.in_flight_[arms] if pending is None else self.in_flight_[arms] + pending
-        u = self.reward_bound if self.prior == "bound" else max(self.max_reward_, 1e-12)
-        mu = self.means_[arms]
-        gap = u - mu
-        w = self.prior_weight
-        nw = n + w
-        m = u - n * gap / nw
-        # m2 + n (μ̂ - m)² + w (u - m)² simplifies to m2 + n w (u - μ̂)² / (n + w).
-        sd = np.sqrt((self.m2_[arms] + w * n * gap * gap / nw) / (nw * (nw + 1.0 + f)))
-        return m, sd
+        self._posterior_terms()
+        whole = arms.size == self.num_arms
+        m = self._post_m if whole else self._post_m[arms]
+        f = self.in_flight_ if whole else self.in_flight_[arms]
+        if pending is not None:
+            f = f + pending
+        if not f.any():
+            return m, (self._post_sd0 if whole else self._post_sd0[arms])
+        a = self._post_a if whole else self._post_a[arms]
+        den = self._post_den if whole else self._post_den[arms]
+        return m, np.sqrt(a / (den + f))
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
         act = np.flatnonzero(self.active_)
@@ -169,3 +194,21 @@ class TopTwoThompson(Policy):
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         self.max_reward_ = float(state["max_reward"])
         self.initialised_ = bool(state["initialised"])
+        self._cache_u = None
+
+
+def _terms(n: Any, mu: Any, m2: Any, u: float, w: float, sqrt: Callable[[Any], Any]
+           ) -> tuple[Any, Any, Any, Any]:
+    """Posterior terms ``(m, a, den, sd0)`` with ``sd = sqrt(a / (den + f))``.
+
+    Works on float arrays (``np.sqrt``) and on Python floats (``math.sqrt``)
+    with the same correctly rounded operations in the same order, so a patched
+    arm equals a rebuilt one bit for bit.
+    """
+    nw = n + w
+    gap = u - mu
+    m = u - n * gap / nw
+    # m2 + n (μ̂ - m)² + w (u - m)² simplifies to m2 + n w (u - μ̂)² / (n + w).
+    a = (m2 + w * n * gap * gap / nw) / nw
+    den = nw + 1.0
+    return m, a, den, sqrt(a / den)

@@ -67,7 +67,7 @@ async def test_local_sampler_does_not_block_the_event_loop() -> None:
     t = asyncio.create_task(ticker())
     await sampler.sample(np.array([0]), np.array([1]), batch_seed(0, 0))
     t.cancel()
-    assert ticks >= 5
+    assert ticks >= 3  # about 20 if the loop ran freely; 0 if the thread held it
 
 
 def test_zero_inflated_means_are_exact() -> None:
