@@ -94,16 +94,26 @@ class LUCB(Policy):
             upper[hall] = np.minimum(upper[hall], np.minimum(mu[hall] + r, b))
             lower[hall] = np.maximum(lower[hall], np.maximum(mu[hall] - r, 0.0))
         h = int(np.argmax(np.where(n > 0, mu, -1.0)))
+        # Only pulled arms' bounds change, and they only shrink, so after t pulls the
+        # challenger is still among the top t + 1 upper bounds of the other arms.
+        others = upper.copy()
+        others[h] = -math.inf
+        k = min(total + 1, act.size - 1)
+        top = np.argpartition(-others, k - 1)[:k] if k < act.size else np.arange(act.size)
+        top = top[top != h]
+        idx = [h, *top.tolist()]
+        cu = upper[idx].tolist()
+        cl = lower[idx].tolist()
+        cn = nv[idx].tolist()
+        cv = var[idx].tolist()
+        cm = mu[idx].tolist()
         out = np.empty(total, dtype=np.int64)
         for t in range(total):
-            ucb = upper[h]
-            upper[h] = -math.inf
-            c = int(np.argmax(upper))
-            upper[h] = ucb
-            pick = h if ucb - lower[h] >= upper[c] - lower[c] else c
-            out[t] = act[pick]
-            nv[pick] += 1.0
-            rp = self.bernstein.radius_one(float(nv[pick]), float(var[pick]))
-            upper[pick] = min(upper[pick], mu[pick] + rp, b)
-            lower[pick] = max(lower[pick], mu[pick] - rp, 0.0)
+            c = 1 + max(range(len(idx) - 1), key=lambda i: (cu[1 + i], -i))
+            pick = 0 if cu[0] - cl[0] >= cu[c] - cl[c] else c
+            out[t] = act[idx[pick]]
+            cn[pick] += 1.0
+            rp = self.bernstein.radius_one(cn[pick], cv[pick])
+            cu[pick] = min(cu[pick], cm[pick] + rp, b)
+            cl[pick] = max(cl[pick], cm[pick] - rp, 0.0)
         return out
