@@ -22,6 +22,7 @@ from graspbandit.workers.errors import ValidationError
 __all__ = ["PRIORS", "TopTwoThompson"]
 
 PRIORS = ("bound", "max_reward")
+_Z = 6.0  # candidate-set margin, in posterior standard deviations
 
 
 @register
@@ -29,23 +30,31 @@ class TopTwoThompson(Policy):
     """Top-two Thompson sampling (Russo 2016) with a posterior for bounded rewards.
 
     Posterior of arm i: the Gaussian approximation of non-parametric Thompson
-    sampling for bounded rewards (Riou & Honda 2020): a Dirichlet(1, …, 1)
-    weighting of the arm's n rewards plus one optimistic pseudo-reward ``u``,
+    sampling for bounded rewards (Riou & Honda 2020): a Dirichlet weighting of
+    the arm's n rewards plus an optimistic pseudo-reward ``u`` of weight ``w``,
     whose mean and variance are::
 
-        m_i = (n μ̂ + u) / (n + 1)
-        v_i = (m2 + n (μ̂ - m_i)² + (u - m_i)²) / ((n + 1) (n + 2 + f_i))
+        m_i = (n μ̂ + w u) / (n + w)
+        v_i = (m2 + n w (u - μ̂)² / (n + w)) / ((n + w) (n + w + 1 + f_i))
 
     with ``f_i`` the arm's pulls in flight (a pending pull shrinks the spread as
     if it had come back, so a batch does not pile on one uncertain arm). The
     pseudo-reward keeps every arm's posterior wide until it has been pulled
     enough, so a grasp whose first pulls all failed is not starved for ever.
-    ``prior="bound"`` uses ``u = b`` (the a-priori bound, conservative);
-    ``prior="max_reward"`` uses the largest reward seen so far in the job.
+    ``prior="max_reward"`` uses the largest reward seen so far in the job,
+    ``prior="bound"`` the a-priori bound ``b`` (conservative: 4-6× the samples
+    on easy objects in the benchmark).
 
     Each pull: draw θ from the posterior; the leader is ``argmax θ``; with
     probability ``beta`` pull it, otherwise pull the challenger, the argmax of
     a fresh draw with the leader excluded. After ``n_init`` pulls per arm.
+    Draws are made over a *candidate set*: the active arms with
+    ``m_i + 6 sd_i ≥ max_j (m_j - 6 sd_j)`` (spreads without pulls in flight,
+    so a superset for any), rebuilt every ``candidate_refresh`` selections and
+    whenever an arm outside it is updated; an arm left out would win a draw
+    with probability below 1e-9. ``candidate_refresh=0`` draws over all
+    active arms.
+
     Arms whose valid upper bound is below the best valid lower bound leave the
     active set; the valid intervals also give the confidence target, though
     this rule rarely meets it (it does not pull bad arms enough to certify
@@ -60,8 +69,12 @@ class TopTwoThompson(Policy):
         Probability of pulling the leader, in (0, 1), default 0.5.
     n_init : int
         Pulls per arm before Thompson sampling (default 1).
-    prior : {"bound", "max_reward"}
+    prior : {"max_reward", "bound"}
         The optimistic pseudo-reward ``u``.
+    prior_weight : float
+        Its weight ``w`` > 0 (default 0.25, from the benchmark).
+    candidate_refresh : int
+        Selections between candidate-set rebuilds (default 16; 0: no set).
     **kwargs
         See :class:`~graspbandit.service.policies.base.Policy`.
     """
@@ -70,7 +83,7 @@ class TopTwoThompson(Policy):
 
     def __init__(self, num_arms: int, reward_bound: float, *, beta: float = 0.5,
                  n_init: int = 1, prior: str = "max_reward", prior_weight: float = 0.25,
-                 **kwargs: Any) -> None:
+                 candidate_refresh: int = 16, **kwargs: Any) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.beta = check_float(beta, "policy.beta", 0.0, 1.0, low_open=True, high_open=True)
         self.n_init = check_int(n_init, "policy.n_init", 1)
@@ -80,8 +93,13 @@ class TopTwoThompson(Policy):
         self.prior = prior
         self.prior_weight = check_float(prior_weight, "policy.prior_weight", 0.0, 1e6,
                                         low_open=True)
+        self.candidate_refresh = check_int(candidate_refresh, "policy.candidate_refresh", 0)
         self._params.update(beta=self.beta, n_init=self.n_init, prior=self.prior,
-                            prior_weight=self.prior_weight)
+                            prior_weight=self.prior_weight,
+                            candidate_refresh=self.candidate_refresh)
+        self.candidates_: IntArray | None = None
+        self.candidate_age_ = 0
+        self._candidate_set: set[int] = set()
         self.max_reward_ = 0.0
         self.initialised_ = False  # every arm has n_init completed pulls
         # Derived posterior terms (rebuilt from the state whenever u changes).
@@ -90,6 +108,10 @@ class TopTwoThompson(Policy):
 
     def _after_update(self, arms: IntArray) -> None:
         self._eliminate_dominated(arms)
+        if self.candidates_ is not None and (
+                not self._candidate_set.issuperset(arms.tolist())
+                or not self.active_[self.candidates_].all()):
+            self.candidates_ = None  # an outsider moved, or a candidate left the active set
 
     def update(self, arm: int, rewards: Any) -> None:
         super().update(arm, rewards)
@@ -125,6 +147,22 @@ class TopTwoThompson(Policy):
                 self.counts_.astype(np.float64), self.means_, self.m2_, u, self.prior_weight,
                 np.sqrt)
             self._cache_u = u
+            self.candidates_ = None
+
+    def candidates(self) -> IntArray:
+        """Active arms that can win a posterior draw (see the class docstring)."""
+        self._posterior_terms()
+        if self.candidate_refresh == 0:
+            return np.flatnonzero(self.active_)
+        if self.candidates_ is None or self.candidate_age_ >= self.candidate_refresh:
+            act = np.flatnonzero(self.active_)
+            m, sd = self._post_m[act], self._post_sd0[act]
+            threshold = float((m - _Z * sd).max())
+            self.candidates_ = act[m + _Z * sd >= threshold]
+            self._candidate_set = set(self.candidates_.tolist())
+            self.candidate_age_ = 0
+        self.candidate_age_ += 1
+        return self.candidates_
 
     def posterior(self, arms: IntArray, pending: IntArray | None = None
                   ) -> tuple[FloatArray, FloatArray]:
@@ -145,9 +183,11 @@ class TopTwoThompson(Policy):
         return m, np.sqrt(a / (den + f))
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        act = np.flatnonzero(self.active_)
-        if max_pulls == 1 and self.initialised_ and act.size > 1:
+        if max_pulls == 1 and self.initialised_ and self.num_active > 1:
             # The sequential hot path; draws the same random numbers as the general one.
+            act = self.candidates()
+            if act.size == 1:
+                return act.copy(), np.ones(1, dtype=np.int64)
             m, sd = self.posterior(act)
             lead = int(np.argmax(m + sd * self.rng_.standard_normal(act.size)))
             pick = lead
@@ -156,6 +196,7 @@ class TopTwoThompson(Policy):
                 theta2[lead] = -np.inf
                 pick = int(np.argmax(theta2))
             return act[pick:pick + 1], np.ones(1, dtype=np.int64)
+        act = np.flatnonzero(self.active_)
         picks: list[IntArray] = []
         short = act[:0]
         if not self.initialised_:
@@ -169,6 +210,7 @@ class TopTwoThompson(Policy):
         if max_pulls > 0 and act.size == 1:
             picks.append(np.full(max_pulls, act[0], dtype=np.int64))
         elif max_pulls > 0:
+            act = self.candidates()
             pending = None
             if picks:  # the initial pulls just chosen count as in flight
                 extra = np.zeros(self.num_arms, dtype=np.int64)
@@ -179,7 +221,7 @@ class TopTwoThompson(Policy):
             leaders = np.argmax(theta, axis=1)
             chosen = leaders.copy()
             tails = np.flatnonzero(self.rng_.random(max_pulls) >= self.beta)
-            if tails.size:
+            if tails.size and act.size > 1:
                 theta2 = m + sd * self.rng_.standard_normal((tails.size, act.size))
                 theta2[np.arange(tails.size), leaders[tails]] = -np.inf
                 chosen[tails] = np.argmax(theta2, axis=1)
@@ -189,12 +231,21 @@ class TopTwoThompson(Policy):
         return aggregate(np.concatenate(picks))
 
     def _extra_state(self) -> dict[str, Any]:
-        return {"max_reward": self.max_reward_, "initialised": self.initialised_}
+        return {"max_reward": self.max_reward_, "initialised": self.initialised_,
+                "candidates": None if self.candidates_ is None else self.candidates_.tolist(),
+                "candidate_age": self.candidate_age_}
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         self.max_reward_ = float(state["max_reward"])
         self.initialised_ = bool(state["initialised"])
-        self._cache_u = None
+        self._cache_u = self._u()  # rebuild the terms without dropping the candidates
+        self._post_m, self._post_a, self._post_den, self._post_sd0 = _terms(
+            self.counts_.astype(np.float64), self.means_, self.m2_, self._cache_u,
+            self.prior_weight, np.sqrt)
+        cand = state["candidates"]
+        self.candidates_ = None if cand is None else np.asarray(cand, dtype=np.int64)
+        self._candidate_set = set() if cand is None else {int(a) for a in cand}
+        self.candidate_age_ = int(state["candidate_age"])
 
 
 def _terms(n: Any, mu: Any, m2: Any, u: float, w: float, sqrt: Callable[[Any], Any]
