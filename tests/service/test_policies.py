@@ -281,3 +281,24 @@ def test_sequential_halving_doubling_restarts_from_all_arms() -> None:
         p.update_many(acts[:, 0], arms.pull(acts[:, 0], acts[:, 1], rng))
     assert p.phase_ >= 2 and p.num_active >= 1
     assert p.recommendation() == 3
+
+
+def test_thompson_candidates_hold_every_arm_that_can_win() -> None:
+    arms = ZeroInflatedArms(np.full(10, 0.6), np.linspace(0.1, 0.3, 10), B, 10.0)
+    p = make_policy("top_two_thompson", 10, B, seed=2)
+    rng = np.random.default_rng(3)
+    for arm in range(10):
+        p.update(arm, arms.pull([arm], [400 if arm < 7 else 4000], rng)[0])
+    cand = p.candidates()
+    assert 9 in cand and cand.size < 10
+    act = np.flatnonzero(p.active_)
+    m, sd = p.posterior(act)
+    theta = m + sd * np.random.default_rng(4).standard_normal((20_000, act.size))
+    assert set(act[np.argmax(theta, axis=1)].tolist()) <= set(cand.tolist())
+
+
+def test_thompson_without_candidates_is_exhaustive(arms20: ZeroInflatedArms) -> None:
+    p = make_policy("top_two_thompson", arms20.num_arms, B, seed=2, candidate_refresh=0)
+    _drive(p, arms20, 800, np.random.default_rng(3))
+    np.testing.assert_array_equal(p.candidates(), np.flatnonzero(p.active_))
+    assert p.recommendation() == int(np.argmax(arms20.means))
