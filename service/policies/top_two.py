@@ -242,10 +242,10 @@ class TopTwoThompson(Policy):
         self._post_m, self._post_a, self._post_den, self._post_sd0 = _terms(
             self.counts_.astype(np.float64), self.means_, self.m2_, self._cache_u,
             self.prior_weight, np.sqrt)
-        cand = state["candidates"]
+        cand = state.get("candidates")  # absent in snapshots from before the candidate set
         self.candidates_ = None if cand is None else np.asarray(cand, dtype=np.int64)
         self._candidate_set = set() if cand is None else {int(a) for a in cand}
-        self.candidate_age_ = int(state["candidate_age"])
+        self.candidate_age_ = int(state.get("candidate_age", 0))
 
 
 def _terms(n: Any, mu: Any, m2: Any, u: float, w: float, sqrt: Callable[[Any], Any]
