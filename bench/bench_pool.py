@@ -20,7 +20,8 @@ keeps its best round: the machine is shared, so the best round is the one
 least disturbed by other jobs. Also measured: time from a cold job's start to its first anytime
 result, actor memory per job (RSS and cache, 64 and 512 arms), per-actor
 utilisation and duplicate builds under ``successive_elimination`` (the active
-set shrinks). ``OPENBLAS_NUM_THREADS=1`` everywhere (set here, before numpy
+set shrinks). The actors run at this process's niceness (Ray's default for
+workers is 15). ``OPENBLAS_NUM_THREADS=1`` everywhere (set here, before numpy
 loads, and for the actors by the pool's settings). Writes
 ``bench/results/pool.md`` and ``bench/results/pool.png``; exits with status 1
 if 2 actors are less than 1.8× one actor or the pool keeps less than 85 % of
@@ -159,8 +160,10 @@ def main() -> int:
     asyncio.run(_job(pieces, warm))
 
     # Both pools live side by side (3 logical CPUs; idle actors cost nothing), so
-    # their rounds interleave with the in-process ones under the same load.
-    connect(PoolSettings(local_cpus=3))
+    # their rounds interleave with the in-process ones under the same load. Ray
+    # runs its workers at nice 15; the in-process samplers run at this process's
+    # niceness, so the actors get the same, or the comparison is not like for like.
+    connect(PoolSettings(local_cpus=3, worker_niceness=max(0, os.nice(0))))
     pool1 = SamplerPool(PoolSettings(num_actors=1))
     pool2 = SamplerPool(PoolSettings(num_actors=2))
     runs: dict[str, list[Run]] = {}

@@ -40,6 +40,15 @@ class PoolSettings(BaseSettings):
         CPUs of the embedded local Ray (default ``os.cpu_count()``).
     object_store_mb : int
         Object store of the embedded local Ray, MiB (default 256).
+    worker_niceness : int or None
+        Niceness of the worker processes of the embedded local Ray (Ray's own
+        default, None, is 15: actors yield the CPU to everything else, the
+        in-process sampler does not).
+    inline_results_kb : int
+        Largest call result the embedded local Ray returns inline instead of
+        through the object store (Ray's default is 100 KiB; one 50 ms call
+        returns about 270 KB of rewards, and the object-store round trip costs
+        the raylet about a millisecond of CPU per call). 0 keeps Ray's default.
     cache_mb : float
         Bound of one job's line-distribution cache in one actor, MiB (default 256).
     max_jobs_per_actor : int
@@ -73,6 +82,8 @@ class PoolSettings(BaseSettings):
     spread: bool = True
     local_cpus: int | None = Field(default=None, ge=1)
     object_store_mb: int = Field(default=256, ge=64)
+    worker_niceness: int | None = Field(default=None, ge=0, le=19)
+    inline_results_kb: int = Field(default=1024, ge=0)
     cache_mb: float = Field(default=256.0, gt=0)
     max_jobs_per_actor: int = Field(default=8, ge=1)
     target_call_s: float = Field(default=0.05, gt=0)
@@ -115,6 +126,12 @@ def connect(settings: PoolSettings | None = None) -> bool:
         cpus = settings.local_cpus or os.cpu_count() or 1
         log.info("starting a local Ray: %d CPUs, %d MiB object store", cpus,
                  settings.object_store_mb)
+        system: dict[str, int] = {}
+        if settings.worker_niceness is not None:
+            system["worker_niceness"] = settings.worker_niceness
+        if settings.inline_results_kb:
+            system["max_direct_call_object_size"] = settings.inline_results_kb * 1024
         ray.init(num_cpus=cpus, include_dashboard=False,
-                 object_store_memory=settings.object_store_mb * MIB, **common)
+                 object_store_memory=settings.object_store_mb * MIB,
+                 _system_config=system or None, **common)
     return True
