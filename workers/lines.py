@@ -231,7 +231,10 @@ def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
     flat = points.reshape(n * L, 2)
     # Pass 1: values.
     Kf = se_kernel(flat, X, s2, ell)  # (n·L, N)
-    mean_f = (p.mean(flat) + Kf @ gpis.alpha_).reshape(n, L)
+    # Row-wise dot products (einsum), not one GEMV over the chunk: BLAS blocks
+    # depend on the row count, and a line's draws must not depend on which
+    # other lines shared its chunk (retries replay bit for bit on any worker).
+    mean_f = (p.mean(flat) + np.einsum("ij,j->i", Kf, gpis.alpha_)).reshape(n, L)
     Vf = gpis.factor_.whiten(Kf.T)  # (R, n·L)
     Vf = np.ascontiguousarray(Vf.reshape(-1, n, L).transpose(1, 0, 2))  # (n, R, L)
     d = points[:, :, None, :] - points[:, None, :, :]
@@ -249,7 +252,8 @@ def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
     M = G_pts.shape[0]
     if M:
         Kg = se_gradient_cross(G_pts, X, s2, ell).reshape(2 * M, -1)  # x rows, then y rows
-        mean_g_sel = p.mean.gradient(G_pts) + (Kg @ gpis.alpha_).reshape(2, M).T  # (M, 2)
+        mean_g_sel = (p.mean.gradient(G_pts)
+                      + np.einsum("ij,j->i", Kg, gpis.alpha_).reshape(2, M).T)  # (M, 2)
         Vg = gpis.factor_.whiten(Kg.T)  # (R, 2M)
     starts = np.searchsorted(li, np.arange(n + 1))
     factors, ranks = [], []

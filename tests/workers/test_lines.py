@@ -133,3 +133,18 @@ def test_skipping_impossible_segments_changes_no_draw(ellipse_gpis: GPIS,
     np.testing.assert_array_equal(a[2], b[2])
     for x, y in zip(a[:2], b[:2], strict=True):
         np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+
+
+def test_tables_do_not_depend_on_which_lines_share_a_build(ellipse_gpis: GPIS) -> None:
+    """Workers build arms in different groupings; a retried batch must replay bit for bit."""
+    from graspbandit.workers.candidates import random_grasp_plans
+    from graspbandit.workers.lines import LineDistributions
+
+    lines = random_grasp_plans(np.array([0.15, 0.15]), 0.09, 12,
+                               np.random.default_rng(0)).reshape(-1, 2, 2)
+    together = build_line_distributions(ellipse_gpis, lines)
+    apart = LineDistributions.concatenate(
+        [build_line_distributions(ellipse_gpis, lines[i:i + k])
+         for i, k in ((0, 1), (1, 5), (6, 18))])
+    for name in ("mean_f", "factor", "seg_mean", "seg_gain", "seg_cov", "seg_ok", "rank"):
+        np.testing.assert_array_equal(getattr(together, name), getattr(apart, name), name)
