@@ -13,7 +13,9 @@ coordinator workload for every sampler: the ``uniform`` policy, batches of
   :class:`~graspbandit.workers.evaluator.GraspEvaluator` (one thread);
 * ``in-process pieces``: :class:`~graspbandit.workers.pool.PieceSampler` (the
   pool's pieces and rewards, one thread, no Ray);
-* ``pool, 1 actor`` and ``pool, 2 actors``: :class:`~graspbandit.workers.pool.RaySampler`.
+* ``pool, 1 actor`` and ``pool, 2 actors``: :class:`~graspbandit.workers.pool.RaySampler`
+  (50 ms calls, the default), and 2 actors with 100 ms calls (half the per-call
+  overhead).
 
 Rounds alternate the four samplers (both pools live side by side) and each
 keeps its best round: the machine is shared, so the best round is the one
@@ -52,6 +54,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+import psutil
 import ray
 
 from graspbandit.service.coordinator import Coordinator, JobConfig, make_job_policy
@@ -72,6 +75,8 @@ BATCH = 65_536
 IN_FLIGHT = 4
 BUDGET = 1_500_000
 ROUNDS = 4
+LONG_CALL_S = 0.1
+LONG_NAME = f"pool, 2 actors, {LONG_CALL_S * 1e3:.0f} ms calls"
 TARGET_SCALING = 1.8
 TARGET_EFFICIENCY = 0.85
 OUT = Path(__file__).resolve().parent / "results"
@@ -86,6 +91,7 @@ class Run:
     driver_cpu_s: float
     actor_cpu_s: float
     samples: int
+    daemon_cpu_s: float = 0.0
 
     @property
     def samples_per_cpu_s(self) -> float:
@@ -122,17 +128,35 @@ async def _first_result(sampler: Any, config: JobConfig) -> float:
     return first
 
 
+def _daemon_cpu(actor_pids: set[int]) -> float:
+    """CPU seconds so far of this process's Ray daemons (raylet, GCS, agents), not actors."""
+    total = 0.0
+    for p in psutil.Process().children(recursive=True):
+        if p.pid in actor_pids:
+            continue
+        try:
+            t = p.cpu_times()
+        except psutil.Error:
+            continue
+        total += t.user + t.system
+    return total
+
+
 def _throughput(name: str, cores: int, run: Callable[[], Any],
                 pool: SamplerPool | None = None) -> Run:
     before = pool.stats() if pool is not None else None
+    pids = {a.pid for a in before.actors} if before is not None else set()
+    d0 = _daemon_cpu(pids) if pool is not None else 0.0
     cpu0 = time.process_time()
     wall, final = asyncio.run(run())
     driver = time.process_time() - cpu0
-    actors = 0.0
+    actors = daemons = 0.0
     if pool is not None and before is not None:
         actors = sum(a.cpu_s - b.cpu_s for a, b in zip(pool.stats().actors, before.actors,
                                                        strict=True))
-    return Run(name, cores, final.samples / wall, wall, driver, actors, final.samples)
+        daemons = _daemon_cpu(pids) - d0
+    return Run(name, cores, final.samples / wall, wall, driver, actors, final.samples,
+               daemons)
 
 
 def _evaluator(gpis: GPIS, n: int, seed: int) -> GraspEvaluator:
@@ -163,16 +187,18 @@ def main() -> int:
     # their rounds interleave with the in-process ones under the same load. Ray
     # runs its workers at nice 15; the in-process samplers run at this process's
     # niceness, so the actors get the same, or the comparison is not like for like.
-    connect(PoolSettings(local_cpus=3, worker_niceness=max(0, os.nice(0))))
+    connect(PoolSettings(local_cpus=5, worker_niceness=max(0, os.nice(0))))
     pool1 = SamplerPool(PoolSettings(num_actors=1))
     pool2 = SamplerPool(PoolSettings(num_actors=2))
+    pool2_long = SamplerPool(PoolSettings(num_actors=2, target_call_s=LONG_CALL_S))
     runs: dict[str, list[Run]] = {}
     pool_stats: dict[str, Any] = {}
     try:
         s1 = pool1.open_job(spec, job_id="bench-1")
         s2 = pool2.open_job(spec, job_id="bench-2")
-        asyncio.run(_job(s1, warm))
-        asyncio.run(_job(s2, warm))
+        s2l = pool2_long.open_job(spec, job_id="bench-2-long")
+        for s in (s1, s2, s2l):
+            asyncio.run(_job(s, warm))
         util_before = pool2.stats()
         two_wall = 0.0
         for r in range(ROUNDS):
@@ -186,6 +212,8 @@ def main() -> int:
             runs.setdefault("pool, 2 actors", []).append(_throughput(
                 "pool, 2 actors", 2, lambda r=r: _job(s2, _config(r)), pool2))
             two_wall += runs["pool, 2 actors"][-1].wall_s
+            runs.setdefault(LONG_NAME, []).append(_throughput(
+                LONG_NAME, 2, lambda r=r: _job(s2l, _config(r)), pool2_long))
         after = pool2.stats()
         pool_stats["uniform_util"] = [
             (a.busy_s - b.busy_s) / two_wall
@@ -193,7 +221,9 @@ def main() -> int:
         pool_stats["uniform_job"] = s2.stats()
         s1.close()
         s2.close()
+        s2l.close()
         pool1.close()
+        pool2_long.close()
 
         # Shrinking active set: successive elimination on a cold job.
         before = pool2.stats()
@@ -220,6 +250,7 @@ def main() -> int:
     finally:
         pool1.close()
         pool2.close()
+        pool2_long.close()
     load1 = os.getloadavg()
     return _report(runs, pool_stats, first, memory, spec, (load0, load1))
 
@@ -256,6 +287,10 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     base_pieces = best["in-process pieces"].samples_per_s
     one, two = best["pool, 1 actor"].samples_per_s, best["pool, 2 actors"].samples_per_s
     scaling = two / one
+    two_run = best["pool, 2 actors"]
+    one_rate = best["pool, 1 actor"].samples / best["pool, 1 actor"].actor_cpu_s  # per CPU-s
+    overhead_cores = (2 * one_rate * (two_run.driver_cpu_s + two_run.daemon_cpu_s)
+                      / two_run.samples)
     efficiency = {k: r.samples_per_s / r.cores / base for k, r in best.items()}
     strict = {k: r.samples_per_s / r.cores / max(base, base_pieces) for k, r in best.items()}
     cpu = platform.processor() or platform.machine()
@@ -296,6 +331,10 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"samples per actor CPU-second: 1 actor "
         f"{best['pool, 1 actor'].samples / best['pool, 1 actor'].actor_cpu_s:,.0f}, 2 actors "
         f"{best['pool, 2 actors'].samples / best['pool, 2 actors'].actor_cpu_s:,.0f}.",
+        f"- Overhead outside the actors, 2 actors, per million samples: driver "
+        f"{1e6 * two_run.driver_cpu_s / two_run.samples:.3f} CPU-s, Ray daemons "
+        f"{1e6 * two_run.daemon_cpu_s / two_run.samples:.3f} CPU-s; at the 1-actor rate on "
+        f"two idle cores that is {overhead_cores:.2f} of the 2 cores.",
         f"- Utilisation, 2 actors, uniform runs: "
         f"{', '.join(f'{u:.0%}' for u in ps['uniform_util'])}; duplicate-build ratio "
         f"{uj.duplicate_build_ratio:.2f} ({uj.builds} builds of {uj.arms_built} arms).",
@@ -334,7 +373,8 @@ def _plot(best: dict[str, Run], ps: dict[str, Any], efficiency: dict[str, float]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
     names = list(best)
     vals = [best[k].samples_per_s / 1e3 for k in names]
-    bars = ax1.bar(range(len(names)), vals, color=["#888", "#aaa", "#4a7ab5", "#2b5b95"])
+    bars = ax1.bar(range(len(names)), vals,
+                   color=["#888", "#aaa", "#4a7ab5", "#2b5b95", "#1b3b65"][:len(names)])
     for b, k in zip(bars, names, strict=True):
         ax1.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{efficiency[k]:.0%}/core",
                  ha="center", va="bottom", fontsize=8)
