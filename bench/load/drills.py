@@ -17,7 +17,7 @@ Run from the repository root (loopback only; every drill stops by itself)::
 Each reports jobs affected (plans in flight at the fault or answered slower
 than the bound after it), jobs lost (a plan or job that never came back
 ``done`` with a result: must be 0) and the time to recover. Writes
-``drills.json`` and ``drills.md`` under ``--out``.
+``drills.json`` under ``--out`` (the figures are in ``docs/reliability.md``).
 """
 
 from __future__ import annotations
