@@ -188,9 +188,11 @@ def main() -> int:
     # runs its workers at nice 15; the in-process samplers run at this process's
     # niceness, so the actors get the same, or the comparison is not like for like.
     connect(PoolSettings(local_cpus=5, worker_niceness=max(0, os.nice(0))))
-    pool1 = SamplerPool(PoolSettings(num_actors=1))
-    pool2 = SamplerPool(PoolSettings(num_actors=2))
-    pool2_long = SamplerPool(PoolSettings(num_actors=2, target_call_s=LONG_CALL_S))
+    # retain_s=0: a job's state goes with it, so every "cold" job below is cold.
+    pool1 = SamplerPool(PoolSettings(num_actors=1, retain_s=0))
+    pool2 = SamplerPool(PoolSettings(num_actors=2, retain_s=0))
+    pool2_long = SamplerPool(PoolSettings(num_actors=2, target_call_s=LONG_CALL_S,
+                                          retain_s=0))
     runs: dict[str, list[Run]] = {}
     pool_stats: dict[str, Any] = {}
     try:
@@ -242,9 +244,14 @@ def main() -> int:
             "in-process": asyncio.run(_first_result(LocalSampler(spec.evaluator()), now)),
             "in-process pieces": asyncio.run(_first_result(PieceSampler(spec), now)),
         }
-        cold = pool2.open_job(spec, job_id="bench-cold")
+        cold = pool2.open_job(spec, job_id="bench-cold", retain_s=60)
         first["pool, 2 actors"] = asyncio.run(_first_result(cold, now))
         cold.close()
+        # The same grasps planned again: the actors kept the spec's line caches.
+        again = pool2.open_job(spec, job_id="bench-again")
+        first["pool, 2 actors, same grasps again"] = asyncio.run(_first_result(again, now))
+        again.close()
+        pool2.release_idle(older_than_s=0)
 
         memory = _memory(pool2, gpis)
     finally:

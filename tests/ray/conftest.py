@@ -57,8 +57,8 @@ def ray_cluster() -> Iterator[object]:
 
 @pytest.fixture(scope="session")
 def pool(ray_cluster: object) -> Iterator[SamplerPool]:
-    """The shared pool: one actor per head CPU."""
-    p = SamplerPool(PoolSettings(num_actors=HEAD_CPUS, call_timeout_s=30.0))
+    """The shared pool: one actor per head CPU; job state dropped as each job ends."""
+    p = SamplerPool(PoolSettings(num_actors=HEAD_CPUS, call_timeout_s=30.0, retain_s=0.0))
     yield p
     p.close()
 

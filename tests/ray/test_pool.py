@@ -80,14 +80,35 @@ async def test_ending_a_job_drops_its_state_in_the_actors(pool: SamplerPool,
                                                           spec: JobSpec) -> None:
     sampler = pool.open_job(spec, job_id="to-drop")
     await sampler.sample(np.arange(8), np.full(8, 100), SEED)
+    key = sampler.stats().state_key
     held = await pool.memory()
-    assert sum(m.cache_bytes.get("to-drop", 0) for m in held) > 0
+    assert sum(m.cache_bytes.get(key, 0) for m in held) > 0
     final = sampler.close()
     assert final is not None and final.samples == 800
     await asyncio.sleep(0.1)
-    assert all("to-drop" not in m.cache_bytes for m in await pool.memory())
+    assert all(key not in m.cache_bytes for m in await pool.memory())
     with pytest.raises(PoolError):
         await sampler.sample(np.arange(2), np.ones(2), SEED)
+
+
+async def test_jobs_with_the_same_spec_share_the_actors_state(pool: SamplerPool,
+                                                              spec: JobSpec) -> None:
+    arms, counts = np.arange(spec.num_arms), np.full(spec.num_arms, 200)
+    with pool.open_job(spec, retain_s=30.0) as first:
+        await first.sample(arms, counts, SEED)
+        built_first = first.stats().builds
+    # The next plan of the same grasps, after the first ended: nothing to build.
+    with pool.open_job(spec, retain_s=30.0) as again, pool.open_job(spec) as beside:
+        got = await again.sample(arms, counts, SEED)
+        await beside.sample(arms, counts, SEED)
+        assert again.stats().state_key == beside.stats().state_key
+        assert again.stats().builds == beside.stats().builds == 0
+    assert built_first >= spec.num_arms
+    want = PieceSampler(spec).pull_now(arms, counts, SEED)
+    for x, y in zip(got, want, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert pool.release_idle(older_than_s=0.0) == 1  # dropped on demand
+    assert pool.release_idle(older_than_s=0.0) == 0
 
 
 async def test_an_abandoned_batch_leaves_nothing_behind(pool: SamplerPool,

@@ -106,7 +106,8 @@ def test_no_steal_when_the_owner_gets_to_it_sooner() -> None:
 def test_a_small_batch_is_shared_by_every_actor() -> None:
     s = _sched(actors=2, max_calls=2, target_call_s=0.04)
     s.add_job("j", 1)
-    s.jobs["j"].owners[0] = {0, 1}
+    for aid in (0, 1):
+        s.add_owner("j", 0, aid)
     for aid in (0, 1):
         s.actors[aid].built["j"] = {0}
     s.enqueue(_tasks("j", [0] * 8, samples=4000))  # 64 ms of work: under 4 calls' target
@@ -117,10 +118,27 @@ def test_a_small_batch_is_shared_by_every_actor() -> None:
 def test_forgotten_actor_owns_nothing() -> None:
     s = _sched(actors=2)
     s.add_job("j", 1)
-    s.jobs["j"].owners[0] = {0, 1}
+    s.add_owner("j", 0, 0)
+    s.add_owner("j", 0, 1)
     s.actors[1].built["j"] = {0}
     s.forget_actor(1)
-    assert 1 not in s.jobs["j"].owners[0]
+    assert 1 not in s.owners("j", 0) or s.home("j", 0) == 1
+    assert s.actors[1].built == {}
+
+
+def test_jobs_with_one_spec_share_homes_owners_and_built_arms() -> None:
+    s = _sched(actors=4)
+    s.add_job("a", 16, state="spec", affinity="spec/4")
+    s.add_job("b", 16, state="spec", affinity="spec/4")
+    assert [s.home("a", b) for b in range(16)] == [s.home("b", b) for b in range(16)]
+    s.add_owner("a", 3, 2)
+    assert 2 in s.owners("b", 3)
+    s.record(1, "a", samples=10, sample_s=0.0, built_arms=np.array([7]), build_s=0.01,
+             served_arms=np.array([7]))
+    assert s.actors[1].built["spec"] == {7}
+    s.remove_job("a")
+    assert 2 in s.owners("b", 3)  # b still uses the shared state
+    s.forget_state("spec")
     assert s.actors[1].built == {}
 
 

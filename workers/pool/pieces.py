@@ -24,9 +24,12 @@ the same plan in-process: the pool's rewards equal its rewards exactly.
 from __future__ import annotations
 
 import asyncio
+import hashlib
+import json
 import math
 import threading
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -118,6 +121,28 @@ class JobSpec:
     @property
     def reward_bound(self) -> float:
         return quality_upper_bound(self.friction)
+
+    @cached_property
+    def state_key(self) -> str:
+        """Content key of everything the actors build from this spec.
+
+        Jobs whose specs have the same key (the same fitted GPIS — parameters
+        and training set, which determine the posterior exactly — the same
+        plans and quality parameters) share one evaluator and line cache in
+        each actor. ``block_arms`` and ``piece_samples`` only cut batches, so
+        they are not part of it.
+        """
+        g = self.gpis
+        h = hashlib.blake2b(digest_size=16)
+        h.update(json.dumps({"gp": g.params_.to_dict(), "friction": self.friction,
+                             "line_points": self.line_points, "rank_rtol": self.rank_rtol,
+                             "torque_scale": self.torque_scale},
+                            sort_keys=True, default=float).encode())
+        for arr in (g.X_train_, g.y_train_, g.noise_, self.center_of_mass, *self.plans):
+            a = np.ascontiguousarray(arr, dtype=np.float64)
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
 
     def evaluator(self) -> GraspEvaluator:
         """A fresh evaluator of this job, with an empty line cache."""

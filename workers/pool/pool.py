@@ -4,7 +4,10 @@ A :class:`SamplerPool` owns N sampler actors (``num_cpus=1`` each, restarted
 on death) and one :class:`~graspbandit.workers.pool.scheduler.Scheduler`. A job
 is opened with :meth:`SamplerPool.open_job`: its
 :class:`~graspbandit.workers.pool.pieces.JobSpec` (the fitted GPIS, the plans
-and the quality parameters) is put into the object store once, and a
+and the quality parameters) is put into the object store once — once per
+distinct spec: jobs with the same spec (a robot re-planning the same grasps)
+share it, and the actors' evaluators and line caches with it; a spec no job
+uses any more is dropped from the actors ``retain_s`` later — and a
 :class:`RaySampler` — the coordinator's
 :class:`~graspbandit.service.sampling.Sampler` — is returned. Each batch the
 coordinator sends is cut into pieces (:func:`~graspbandit.workers.pool.pieces.plan_pieces`),
@@ -203,6 +206,9 @@ class JobStats:
         From the first batch submitted to the last delivered.
     spec_bytes : int
         Pickled size of the job spec (what each actor holds besides its cache).
+    state_key : str
+        The actors hold this job's evaluator and line cache under this key
+        (shared with every open job with the same spec).
     """
 
     job_id: str
@@ -222,6 +228,7 @@ class JobStats:
     first_result_s: float | None
     wall_s: float | None
     spec_bytes: int
+    state_key: str
 
     def utilisation(self, num_actors: int) -> float:
         """Share of ``num_actors`` actors' time this job kept busy over its wall time."""
@@ -248,13 +255,28 @@ class _Slot:
 
 
 @dataclass
+class _State:
+    """One distinct spec on the pool: its object reference and the jobs using it."""
+
+    key: str
+    ref: Any
+    spec_bytes: int
+    jobs: set[str] = field(default_factory=set)
+    idle_since: float | None = None
+    retain_s: float = 0.0
+
+
+@dataclass
 class _PoolJob:
     job_id: str
     spec: JobSpec
-    ref: Any
-    spec_bytes: int
+    state: _State
     counters: _JobCounters = field(default_factory=_JobCounters)
     requests: set[int] = field(default_factory=set)
+
+    @property
+    def ref(self) -> Any:
+        return self.state.ref
 
 
 @dataclass
@@ -311,6 +333,7 @@ class SamplerPool:
             slot.pid, slot.node_id = info.pid, info.node_id
             self.scheduler.add_actor(slot.aid)
         self._jobs: dict[str, _PoolJob] = {}
+        self._states: dict[str, _State] = {}
         self._requests: dict[int, _Request] = {}
         self._rids = itertools.count()
         self._tasks: set[asyncio.Future[Any]] = set()
@@ -351,6 +374,7 @@ class SamplerPool:
             return
         for job_id in list(self._jobs):
             self.end_job(job_id)
+        self.release_idle(older_than_s=0.0)
         self._closed = True
         for t in list(self._tasks):
             t.cancel()
@@ -368,8 +392,9 @@ class SamplerPool:
     # ---------------------------------------------------------------- jobs
     def open_job(self, job: GraspEvaluator | JobSpec, *, job_id: str | None = None,
                  block_arms: int | None = None,
-                 piece_samples: int = DEFAULT_PIECE_SAMPLES) -> RaySampler:
-        """Register a job and put its spec into the object store (once).
+                 piece_samples: int = DEFAULT_PIECE_SAMPLES,
+                 retain_s: float | None = None) -> RaySampler:
+        """Register a job and put its spec into the object store (once per distinct spec).
 
         Parameters
         ----------
@@ -380,6 +405,10 @@ class SamplerPool:
         block_arms, piece_samples : int
             How batches are cut (:mod:`~graspbandit.workers.pool.pieces`);
             ignored when ``job`` is a :class:`JobSpec`.
+        retain_s : float or None
+            How long the actors keep this spec's state once no open job uses it
+            (default ``settings.retain_s``; 0 drops it when the job ends; the
+            longest asked by any job that used the state applies).
         """
         if self._closed:
             raise PoolError("the pool is closed")
@@ -388,11 +417,22 @@ class SamplerPool:
         job_id = uuid.uuid4().hex[:12] if job_id is None else str(job_id)
         if job_id in self._jobs:
             raise ValidationError("job_id", f"job {job_id} is already open")
-        ref = ray.put(spec)
-        self._jobs[job_id] = _PoolJob(job_id, spec, ref, len(pickle.dumps(spec, protocol=5)))
-        self.scheduler.add_job(job_id, spec.num_blocks)
-        log.info("job %s opened: %d arms in %d blocks", job_id, spec.num_arms,
-                 spec.num_blocks)
+        self.release_idle()
+        key = spec.state_key
+        state = self._states.get(key)
+        if state is None:
+            state = _State(key, ray.put(spec), len(pickle.dumps(spec, protocol=5)))
+            self._states[key] = state
+        state.jobs.add(job_id)
+        state.idle_since = None
+        # Kept as long as the most patient of the jobs that used it asked.
+        state.retain_s = max(state.retain_s,
+                             self.settings.retain_s if retain_s is None else float(retain_s))
+        self._jobs[job_id] = _PoolJob(job_id, spec, state)
+        self.scheduler.add_job(job_id, spec.num_blocks, state=key,
+                               affinity=f"{key}/{spec.block_arms}")
+        log.info("job %s opened: %d arms in %d blocks (state %s, %d job(s))", job_id,
+                 spec.num_arms, spec.num_blocks, key[:8], len(state.jobs))
         return RaySampler(self, job_id, spec)
 
     def end_job(self, job_id: str) -> JobStats | None:
@@ -409,11 +449,43 @@ class SamplerPool:
             req = self._requests.pop(rid, None)
             if req is not None and not req.future.done():
                 req.future.set_exception(PoolError(f"job {job_id} ended"))
-        for slot in self._slots:
-            with contextlib.suppress(Exception):
-                slot.handle.end_job.remote(job_id)  # fire and forget
+        state = job.state
+        state.jobs.discard(job_id)
+        if not state.jobs:
+            state.idle_since = time.monotonic()
         log.info("job %s ended", job_id)
+        self.release_idle()
         return final
+
+    def release_idle(self, older_than_s: float | None = None) -> int:
+        """Drop, in every actor, the specs no open job has used for their ``retain_s``.
+
+        Parameters
+        ----------
+        older_than_s : float or None
+            Drop those idle for at least this long instead (0: every idle spec).
+
+        Returns
+        -------
+        int
+            Specs dropped.
+        """
+        now = time.monotonic()
+        dropped = 0
+        for key, state in list(self._states.items()):
+            if state.jobs or state.idle_since is None:
+                continue
+            limit = state.retain_s if older_than_s is None else older_than_s
+            if now - state.idle_since < limit:
+                continue
+            del self._states[key]
+            self.scheduler.forget_state(key)
+            for slot in self._slots:
+                with contextlib.suppress(Exception):
+                    slot.handle.end_job.remote(key)  # fire and forget
+            dropped += 1
+            log.info("job state %s dropped from the actors", key[:8])
+        return dropped
 
     def job_stats(self, job_id: str) -> JobStats:
         job = self._jobs.get(job_id)
@@ -436,7 +508,7 @@ class SamplerPool:
             duplicate_build_ratio=builds / len(c.builds) if c.builds else 1.0,
             sample_s=c.sample_s, build_s=c.build_s, busy_by_actor=dict(c.busy_by_actor),
             samples_by_node=dict(c.samples_by_node), first_result_s=first, wall_s=wall,
-            spec_bytes=job.spec_bytes)
+            spec_bytes=job.state.spec_bytes, state_key=job.state.key)
 
     def stats(self) -> PoolStats:
         sched = self.scheduler.actors
@@ -524,7 +596,8 @@ class SamplerPool:
         for t in tasks:
             by_job.setdefault(t.job, []).append(t)
         work = [JobWork.pack(job_id, [self._jobs[job_id].ref],
-                             [(t.key, t.arms, t.counts, t.seed) for t in ts])
+                             [(t.key, t.arms, t.counts, t.seed) for t in ts],
+                             state=self._jobs[job_id].state.key)
                 for job_id, ts in by_job.items()]
         ref = slot.handle.run.remote(work)
         self._spawn_task(self._await_call(aid, slot.generation, by_job, work, ref))

@@ -13,11 +13,13 @@ slot — what should its next call carry?* The rules:
   one actor's call. Cost = samples × the job's measured seconds per sample + arms
   to build × its measured build seconds per arm (exponentially weighted, per
   job), so call sizes follow the measured sample cost.
-- **Affinity**: each block of a job has a *home* actor — rendezvous hashing of
-  ``(job, block)`` over the healthy actors, with bounded load (no actor gets
-  more than ``ceil(blocks / actors)`` homes) — and a set of actors that already
-  ran it. Pieces go to their owners, so an arm's line distributions are built
-  in about one actor of the cluster. When an actor is unhealthy its blocks get
+- **Affinity**: each block has a *home* actor — rendezvous hashing of
+  ``(affinity key, block)`` over the healthy actors, with bounded load (no
+  actor gets more than ``ceil(blocks / actors)`` homes) — and a set of actors
+  that already ran it. Pieces go to their owners, so an arm's line
+  distributions are built in about one actor of the cluster. Jobs with the
+  same spec share an affinity key (and the actors' state), so a job re-planning
+  the same grasps finds them built. When an actor is unhealthy its blocks get
   new homes among the others; a restarted actor is forgotten as an owner.
 - **Stealing**: an actor with nothing of its own may take a piece of a block
   whose owners are all busy (every slot taken) *and* whose least-loaded owner
@@ -120,7 +122,7 @@ class _Actor:
     healthy: bool = True
     max_in_flight: int = 0
     outstanding: deque[float] = field(default_factory=deque)  # estimated s of each call out
-    built: dict[str, set[int]] = field(default_factory=dict)  # job -> arms it holds
+    built: dict[str, set[int]] = field(default_factory=dict)  # state -> arms it holds
 
     @property
     def in_flight(self) -> int:
@@ -131,16 +133,24 @@ class _Actor:
 class _Job:
     job_id: str
     num_blocks: int
+    state: str  # what the actors hold for it (shared by jobs with the same spec)
+    affinity: str  # what its blocks' homes hash (state and how arms are blocked)
     sample_cost: _Cost
     build_cost: _Cost
     pending: list[PieceTask] = field(default_factory=list)
+
+
+@dataclass
+class _Affinity:
+    state: str
+    num_blocks: int
     owners: dict[int, set[int]] = field(default_factory=dict)  # block -> actors
     homes: list[int] = field(default_factory=list)
     homes_epoch: int = -1
 
 
-def _rank(job_id: str, block: int, aid: int) -> int:
-    digest = hashlib.blake2b(f"{job_id}/{block}/{aid}".encode(), digest_size=8).digest()
+def _rank(key: str, block: int, aid: int) -> int:
+    digest = hashlib.blake2b(f"{key}/{block}/{aid}".encode(), digest_size=8).digest()
     return int.from_bytes(digest, "big")
 
 
@@ -162,6 +172,7 @@ class Scheduler:
         self.max_calls = int(max_calls)
         self.actors: dict[int, _Actor] = {}
         self.jobs: dict[str, _Job] = {}
+        self._affinity: dict[str, _Affinity] = {}
         self._rr: deque[str] = deque()
         self._epoch = 0  # bumps whenever the healthy set changes
         self.sample_cost = _Cost(DEFAULT_SEC_PER_SAMPLE)  # pool-wide, seeds new jobs
@@ -180,9 +191,19 @@ class Scheduler:
     def forget_actor(self, aid: int) -> None:
         """The actor lost its state (restarted or replaced): it owns nothing any more."""
         self.actors[aid].built.clear()
-        for job in self.jobs.values():
-            for owners in job.owners.values():
+        for aff in self._affinity.values():
+            for owners in aff.owners.values():
                 owners.discard(aid)
+
+    def forget_state(self, state: str) -> None:
+        """The actors dropped a job state: nobody holds or owns any of it."""
+        for actor in self.actors.values():
+            actor.built.pop(state, None)
+        for key in [k for k, a in self._affinity.items() if a.state == state]:
+            if any(j.affinity == key for j in self.jobs.values()):
+                self._affinity[key].owners.clear()
+            else:
+                del self._affinity[key]
 
     def healthy(self) -> list[int]:
         return sorted(a.aid for a in self.actors.values() if a.healthy)
@@ -199,11 +220,26 @@ class Scheduler:
             actor.outstanding.popleft()
 
     # --------------------------------------------------------------- jobs
-    def add_job(self, job_id: str, num_blocks: int) -> None:
+    def add_job(self, job_id: str, num_blocks: int, *, state: str | None = None,
+                affinity: str | None = None) -> None:
+        """Register a job.
+
+        Parameters
+        ----------
+        num_blocks : int
+        state : str or None
+            Key of what the actors build for it (default: the job id).
+        affinity : str or None
+            Key its blocks' homes hash (default: ``state``); jobs that share
+            it share their blocks' owners.
+        """
         if job_id in self.jobs:
             raise ValueError(f"job {job_id} is already registered")
-        self.jobs[job_id] = _Job(job_id, int(num_blocks), _Cost(self.sample_cost.value),
-                                 _Cost(DEFAULT_BUILD_S))
+        state = job_id if state is None else state
+        affinity = state if affinity is None else affinity
+        self.jobs[job_id] = _Job(job_id, int(num_blocks), state, affinity,
+                                 _Cost(self.sample_cost.value), _Cost(DEFAULT_BUILD_S))
+        self._affinity.setdefault(affinity, _Affinity(state, int(num_blocks)))
         self._rr.append(job_id)
 
     def remove_job(self, job_id: str) -> list[PieceTask]:
@@ -212,8 +248,6 @@ class Scheduler:
         if job is None:
             return []
         self._rr.remove(job_id)
-        for actor in self.actors.values():
-            actor.built.pop(job_id, None)
         return job.pending
 
     def enqueue(self, tasks: list[PieceTask]) -> None:
@@ -246,22 +280,22 @@ class Scheduler:
     # ----------------------------------------------------------- affinity
     def home(self, job_id: str, block: int) -> int | None:
         """The home actor of a block (None when no actor is healthy)."""
-        job = self.jobs[job_id]
-        if job.homes_epoch != self._epoch:
-            job.homes = self._assign(job)
-            job.homes_epoch = self._epoch
-        return job.homes[block] if job.homes else None
+        key = self.jobs[job_id].affinity
+        aff = self._affinity[key]
+        if aff.homes_epoch != self._epoch:
+            aff.homes = self._assign(key, aff.num_blocks)
+            aff.homes_epoch = self._epoch
+        return aff.homes[block] if aff.homes else None
 
-    def _assign(self, job: _Job) -> list[int]:
+    def _assign(self, key: str, num_blocks: int) -> list[int]:
         healthy = self.healthy()
         if not healthy:
             return []
-        cap = math.ceil(job.num_blocks / len(healthy))
+        cap = math.ceil(num_blocks / len(healthy))
         load = dict.fromkeys(healthy, 0)
         homes = []
-        for b in range(job.num_blocks):
-            for aid in sorted(healthy, key=lambda a, b=b: _rank(job.job_id, b, a),
-                              reverse=True):
+        for b in range(num_blocks):
+            for aid in sorted(healthy, key=lambda a, b=b: _rank(key, b, a), reverse=True):
                 if load[aid] < cap:
                     homes.append(aid)
                     load[aid] += 1
@@ -270,17 +304,21 @@ class Scheduler:
 
     def owners(self, job_id: str, block: int) -> set[int]:
         """Healthy actors a block's pieces may go to without stealing."""
-        job = self.jobs[job_id]
-        out = {a for a in job.owners.get(block, ()) if self.actors[a].healthy}
+        aff = self._affinity[self.jobs[job_id].affinity]
+        out = {a for a in aff.owners.get(block, ()) if self.actors[a].healthy}
         home = self.home(job_id, block)
         if home is not None:
             out.add(home)
         return out
 
+    def add_owner(self, job_id: str, block: int, aid: int) -> None:
+        """Record that actor ``aid`` runs (and so builds) a block of this job's state."""
+        self._affinity[self.jobs[job_id].affinity].owners.setdefault(block, set()).add(aid)
+
     # ----------------------------------------------------------- dispatch
     def _cost(self, job: _Job, task: PieceTask, actor: _Actor, planned: set[int]) -> float:
         """Estimated seconds of ``task`` on ``actor``; ``planned`` arms are built by then."""
-        built = actor.built.get(job.job_id, set())
+        built = actor.built.get(job.state, set())
         new = {a for a in task.arms.tolist() if a not in built and a not in planned}
         planned.update(new)
         return task.samples * job.sample_cost.value + len(new) * job.build_cost.value
@@ -333,7 +371,7 @@ class Scheduler:
                     share = t.samples * job.sample_cost.value / len(owners)
                     for o in owners:
                         backlog[o] = backlog.get(o, 0.0) - share
-                job.owners.setdefault(t.block, set()).add(aid)
+                self.add_owner(job_id, t.block, aid)
                 if first is None:
                     first = job_id
             job.pending = keep
@@ -387,4 +425,4 @@ class Scheduler:
         job.sample_cost.add(sample_s, samples)
         self.sample_cost.add(sample_s, samples)
         job.build_cost.add(build_s, built_arms.size)
-        self.actors[aid].built.setdefault(job_id, set()).update(served_arms.tolist())
+        self.actors[aid].built.setdefault(job.state, set()).update(served_arms.tolist())

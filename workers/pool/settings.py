@@ -52,7 +52,12 @@ class PoolSettings(BaseSettings):
     cache_mb : float
         Bound of one job's line-distribution cache in one actor, MiB (default 256).
     max_jobs_per_actor : int
-        Jobs whose state one actor keeps; the least recently used is dropped (default 8).
+        Job states (distinct specs) one actor keeps; the least recently used is
+        dropped (default 8).
+    retain_s : float
+        How long the actors keep a spec's state after its last job ended, so a
+        job re-planning the same grasps finds them built (default 60; 0 drops
+        it with the job).
     target_call_s : float
         Sampling time one actor call aims at, seconds (default 0.05).
     max_calls_per_actor : int
@@ -86,6 +91,7 @@ class PoolSettings(BaseSettings):
     inline_results_kb: int = Field(default=1024, ge=0)
     cache_mb: float = Field(default=256.0, gt=0)
     max_jobs_per_actor: int = Field(default=8, ge=1)
+    retain_s: float = Field(default=60.0, ge=0)
     target_call_s: float = Field(default=0.05, gt=0)
     max_calls_per_actor: int = Field(default=2, ge=1)
     call_timeout_s: float = Field(default=60.0, gt=0)

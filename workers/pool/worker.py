@@ -51,6 +51,9 @@ class JobWork:
     Attributes
     ----------
     job_id : str
+    state : str
+        Key under which the actor holds the evaluator and line cache
+        (:attr:`JobSpec.state_key`: jobs with the same spec share them).
     spec : JobSpec or list
     keys : ndarray of int64, shape (P, 2)
         Opaque to the actor, echoed back (the driver's request and piece ids).
@@ -63,6 +66,7 @@ class JobWork:
     """
 
     job_id: str
+    state: str
     spec: Any
     keys: NDArray[np.int64]
     offsets: NDArray[np.int64]
@@ -73,11 +77,12 @@ class JobWork:
     @classmethod
     def pack(cls, job_id: str, spec: Any,
              pieces: list[tuple[tuple[int, int], NDArray[np.int64], NDArray[np.int64],
-                                np.random.SeedSequence]]) -> JobWork:
-        """Pack ``(key, arms, counts, seed)`` of each piece."""
+                                np.random.SeedSequence]], *,
+             state: str | None = None) -> JobWork:
+        """Pack ``(key, arms, counts, seed)`` of each piece (``state`` defaults to the job)."""
         sizes = [len(p[1]) for p in pieces]
         return cls(
-            job_id=job_id, spec=spec,
+            job_id=job_id, state=job_id if state is None else state, spec=spec,
             keys=np.asarray([p[0] for p in pieces], dtype=np.int64).reshape(-1, 2),
             offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             arms=(np.concatenate([p[1] for p in pieces]).astype(np.int64) if pieces
@@ -164,7 +169,7 @@ class MemoryReport:
     rss_bytes : int
         Resident set size of the process.
     cache_bytes : dict of str to int
-        Line-distribution cache of each job held.
+        Line-distribution cache of each job state held (by state key).
     cached_arms : dict of str to int
     """
 
@@ -254,12 +259,15 @@ class _JobCache:
 class SamplerWorker:
     """The state and work of one sampler actor (no Ray in here but :meth:`_resolve`).
 
+    Job state (an evaluator and its line cache) is held by *state key*
+    (:attr:`JobWork.state`), so jobs with the same spec share it.
+
     Parameters
     ----------
     cache_bytes : int
-        Bound of one job's line-distribution cache, bytes.
+        Bound of one state's line-distribution cache, bytes.
     max_jobs : int
-        Jobs held at once; the least recently used is dropped beyond it.
+        States held at once; the least recently used is dropped beyond it.
     """
 
     def __init__(self, cache_bytes: int, max_jobs: int = 8) -> None:
@@ -281,15 +289,15 @@ class SamplerWorker:
     def info(self) -> WorkerInfo:
         return WorkerInfo(pid=os.getpid(), node_id=self._node_id(), jobs=len(self._jobs))
 
-    def _job(self, job_id: str, spec: Any) -> _JobCache:
-        job = self._jobs.get(job_id)
+    def _job(self, state: str, spec: Any) -> _JobCache:
+        job = self._jobs.get(state)
         if job is None:
             job = _JobCache(self._resolve(spec), self.cache_bytes)
-            self._jobs[job_id] = job
+            self._jobs[state] = job
             while len(self._jobs) > self.max_jobs:
                 old, _ = self._jobs.popitem(last=False)
-                log.info("dropped the state of job %s (more than %d jobs)", old, self.max_jobs)
-        self._jobs.move_to_end(job_id)
+                log.info("dropped job state %s (more than %d held)", old, self.max_jobs)
+        self._jobs.move_to_end(state)
         return job
 
     def run(self, work: list[JobWork]) -> CallReport:
@@ -298,7 +306,7 @@ class SamplerWorker:
         c0 = time.process_time()
         reports = []
         for jw in work:
-            job = self._job(jw.job_id, jw.spec)
+            job = self._job(jw.state, jw.spec)
             tb = time.perf_counter()
             held = len(job.lru)
             built = job.prepare(jw.arms)
@@ -319,9 +327,9 @@ class SamplerWorker:
                           cpu_s=time.process_time() - c0, pid=os.getpid(),
                           node_id=self._node_id())
 
-    def end_job(self, job_id: str) -> bool:
-        """Drop a job's state; returns whether it was held."""
-        return self._jobs.pop(job_id, None) is not None
+    def end_job(self, state: str) -> bool:
+        """Drop a job state (by state key); returns whether it was held."""
+        return self._jobs.pop(state, None) is not None
 
     def memory(self) -> MemoryReport:
         return MemoryReport(
