@@ -72,6 +72,12 @@ class Workspace:
         res = as_finite_array(self.resolution, "workspace.resolution", ndim=0)
         if float(res) <= 0:
             raise ValidationError("workspace.resolution", f"must be positive, got {float(res)}")
+        # The kernel uses l⁴ with l of the order of the cell size: keep its
+        # fourth power a normal float, whatever the unit.
+        if not 1e-75 <= float(res) <= 1e75:
+            raise ValidationError("workspace.resolution",
+                                  f"must lie in [1e-75, 1e75] to be computed with, got "
+                                  f"{float(res)}")
         try:
             rows, cols = (int(s) for s in self.size)
         except (TypeError, ValueError):

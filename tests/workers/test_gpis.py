@@ -209,6 +209,7 @@ def test_psd_factor_eigen_fallback_on_rank_deficient_matrix() -> None:
     ({"observed": [[False, False], [False, False]]}, "observations.observed"),
     ({"resolution": 0.0}, "workspace.resolution"),
     ({"resolution": -0.1}, "workspace.resolution"),
+    ({"resolution": 5e-324}, "workspace.resolution"),
     ({"origin": [0.0]}, "workspace.origin"),
 ])
 def test_bad_grid_observations_name_the_field(kwargs: dict, field: str) -> None:
