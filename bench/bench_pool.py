@@ -272,12 +272,13 @@ def _memory(pool: SamplerPool, gpis: GPIS) -> list[dict[str, Any]]:
         asyncio.run(_job(sampler, _config(11, budget=n * 256)))
         held = asyncio.run(pool.memory())
         stats = sampler.stats()
+        key = stats.state_key
         sampler.close()
         time.sleep(0.3)
         freed = asyncio.run(pool.memory())
         out.append({
             "arms": n, "spec_mb": stats.spec_bytes / 2**20,
-            "cache_mb": sum(m.cache_bytes.get(f"mem-{n}", 0) for m in held) / 2**20,
+            "cache_mb": sum(m.cache_bytes.get(key, 0) for m in held) / 2**20,
             "rss_idle_mb": sum(m.rss_bytes for m in idle) / 2**20,
             "rss_held_mb": sum(m.rss_bytes for m in held) / 2**20,
             "rss_after_mb": sum(m.rss_bytes for m in freed) / 2**20,
