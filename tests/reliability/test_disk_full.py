@@ -31,11 +31,10 @@ def test_a_full_disk_corrupts_nothing_and_the_service_recovers(drill: dict[str, 
     assert drill["during"]["timeouts"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a full store answers 500 internal_error "
-                   "(OperationalError) and the connection is dropped, instead of a 507/503 "
-                   "naming the store (docs/reliability.md, disk full)")
 def test_a_full_disk_answers_a_clear_error(drill: dict[str, Any]) -> None:
+    # Was a 500 internal_error and a dropped connection (fixed in d697710).
     err = drill["sample_error"]
     assert err["status"] in (503, 507), err
     assert "store" in err["body"] or "disk" in err["body"]
+    assert err["retry_after"] is not None
     assert drill["during"]["transport_errors"] == 0

@@ -19,13 +19,13 @@ def test_fuzz_at_load_gets_only_error_bodies(local_server: Server) -> None:
     t = threading.Thread(target=lambda: box.setdefault(
         "res", asyncio.run(run_fleet(local_server.url, shape_id, 1, 6.0))))
     t.start()
-    # Every case once except the oversized body (see the next test).
+    # Every case once.
     n = len(fuzz.cases(shape_id, KEYS[-1]))
     res = asyncio.run(fuzz.run_fuzz(local_server.url, shape_id, KEYS[-1], 30.0,
                                     max_requests=n, concurrency=1))
     t.join(120)
     unexpected = list(res.unexpected)
-    resets = [r for r in res.resets if not r.startswith("oversized_body")]
+    resets = list(res.resets)
     assert res.fivexx == 0, res.summary()
     assert unexpected == [], unexpected
     assert resets == [], resets
@@ -37,11 +37,8 @@ def test_fuzz_at_load_gets_only_error_bodies(local_server: Server) -> None:
     assert chk["by_status"] == {"done": robot.served}
 
 
-@pytest.mark.xfail(strict=True, reason="bug: BodyLimitMiddleware answers 413 from the "
-                   "Content-Length header and closes without reading the body, so a client "
-                   "still sending it (httpx.AsyncClient: 10 of 10 times) gets a connection "
-                   "reset instead of the 413 (docs/reliability.md, fuzzing)")
 def test_oversized_body_gets_its_413(local_server: Server) -> None:
+    # An async client still sending the body used to get a reset (fixed in d697710).
     body = b'{"shape": {"id": "' + b"x" * (9 * 2**20) + b'"}}'
 
     async def send() -> list[httpx.Response]:

@@ -12,11 +12,9 @@ from loadlib import Server, run_fleet
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: with sampler=ray and two or more robots planning "
-                   "at once (100 grasps, deadline 0.5 s) most plans end at their deadline with 0 "
-                   "samples, so the answer is an unsampled guess; one robot alone gets ~8,700 "
-                   "(docs/reliability.md, capacity)")
 def test_two_robots_on_the_ray_pool_get_sampled_answers(tmp_path: Path) -> None:
+    # Was 0 samples at the median: every plan rebuilt its lines on the actors (fixed in
+    # 28f664f, actors hold job state by spec content).
     with Server(tmp_path / "s.db", tmp_path / "s.log", sampler="ray") as server:
         shape_id = server.create_shapes()
         asyncio.run(run_fleet(server.url, shape_id, 1, 0.1, max_plans=1))

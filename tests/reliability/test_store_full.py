@@ -29,11 +29,8 @@ def _full_store(tmp_path: Path) -> tuple[SQLiteStore, JobRow]:
     return store, first
 
 
-@pytest.mark.xfail(strict=True, reason="bug: SQLiteStore.create_job runs ROLLBACK after SQLite "
-                   "already rolled back a SQLITE_FULL commit, so the caller sees 'cannot "
-                   "rollback - no transaction is active' instead of 'database or disk is full' "
-                   "(docs/reliability.md, disk full)")
 def test_create_job_on_a_full_store_raises_the_disk_full_error(tmp_path: Path) -> None:
+    # Was masked by a second ROLLBACK: "cannot rollback - no transaction is active".
     store, _ = _full_store(tmp_path)
     with pytest.raises(sqlite3.OperationalError, match="full"):
         store.create_job(_row())
