@@ -48,6 +48,15 @@ CLIENT_TIMEOUT_S = 60.0
 KEYS = [f"robot-key-{i:03d}" for i in range(32)]
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the process that started it dies (Linux), so a
+    killed test run or drill never leaves a server (and its Ray) behind."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -114,7 +123,8 @@ class Server:
         with self.log.open("ab") as out:
             # Own session: a SIGKILL drill must not take this process with it.
             self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                                         env=self.env, start_new_session=True)
+                                         env=self.env, start_new_session=True,
+                                         preexec_fn=_die_with_parent)
         self.wait_ready(timeout_s)
         return time.monotonic() - t0
 
