@@ -94,8 +94,8 @@ CONFIGS: dict[str, Config] = {c.label: c for c in (
     Config("uniform", "uniform", drive="round", horizon=100_000_000),
     Config("successive_elimination", "successive_elimination", drive="round",
            horizon=5_000_000),
-    Config("anytime_elimination", "anytime_elimination", drive="round", horizon=5_000_000),
-    Config("lucb", "lucb", horizon=60_000),
+    Config("anytime_elimination", "anytime_elimination", drive="round", horizon=2_000_000),
+    Config("lucb", "lucb", horizon=40_000),
     Config("sequential_halving", "sequential_halving", drive="round", horizon=2_000_000),
     Config("top_two_thompson", "top_two_thompson", horizon=400_000),
     # Tuning variants of the default (not run unless named in --policies).
@@ -543,9 +543,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--horizon-scale", type=float, default=1.0,
                    help="multiplies every configuration's horizon")
     p.add_argument("--fc-policies", default=",".join(FIXED_CONFIDENCE))
-    p.add_argument("--fc-epsilon", type=float, default=0.05)
+    p.add_argument("--fc-epsilon", type=float, default=0.1)
     p.add_argument("--fc-delta", type=float, default=0.05)
-    p.add_argument("--fc-cap", type=int, default=3_000_000)
+    p.add_argument("--fc-cap", type=int, default=1_000_000)
     p.add_argument("--seed", type=int, default=8)
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
     p.add_argument("--quick", action="store_true",
@@ -576,8 +576,10 @@ def main(argv: list[str] | None = None) -> int:
     jobs += [("f", o, lb, 0) for o in objects for lb in fc_labels]
     tag = f"runs{args.runs}_seed{args.seed}_h{args.horizon_scale:g}"
 
+    fc_tag = f"eps{args.fc_epsilon:g}_delta{args.fc_delta:g}_cap{args.fc_cap}"
+
     def path(kind: str, o: str, lb: str, w: int) -> Path:
-        return cache / f"{kind}__{o}__{lb}__W{w}__{tag}.npz"
+        return cache / f"{kind}__{o}__{lb}__W{w}__{tag}{'_' + fc_tag if kind == 'f' else ''}.npz"
 
     if not args.report_only:
         todo = [j for j in jobs if args.force or not path(*j).exists()]
