@@ -30,6 +30,7 @@ import contextlib
 import hashlib
 import importlib
 import logging
+import math
 import os
 import secrets
 import sqlite3
@@ -44,6 +45,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from graspbandit.client.models import ArmOut, ArmsOut, JobCreate, JobOut, ShapeRef
+from graspbandit.service.admission import WaitEstimator
 from graspbandit.service.coordinator import (
     ArmSummary,
     Coordinator,
@@ -424,6 +426,7 @@ class _Live:
     coordinator: Coordinator | None = None
     plans: list[np.ndarray] | None = None
     sampler: Sampler | None = None
+    running_since: float | None = None  # time.monotonic() when it took a slot
     started: asyncio.Event = field(default_factory=asyncio.Event)
     done: asyncio.Event = field(default_factory=asyncio.Event)
     cancel_requested: bool = False
@@ -435,6 +438,10 @@ class _Live:
     @property
     def status(self) -> str:
         return self.row.status
+
+    @property
+    def deadline_s(self) -> float:
+        return float(self.row.settings["budget"]["deadline_s"])
 
 
 def _arm(a: ArmSummary, plans: list[np.ndarray] | None, active: bool = True) -> dict[str, Any]:
@@ -478,14 +485,17 @@ class JobManager:
         self.metrics = metrics
         self._live: dict[str, _Live] = {}
         self._slots = asyncio.Semaphore(settings.max_running_jobs)
+        self._waits = WaitEstimator(settings.max_running_jobs)
         self._backend_ready = asyncio.Event()
         self._closing = False
         self._writes: set[asyncio.Future[None]] = set()
         self._reserved: collections.Counter[str] = collections.Counter()
+        self._reserving: list[float] = []  # deadlines of the rows being written
         self._evaluators: collections.OrderedDict[tuple[Any, ...], GraspEvaluator] = (
             collections.OrderedDict())
         metrics.jobs_running.set_function(lambda: self._count("running"))
         metrics.jobs_queued.set_function(lambda: self._count("queued"))
+        metrics.expected_wait.set_function(self.expected_wait_s)
 
     def _count(self, status: str) -> int:
         return sum(1 for j in self._live.values() if j.status == status)
@@ -553,6 +563,7 @@ class JobManager:
                            "jobs; retry later",
                            headers={"Retry-After": str(self.settings.retry_after_s)})
         deadline = body.budget.deadline_s or self.settings.default_deadline_s
+        self._admit_in_time(deadline)
         resolved = {
             "policy": name, "policy_params": params, "friction": body.friction,
             "line_points": body.line_points, "center_of_mass": body.center_of_mass,
@@ -570,6 +581,7 @@ class JobManager:
                      request=body.model_dump(mode="json"), settings=resolved, shape_id=sid,
                      plans=None if plans is None else [p.tolist() for p in plans])
         self._reserved[owner] += 1  # counted by concurrent submits while the row is written
+        self._reserving.append(deadline)
         try:
             stored = await self.db(self.store.create_job, row, idem)
             if stored.id != row.id:  # a concurrent retry under the same key won the race
@@ -581,6 +593,32 @@ class JobManager:
             raise self._idempotency_conflict(exc) from None
         finally:
             self._reserved[owner] -= 1
+            self._reserving.remove(deadline)
+
+    def expected_wait_s(self) -> float:
+        """Seconds a job submitted now would wait ``queued`` for a running slot."""
+        now = time.monotonic()
+        running = [(now - j.running_since, j.deadline_s) for j in self._live.values()
+                   if j.running_since is not None]
+        # Jobs ahead: queued ones, in submission order, then rows being written.
+        queued = [j.deadline_s for j in self._live.values() if j.running_since is None]
+        return self._waits.expected_wait_s(running, queued + self._reserving)
+
+    def _admit_in_time(self, deadline_s: float) -> None:
+        """503 a job that would wait more than ``admission_max_wait`` of its deadline."""
+        limit = self.settings.admission_max_wait * deadline_s
+        if limit <= 0:
+            return
+        wait = self.expected_wait_s()
+        if wait > limit:
+            self.metrics.jobs_rejected_late.inc()
+            raise ApiError(
+                503, "saturated",
+                f"a running slot is expected to free in {wait:.2f} s, more than "
+                f"{self.settings.admission_max_wait:.0%} of this job's {deadline_s:g}-s "
+                "deadline; retry later or elsewhere",
+                headers={"Retry-After": str(max(1, min(self.settings.retry_after_s,
+                                                       math.ceil(wait))))})
 
     def _idempotent(self, owner: str, idem: tuple[str, str]) -> JobRow | None:
         try:
@@ -626,6 +664,7 @@ class JobManager:
             async with self._slots:
                 if live.cancel_requested:
                     raise asyncio.CancelledError
+                live.running_since = time.monotonic()
                 await self._set(live, wait=False, status="running",
                                 started_at=live.row.started_at or time.time())
                 coord = await self._prepare(live)
@@ -645,6 +684,7 @@ class JobManager:
                     with contextlib.suppress(asyncio.CancelledError):
                         await saver
                 await self._finish(live, coord, final)
+                self._waits.observe(time.monotonic() - live.running_since, live.deadline_s)
         except asyncio.CancelledError:
             if self._closing:
                 self._persist_for_resume(live, coord)

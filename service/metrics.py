@@ -2,6 +2,8 @@
 
 ``graspbandit_jobs{status}``               jobs in the store by status (read at scrape time)
 ``graspbandit_jobs_submitted_total``        jobs accepted
+``graspbandit_jobs_rejected_late_total``    jobs refused (503) since they would start too late
+``graspbandit_expected_wait_seconds``       expected wait for a running slot (read at scrape)
 ``graspbandit_jobs_finished_total{status,stop_reason}``
 ``graspbandit_jobs_running`` / ``_queued``  this process's live jobs
 ``graspbandit_samples_total``              grasp samples (pulls) drawn
@@ -55,6 +57,12 @@ class Metrics:
         self.registry = CollectorRegistry(auto_describe=True)
         r = self.registry
         self.jobs_submitted = Counter("graspbandit_jobs_submitted", "jobs accepted", registry=r)
+        self.jobs_rejected_late = Counter(
+            "graspbandit_jobs_rejected_late",
+            "jobs refused with 503 because their wait for a slot would eat their deadline",
+            registry=r)
+        self.expected_wait = Gauge("graspbandit_expected_wait_seconds",
+                                   "expected wait of a new job for a running slot", registry=r)
         self.jobs_finished = Counter("graspbandit_jobs_finished", "jobs that stopped",
                                      ["status", "stop_reason"], registry=r)
         self.jobs_running = Gauge("graspbandit_jobs_running", "jobs sampling now", registry=r)

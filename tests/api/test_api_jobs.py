@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import httpx
 import pytest
@@ -191,7 +192,8 @@ async def test_concurrent_jobs_per_key(tmp_path) -> None:
 
 
 async def test_queueing_and_saturation(tmp_path) -> None:
-    s = settings(tmp_path, max_running_jobs=1, max_queued_jobs=1)
+    # admission_max_wait=0: only the queue length limits admission here.
+    s = settings(tmp_path, max_running_jobs=1, max_queued_jobs=1, admission_max_wait=0)
     async with serve(s) as api:
         sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
         long = job_body({"id": sid}, budget={"deadline_s": 30})
@@ -211,7 +213,7 @@ async def test_queueing_and_saturation(tmp_path) -> None:
 
 
 async def test_cancel_a_queued_job(tmp_path) -> None:
-    async with serve(settings(tmp_path, max_running_jobs=1)) as api:
+    async with serve(settings(tmp_path, max_running_jobs=1, admission_max_wait=0)) as api:
         sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
         a = (await api.post("/v1/jobs", json=job_body({"id": sid}, budget={
             "deadline_s": 30}))).json()
@@ -258,3 +260,28 @@ async def test_cancelling_one_job_does_not_cancel_a_shared_fit(api: httpx.AsyncC
     assert inflight, "the fit was still running when its first job was cancelled"
     done = await wait_for(api, b["id"])
     assert done["status"] == "done" and done["samples"] == 100
+
+
+async def test_a_job_that_would_wait_past_its_deadline_gets_503_at_once(tmp_path) -> None:
+    s = settings(tmp_path, max_running_jobs=1, retry_after_s=5)
+    async with serve(s) as api:
+        sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
+        a = (await api.post("/v1/jobs", json=job_body({"id": sid}, budget={
+            "deadline_s": 3}))).json()
+        await wait_for(api, a["id"], statuses=("running",))
+        # ~3 s until the slot frees: a 0.5-s plan would be answered after ~3.5 s.
+        t0 = time.perf_counter()
+        r = await api.post("/v1/plan", json=job_body({"id": sid}))
+        assert time.perf_counter() - t0 < 1.0
+        assert r.status_code == 503 and r.json()["code"] == "saturated", r.text
+        assert "deadline" in r.json()["message"]
+        # Retry-After: the expected wait rounded up, at most retry_after_s.
+        assert 1 <= int(r.headers["retry-after"]) <= 3
+        # A job with a long deadline can wait 3 s (10 % of 60 s): it is queued.
+        b = await api.post("/v1/jobs", json=job_body({"id": sid}, budget={"deadline_s": 60}))
+        assert b.status_code == 202, b.text
+        assert b.json()["status"] == "queued"
+        metrics = (await api.get("/metrics")).text
+        assert "graspbandit_jobs_rejected_late_total 1.0" in metrics
+        await api.delete(f"/v1/jobs/{b.json()['id']}")
+        await api.delete(f"/v1/jobs/{a['id']}")
