@@ -164,3 +164,10 @@ def test_a_pool_that_cannot_be_placed_fails_fast(ray_cluster: object) -> None:
                             start_timeout_s=1.5)
     with pytest.raises(PoolError, match="did not start"):
         SamplerPool(settings)
+
+
+def test_sample_calls_are_not_recorded_as_task_events(pool: SamplerPool) -> None:
+    # The GCS keeps every reported task: at a steady plan load that grew gcs_server by
+    # 5-15 MiB a minute (docs/reliability.md, F5). The actors are made with task events off.
+    assert pool.settings.task_events is False
+    assert all(s.handle._ray_enable_task_events is False for s in pool._slots)

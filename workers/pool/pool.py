@@ -357,7 +357,7 @@ class SamplerPool:
             num_cpus=s.actor_cpus, resources=dict(s.actor_resources) or None,
             max_restarts=-1, max_task_retries=s.task_retries,
             scheduling_strategy="SPREAD" if s.spread else "DEFAULT",
-            runtime_env={"env_vars": s.actor_env()},
+            runtime_env={"env_vars": s.actor_env()}, enable_task_events=s.task_events,
         ).remote(s.cache_bytes, s.max_jobs_per_actor)
 
     @property

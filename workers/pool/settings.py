@@ -71,6 +71,16 @@ class PoolSettings(BaseSettings):
         work itself, to any live actor, instead of waiting for the same actor).
     blas_threads : int
         BLAS threads per actor (``OPENBLAS_NUM_THREADS`` etc., default 1).
+    task_events : bool
+        Report the actors' sample calls to Ray's task-event store (default
+        False). Every call would otherwise be kept by the GCS for the state
+        API and dashboard: at a steady plan load that grew ``gcs_server`` by
+        5–15 MiB a minute (docs/reliability.md, F5). Actor creation and
+        restarts are reported either way.
+    gcs_max_task_events : int
+        Bound of the embedded local Ray's GCS task-event store, tasks (Ray's
+        ``task_events_max_num_task_in_gcs``; Ray's default is 100,000; ours
+        10,000). A joined cluster keeps its own setting.
     log_to_driver : bool
         Forward actor logs to the driver (default True).
     namespace : str or None
@@ -98,6 +108,8 @@ class PoolSettings(BaseSettings):
     start_timeout_s: float = Field(default=120.0, gt=0)
     task_retries: int = Field(default=0, ge=-1)
     blas_threads: int = Field(default=1, ge=1)
+    task_events: bool = False
+    gcs_max_task_events: int = Field(default=10_000, ge=0)
     log_to_driver: bool = True
     namespace: str | None = None
 
@@ -135,6 +147,7 @@ def connect(settings: PoolSettings | None = None) -> bool:
         system: dict[str, int] = {}
         if settings.worker_niceness is not None:
             system["worker_niceness"] = settings.worker_niceness
+        system["task_events_max_num_task_in_gcs"] = settings.gcs_max_task_events
         if settings.inline_results_kb:
             system["max_direct_call_object_size"] = settings.inline_results_kb * 1024
         ray.init(num_cpus=cpus, include_dashboard=False,
