@@ -37,9 +37,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
-import datetime
-import platform
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -51,8 +48,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-import scipy
-from threadpoolctl import threadpool_info
+from benchlib import RunInfo, command_line, load, write_results
 
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.evaluator import GraspEvaluator
@@ -61,49 +57,8 @@ from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.objects import make_object
 from graspbandit.workers.shape_sampling import field_distribution, shape_route_quality
 
-RESULTS = Path(__file__).resolve().parent / "results"
-REPO = Path(__file__).resolve().parent.parent
 SEED = 20150824
 PAPER_RMS = 0.004
-
-
-# ------------------------------------------------------------ environment
-def blas_single_threaded() -> str:
-    """Check with threadpoolctl that every BLAS runs one thread; describe them."""
-    blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
-    bad = [i for i in blas if i["num_threads"] != 1]
-    if bad:
-        raise SystemExit(f"BLAS is not single-threaded: {bad}")
-    return ", ".join(f"{i['internal_api']} {i['version']} ({i['num_threads']} thread)"
-                     for i in blas)
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def git_state() -> str:
-    """Short commit, with a note when tracked library sources differ from it."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
-                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
-                                "workers"], cwd=REPO, capture_output=True, text=True,
-                               check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown commit"
-    return f"{head} (workers/ has uncommitted edits)" if dirty else head
-
-
-def load() -> str:
-    return "/".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 # -------------------------------------------------------------- benchmark
@@ -243,30 +198,20 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.quick:
         args.objects, args.plans, args.samples = "tape_roll,loofa", 20, 500
-    blas = blas_single_threaded()
-    load_start = load()
-    started = datetime.datetime.now().isoformat(timespec="seconds")
+    run = RunInfo.start()
     results = []
     for obj in args.objects.split(","):
         results.append(bench(obj, args.n, args.plans, args.samples, args.seed))
         print(f"  {obj} done (load {load()})", file=sys.stderr, flush=True)
-    header = (f"Machine: {cpu_model()}, {os.cpu_count()} cores (one used); BLAS: {blas}; "
-              f"Python {platform.python_version()}, numpy {np.__version__}, "
-              f"scipy {scipy.__version__}; commit {git_state()}; started {started}; "
-              f"load average (1/5/15 min) {load_start} at start, {load()} at end.")
-    command = "bench/bench_agreement.py " + " ".join(argv if argv is not None else sys.argv[1:])
     all_d = np.concatenate([r.diff for r in results])
     all_se = np.concatenate([r.se for r in results])
     summary = (f"All {all_d.size} plans: RMS diff {np.sqrt(np.mean(all_d**2)):.4f}, "
                f"max abs diff {np.abs(all_d).max():.4f}, RMS of MC se "
                f"{np.sqrt(np.mean(all_se**2)):.4f} (paper: RMS {PAPER_RMS}).")
-    report = (f"{header}\n\nCommand: `.venv/bin/python {command.strip()}`; seed {args.seed}; "
-              f"friction 0.5, L = 50; each sampled field shared by all plans.\n\n"
+    report = (f"{run.header(timings=False)}\n\nCommand: `{command_line(__file__, argv)}`; "
+              f"seed {args.seed}; friction 0.5, L = 50; each sampled field shared by all plans.\n\n"
               f"{markdown(results)}\n\n{summary}\n")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.out}.md").write_text(report)
-    plot(results, RESULTS / f"{args.out}.png")
-    sys.stdout.write(report)
+    write_results(args.out, report, lambda path: plot(results, path))
     return 0
 
 

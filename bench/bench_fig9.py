@@ -40,11 +40,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
-import datetime
-import platform
-import subprocess
 import sys
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,8 +52,16 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-import scipy
-from threadpoolctl import threadpool_info
+from benchlib import (
+    RunInfo,
+    add_clock_option,
+    clock_label,
+    command_line,
+    load,
+    now,
+    use_clock,
+    write_results,
+)
 
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.evaluator import GraspEvaluator
@@ -68,14 +72,6 @@ from graspbandit.workers.objects import make_object
 from graspbandit.workers.quality import ferrari_canny
 from graspbandit.workers.shape_sampling import FieldDistribution, march_lines
 
-RESULTS = Path(__file__).resolve().parent / "results"
-# Process CPU time by default: with one BLAS thread it is the time spent on one
-# core, and it does not grow when other jobs on the shared machine take turns on
-# the cores, as wall time does. ``--clock wall`` switches to wall time.
-CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
-CLOCK_LABEL = ["CPU time"]  # for tables and plots; set from --clock
-clock = CLOCKS["cpu"]
-REPO = Path(__file__).resolve().parent.parent
 SEED = 20150824
 FIT_N = 25
 FRICTION = 0.5
@@ -83,45 +79,7 @@ LINE_POINTS = 50
 PAPER_SPEEDUP_64 = 12.0
 
 
-# ------------------------------------------------------------ environment
-def blas_single_threaded() -> str:
-    """Check with threadpoolctl that every BLAS runs one thread; describe them."""
-    blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
-    bad = [i for i in blas if i["num_threads"] != 1]
-    if bad:
-        raise SystemExit(f"BLAS is not single-threaded: {bad}")
-    return ", ".join(f"{i['internal_api']} {i['version']} ({i['num_threads']} thread)"
-                     for i in blas)
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def git_state() -> str:
-    """Short commit, with a note when tracked library sources differ from it."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
-                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
-                                "workers"], cwd=REPO, capture_output=True, text=True,
-                               check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown commit"
-    return f"{head} (workers/ has uncommitted edits)" if dirty else head
-
-
-def load() -> str:
-    return "/".join(f"{x:.2f}" for x in os.getloadavg())
-
-
+# -------------------------------------------------------------- benchmark
 class Stopwatch:
     """Accumulates time (of the chosen clock) per named component."""
 
@@ -129,13 +87,12 @@ class Stopwatch:
         self.seconds: dict[str, float] = {}
 
     def time(self, name: str, fn: Callable[[], Any]) -> Any:
-        start = clock()
+        start = now()
         out = fn()
-        self.seconds[name] = self.seconds.get(name, 0.0) + clock() - start
+        self.seconds[name] = self.seconds.get(name, 0.0) + now() - start
         return out
 
 
-# -------------------------------------------------------------- benchmark
 GRASP = ("line set-up", "sampling + quality")
 SHAPE = ("grid covariance", "factorisation", "field sampling", "marching + quality")
 
@@ -226,10 +183,10 @@ def bench(obj: str, sizes: list[int], plans_count: int, samples: int, repeats: i
     rows = []
     for n in sizes:
         obs = make_object(obj, n).observations
-        start = clock()
+        start = now()
         gp = GPIS.from_params(params).fit(obs)
         row = Row(n=n, train=gp.X_train_.shape[0], rank=0,
-                  condition_s=clock() - start)
+                  condition_s=now() - start)
         rng = np.random.default_rng([SEED, n])
         grasp, shared, indep = [], [], []
         for rep in range(repeats):  # interleaved, so both routes see the same load
@@ -286,7 +243,7 @@ def plot(rows: list[Row], obj: str, plans: int, samples: int, path: Path) -> Non
     ax.set_yscale("log")
     ax.set_xticks(ns, [str(n) for n in ns])
     ax.set_xlabel("workspace grid n (n×n)")
-    ax.set_ylabel(f"{CLOCK_LABEL[0]} (s, log scale)")
+    ax.set_ylabel(f"{clock_label()} (s, log scale)")
     ax.set_title(f"{plans} plans × {samples} samples ({obj}, one core)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
@@ -328,29 +285,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="largest n for the independent-fields shape route (it is slow)")
     ap.add_argument("--quick", action="store_true", help="sizes 16,24; 20 plans; 1 repeat")
     ap.add_argument("--out", default="fig9", help="results name (bench/results/<out>.md)")
-    ap.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
-                    help="process CPU time (default) or wall time")
+    add_clock_option(ap)
     args = ap.parse_args(argv)
-    global clock
-    clock = CLOCKS[args.clock]
-    CLOCK_LABEL[0] = "CPU time" if args.clock == "cpu" else "wall time"
+    use_clock(args.clock)
     if args.quick:
         args.sizes, args.plans, args.repeats = "16,24", 20, 1
     sizes = [int(s) for s in args.sizes.split(",")]
-    blas = blas_single_threaded()
-    load_start = load()
-    started = datetime.datetime.now().isoformat(timespec="seconds")
+    run = RunInfo.start()
     rows, params = bench(args.object, sizes, args.plans, args.samples, args.repeats,
                          args.independent_max_n)
-    header = (f"Machine: {cpu_model()}, {os.cpu_count()} cores (one used); BLAS: {blas}; "
-              f"Python {platform.python_version()}, numpy {np.__version__}, "
-              f"scipy {scipy.__version__}; commit {git_state()}; started {started}; "
-              f"load average (1/5/15 min) {load_start} at start, {load()} at end. Timings: "
-              f"{'process CPU' if args.clock == 'cpu' else 'wall'} time.")
-    command = "bench/bench_fig9.py " + " ".join(argv if argv is not None else sys.argv[1:])
     cond = ", ".join(f"{r.n}: {r.condition_s:.3f}" for r in rows)
     ranks = ", ".join(f"{r.n}: {r.rank}" for r in rows)
-    report = (f"{header}\n\nCommand: `.venv/bin/python {command.strip()}`; object "
+    report = (f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; object "
               f"`{args.object}`, {args.plans} plans × {args.samples} samples, L = "
               f"{LINE_POINTS}, friction {FRICTION}; hyperparameters fitted at {FIT_N}×{FIT_N}: "
               f"s2 = {params['variance']:.3g}, l = {params['lengthscale']:.3g} m, "
@@ -358,10 +304,8 @@ def main(argv: list[str] | None = None) -> int:
               f"(independent-fields route: one run). Times in seconds.\n\n"
               f"{markdown(rows)}\n\nConditioning the GPIS (common to both routes, excluded), "
               f"s by n: {cond}. Rank of the grid covariance factor by n: {ranks}.\n")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.out}.md").write_text(report)
-    plot(rows, args.object, args.plans, args.samples, RESULTS / f"{args.out}.png")
-    sys.stdout.write(report)
+    write_results(args.out, report,
+                  lambda path: plot(rows, args.object, args.plans, args.samples, path))
     return 0
 
 

@@ -44,12 +44,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
-import datetime
-import platform
-import subprocess
 import sys
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,8 +54,17 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-import scipy
-from threadpoolctl import threadpool_info
+from benchlib import (
+    RunInfo,
+    add_clock_option,
+    best_time,
+    clock_label,
+    command_line,
+    load,
+    now,
+    use_clock,
+    write_results,
+)
 
 from graspbandit.workers import lines as lines_mod
 from graspbandit.workers.candidates import random_grasp_plans
@@ -71,14 +75,6 @@ from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.objects import make_object
 from graspbandit.workers.quality import ferrari_canny
 
-RESULTS = Path(__file__).resolve().parent / "results"
-# Process CPU time by default: with one BLAS thread it is the time spent on one
-# core, and it does not grow when other jobs on the shared machine take turns on
-# the cores, as wall time does. ``--clock wall`` switches to wall time.
-CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
-CLOCK_LABEL = ["CPU time"]  # for tables and plots; set from --clock
-now = CLOCKS["cpu"]
-REPO = Path(__file__).resolve().parent.parent
 SEED = 20150824
 FRICTION = 0.5
 MUST = 300_000.0
@@ -91,60 +87,11 @@ STAGES = ("RNG", "value matmul", "crossing search", "gradient conditional", "qua
 
 
 # ------------------------------------------------------------ environment
-def blas_single_threaded() -> str:
-    """Check with threadpoolctl that every BLAS runs one thread; describe them."""
-    blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
-    bad = [i for i in blas if i["num_threads"] != 1]
-    if bad:
-        raise SystemExit(f"BLAS is not single-threaded: {bad}")
-    return ", ".join(f"{i['internal_api']} {i['version']} ({i['num_threads']} thread)"
-                     for i in blas)
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def git_state() -> str:
-    """Short commit, with a note when tracked library sources differ from it."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
-                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
-                                "workers"], cwd=REPO, capture_output=True, text=True,
-                               check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown commit"
-    return f"{head} (workers/ has uncommitted edits)" if dirty else head
-
-
-def load() -> str:
-    return "/".join(f"{x:.2f}" for x in os.getloadavg())
-
-
-def best_time(fn: Callable[[], object], repeats: int) -> float:
-    """Best time (of the chosen clock) of ``repeats`` calls after a warm-up call, seconds."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = now()
-        fn()
-        times.append(now() - start)
-    return min(times)
-
-
 def peak_gflops(size: int, repeats: int = 5) -> float:
     """One core's double-precision matmul rate, GFLOP/s (the practical peak)."""
     rng = np.random.default_rng(0)
     a, b = rng.standard_normal((size, size)), rng.standard_normal((size, size))
-    return 2 * size**3 / best_time(lambda: a @ b, repeats) / 1e9
+    return 2 * size**3 / best_time(lambda: a @ b, repeats, warm_up=True) / 1e9
 
 
 # --------------------------------------------------------------- fixtures
@@ -342,7 +289,7 @@ def measure(setup: Setup, arm_counts: list[int], counts: list[int], shape_arms: 
     for arms in arm_counts:
         for count in counts:
             secs = best_time(lambda a=arms, c=count: pull_round(ev, a, batch_arms, c, rng),
-                             repeats)
+                             repeats, warm_up=True)
             tp.append((setup.obj, arms, batch_arms, count, secs))
     # The same work (the largest arm count × the extreme counts), cut differently.
     total_arms = max(shape_arms)
@@ -350,7 +297,7 @@ def measure(setup: Setup, arm_counts: list[int], counts: list[int], shape_arms: 
     for count in (min(counts), max(counts)):
         for batch in shape_arms:
             secs = best_time(lambda b=batch, c=count: pull_round(ev, total_arms, b, c, rng),
-                             repeats)
+                             repeats, warm_up=True)
             shape.append((setup.obj, batch, count, total_arms * count / secs))
     items = [breakdown(setup, 100, count, repeats) for count in (min(counts), max(counts))]
     return tp, shape, items
@@ -359,7 +306,7 @@ def measure(setup: Setup, arm_counts: list[int], counts: list[int], shape_arms: 
 # ------------------------------------------------------------------ output
 def throughput_table(rows: list[tuple[str, int, int, int, float]]) -> str:
     lines = ["| object | arms | arms per call | samples per arm per call | grasp samples "
-             f"| {CLOCK_LABEL[0]} (s) | grasp samples/s | vs 300k must | vs 1M aim |",
+             f"| {clock_label()} (s) | grasp samples/s | vs 300k must | vs 1M aim |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for obj, arms, batch, count, secs in rows:
         rate = arms * count / secs
@@ -471,12 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="one object, 100 arms, counts 100,300, 2 repeats")
     ap.add_argument("--out", default="sampling", help="results name (bench/results/<out>.md)")
-    ap.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
-                    help="process CPU time (default) or wall time")
+    add_clock_option(ap)
     args = ap.parse_args(argv)
-    global now
-    now = CLOCKS[args.clock]
-    CLOCK_LABEL[0] = "CPU time" if args.clock == "cpu" else "wall time"
+    use_clock(args.clock)
     if args.quick:
         args.objects, args.arms, args.counts = "tape_roll", "100", "100,300"
         args.shape_arms, args.repeats, args.peak_size = "10,100", 2, 1500
@@ -484,9 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     arm_counts = [int(a) for a in args.arms.split(",")]
     counts = [int(c) for c in args.counts.split(",")]
     shape_arms = [int(a) for a in args.shape_arms.split(",")]
-    blas = blas_single_threaded()
-    load_start = load()
-    started = datetime.datetime.now().isoformat(timespec="seconds")
+    run = RunInfo.start()
     # The peak is taken at the start and again at the end (the larger counts):
     # on a shared machine a single measurement can land in a busy moment.
     peak = peak_gflops(args.peak_size)
@@ -506,12 +448,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {obj} done (load {load()})", file=sys.stderr, flush=True)
 
     peak = max(peak, peak_gflops(args.peak_size))
-    header = (f"Machine: {cpu_model()}, {os.cpu_count()} cores (one used); BLAS: {blas}; "
-              f"Python {platform.python_version()}, numpy {np.__version__}, "
-              f"scipy {scipy.__version__}; commit {git_state()}; started {started}; "
-              f"load average (1/5/15 min) {load_start} at start, {load()} at end. Timings: "
-              f"{'process CPU' if args.clock == 'cpu' else 'wall'} time.")
-    command = "bench/bench_sampling.py " + " ".join(argv if argv is not None else sys.argv[1:])
     best_rate = max(a * c / s for _, a, _, c, s in tp)
     worst_rate = min(a * c / s for _, a, _, c, s in tp)
     shape_md = ["| object | samples per arm per call | " + " | ".join(
@@ -523,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
             shape_md.append(f"| {obj} | {count:,} | " + " | ".join(
                 f"{rates[b] / 1e3:,.0f}k" for b in shape_arms) + " |")
     report = (
-        f"{header}\n\nCommand: `.venv/bin/python {command.strip()}`; {args.n}×{args.n} grid, "
+        f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; {args.n}×{args.n} grid, "
         f"L = {L}, friction {FRICTION}, m = 2 lines per plan; best of {args.repeats} rounds "
         f"after a warm-up; line distributions prepared beforehand (set-up excluded).\n\n"
         f"### Throughput ({args.batch_arms} arms per call)\n\n{throughput_table(tp)}\n\n"
@@ -537,10 +473,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{'; '.join(checks)}.\n\n"
         f"### Flops (one core's peak: {peak:.1f} GFLOP/s, best {args.peak_size}² matmul "
         f"at the start and end of this run)\n\n{flops_table(items, L, peak)}\n")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.out}.md").write_text(report)
-    plot(tp, shape, items, RESULTS / f"{args.out}.png")
-    sys.stdout.write(report)
+    write_results(args.out, report, lambda path: plot(tp, shape, items, path))
     return 0 if worst_rate >= MUST else 1
 
 

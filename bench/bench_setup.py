@@ -37,12 +37,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
-import datetime
-import platform
-import subprocess
 import sys
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,8 +48,17 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-import scipy
-from threadpoolctl import threadpool_info
+from benchlib import (
+    RunInfo,
+    add_clock_option,
+    best_time,
+    clock_label,
+    command_line,
+    load,
+    now,
+    use_clock,
+    write_results,
+)
 
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.evaluator import GraspEvaluator
@@ -62,64 +66,7 @@ from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.objects import make_object
 
-RESULTS = Path(__file__).resolve().parent / "results"
-# Process CPU time by default: with one BLAS thread it is the time spent on one
-# core, and it does not grow when other jobs on the shared machine take turns on
-# the cores, as wall time does. ``--clock wall`` switches to wall time.
-CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
-CLOCK_LABEL = ["CPU time"]  # for tables and plots; set from --clock
-clock = CLOCKS["cpu"]
-REPO = Path(__file__).resolve().parent.parent
 SEED = 20150824
-
-
-# ------------------------------------------------------------ environment
-def blas_single_threaded() -> str:
-    """Check with threadpoolctl that every BLAS runs one thread; describe them."""
-    blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
-    bad = [i for i in blas if i["num_threads"] != 1]
-    if bad:
-        raise SystemExit(f"BLAS is not single-threaded: {bad}")
-    return ", ".join(f"{i['internal_api']} {i['version']} ({i['num_threads']} thread)"
-                     for i in blas)
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def git_state() -> str:
-    """Short commit, with a note when tracked library sources differ from it."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
-                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
-                                "workers"], cwd=REPO, capture_output=True, text=True,
-                               check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown commit"
-    return f"{head} (workers/ has uncommitted edits)" if dirty else head
-
-
-def load() -> str:
-    return "/".join(f"{x:.2f}" for x in os.getloadavg())
-
-
-def best_time(fn: Callable[[], object], repeats: int) -> float:
-    """Best time (of the chosen clock) of ``repeats`` calls, seconds."""
-    times = []
-    for _ in range(repeats):
-        start = clock()
-        fn()
-        times.append(clock() - start)
-    return min(times)
 
 
 # -------------------------------------------------------------- benchmark
@@ -132,9 +79,9 @@ class TimedFactor:
         self.columns = 0
 
     def whiten(self, B: np.ndarray) -> np.ndarray:
-        start = clock()
+        start = now()
         out = self.inner.whiten(B)
-        self.seconds += clock() - start
+        self.seconds += now() - start
         self.columns += B.shape[1] if B.ndim == 2 else 1
         return out
 
@@ -183,9 +130,9 @@ def bench(obj: str, n: int, plans_count: int, repeats: int) -> Row:
         inner = gp.factor_
         timed = gp.factor_ = TimedFactor(inner)
         try:
-            start = clock()
+            start = now()
             ev.prepare(arms)
-            runs.append((clock() - start, timed.seconds, timed.columns,
+            runs.append((now() - start, timed.seconds, timed.columns,
                          float(np.mean(ev.cache.dist.rank))))
         finally:
             gp.factor_ = inner
@@ -230,7 +177,7 @@ def plot(rows: list[Row], path: Path) -> None:
     ax.set_xticks(ns, [f"{n}×{n}" for n in ns])
     ax.minorticks_off()
     ax.set_xlabel("workspace grid")
-    ax.set_ylabel(f"{CLOCK_LABEL[0]} (ms, log scale)")
+    ax.set_ylabel(f"{clock_label()} (ms, log scale)")
     ax.set_title(f"Set-up costs vs grid size (L = {LINE_POINTS}, one core)")
     ax.grid(True, which="major", alpha=0.3)
     ax.legend(fontsize=7, ncol=1 if len(objects) == 1 else 2)
@@ -247,37 +194,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="best of this many runs")
     ap.add_argument("--quick", action="store_true", help="sizes 16,25; 10 plans; 1 repeat")
     ap.add_argument("--out", default="setup", help="results name (bench/results/<out>.md)")
-    ap.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
-                    help="process CPU time (default) or wall time")
+    add_clock_option(ap)
     args = ap.parse_args(argv)
-    global clock
-    clock = CLOCKS[args.clock]
-    CLOCK_LABEL[0] = "CPU time" if args.clock == "cpu" else "wall time"
+    use_clock(args.clock)
     if args.quick:
         args.sizes, args.plans, args.repeats = "16,25", 10, 1
     sizes = [int(s) for s in args.sizes.split(",")]
     objects = args.objects.split(",")
-    blas = blas_single_threaded()
-    load_start = load()
-    started = datetime.datetime.now().isoformat(timespec="seconds")
+    run = RunInfo.start()
     rows = []
     for obj in objects:
         for n in sizes:
             rows.append(bench(obj, n, args.plans, args.repeats))
             print(f"  {obj} {n}×{n} done (load {load()})", file=sys.stderr, flush=True)
-    header = (f"Machine: {cpu_model()}, {os.cpu_count()} cores (one used); BLAS: {blas}; "
-              f"Python {platform.python_version()}, numpy {np.__version__}, "
-              f"scipy {scipy.__version__}; commit {git_state()}; started {started}; "
-              f"load average (1/5/15 min) {load_start} at start, {load()} at end. Timings: "
-              f"{'process CPU' if args.clock == 'cpu' else 'wall'} time.")
-    command = "bench/bench_setup.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    report = (f"{header}\n\nCommand: `.venv/bin/python {command.strip()}`; "
+    report = (f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; "
               f"{args.plans} plans of 2 lines, L = {LINE_POINTS}, best of {args.repeats}.\n\n"
               f"{markdown(rows)}\n")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.out}.md").write_text(report)
-    plot(rows, RESULTS / f"{args.out}.png")
-    sys.stdout.write(report)
+    write_results(args.out, report, lambda path: plot(rows, path))
     return 0
 
 
