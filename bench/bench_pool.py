@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/bench_pool.py            # about 1–2 minutes on 2 cores
+    .venv/bin/python bench/bench_pool.py            # about 1.5 minutes on 2 cores
 
 One GPIS (a bundled object), 64 random two-finger grasp plans, and the same
 coordinator workload for every sampler: the ``uniform`` policy, batches of
@@ -14,8 +14,10 @@ coordinator workload for every sampler: the ``uniform`` policy, batches of
 * ``in-process pieces``: :class:`~graspbandit.workers.pool.PieceSampler` (the
   pool's pieces and rewards, one thread, no Ray);
 * ``pool, 1 actor`` and ``pool, 2 actors``: :class:`~graspbandit.workers.pool.RaySampler`
-  (50 ms calls, the default), and 2 actors with 100 ms calls (half the per-call
-  overhead).
+  (50 ms calls, the default), and 2 actors with 200 ms calls (a quarter of the
+  per-call wake-ups);
+* the machine's ceiling: the ``in-process pieces`` workload in 1 and in 2
+  independent spawned processes (no Ray), run before Ray starts.
 
 Rounds alternate the four samplers (both pools live side by side) and each
 keeps its best round: the machine is shared, so the best round is the one
@@ -75,7 +77,7 @@ BATCH = 65_536
 IN_FLIGHT = 4
 BUDGET = 1_500_000
 ROUNDS = 4
-LONG_CALL_S = 0.1
+LONG_CALL_S = 0.2
 LONG_NAME = f"pool, 2 actors, {LONG_CALL_S * 1e3:.0f} ms calls"
 TARGET_SCALING = 1.8
 TARGET_EFFICIENCY = 0.85
@@ -159,6 +161,44 @@ def _throughput(name: str, cores: int, run: Callable[[], Any],
                daemons)
 
 
+def _ceiling_child(spec: JobSpec, barrier: Any, out: Any) -> None:
+    """One plain process (no Ray) running the in-process pieces workload, timed."""
+    pieces = PieceSampler(spec)
+    asyncio.run(_job(pieces, _config(99, budget=ARMS * 256)))
+    for r in range(ROUNDS):
+        barrier.wait()
+        cpu0 = time.process_time()
+        wall, final = asyncio.run(_job(pieces, _config(r)))
+        out.put((r, final.samples, wall, time.process_time() - cpu0))
+
+
+def _machine_ceiling(spec: JobSpec) -> dict[str, float]:
+    """Throughput of the same work in 1 and in 2 independent processes, no Ray.
+
+    The most any pool can scale to on this machine: two processes that share
+    nothing but the hardware (caches, memory bandwidth, the hypervisor's
+    scheduling of the two vCPUs).
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    rates: dict[int, list[float]] = {}
+    for n in (1, 2):
+        barrier, out = ctx.Barrier(n), ctx.Queue()
+        procs = [ctx.Process(target=_ceiling_child, args=(spec, barrier, out))
+                 for _ in range(n)]
+        for p in procs:
+            p.start()
+        got = [out.get(timeout=300) for _ in range(n * ROUNDS)]
+        for p in procs:
+            p.join()
+        for r in range(ROUNDS):
+            rows = [g for g in got if g[0] == r]
+            rates.setdefault(n, []).append(sum(g[1] for g in rows) / max(g[2] for g in rows))
+    one, two = max(rates[1]), max(rates[2])
+    return {"one": one, "two": two, "scaling": two / one}
+
+
 def _evaluator(gpis: GPIS, n: int, seed: int) -> GraspEvaluator:
     mp = mass_properties(gpis)
     plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, n,
@@ -182,6 +222,8 @@ def main() -> int:
     pieces = PieceSampler(spec)
     asyncio.run(_job(local, warm))
     asyncio.run(_job(pieces, warm))
+    ceiling = _machine_ceiling(spec)
+    log.info("machine ceiling: %s", ceiling)
 
     # Both pools live side by side (3 logical CPUs; idle actors cost nothing), so
     # their rounds interleave with the in-process ones under the same load. Ray
@@ -259,7 +301,7 @@ def main() -> int:
         pool2.close()
         pool2_long.close()
     load1 = os.getloadavg()
-    return _report(runs, pool_stats, first, memory, spec, (load0, load1))
+    return _report(runs, pool_stats, first, memory, spec, (load0, load1), ceiling)
 
 
 def _memory(pool: SamplerPool, gpis: GPIS) -> list[dict[str, Any]]:
@@ -289,7 +331,8 @@ def _memory(pool: SamplerPool, gpis: GPIS) -> list[dict[str, Any]]:
 
 def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, float],
             memory: list[dict[str, Any]], spec: JobSpec,
-            load: tuple[tuple[float, ...], tuple[float, ...]]) -> int:
+            load: tuple[tuple[float, ...], tuple[float, ...]],
+            ceiling: dict[str, float]) -> int:
     best = {k: max(v, key=lambda r: r.samples_per_s) for k, v in runs.items()}
     base = best["in-process"].samples_per_s
     base_pieces = best["in-process pieces"].samples_per_s
@@ -300,6 +343,7 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     overhead_cores = (2 * one_rate * (two_run.driver_cpu_s + two_run.daemon_cpu_s)
                       / two_run.samples)
     efficiency = {k: r.samples_per_s / r.cores / base for k, r in best.items()}
+    two_proc_base = max(ceiling["one"], base, base_pieces)
     strict = {k: r.samples_per_s / r.cores / max(base, base_pieces) for k, r in best.items()}
     cpu = platform.processor() or platform.machine()
     with open("/proc/cpuinfo") as f:
@@ -328,7 +372,17 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
                      f"{r.samples_per_cpu_s:,.0f} |")
     uj, sj = ps["uniform_job"], ps["se_job"]
     lines += [
-        "", f"- Scaling 1 → 2 actors: **{scaling:.2f}×** (target ≥ {TARGET_SCALING}×).",
+        "", f"- Scaling 1 → 2 actors: **{scaling:.2f}×** (target ≥ {TARGET_SCALING}×); "
+        f"with {LONG_CALL_S * 1e3:.0f} ms calls "
+        f"{best[LONG_NAME].samples_per_s / one:.2f}×. The 1-actor pool uses more than one "
+        f"core (its driver and Ray's daemons run on the other), so on 2 cores this ratio "
+        f"understates the scaling.",
+        f"- The machine's ceiling: the same work in 2 independent processes without Ray "
+        f"gave {ceiling['two']:,.0f} samples/s ({ceiling['two'] / two_proc_base:.2f}× the "
+        f"best single-process rate, {two_proc_base:,.0f}; one spawned process alone: "
+        f"{ceiling['one']:,.0f}). The 2-actor pool delivers **{two / ceiling['two']:.0%}** "
+        f"of it, {best[LONG_NAME].samples_per_s / ceiling['two']:.0%} with "
+        f"{LONG_CALL_S * 1e3:.0f} ms calls.",
         f"- Per-core throughput of 2 actors: **{efficiency['pool, 2 actors']:.0%}** of the "
         f"in-process sampler (target ≥ {TARGET_EFFICIENCY:.0%}), "
         f"{strict['pool, 2 actors']:.0%} of the faster of the two in-process samplers; "
