@@ -10,8 +10,7 @@ import pytest
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 
-def test_killing_a_sampler_actor_mid_load_loses_no_plan(tmp_path: Path,
-                                                        no_ray_driver_here: None) -> None:
+def test_killing_a_sampler_actor_mid_load_loses_no_plan(tmp_path: Path) -> None:
     r = drills.kill_actor(tmp_path, robots=2, before_s=5.0, after_s=10.0, log=lambda *a: None)
     assert r["jobs_lost"] == 0, r
     assert r["fleet"]["errors"] == 0 and r["fleet"]["timeouts"] == 0, r["fleet"]

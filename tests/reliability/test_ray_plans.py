@@ -12,8 +12,7 @@ from loadlib import Server, run_fleet
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 
-def test_two_robots_on_the_ray_pool_get_sampled_answers(tmp_path: Path,
-                                                        no_ray_driver_here: None) -> None:
+def test_two_robots_on_the_ray_pool_get_sampled_answers(tmp_path: Path) -> None:
     # Was 0 samples at the median: every plan rebuilt its lines on the actors (fixed in
     # 28f664f, actors hold job state by spec content).
     with Server(tmp_path / "s.db", tmp_path / "s.log", sampler="ray") as server:

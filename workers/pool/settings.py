@@ -150,7 +150,12 @@ def connect(settings: PoolSettings | None = None) -> bool:
         system["task_events_max_num_task_in_gcs"] = settings.gcs_max_task_events
         if settings.inline_results_kb:
             system["max_direct_call_object_size"] = settings.inline_results_kb * 1024
-        ray.init(num_cpus=cpus, include_dashboard=False,
+        # address="local": a new Ray of our own. With no address ray.init() joins
+        # the newest cluster it finds on the machine (RAY_ADDRESS, then
+        # /tmp/ray/ray_current_cluster), whoever started it: a server started
+        # beside a test's or another user's cluster joined it, and its actors
+        # waited for CPUs that cluster had given away.
+        ray.init(address="local", num_cpus=cpus, include_dashboard=False,
                  object_store_memory=settings.object_store_mb * MIB,
                  _system_config=system or None, **common)
     return True
