@@ -356,6 +356,7 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
     summary: dict[str, list[float]] = {}
     for lb in labels:
         cells, logs = [], []
+        never = 0
         for o in objects:
             mu = tables[o].means
             for e in EPSILONS:
@@ -364,6 +365,7 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
                     cells.append("")
                     continue
                 n = samples_to_target(r, mu, e)
+                never += math.isinf(n)
                 end = float(r["checks"][-1])
                 cell = _fmt_n(n, end)
                 if u is not None and lb != "uniform":
@@ -375,6 +377,8 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
                         logs.append(math.log(float(u["checks"][-1]) / n))  # a lower bound
                 cells.append(cell)
         gm = f"{math.exp(np.mean(logs)):.0f}×" if logs and lb != "uniform" else ""
+        if never and lb != "uniform":  # a mean over the reached cells alone would flatter it
+            gm = f"— (not reached in {never} of {len(objects) * len(EPSILONS)})"
         summary[lb] = logs
         lines.append(f"| `{lb}` | " + " | ".join(cells) + f" | {gm} |")
     lines += ["", "Geometric mean over the objects and both ε; where `uniform` did not "
@@ -432,9 +436,9 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
                   "|---|---|---:|---:|---:|---:|"]
         for f in fc:
             stopped = f["stopped"]
-            med = np.median(f["samples"][stopped]) if stopped.any() else math.nan
+            med = f"{np.median(f['samples'][stopped]):,.0f}" if stopped.any() else "—"
             lines.append(f"| `{f['label']}` | {f['object']} | {stopped.sum()}/{stopped.size} | "
-                         f"{med:,.0f} | {f['wrong'].sum()}/{stopped.sum()} | {f['delta']} |")
+                         f"{med} | {f['wrong'].sum()}/{stopped.sum()} | {f['delta']} |")
 
     se = [(o, d((o, "successive_elimination"))) for o in objects
           if d((o, "successive_elimination")) is not None]
