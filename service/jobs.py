@@ -563,7 +563,8 @@ class JobManager:
                            "jobs; retry later",
                            headers={"Retry-After": str(self.settings.retry_after_s)})
         deadline = body.budget.deadline_s or self.settings.default_deadline_s
-        self._admit_in_time(deadline)
+        if body.budget.deadline_s is not None:  # a job that asked for an answer in time
+            self._admit_in_time(deadline)
         resolved = {
             "policy": name, "policy_params": params, "friction": body.friction,
             "line_points": body.line_points, "center_of_mass": body.center_of_mass,

@@ -80,8 +80,8 @@ class Settings(BaseSettings):
                                  description="jobs waiting beyond max_running_jobs before 503")
     admission_max_wait: float = Field(
         default=0.1, ge=0,
-        description="503 a job whose expected wait for a running slot is more than this "
-                    "fraction of its deadline (0: admit up to max_queued_jobs)")
+        description="503 a job with a deadline whose expected wait for a running slot is "
+                    "more than this fraction of it (0: admit up to max_queued_jobs)")
     max_concurrent_fits: int = Field(default=2, ge=1,
                                      description="GPIS fits (and pictures) at once")
     shape_cache_size: int = Field(default=32, ge=1, description="fitted shapes kept in memory")

@@ -281,6 +281,10 @@ async def test_a_job_that_would_wait_past_its_deadline_gets_503_at_once(tmp_path
         b = await api.post("/v1/jobs", json=job_body({"id": sid}, budget={"deadline_s": 60}))
         assert b.status_code == 202, b.text
         assert b.json()["status"] == "queued"
+        # A job that gives no deadline (a batch job) is never refused for the wait.
+        c = await api.post("/v1/jobs", json=job_body({"id": sid}, budget={"samples": 1000}))
+        assert c.status_code == 202, c.text
+        await api.delete(f"/v1/jobs/{c.json()['id']}")
         metrics = (await api.get("/metrics")).text
         assert "graspbandit_jobs_rejected_late_total 1.0" in metrics
         await api.delete(f"/v1/jobs/{b.json()['id']}")
