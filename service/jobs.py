@@ -98,10 +98,11 @@ class SamplerBackend(Protocol):
     def size(self) -> int:
         """Workers available (for ``graspbandit_pool_size``)."""
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False
-                ) -> Sampler:
+    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False,
+                deadline_s: float | None = None) -> Sampler:
         """A :class:`Sampler` over ``evaluator``'s arms; ``shared``: other jobs will reuse
-        the evaluator (and its line distributions)."""
+        the evaluator (and its line distributions); ``deadline_s``: the job's deadline
+        (a backend may size its work by it)."""
 
     def release(self, sampler: Sampler) -> None:
         """The job of ``sampler`` has stopped: drop what the workers keep for it."""
@@ -226,8 +227,8 @@ class LocalBackend:
     def size(self) -> int:
         return self.workers
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False
-                ) -> Sampler:
+    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False,
+                deadline_s: float | None = None) -> Sampler:
         assert self._executor is not None, "the backend is not started"
         lock = self._locks.setdefault(evaluator, threading.Lock())
         return _LocalJobSampler(_SerialEvaluator(evaluator, lock), self._executor,
@@ -270,9 +271,9 @@ class RayBackend:
     def size(self) -> int:
         return 0 if self.pool is None else int(self.pool.num_actors)
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False
-                ) -> Sampler:
-        return self.pool.open_job(evaluator, job_id=job_id)
+    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False,
+                deadline_s: float | None = None) -> Sampler:
+        return self.pool.open_job(evaluator, job_id=job_id, deadline_s=deadline_s)
 
     def release(self, sampler: Sampler) -> None:
         with contextlib.suppress(Exception):
@@ -737,7 +738,8 @@ class JobManager:
         # Cheap (no line set-up happens here): on the loop, not behind numpy work in a pool.
         evaluator = self._evaluator(fitted, plans, body, com, rho)
         live.sampler = self.backend.sampler(evaluator, job_id=row.id,
-                                            shared=self.settings.evaluator_cache_size > 0)
+                                            shared=self.settings.evaluator_cache_size > 0,
+                                            deadline_s=live.deadline_s)
         sampler = _CountingSampler(live.sampler, self.metrics)
         s = row.settings
         config = JobConfig(seed=body.seed, budget=s["budget"]["samples"],

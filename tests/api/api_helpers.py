@@ -192,8 +192,10 @@ class GatedBackend:
     def size(self) -> int:
         return self.inner.size
 
-    def sampler(self, evaluator: Any, *, job_id: str, shared: bool = False) -> Any:
-        return self.inner.sampler(evaluator, job_id=job_id, shared=shared)
+    def sampler(self, evaluator: Any, *, job_id: str, shared: bool = False,
+                deadline_s: float | None = None) -> Any:
+        return self.inner.sampler(evaluator, job_id=job_id, shared=shared,
+                                  deadline_s=deadline_s)
 
     def release(self, sampler: Any) -> None:
         self.inner.release(sampler)

@@ -63,6 +63,33 @@ def test_call_carries_the_target_cost_and_adapts_to_measured_cost() -> None:
     assert len(second) in (4, 5, 6)  # 10 us/sample: 4 pieces, one more within the overshoot
 
 
+def test_a_job_with_longer_calls_gets_longer_calls() -> None:
+    s = _sched(actors=1, target_call_s=0.04, max_calls=4)
+    s.add_job("short", 1)
+    s.add_job("long", 1, call_s=0.16)
+    for job in ("short", "long"):
+        s.enqueue(_tasks(job, [0] * 400, samples=1000))
+        s.actors[0].built[job] = {0}
+    # Round-robin: the first call is the short job's, the second the long job's; a
+    # call's budget is that of the job supplying its first piece (prior 2 us/sample).
+    first, second = s.next_call(0), s.next_call(0)
+    assert {t.job for t in first} == {"short"} and 18 <= len(first) <= 21
+    assert {t.job for t in second} == {"long"} and 78 <= len(second) <= 81
+    with pytest.raises(ValueError, match="call_s"):
+        s.add_job("bad", 1, call_s=0)
+
+
+def test_call_length_follows_the_deadline() -> None:
+    from graspbandit.workers.pool import PoolSettings
+
+    p = PoolSettings(target_call_s=0.05, max_call_s=0.2, deadline_fraction=0.05)
+    assert p.call_s_for(None) == 0.05
+    assert p.call_s_for(0.5) == 0.05  # a plan keeps short calls
+    assert p.call_s_for(2.0) == pytest.approx(0.1)
+    assert p.call_s_for(60.0) == 0.2
+    assert PoolSettings(target_call_s=0.3, max_call_s=0.2).call_s_for(60.0) == 0.3
+
+
 def test_at_most_max_calls_in_flight() -> None:
     s = _sched(actors=1, max_calls=2)
     s.add_job("j", 1)

@@ -393,7 +393,8 @@ class SamplerPool:
     def open_job(self, job: GraspEvaluator | JobSpec, *, job_id: str | None = None,
                  block_arms: int | None = None,
                  piece_samples: int = DEFAULT_PIECE_SAMPLES,
-                 retain_s: float | None = None) -> RaySampler:
+                 retain_s: float | None = None,
+                 deadline_s: float | None = None) -> RaySampler:
         """Register a job and put its spec into the object store (once per distinct spec).
 
         Parameters
@@ -409,6 +410,10 @@ class SamplerPool:
             How long the actors keep this spec's state once no open job uses it
             (default ``settings.retain_s``; 0 drops it when the job ends; the
             longest asked by any job that used the state applies).
+        deadline_s : float or None
+            The job's deadline: its calls aim at
+            :meth:`PoolSettings.call_s_for` of it (``target_call_s`` for None),
+            longer for jobs with time to spare (fewer wake-ups per sample).
         """
         if self._closed:
             raise PoolError("the pool is closed")
@@ -430,7 +435,8 @@ class SamplerPool:
                              self.settings.retain_s if retain_s is None else float(retain_s))
         self._jobs[job_id] = _PoolJob(job_id, spec, state)
         self.scheduler.add_job(job_id, spec.num_blocks, state=key,
-                               affinity=f"{key}/{spec.block_arms}")
+                               affinity=f"{key}/{spec.block_arms}",
+                               call_s=self.settings.call_s_for(deadline_s))
         log.info("job %s opened: %d arms in %d blocks (state %s, %d job(s))", job_id,
                  spec.num_arms, spec.num_blocks, key[:8], len(state.jobs))
         return RaySampler(self, job_id, spec)
@@ -535,7 +541,9 @@ class SamplerPool:
         """Pulls per coordinator batch that give every healthy actor one full call."""
         sps = self.scheduler.sec_per_sample(job_id)
         n = max(1, len(self.scheduler.healthy()))
-        return max(1, int(n * self.settings.target_call_s / sps))
+        job = self.scheduler.jobs.get(job_id)
+        call_s = job.call_s if job is not None else self.settings.target_call_s
+        return max(1, int(n * call_s / sps))
 
     # ------------------------------------------------------------ sampling
     async def sample(self, job_id: str, arms: ArrayLike, counts: ArrayLike,

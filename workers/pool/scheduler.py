@@ -7,12 +7,14 @@ slot — what should its next call carry?* The rules:
 - **Slots**: an actor has at most ``max_calls`` calls in flight (one running,
   the rest queued behind it in the actor, so it never idles between calls).
 - **Size**: a call carries pieces until their estimated cost reaches its
-  budget: ``target_call_s``, or, when little work is waiting, the waiting
-  work split evenly over the free slots (never below a quarter of the
-  target) — so one batch is shared by every idle actor instead of filling
-  one actor's call. Cost = samples × the job's measured seconds per sample + arms
-  to build × its measured build seconds per arm (exponentially weighted, per
-  job), so call sizes follow the measured sample cost.
+  budget: the call length of the job that supplies its first piece
+  (``target_call_s`` unless the job asked for longer calls), or, when
+  little work is waiting, the waiting work split evenly over the free slots
+  (never below a quarter of the target) — so one batch is shared by every
+  idle actor instead of filling one actor's call. Cost = samples × the
+  job's measured seconds per sample + arms to build × its measured build
+  seconds per arm (exponentially weighted, per job), so call sizes follow
+  the measured sample cost.
 - **Affinity**: each block has a *home* actor — rendezvous hashing of
   ``(affinity key, block)`` over the healthy actors, with bounded load (no
   actor gets more than ``ceil(blocks / actors)`` homes) — and a set of actors
@@ -137,6 +139,7 @@ class _Job:
     affinity: str  # what its blocks' homes hash (state and how arms are blocked)
     sample_cost: _Cost
     build_cost: _Cost
+    call_s: float  # the call length this job's calls aim at
     pending: list[PieceTask] = field(default_factory=list)
 
 
@@ -221,7 +224,7 @@ class Scheduler:
 
     # --------------------------------------------------------------- jobs
     def add_job(self, job_id: str, num_blocks: int, *, state: str | None = None,
-                affinity: str | None = None) -> None:
+                affinity: str | None = None, call_s: float | None = None) -> None:
         """Register a job.
 
         Parameters
@@ -232,13 +235,20 @@ class Scheduler:
         affinity : str or None
             Key its blocks' homes hash (default: ``state``); jobs that share
             it share their blocks' owners.
+        call_s : float or None
+            Seconds of work per call for this job (default ``target_call_s``).
+            Longer calls cost fewer driver wake-ups per sample; a job with a
+            short deadline needs short ones to see results before it ends.
         """
+        if call_s is not None and not call_s > 0:
+            raise ValueError(f"call_s must be > 0, got {call_s}")
         if job_id in self.jobs:
             raise ValueError(f"job {job_id} is already registered")
         state = job_id if state is None else state
         affinity = state if affinity is None else affinity
         self.jobs[job_id] = _Job(job_id, int(num_blocks), state, affinity,
-                                 _Cost(self.sample_cost.value), _Cost(DEFAULT_BUILD_S))
+                                 _Cost(self.sample_cost.value), _Cost(DEFAULT_BUILD_S),
+                                 self.target_call_s if call_s is None else float(call_s))
         self._affinity.setdefault(affinity, _Affinity(state, int(num_blocks)))
         self._rr.append(job_id)
 
@@ -334,13 +344,14 @@ class Scheduler:
         actor = self.actors[aid]
         if not actor.healthy or actor.in_flight >= self.max_calls:
             return []
-        budget = self._budget()
+        chosen: float | None = None  # the budget, once the call has its first piece
         spent = 0.0
         out: list[PieceTask] = []
         first: str | None = None
         backlog = self._backlogs() if steal else {}
         for job_id in list(self._rr):
             job = self.jobs[job_id]
+            budget = chosen if chosen is not None else self._budget(job.call_s)
             keep: list[PieceTask] = []
             planned: set[int] = set()
             for t in job.pending:
@@ -366,6 +377,7 @@ class Scheduler:
                     continue
                 planned = trial
                 out.append(t)
+                chosen = budget
                 spent += cost
                 if not mine:
                     share = t.samples * job.sample_cost.value / len(owners)
@@ -387,13 +399,13 @@ class Scheduler:
                 t.sends += 1
         return out
 
-    def _budget(self) -> float:
-        """Seconds of work for the next call: the target, or what waits split over free slots."""
+    def _budget(self, target: float) -> float:
+        """Seconds of work for the next call: ``target``, or what waits split over free slots."""
         slots = sum(self.max_calls - a.in_flight for a in self.actors.values() if a.healthy)
         waiting = sum(t.samples * j.sample_cost.value for j in self.jobs.values()
                       for t in j.pending if not t.done)
         share = waiting / max(slots, 1)
-        return min(self.target_call_s, max(_MIN_SHARE * self.target_call_s, share))
+        return min(target, max(_MIN_SHARE * target, share))
 
     def _backlogs(self) -> dict[int, float]:
         """Estimated seconds of work ahead of each healthy actor.

@@ -60,6 +60,16 @@ class PoolSettings(BaseSettings):
         it with the job).
     target_call_s : float
         Sampling time one actor call aims at, seconds (default 0.05).
+    max_call_s : float
+        Longest call a job with time to spare gets (default 0.2): a job's
+        calls aim at ``deadline_fraction`` of its deadline, between
+        ``target_call_s`` and this. Each call wakes the driver and the raylet
+        on a core the actors use: on 2 cores, 200 ms calls gave 11–33 % more
+        samples per second than 50 ms ones in ``bench/bench_pool.py`` (three
+        pools live), 3–5 % with one pool (docs/benchmarks.md).
+    deadline_fraction : float
+        Share of a job's deadline one call may take (default 0.05, so a 0.5-s
+        plan keeps 50 ms calls and a job of 4 s or more gets 200 ms).
     max_calls_per_actor : int
         Calls in flight per actor: one running, one queued behind it (default 2).
     call_timeout_s : float
@@ -103,6 +113,8 @@ class PoolSettings(BaseSettings):
     max_jobs_per_actor: int = Field(default=8, ge=1)
     retain_s: float = Field(default=60.0, ge=0)
     target_call_s: float = Field(default=0.05, gt=0)
+    max_call_s: float = Field(default=0.2, gt=0)
+    deadline_fraction: float = Field(default=0.05, ge=0, le=1)
     max_calls_per_actor: int = Field(default=2, ge=1)
     call_timeout_s: float = Field(default=60.0, gt=0)
     start_timeout_s: float = Field(default=120.0, gt=0)
@@ -112,6 +124,13 @@ class PoolSettings(BaseSettings):
     gcs_max_task_events: int = Field(default=10_000, ge=0)
     log_to_driver: bool = True
     namespace: str | None = None
+
+    def call_s_for(self, deadline_s: float | None) -> float:
+        """Call length of a job with this deadline (``target_call_s`` if None)."""
+        if deadline_s is None:
+            return self.target_call_s
+        long = max(self.target_call_s, self.max_call_s)
+        return min(long, max(self.target_call_s, self.deadline_fraction * deadline_s))
 
     @property
     def cache_bytes(self) -> int:
