@@ -132,8 +132,13 @@ def _descendants(pid: int) -> list[psutil.Process]:
 
 
 def _actor_pids(server_pid: int) -> list[int]:
-    return [p.pid for p in _descendants(server_pid)
-            if "SamplerActor" in (p.name() + " ".join(p.cmdline()))]
+    """Live sampler actors below the server (a just-killed one is a zombie: skipped)."""
+    out = []
+    for p in _descendants(server_pid):
+        with contextlib.suppress(psutil.Error):  # gone, or a zombie not yet reaped
+            if "SamplerActor" in (p.name() + " ".join(p.cmdline())):
+                out.append(p.pid)
+    return out
 
 
 def _side_job(url: str, shape_id: str, deadline_s: float) -> tuple[str, str]:
