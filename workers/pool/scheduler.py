@@ -152,6 +152,12 @@ class _Affinity:
     homes_epoch: int = -1
 
 
+def _budget(target: float, share: float) -> float:
+    """Seconds of work for a call: ``target``, or the waiting work's ``share`` per free slot
+    when that is less (never below ``_MIN_SHARE`` of the target)."""
+    return min(target, max(_MIN_SHARE * target, share))
+
+
 def _rank(key: str, block: int, aid: int) -> int:
     digest = hashlib.blake2b(f"{key}/{block}/{aid}".encode(), digest_size=8).digest()
     return int.from_bytes(digest, "big")
@@ -344,6 +350,7 @@ class Scheduler:
         actor = self.actors[aid]
         if not actor.healthy or actor.in_flight >= self.max_calls:
             return []
+        share = self._waiting_share()
         chosen: float | None = None  # the budget, once the call has its first piece
         spent = 0.0
         out: list[PieceTask] = []
@@ -351,7 +358,7 @@ class Scheduler:
         backlog = self._backlogs() if steal else {}
         for job_id in list(self._rr):
             job = self.jobs[job_id]
-            budget = chosen if chosen is not None else self._budget(job.call_s)
+            budget = chosen if chosen is not None else _budget(job.call_s, share)
             keep: list[PieceTask] = []
             planned: set[int] = set()
             for t in job.pending:
@@ -399,13 +406,12 @@ class Scheduler:
                 t.sends += 1
         return out
 
-    def _budget(self, target: float) -> float:
-        """Seconds of work for the next call: ``target``, or what waits split over free slots."""
+    def _waiting_share(self) -> float:
+        """Estimated seconds of waiting work per free call slot."""
         slots = sum(self.max_calls - a.in_flight for a in self.actors.values() if a.healthy)
         waiting = sum(t.samples * j.sample_cost.value for j in self.jobs.values()
                       for t in j.pending if not t.done)
-        share = waiting / max(slots, 1)
-        return min(target, max(_MIN_SHARE * target, share))
+        return waiting / max(slots, 1)
 
     def _backlogs(self) -> dict[int, float]:
         """Estimated seconds of work ahead of each healthy actor.
