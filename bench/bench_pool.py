@@ -14,12 +14,13 @@ coordinator workload for every sampler: the ``uniform`` policy, batches of
 * ``in-process pieces``: :class:`~graspbandit.workers.pool.PieceSampler` (the
   pool's pieces and rewards, one thread, no Ray);
 * ``pool, 1 actor`` and ``pool, 2 actors``: :class:`~graspbandit.workers.pool.RaySampler`
-  (50 ms calls, the default), and 2 actors with 200 ms calls (a quarter of the
-  per-call wake-ups);
+  (50 ms calls, the default), 2 actors with 200 ms calls (a quarter of the
+  per-call wake-ups), and 2 actors left with glibc's adaptive heap thresholds
+  (what the actors had before they fixed them, :mod:`graspbandit.workers.heap`);
 * the machine's ceiling: the ``in-process pieces`` workload in 1 and in 2
   independent spawned processes (no Ray), run before Ray starts.
 
-Rounds alternate the four samplers (both pools live side by side) and each
+Rounds alternate the samplers (all pools live side by side) and each
 keeps its best round: the machine is shared, so the best round is the one
 least disturbed by other jobs. Also measured: time from a cold job's start to its first anytime
 result, actor memory per job (RSS and cache, 64 and 512 arms), per-actor
@@ -64,6 +65,7 @@ from graspbandit.service.sampling import LocalSampler
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
+from graspbandit.workers.heap import keep_freed_memory, minor_faults
 from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.objects import make_object
 from graspbandit.workers.pool import JobSpec, PieceSampler, PoolSettings, SamplerPool, connect
@@ -79,6 +81,8 @@ BUDGET = 1_500_000
 ROUNDS = 4
 LONG_CALL_S = 0.2
 LONG_NAME = f"pool, 2 actors, {LONG_CALL_S * 1e3:.0f} ms calls"
+LONG_ONE = f"pool, 1 actor, {LONG_CALL_S * 1e3:.0f} ms calls"
+GLIBC_NAME = "pool, 2 actors, glibc's heap thresholds"
 TARGET_SCALING = 1.8
 TARGET_EFFICIENCY = 0.85
 OUT = Path(__file__).resolve().parent / "results"
@@ -94,6 +98,7 @@ class Run:
     actor_cpu_s: float
     samples: int
     daemon_cpu_s: float = 0.0
+    faults: int = 0  # minor page faults of the processes that sampled (driver or actors)
 
     @property
     def samples_per_cpu_s(self) -> float:
@@ -150,19 +155,24 @@ def _throughput(name: str, cores: int, run: Callable[[], Any],
     pids = {a.pid for a in before.actors} if before is not None else set()
     d0 = _daemon_cpu(pids) if pool is not None else 0.0
     cpu0 = time.process_time()
+    f0 = minor_faults()
     wall, final = asyncio.run(run())
     driver = time.process_time() - cpu0
+    faults = minor_faults() - f0
     actors = daemons = 0.0
     if pool is not None and before is not None:
-        actors = sum(a.cpu_s - b.cpu_s for a, b in zip(pool.stats().actors, before.actors,
-                                                       strict=True))
+        after = pool.stats().actors
+        actors = sum(a.cpu_s - b.cpu_s for a, b in zip(after, before.actors, strict=True))
+        faults = sum(a.minor_faults - b.minor_faults
+                     for a, b in zip(after, before.actors, strict=True))
         daemons = _daemon_cpu(pids) - d0
     return Run(name, cores, final.samples / wall, wall, driver, actors, final.samples,
-               daemons)
+               daemons, faults)
 
 
 def _ceiling_child(spec: JobSpec, barrier: Any, out: Any) -> None:
     """One plain process (no Ray) running the in-process pieces workload, timed."""
+    keep_freed_memory(*PoolSettings().heap_thresholds_mb)  # as the actors do
     pieces = PieceSampler(spec)
     asyncio.run(_job(pieces, _config(99, budget=ARMS * 256)))
     for r in range(ROUNDS):
@@ -211,6 +221,9 @@ def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     logging.getLogger("graspbandit").setLevel(logging.WARNING)
     load0 = os.getloadavg()
+    # The in-process samplers run with the heap the service's local backend
+    # gives them (workers/heap.py), as the actors do.
+    keep_freed_memory(*PoolSettings().heap_thresholds_mb)
     obj = make_object(OBJECT, 25, seed=0)
     gpis = GPIS(seed=0).fit(obj.observations)
     ev = _evaluator(gpis, ARMS, 1)
@@ -225,23 +238,30 @@ def main() -> int:
     ceiling = _machine_ceiling(spec)
     log.info("machine ceiling: %s", ceiling)
 
-    # Both pools live side by side (3 logical CPUs; idle actors cost nothing), so
+    # All five pools live side by side (8 logical CPUs; idle actors cost nothing), so
     # their rounds interleave with the in-process ones under the same load. Ray
     # runs its workers at nice 15; the in-process samplers run at this process's
     # niceness, so the actors get the same, or the comparison is not like for like.
-    connect(PoolSettings(local_cpus=5, worker_niceness=max(0, os.nice(0))))
+    connect(PoolSettings(local_cpus=8, worker_niceness=max(0, os.nice(0))))
     # retain_s=0: a job's state goes with it, so every "cold" job below is cold.
     pool1 = SamplerPool(PoolSettings(num_actors=1, retain_s=0))
     pool2 = SamplerPool(PoolSettings(num_actors=2, retain_s=0))
+    pool1_long = SamplerPool(PoolSettings(num_actors=1, target_call_s=LONG_CALL_S,
+                                          retain_s=0))
     pool2_long = SamplerPool(PoolSettings(num_actors=2, target_call_s=LONG_CALL_S,
                                           retain_s=0))
+    # The same pool with glibc's adaptive heap thresholds (what the actors had
+    # before they fixed them: workers/heap.py).
+    pool2_glibc = SamplerPool(PoolSettings(num_actors=2, retain_s=0, heap_trim_mb=0))
     runs: dict[str, list[Run]] = {}
     pool_stats: dict[str, Any] = {}
     try:
         s1 = pool1.open_job(spec, job_id="bench-1")
         s2 = pool2.open_job(spec, job_id="bench-2")
+        s1l = pool1_long.open_job(spec, job_id="bench-1-long")
         s2l = pool2_long.open_job(spec, job_id="bench-2-long")
-        for s in (s1, s2, s2l):
+        s2g = pool2_glibc.open_job(spec, job_id="bench-2-glibc")
+        for s in (s1, s2, s1l, s2l, s2g):
             asyncio.run(_job(s, warm))
         util_before = pool2.stats()
         two_wall = 0.0
@@ -256,8 +276,12 @@ def main() -> int:
             runs.setdefault("pool, 2 actors", []).append(_throughput(
                 "pool, 2 actors", 2, lambda r=r: _job(s2, _config(r)), pool2))
             two_wall += runs["pool, 2 actors"][-1].wall_s
+            runs.setdefault(LONG_ONE, []).append(_throughput(
+                LONG_ONE, 1, lambda r=r: _job(s1l, _config(r)), pool1_long))
             runs.setdefault(LONG_NAME, []).append(_throughput(
                 LONG_NAME, 2, lambda r=r: _job(s2l, _config(r)), pool2_long))
+            runs.setdefault(GLIBC_NAME, []).append(_throughput(
+                GLIBC_NAME, 2, lambda r=r: _job(s2g, _config(r)), pool2_glibc))
         after = pool2.stats()
         pool_stats["uniform_util"] = [
             (a.busy_s - b.busy_s) / two_wall
@@ -265,9 +289,10 @@ def main() -> int:
         pool_stats["uniform_job"] = s2.stats()
         s1.close()
         s2.close()
-        s2l.close()
-        pool1.close()
-        pool2_long.close()
+        for s in (s1l, s2l, s2g):
+            s.close()
+        for p in (pool1, pool1_long, pool2_long, pool2_glibc):
+            p.close()
 
         # Shrinking active set: successive elimination on a cold job.
         before = pool2.stats()
@@ -297,9 +322,8 @@ def main() -> int:
 
         memory = _memory(pool2, gpis)
     finally:
-        pool1.close()
-        pool2.close()
-        pool2_long.close()
+        for p in (pool1, pool2, pool1_long, pool2_long, pool2_glibc):
+            p.close()
     load1 = os.getloadavg()
     return _report(runs, pool_stats, first, memory, spec, (load0, load1), ceiling)
 
@@ -338,6 +362,7 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     base_pieces = best["in-process pieces"].samples_per_s
     one, two = best["pool, 1 actor"].samples_per_s, best["pool, 2 actors"].samples_per_s
     scaling = two / one
+    scaling_long = best[LONG_NAME].samples_per_s / best[LONG_ONE].samples_per_s
     two_run = best["pool, 2 actors"]
     one_rate = best["pool, 1 actor"].samples / best["pool, 1 actor"].actor_cpu_s  # per CPU-s
     overhead_cores = (2 * one_rate * (two_run.driver_cpu_s + two_run.daemon_cpu_s)
@@ -362,21 +387,23 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"policy, batches of {BATCH:,} pulls, {IN_FLIGHT} in flight, {BUDGET:,} samples per "
         f"run, warm caches; best of {ROUNDS} alternating rounds.", "",
         "| sampler | cores | samples/s | per core vs in-process | per core vs in-process "
-        "pieces | best run (s) | driver CPU (s) | actor CPU (s) | samples per CPU-s |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "pieces | best run (s) | driver CPU (s) | actor CPU (s) | samples per CPU-s | "
+        "page faults per M samples |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for k, r in best.items():
         lines.append(f"| {k} | {r.cores} | {r.samples_per_s:,.0f} | {efficiency[k]:.0%} | "
                      f"{r.samples_per_s / r.cores / base_pieces:.0%} | {r.wall_s:.2f} | "
                      f"{r.driver_cpu_s:.2f} | {r.actor_cpu_s:.2f} | "
-                     f"{r.samples_per_cpu_s:,.0f} |")
+                     f"{r.samples_per_cpu_s:,.0f} | {1e6 * r.faults / r.samples:,.0f} |")
     uj, sj = ps["uniform_job"], ps["se_job"]
     lines += [
-        "", f"- Scaling 1 → 2 actors: **{scaling:.2f}×** (target ≥ {TARGET_SCALING}×); "
-        f"with {LONG_CALL_S * 1e3:.0f} ms calls "
-        f"{best[LONG_NAME].samples_per_s / one:.2f}×. The 1-actor pool uses more than one "
-        f"core (its driver and Ray's daemons run on the other), so on 2 cores this ratio "
-        f"understates the scaling.",
+        "", f"- Scaling 1 → 2 actors: **{scaling:.2f}×** with 50 ms calls (jobs with "
+        f"deadlines up to 1 s), **{scaling_long:.2f}×** with {LONG_CALL_S * 1e3:.0f} ms "
+        f"calls (deadlines of 4 s or more, the service's default jobs among them); target "
+        f"≥ {TARGET_SCALING}×. The 1-actor pool uses more than one core (its driver and "
+        f"Ray's daemons run on the other), so on 2 cores this ratio understates the "
+        f"scaling.",
         f"- The machine's ceiling: the same work in 2 independent processes without Ray "
         f"gave {ceiling['two']:,.0f} samples/s ({ceiling['two'] / two_proc_base:.2f}× the "
         f"best single-process rate, {two_proc_base:,.0f}; one spawned process alone: "
@@ -397,6 +424,14 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"{1e6 * two_run.driver_cpu_s / two_run.samples:.3f} CPU-s, Ray daemons "
         f"{1e6 * two_run.daemon_cpu_s / two_run.samples:.3f} CPU-s; at the 1-actor rate on "
         f"two idle cores that is {overhead_cores:.2f} of the 2 cores.",
+        f"- Heap thresholds (workers/heap.py): with glibc's adaptive ones the 2-actor pool "
+        f"did {best[GLIBC_NAME].samples_per_s:,.0f} samples/s "
+        f"({1e6 * best[GLIBC_NAME].faults / best[GLIBC_NAME].samples:,.0f} page faults per "
+        f"million samples, {best[GLIBC_NAME].samples / best[GLIBC_NAME].actor_cpu_s:,.0f} "
+        f"samples per actor CPU-second); fixed, {two:,.0f} "
+        f"({1e6 * two_run.faults / two_run.samples:,.0f}, "
+        f"{two_run.samples / two_run.actor_cpu_s:,.0f}): "
+        f"**{two / best[GLIBC_NAME].samples_per_s:.2f}×**.",
         f"- Utilisation, 2 actors, uniform runs: "
         f"{', '.join(f'{u:.0%}' for u in ps['uniform_util'])}; duplicate-build ratio "
         f"{uj.duplicate_build_ratio:.2f} ({uj.builds} builds of {uj.arms_built} arms).",
@@ -436,7 +471,8 @@ def _plot(best: dict[str, Run], ps: dict[str, Any], efficiency: dict[str, float]
     names = list(best)
     vals = [best[k].samples_per_s / 1e3 for k in names]
     bars = ax1.bar(range(len(names)), vals,
-                   color=["#888", "#aaa", "#4a7ab5", "#2b5b95", "#1b3b65"][:len(names)])
+                   color=["#888", "#aaa", "#4a7ab5", "#2b5b95", "#6a9ad5", "#1b3b65",
+                          "#c06040"][:len(names)])
     for b, k in zip(bars, names, strict=True):
         ax1.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{efficiency[k]:.0%}/core",
                  ha="center", va="bottom", fontsize=8)

@@ -70,6 +70,7 @@ from graspbandit.service.store import (
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.errors import GraspBanditError, ValidationError
 from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
+from graspbandit.workers.heap import keep_freed_memory
 from graspbandit.workers.quality import quality_upper_bound
 
 __all__ = ["SAMPLER_BACKENDS", "JobManager", "LocalBackend", "SamplerBackend", "load_backend"]
@@ -199,7 +200,10 @@ class LocalBackend:
     """In-process sampling: each job's batches run on a pool of worker threads (no Ray).
 
     The pool (``local_workers`` threads, default one per CPU) is the backend's
-    own, so sampling never queues behind store writes or shape fits.
+    own, so sampling never queues behind store writes or shape fits. Starting
+    it fixes this process's glibc heap thresholds (``heap_trim_mb``,
+    ``heap_mmap_mb``; :mod:`graspbandit.workers.heap`), as the Ray actors do,
+    so freed sampling buffers are reused rather than faulted in again.
     """
 
     name = "local"
@@ -207,11 +211,16 @@ class LocalBackend:
     def __init__(self, settings: Settings) -> None:
         self.threads = settings.local_threads
         self.workers = settings.local_workers or os.cpu_count() or 1
+        self.heap_mb = ((settings.heap_trim_mb, settings.heap_mmap_mb)
+                        if settings.heap_trim_mb > 0 and settings.heap_mmap_mb > 0 else None)
+        self.heap_kept = False
         self._executor: ThreadPoolExecutor | None = None
         self._locks: weakref.WeakKeyDictionary[GraspEvaluator, threading.Lock] = (
             weakref.WeakKeyDictionary())
 
     async def start(self) -> None:
+        if self.heap_mb is not None:
+            self.heap_kept = keep_freed_memory(*self.heap_mb)
         self._executor = ThreadPoolExecutor(self.workers, thread_name_prefix="graspbandit-pull")
 
     async def close(self) -> None:

@@ -171,3 +171,31 @@ def test_sample_calls_are_not_recorded_as_task_events(pool: SamplerPool) -> None
     # 5-15 MiB a minute (docs/reliability.md, F5). The actors are made with task events off.
     assert pool.settings.task_events is False
     assert all(s.handle._ray_enable_task_events is False for s in pool._slots)
+
+
+async def test_warm_actors_reuse_their_buffers_instead_of_faulting_them_in(
+        pool: SamplerPool, spec: JobSpec) -> None:
+    # With glibc's adaptive heap thresholds one of two actors handed every piece's
+    # temporaries back to the kernel and faulted them in again: 150,000-320,000 page
+    # faults per million samples and 45 % of its rate (bench/bench_pool.py). The
+    # actors fix the thresholds at start-up (workers/heap.py).
+    infos = await pool.actor_info()
+    assert all(i.heap_kept for i in infos)
+
+    def config(seed: int, budget: int) -> JobConfig:
+        return JobConfig(seed=seed, budget=budget, batch_size=20_000, max_in_flight=4,
+                         stop_on_single_arm=False, stop_on_confidence=False)
+
+    with pool.open_job(spec) as sampler:
+        warm = config(1, 100_000)  # builds every arm's lines (new memory, faulted in once)
+        await Coordinator(make_job_policy("uniform", sampler, warm), sampler, warm).run()
+        before = pool.stats()
+        run = config(2, 600_000)
+        final = await Coordinator(make_job_policy("uniform", sampler, run), sampler, run).run()
+        after = pool.stats()
+    faults = [a.minor_faults - b.minor_faults
+              for a, b in zip(after.actors, before.actors, strict=True)]
+    samples = [a.samples - b.samples for a, b in zip(after.actors, before.actors, strict=True)]
+    assert sum(samples) == final.samples == 600_000
+    for f, n in zip(faults, samples, strict=True):
+        assert f < 1_000 * n / 1e6 + 300, (faults, samples)  # measured: 27-325; unfixed 1,512-3,463

@@ -136,3 +136,26 @@ async def test_local_sampler_over_the_numerical_core(grasp_evaluator) -> None:
     for x, y in zip(a, b, strict=True):
         assert x.shape == (30,) and (x >= 0).all() and (x <= B).all()
         np.testing.assert_array_equal(x, y)
+
+
+async def test_the_local_backend_fixes_its_heap_thresholds_unless_told_not_to() -> None:
+    import ctypes.util
+
+    from graspbandit.service.jobs import LocalBackend
+    from graspbandit.service.settings import Settings
+
+    libc = ctypes.util.find_library("c")
+    glibc = libc is not None and hasattr(ctypes.CDLL(libc), "gnu_get_libc_version")
+    backend = LocalBackend(Settings(db=":memory:"))
+    assert backend.heap_mb == (256.0, 32.0)
+    await backend.start()
+    try:
+        assert backend.heap_kept is glibc
+    finally:
+        await backend.close()
+    off = LocalBackend(Settings(db=":memory:", heap_trim_mb=0))
+    await off.start()
+    try:
+        assert off.heap_mb is None and off.heap_kept is False
+    finally:
+        await off.close()

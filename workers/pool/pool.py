@@ -110,6 +110,9 @@ class ActorStats:
     cpu_s : float
         CPU seconds of the actor process in those calls (less than ``busy_s``
         when other processes took its core).
+    minor_faults : int
+        Page faults of the actor process in those calls (near zero when its
+        heap keeps freed buffers: ``PoolSettings.heap_trim_mb``).
     restarts : int
         Incarnations after the first (Ray restarts and replacements).
     max_in_flight : int
@@ -127,6 +130,7 @@ class ActorStats:
     cpu_s: float
     restarts: int
     max_in_flight: int
+    minor_faults: int = 0
 
 
 @dataclass(frozen=True)
@@ -249,6 +253,7 @@ class _Slot:
     samples: int = 0
     busy_s: float = 0.0
     cpu_s: float = 0.0
+    minor_faults: int = 0
     restarts: int = 0
     probing: bool = False
     generation: int = 0  # bumps when the actor is replaced by a new one
@@ -332,6 +337,11 @@ class SamplerPool:
         for slot, info in zip(self._slots, infos, strict=True):
             slot.pid, slot.node_id = info.pid, info.node_id
             self.scheduler.add_actor(slot.aid)
+        unkept = sum(not i.heap_kept for i in infos)
+        if self.settings.heap_thresholds_mb is not None and unkept:
+            log.warning("%d of %d sampler actors could not fix their heap thresholds "
+                        "(not glibc?): they may re-fault their buffers on every piece",
+                        unkept, n)
         self._jobs: dict[str, _PoolJob] = {}
         self._states: dict[str, _State] = {}
         self._requests: dict[int, _Request] = {}
@@ -358,7 +368,7 @@ class SamplerPool:
             max_restarts=-1, max_task_retries=s.task_retries,
             scheduling_strategy="SPREAD" if s.spread else "DEFAULT",
             runtime_env={"env_vars": s.actor_env()}, enable_task_events=s.task_events,
-        ).remote(s.cache_bytes, s.max_jobs_per_actor)
+        ).remote(s.cache_bytes, s.max_jobs_per_actor, heap_mb=s.heap_thresholds_mb)
 
     @property
     def num_actors(self) -> int:
@@ -522,7 +532,8 @@ class SamplerPool:
             actors=tuple(ActorStats(
                 aid=s.aid, pid=s.pid, node_id=s.node_id, healthy=sched[s.aid].healthy,
                 calls=s.calls, pieces=s.pieces, samples=s.samples, busy_s=s.busy_s,
-                cpu_s=s.cpu_s, restarts=s.restarts, max_in_flight=sched[s.aid].max_in_flight)
+                cpu_s=s.cpu_s, restarts=s.restarts, max_in_flight=sched[s.aid].max_in_flight,
+                minor_faults=s.minor_faults)
                 for s in self._slots),
             wall_s=time.monotonic() - self._started, lost_calls=self._lost_calls,
             resent_pieces=self._resent, discarded_pieces=self._discarded)
@@ -709,6 +720,7 @@ class SamplerPool:
         slot.calls += 1
         slot.busy_s += report.busy_s
         slot.cpu_s += report.cpu_s
+        slot.minor_faults += report.minor_faults
         now = time.monotonic()
         for jw, jr in zip(work, report.jobs, strict=True):
             tasks = by_job[jw.job_id]

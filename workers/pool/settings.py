@@ -81,6 +81,13 @@ class PoolSettings(BaseSettings):
         work itself, to any live actor, instead of waiting for the same actor).
     blas_threads : int
         BLAS threads per actor (``OPENBLAS_NUM_THREADS`` etc., default 1).
+    heap_trim_mb, heap_mmap_mb : float
+        glibc heap thresholds the actors fix at start-up
+        (:func:`~graspbandit.workers.heap.keep_freed_memory`; defaults 256 and
+        32 MiB): freed sampling buffers stay in the process instead of being
+        returned to the kernel and faulted in again on the next piece, which
+        left glibc's adaptive thresholds cost one of two actors 45 % of its
+        rate (docs/benchmarks.md). 0 for either keeps glibc's behaviour.
     task_events : bool
         Report the actors' sample calls to Ray's task-event store (default
         False). Every call would otherwise be kept by the GCS for the state
@@ -120,6 +127,8 @@ class PoolSettings(BaseSettings):
     start_timeout_s: float = Field(default=120.0, gt=0)
     task_retries: int = Field(default=0, ge=-1)
     blas_threads: int = Field(default=1, ge=1)
+    heap_trim_mb: float = Field(default=256.0, ge=0)
+    heap_mmap_mb: float = Field(default=32.0, ge=0, le=32)
     task_events: bool = False
     gcs_max_task_events: int = Field(default=10_000, ge=0)
     log_to_driver: bool = True
@@ -135,6 +144,13 @@ class PoolSettings(BaseSettings):
     @property
     def cache_bytes(self) -> int:
         return int(self.cache_mb * MIB)
+
+    @property
+    def heap_thresholds_mb(self) -> tuple[float, float] | None:
+        """``(trim, mmap)`` for :func:`~graspbandit.workers.heap.keep_freed_memory`, or None."""
+        if self.heap_trim_mb > 0 and self.heap_mmap_mb > 0:
+            return (self.heap_trim_mb, self.heap_mmap_mb)
+        return None
 
     def actor_env(self) -> dict[str, str]:
         """Environment of the actor processes (thread counts of the numeric libraries)."""

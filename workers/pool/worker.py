@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspbandit.workers.evaluator import GraspEvaluator, LineCache
+from graspbandit.workers.heap import keep_freed_memory, minor_faults
 from graspbandit.workers.pool.pieces import JobSpec, pull_piece
 
 __all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "SamplerWorker",
@@ -142,20 +143,28 @@ class JobReport:
 
 @dataclass(frozen=True)
 class CallReport:
-    """The answer to one call: per-job reports, wall and CPU seconds, who answered."""
+    """The answer to one call: per-job reports, wall and CPU seconds, who answered.
+
+    ``minor_faults`` counts the page faults of the actor process during the
+    call: near zero once a worker is warm (module ``graspbandit.workers.heap``).
+    """
 
     jobs: list[JobReport]
     busy_s: float
     cpu_s: float
     pid: int
     node_id: str
+    minor_faults: int = 0
 
 
 @dataclass(frozen=True)
 class WorkerInfo:
+    """Who an actor is; ``heap_kept`` says whether its heap thresholds are fixed."""
+
     pid: int
     node_id: str
     jobs: int
+    heap_kept: bool = False
 
 
 @dataclass(frozen=True)
@@ -268,12 +277,19 @@ class SamplerWorker:
         Bound of one state's line-distribution cache, bytes.
     max_jobs : int
         States held at once; the least recently used is dropped beyond it.
+    heap_mb : tuple of float or None
+        ``(trim, mmap)`` thresholds to fix for this process, MiB
+        (:func:`~graspbandit.workers.heap.keep_freed_memory`); None leaves
+        glibc's adaptive ones. A process-wide setting: pass it only where the
+        worker owns its process (the pool's actors do).
     """
 
-    def __init__(self, cache_bytes: int, max_jobs: int = 8) -> None:
+    def __init__(self, cache_bytes: int, max_jobs: int = 8, *,
+                 heap_mb: tuple[float, float] | None = None) -> None:
         self.cache_bytes = int(cache_bytes)
         self.max_jobs = int(max_jobs)
         self._jobs: OrderedDict[str, _JobCache] = OrderedDict()
+        self.heap_kept = keep_freed_memory(*heap_mb) if heap_mb is not None else False
 
     # -------------------------------------------------------------- hooks
     def _resolve(self, spec: Any) -> JobSpec:
@@ -287,7 +303,8 @@ class SamplerWorker:
 
     # --------------------------------------------------------------- API
     def info(self) -> WorkerInfo:
-        return WorkerInfo(pid=os.getpid(), node_id=self._node_id(), jobs=len(self._jobs))
+        return WorkerInfo(pid=os.getpid(), node_id=self._node_id(), jobs=len(self._jobs),
+                          heap_kept=self.heap_kept)
 
     def _job(self, state: str, spec: Any) -> _JobCache:
         job = self._jobs.get(state)
@@ -304,6 +321,7 @@ class SamplerWorker:
         """Sample every piece of ``work``; rewards come back in the pieces' order."""
         t0 = time.perf_counter()
         c0 = time.process_time()
+        f0 = minor_faults()
         reports = []
         for jw in work:
             job = self._job(jw.state, jw.spec)
@@ -325,7 +343,7 @@ class SamplerWorker:
                 cache_bytes=job.evaluator.cache.nbytes))
         return CallReport(jobs=reports, busy_s=time.perf_counter() - t0,
                           cpu_s=time.process_time() - c0, pid=os.getpid(),
-                          node_id=self._node_id())
+                          node_id=self._node_id(), minor_faults=minor_faults() - f0)
 
     def end_job(self, state: str) -> bool:
         """Drop a job state (by state key); returns whether it was held."""
