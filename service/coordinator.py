@@ -521,14 +521,20 @@ class Coordinator:
             return [], f"malformed rewards ({exc})"
         if len(rewards) != batch.arms.size:
             return [], f"{len(rewards)} reward arrays for {batch.arms.size} arms"
+        sizes = np.fromiter((r.size for r in rewards), dtype=np.int64, count=len(rewards))
+        wrong = np.flatnonzero(sizes != batch.counts)
+        if wrong.size:
+            i = int(wrong[0])
+            return [], f"arm {int(batch.arms[i])}: {sizes[i]} rewards for {batch.counts[i]} pulls"
+        # One pass over the whole batch; the per-arm search only runs on a bad batch.
         b = self.policy.reward_bound * (1 + _REWARD_SLACK)
-        for arm, count, r in zip(batch.arms.tolist(), batch.counts.tolist(), rewards,
-                                 strict=True):
-            if r.size != count:
-                return [], f"arm {arm}: {r.size} rewards for {count} pulls"
-            if r.size and not (np.all(np.isfinite(r)) and r.min() >= -b * _REWARD_SLACK
-                               and r.max() <= b):
-                return [], f"arm {arm}: rewards outside [0, {self.policy.reward_bound}]"
+        flat = np.concatenate(rewards) if rewards else np.empty(0)
+        if flat.size and not (np.isfinite(flat).all() and flat.min() >= -b * _REWARD_SLACK
+                              and flat.max() <= b):
+            for arm, r in zip(batch.arms.tolist(), rewards, strict=True):
+                if r.size and not (np.isfinite(r).all() and r.min() >= -b * _REWARD_SLACK
+                                   and r.max() <= b):
+                    return [], f"arm {arm}: rewards outside [0, {self.policy.reward_bound}]"
         return rewards, None
 
     async def _abandon(self) -> None:

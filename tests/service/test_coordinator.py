@@ -143,16 +143,27 @@ async def test_failing_batches_are_retried_then_fail_the_job(arms20, flaky_sampl
     assert coord.final.retries == 2
 
 
-@pytest.mark.parametrize("result", [
-    lambda arms, counts: [np.full(c, np.nan) for c in counts],
-    lambda arms, counts: [np.full(c, 5.0) for c in counts],
-    lambda arms, counts: [np.zeros(c + 1) for c in counts],
-    lambda arms, counts: [np.zeros(1)],
+def _one_bad(value: float):
+    """Good rewards but for one entry (the batch's third) holding ``value``."""
+    def result(arms, counts):
+        out = [np.zeros(c) for c in counts]
+        out[2] = np.full(counts[2], value)
+        return out
+    return result
+
+
+@pytest.mark.parametrize(("result", "message"), [
+    (lambda arms, counts: [np.full(c, np.nan) for c in counts], r"arm \d+: rewards outside"),
+    (lambda arms, counts: [np.full(c, 5.0) for c in counts], r"arm \d+: rewards outside"),
+    (_one_bad(np.inf), r"arm \d+: rewards outside"),
+    (_one_bad(-1.0), r"arm \d+: rewards outside"),
+    (lambda arms, counts: [np.zeros(c + 1) for c in counts], r"arm \d+: \d+ rewards for \d+"),
+    (lambda arms, counts: [np.zeros(1)], r"1 reward arrays for \d+ arms"),
 ])
-async def test_malformed_rewards_fail_the_job(arms20, result) -> None:
+async def test_malformed_rewards_fail_the_job(arms20, result, message) -> None:
     sampler = BrokenSampler(LocalSampler(arms20), result)
     cfg = JobConfig(seed=0, budget=100, max_retries=0, batch_size=8)
-    with pytest.raises(SamplerError):
+    with pytest.raises(SamplerError, match=message):
         await run_job(make_job_policy("uniform", sampler, cfg), sampler, cfg)
 
 
