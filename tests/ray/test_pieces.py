@@ -43,6 +43,20 @@ def test_plan_is_ordered_by_block_and_part() -> None:
     assert {p.block for p in pieces} == {0, 1, 3}
 
 
+def test_a_block_that_fits_is_one_piece_of_its_nonzero_entries_in_batch_order() -> None:
+    # The rewards of a batch depend on its pieces (each has its own seed), so the
+    # one-part shortcut must cut exactly what the general split does for n = 1.
+    arms = np.array([7, 1, 5, 0, 6, 3, 9])
+    counts = np.array([4, 0, 2, 9, 1, 3, 5])
+    pieces = plan_pieces(arms, counts, block_arms=4, piece_samples=20)
+    assert [(p.block, p.part) for p in pieces] == [(0, 0), (1, 0), (2, 0)]
+    assert [p.entries.tolist() for p in pieces] == [[3, 5], [0, 2, 4], [6]]
+    assert [p.counts.tolist() for p in pieces] == [[9, 3], [4, 2, 1], [5]]
+    # One sample more than fits: the general split, two parts of the block.
+    two = plan_pieces([0, 1], [11, 10], block_arms=4, piece_samples=20)
+    assert [(p.part, p.counts.tolist()) for p in two] == [(0, [6, 5]), (1, [5, 5])]
+
+
 def test_empty_and_zero_count_batches_have_no_pieces() -> None:
     assert plan_pieces([], [], block_arms=2, piece_samples=10) == []
     assert plan_pieces([3, 4], [0, 0], block_arms=2, piece_samples=10) == []

@@ -208,6 +208,11 @@ def plan_pieces(arms: ArrayLike, counts: ArrayLike, block_arms: int,
         total = int(cb.sum())
         if total == 0:
             continue
+        b = int(block[idx[0]])
+        if total <= piece_samples:  # one part (what the general case gives for n = 1)
+            keep = cb > 0
+            pieces.append(Piece(b, 0, idx[keep].astype(np.intp), cb[keep].astype(np.int64)))
+            continue
         n = math.ceil(total / int(piece_samples))
         base, rem = np.divmod(cb, n)
         # Entry e's `rem[e]` extra samples go to parts off[e], off[e]+1, ... (mod n):
@@ -216,7 +221,6 @@ def plan_pieces(arms: ArrayLike, counts: ArrayLike, block_arms: int,
         j = np.arange(n)[:, None]
         extra = ((j - off[None, :]) % n) < rem[None, :]
         split = base[None, :] + extra  # (n, A_b)
-        b = int(block[idx[0]])
         for part in range(n):
             keep = split[part] > 0
             if keep.any():

@@ -78,6 +78,8 @@ class PieceTask:
         Its rewards were delivered (later copies are discarded).
     sends : int
         Times it was sent to an actor.
+    samples : int
+        ``counts.sum()``.
     """
 
     job: str
@@ -90,9 +92,11 @@ class PieceTask:
     done: bool = False
     sends: int = 0
 
-    @property
-    def samples(self) -> int:
-        return int(self.counts.sum())
+    samples: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        # Read many times per call by the scheduler's cost sums: computed once.
+        self.samples = int(self.counts.sum())
 
     @property
     def key(self) -> tuple[int, int]:
