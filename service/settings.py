@@ -61,7 +61,7 @@ class Settings(BaseSettings):
                                       description="sampling threads of the local backend "
                                                   "(None: one per CPU)")
     heap_trim_mb: float = Field(
-        default=256.0, ge=0, description="free heap the local backend's process keeps, MiB "
+        default=64.0, ge=0, description="free heap the local backend's process keeps, MiB "
                                          "(glibc; 0 keeps glibc's adaptive threshold)")
     heap_mmap_mb: float = Field(
         default=32.0, ge=0, le=32, description="blocks this large get pages of their own, MiB "

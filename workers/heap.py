@@ -17,7 +17,9 @@ rate of its twin, which had none of it.
 turns the adaptation off: blocks below ``mmap_mb`` come from the heap, and
 up to ``trim_mb`` of free heap stays in the process for the next piece. The
 cost is resident memory up to the largest working set a piece had, which a
-worker reuses anyway. Outside glibc (musl, macOS) it does nothing.
+worker reuses anyway; :func:`release_freed_memory` (``malloc_trim``) hands
+it back when a larger working set ends, as when an actor drops a job's line
+cache. Outside glibc (musl, macOS) both do nothing.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import resource
 from functools import cache
 from typing import Any
 
-__all__ = ["keep_freed_memory", "minor_faults"]
+__all__ = ["keep_freed_memory", "minor_faults", "release_freed_memory"]
 
 log = logging.getLogger(__name__)
 
@@ -39,19 +41,21 @@ _M_MMAP_THRESHOLD = -3
 
 
 @cache
-def _mallopt() -> Any:
+def _glibc() -> Any:
+    """glibc's ``CDLL``, or None (another C library, or none found)."""
     name = ctypes.util.find_library("c")
     if name is None:
         return None
     try:
         libc = ctypes.CDLL(name)
-        fn = libc.mallopt
         libc.gnu_get_libc_version  # noqa: B018 - present in glibc only
+        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        libc.mallopt.restype = ctypes.c_int
+        libc.malloc_trim.argtypes = [ctypes.c_size_t]
+        libc.malloc_trim.restype = ctypes.c_int
     except (OSError, AttributeError):
         return None
-    fn.argtypes = [ctypes.c_int, ctypes.c_int]
-    fn.restype = ctypes.c_int
-    return fn
+    return libc
 
 
 def keep_freed_memory(trim_mb: float, mmap_mb: float) -> bool:
@@ -73,15 +77,26 @@ def keep_freed_memory(trim_mb: float, mmap_mb: float) -> bool:
     """
     if trim_mb <= 0 or mmap_mb <= 0:
         raise ValueError("trim_mb and mmap_mb must be positive")
-    mallopt = _mallopt()
-    if mallopt is None:
+    libc = _glibc()
+    if libc is None:
         log.debug("not glibc: heap thresholds left as they are")
         return False
-    ok = bool(mallopt(_M_TRIM_THRESHOLD, int(trim_mb * MIB)))
-    ok = bool(mallopt(_M_MMAP_THRESHOLD, int(mmap_mb * MIB))) and ok
+    ok = bool(libc.mallopt(_M_TRIM_THRESHOLD, int(trim_mb * MIB)))
+    ok = bool(libc.mallopt(_M_MMAP_THRESHOLD, int(mmap_mb * MIB))) and ok
     if not ok:
         log.warning("glibc refused heap thresholds trim=%s MiB mmap=%s MiB", trim_mb, mmap_mb)
     return ok
+
+
+def release_freed_memory() -> bool:
+    """Return the free heap of every arena to the kernel now (glibc's ``malloc_trim``).
+
+    For when a large working set ends (a job's line cache is dropped): with the
+    thresholds fixed, glibc would otherwise keep up to ``trim_mb`` of it.
+    Returns whether any memory was released (False outside glibc).
+    """
+    libc = _glibc()
+    return bool(libc.malloc_trim(0)) if libc is not None else False
 
 
 def minor_faults() -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from graspbandit.workers.pool import JobSpec, SamplerWorker, plan_pieces, sample_batch
 from graspbandit.workers.pool.pieces import assemble, piece_seed
@@ -86,3 +87,19 @@ def test_least_recently_used_job_is_dropped_beyond_max_jobs(spec: JobSpec) -> No
         worker.run([_work(spec, np.arange(2), np.full(2, 5), job_id=job_id)[0]])
     assert set(worker.memory().cache_bytes) == {"b", "c"}
     assert worker.info().jobs == 2
+
+
+def test_dropping_a_job_state_hands_its_memory_back(spec: JobSpec,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    from graspbandit.workers.pool import worker as worker_module
+
+    released: list[int] = []
+    monkeypatch.setattr(worker_module, "release_freed_memory", lambda: released.append(1))
+    w = SamplerWorker(cache_bytes=64 * 2**20, max_jobs=1)
+    w.heap_kept = True  # as in an actor whose heap thresholds are fixed
+    arms, counts = np.arange(4), np.full(4, 10)
+    w.run([_work(spec, arms, counts, job_id="a")[0]])
+    w.run([_work(spec, arms, counts, job_id="b")[0]])  # more than max_jobs: "a" is dropped
+    assert released == [1]
+    assert w.end_job("b") and released == [1, 1]
+    assert not w.end_job("b") and released == [1, 1]  # nothing held, nothing to release

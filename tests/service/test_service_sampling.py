@@ -147,7 +147,7 @@ async def test_the_local_backend_fixes_its_heap_thresholds_unless_told_not_to() 
     libc = ctypes.util.find_library("c")
     glibc = libc is not None and hasattr(ctypes.CDLL(libc), "gnu_get_libc_version")
     backend = LocalBackend(Settings(db=":memory:"))
-    assert backend.heap_mb == (256.0, 32.0)
+    assert backend.heap_mb == (64.0, 32.0)
     await backend.start()
     try:
         assert backend.heap_kept is glibc

@@ -29,7 +29,7 @@ _PIECES = textwrap.dedent("""
     import numpy as np
     from graspbandit.workers.heap import keep_freed_memory, minor_faults
     if sys.argv[1] == "kept":
-        assert keep_freed_memory(256, 32)
+        assert keep_freed_memory(64, 32)
     MB = 2**20
     big = np.ones(4 * MB // 8)
     del big
@@ -71,3 +71,28 @@ def test_thresholds_must_be_positive() -> None:
         keep_freed_memory(0, 32)
     with pytest.raises(ValueError, match="positive"):
         keep_freed_memory(256, -1)
+
+
+_RELEASE = textwrap.dedent("""
+    import numpy as np
+    from graspbandit.workers.heap import keep_freed_memory, release_freed_memory
+    def rss_mb():
+        with open("/proc/self/status") as f:
+            return next(int(l.split()[1]) for l in f if l.startswith("VmRSS:")) / 1024
+    assert keep_freed_memory(64, 32)
+    blocks = [np.ones(2**20 // 8) for _ in range(48)]  # 48 MiB of heap, touched
+    held = rss_mb()
+    del blocks
+    kept = rss_mb()  # below the trim threshold: the heap keeps it
+    assert release_freed_memory()
+    print(held, kept, rss_mb())
+""")
+
+
+@needs_glibc
+def test_released_memory_goes_back_to_the_kernel() -> None:
+    out = subprocess.run([sys.executable, "-c", _RELEASE], capture_output=True, text=True,
+                         check=True, timeout=60)
+    held, kept, released = map(float, out.stdout.split())
+    assert kept > held - 8  # freed, but kept for reuse
+    assert released < kept - 40  # handed back by malloc_trim

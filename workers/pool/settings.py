@@ -83,11 +83,12 @@ class PoolSettings(BaseSettings):
         BLAS threads per actor (``OPENBLAS_NUM_THREADS`` etc., default 1).
     heap_trim_mb, heap_mmap_mb : float
         glibc heap thresholds the actors fix at start-up
-        (:func:`~graspbandit.workers.heap.keep_freed_memory`; defaults 256 and
+        (:func:`~graspbandit.workers.heap.keep_freed_memory`; defaults 64 and
         32 MiB): freed sampling buffers stay in the process instead of being
         returned to the kernel and faulted in again on the next piece, which
         left glibc's adaptive thresholds cost one of two actors 45 % of its
-        rate (docs/benchmarks.md). 0 for either keeps glibc's behaviour.
+        rate (docs/benchmarks.md). Dropping a job state hands its memory back
+        (``malloc_trim``). 0 for either keeps glibc's behaviour.
     task_events : bool
         Report the actors' sample calls to Ray's task-event store (default
         False). Every call would otherwise be kept by the GCS for the state
@@ -127,7 +128,7 @@ class PoolSettings(BaseSettings):
     start_timeout_s: float = Field(default=120.0, gt=0)
     task_retries: int = Field(default=0, ge=-1)
     blas_threads: int = Field(default=1, ge=1)
-    heap_trim_mb: float = Field(default=256.0, ge=0)
+    heap_trim_mb: float = Field(default=64.0, ge=0)
     heap_mmap_mb: float = Field(default=32.0, ge=0, le=32)
     task_events: bool = False
     gcs_max_task_events: int = Field(default=10_000, ge=0)

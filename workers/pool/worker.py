@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspbandit.workers.evaluator import GraspEvaluator, LineCache
-from graspbandit.workers.heap import keep_freed_memory, minor_faults
+from graspbandit.workers.heap import keep_freed_memory, minor_faults, release_freed_memory
 from graspbandit.workers.pool.pieces import JobSpec, pull_piece
 
 __all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "SamplerWorker",
@@ -314,6 +314,7 @@ class SamplerWorker:
             while len(self._jobs) > self.max_jobs:
                 old, _ = self._jobs.popitem(last=False)
                 log.info("dropped job state %s (more than %d held)", old, self.max_jobs)
+                self._released()
         self._jobs.move_to_end(state)
         return job
 
@@ -347,7 +348,15 @@ class SamplerWorker:
 
     def end_job(self, state: str) -> bool:
         """Drop a job state (by state key); returns whether it was held."""
-        return self._jobs.pop(state, None) is not None
+        held = self._jobs.pop(state, None) is not None
+        if held:
+            self._released()
+        return held
+
+    def _released(self) -> None:
+        """A job state went: hand its freed memory back (the heap would keep it)."""
+        if self.heap_kept:
+            release_freed_memory()
 
     def memory(self) -> MemoryReport:
         return MemoryReport(
