@@ -20,17 +20,20 @@ coordinator workload for every sampler: the ``uniform`` policy, batches of
 * the machine's ceiling: the ``in-process pieces`` workload in 1 and in 2
   independent spawned processes (no Ray), run before Ray starts.
 
-Rounds alternate the samplers (all pools live side by side) and each
-keeps its best round: the machine is shared, so the best round is the one
-least disturbed by other jobs. Also measured: time from a cold job's start to its first anytime
-result, actor memory per job (RSS and cache, 64 and 512 arms), per-actor
-utilisation and duplicate builds under ``successive_elimination`` (the active
+Three phases, each with only its own pools alive (a service runs one pool,
+and an idle actor still costs about 0.4 % of a core): 50 ms calls with the
+in-process baselines, 200 ms calls, and the heap A/B. Within a phase rounds
+alternate the samplers and each keeps its best round: the machine is shared,
+so the best round is the one least disturbed by other jobs. Also measured:
+time from a cold job's start to its first anytime result, actor memory per
+job (RSS and cache, 64 and 512 arms), per-actor utilisation and duplicate
+builds under ``successive_elimination`` (the active
 set shrinks). The actors run at this process's niceness (Ray's default for
 workers is 15). ``OPENBLAS_NUM_THREADS=1`` everywhere (set here, before numpy
 loads, and for the actors by the pool's settings). Writes
 ``bench/results/pool.md`` and ``bench/results/pool.png``; exits with status 1
-if 2 actors are less than 1.8× one actor or the pool keeps less than 85 % of
-the in-process throughput per core.
+if 2 actors are less than 1.8× one actor (with either call length) or the pool
+keeps less than 85 % of the in-process throughput per core.
 """
 
 from __future__ import annotations
@@ -78,7 +81,7 @@ BIG_ARMS = 512
 BATCH = 65_536
 IN_FLIGHT = 4
 BUDGET = 1_500_000
-ROUNDS = 4
+ROUNDS = 6
 LONG_CALL_S = 0.2
 LONG_NAME = f"pool, 2 actors, {LONG_CALL_S * 1e3:.0f} ms calls"
 LONG_ONE = f"pool, 1 actor, {LONG_CALL_S * 1e3:.0f} ms calls"
@@ -238,62 +241,76 @@ def main() -> int:
     ceiling = _machine_ceiling(spec)
     log.info("machine ceiling: %s", ceiling)
 
-    # All five pools live side by side (8 logical CPUs; idle actors cost nothing), so
-    # their rounds interleave with the in-process ones under the same load. Ray
-    # runs its workers at nice 15; the in-process samplers run at this process's
-    # niceness, so the actors get the same, or the comparison is not like for like.
-    connect(PoolSettings(local_cpus=8, worker_niceness=max(0, os.nice(0))))
-    # retain_s=0: a job's state goes with it, so every "cold" job below is cold.
-    pool1 = SamplerPool(PoolSettings(num_actors=1, retain_s=0))
-    pool2 = SamplerPool(PoolSettings(num_actors=2, retain_s=0))
-    pool1_long = SamplerPool(PoolSettings(num_actors=1, target_call_s=LONG_CALL_S,
-                                          retain_s=0))
-    pool2_long = SamplerPool(PoolSettings(num_actors=2, target_call_s=LONG_CALL_S,
-                                          retain_s=0))
-    # The same pool with glibc's adaptive heap thresholds (what the actors had
-    # before they fixed them: workers/heap.py).
-    pool2_glibc = SamplerPool(PoolSettings(num_actors=2, retain_s=0, heap_trim_mb=0))
+    # Ray runs its workers at nice 15; the in-process samplers run at this
+    # process's niceness, so the actors get the same, or the comparison is not
+    # like for like.
+    connect(PoolSettings(local_cpus=4, worker_niceness=max(0, os.nice(0))))
     runs: dict[str, list[Run]] = {}
     pool_stats: dict[str, Any] = {}
-    try:
-        s1 = pool1.open_job(spec, job_id="bench-1")
-        s2 = pool2.open_job(spec, job_id="bench-2")
-        s1l = pool1_long.open_job(spec, job_id="bench-1-long")
-        s2l = pool2_long.open_job(spec, job_id="bench-2-long")
-        s2g = pool2_glibc.open_job(spec, job_id="bench-2-glibc")
-        for s in (s1, s2, s1l, s2l, s2g):
-            asyncio.run(_job(s, warm))
-        util_before = pool2.stats()
-        two_wall = 0.0
+
+    def pools(**kinds: tuple[int, PoolSettings]) -> dict[str, tuple[SamplerPool, Any, int]]:
+        """Open each pool and a warm job on it (retain_s=0: a job's state goes with it)."""
+        out = {}
+        for name, (n, settings) in kinds.items():
+            pool = SamplerPool(settings.model_copy(update={"num_actors": n, "retain_s": 0}))
+            sampler = pool.open_job(spec, job_id=f"bench-{len(runs)}-{n}-{name}")
+            asyncio.run(_job(sampler, warm))
+            out[name] = (pool, sampler, n)
+        return out
+
+    def phase(live: dict[str, tuple[SamplerPool, Any, int]], into: dict[str, list[Run]],
+              baselines: bool = False) -> None:
+        """ROUNDS rounds over ``live`` (and the in-process samplers), interleaved."""
         for r in range(ROUNDS):
-            log.info("round %d/%d", r + 1, ROUNDS)
-            runs.setdefault("in-process", []).append(_throughput(
-                "in-process", 1, lambda r=r: _job(local, _config(r))))
-            runs.setdefault("in-process pieces", []).append(_throughput(
-                "in-process pieces", 1, lambda r=r: _job(pieces, _config(r))))
-            runs.setdefault("pool, 1 actor", []).append(_throughput(
-                "pool, 1 actor", 1, lambda r=r: _job(s1, _config(r)), pool1))
-            runs.setdefault("pool, 2 actors", []).append(_throughput(
-                "pool, 2 actors", 2, lambda r=r: _job(s2, _config(r)), pool2))
-            two_wall += runs["pool, 2 actors"][-1].wall_s
-            runs.setdefault(LONG_ONE, []).append(_throughput(
-                LONG_ONE, 1, lambda r=r: _job(s1l, _config(r)), pool1_long))
-            runs.setdefault(LONG_NAME, []).append(_throughput(
-                LONG_NAME, 2, lambda r=r: _job(s2l, _config(r)), pool2_long))
-            runs.setdefault(GLIBC_NAME, []).append(_throughput(
-                GLIBC_NAME, 2, lambda r=r: _job(s2g, _config(r)), pool2_glibc))
-        after = pool2.stats()
+            log.info("%s: round %d/%d", ", ".join(live), r + 1, ROUNDS)
+            if baselines:
+                into.setdefault("in-process", []).append(_throughput(
+                    "in-process", 1, lambda r=r: _job(local, _config(r))))
+                into.setdefault("in-process pieces", []).append(_throughput(
+                    "in-process pieces", 1, lambda r=r: _job(pieces, _config(r))))
+            for name, (pool, sampler, n) in live.items():
+                into.setdefault(name, []).append(_throughput(
+                    name, n, lambda r=r, s=sampler: _job(s, _config(r)), pool))
+
+    def close(live: dict[str, tuple[SamplerPool, Any, int]]) -> None:
+        for pool, sampler, _ in live.values():
+            sampler.close()
+            pool.close()
+
+    # Each comparison is one phase with only its own pools alive, as a service
+    # runs one pool: an idle actor still costs its node about 0.4 % of a core.
+    default = PoolSettings()
+    long = default.model_copy(update={"target_call_s": LONG_CALL_S})
+    live = pools(**{"pool, 1 actor": (1, default), "pool, 2 actors": (2, default)})
+    try:
+        p2 = live["pool, 2 actors"][0]
+        util_before = p2.stats()
+        phase(live, runs, baselines=True)
+        two_wall = sum(r.wall_s for r in runs["pool, 2 actors"])
         pool_stats["uniform_util"] = [
             (a.busy_s - b.busy_s) / two_wall
-            for a, b in zip(after.actors, util_before.actors, strict=True)]
-        pool_stats["uniform_job"] = s2.stats()
-        s1.close()
-        s2.close()
-        for s in (s1l, s2l, s2g):
-            s.close()
-        for p in (pool1, pool1_long, pool2_long, pool2_glibc):
-            p.close()
+            for a, b in zip(p2.stats().actors, util_before.actors, strict=True)]
+        pool_stats["uniform_job"] = live["pool, 2 actors"][1].stats()
+    finally:
+        close(live)
+    live = pools(**{LONG_ONE: (1, long), LONG_NAME: (2, long)})
+    try:
+        phase(live, runs)
+    finally:
+        close(live)
+    # The heap A/B: the same pool with glibc's adaptive heap thresholds (what the
+    # actors had before they fixed them: workers/heap.py) against a fresh default one.
+    heap: dict[str, list[Run]] = {}
+    live = pools(glibc=(2, default.model_copy(update={"heap_trim_mb": 0})), fixed=(2, default))
+    try:
+        phase(live, heap)
+    finally:
+        close(live)
+    runs[GLIBC_NAME] = heap["glibc"]
+    pool_stats["heap_fixed"] = max(heap["fixed"], key=lambda r: r.samples_per_s)
 
+    pool2 = SamplerPool(PoolSettings(num_actors=2, retain_s=0))
+    try:
         # Shrinking active set: successive elimination on a cold job.
         before = pool2.stats()
         se = pool2.open_job(spec, job_id="bench-se")
@@ -322,8 +339,7 @@ def main() -> int:
 
         memory = _memory(pool2, gpis)
     finally:
-        for p in (pool1, pool2, pool1_long, pool2_long, pool2_glibc):
-            p.close()
+        pool2.close()
     load1 = os.getloadavg()
     return _report(runs, pool_stats, first, memory, spec, (load0, load1), ceiling)
 
@@ -396,7 +412,7 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
                      f"{r.samples_per_s / r.cores / base_pieces:.0%} | {r.wall_s:.2f} | "
                      f"{r.driver_cpu_s:.2f} | {r.actor_cpu_s:.2f} | "
                      f"{r.samples_per_cpu_s:,.0f} | {1e6 * r.faults / r.samples:,.0f} |")
-    uj, sj = ps["uniform_job"], ps["se_job"]
+    uj, sj, hf = ps["uniform_job"], ps["se_job"], ps["heap_fixed"]
     lines += [
         "", f"- Scaling 1 → 2 actors: **{scaling:.2f}×** with 50 ms calls (jobs with "
         f"deadlines up to 1 s), **{scaling_long:.2f}×** with {LONG_CALL_S * 1e3:.0f} ms "
@@ -424,14 +440,14 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"{1e6 * two_run.driver_cpu_s / two_run.samples:.3f} CPU-s, Ray daemons "
         f"{1e6 * two_run.daemon_cpu_s / two_run.samples:.3f} CPU-s; at the 1-actor rate on "
         f"two idle cores that is {overhead_cores:.2f} of the 2 cores.",
-        f"- Heap thresholds (workers/heap.py): with glibc's adaptive ones the 2-actor pool "
-        f"did {best[GLIBC_NAME].samples_per_s:,.0f} samples/s "
-        f"({1e6 * best[GLIBC_NAME].faults / best[GLIBC_NAME].samples:,.0f} page faults per "
-        f"million samples, {best[GLIBC_NAME].samples / best[GLIBC_NAME].actor_cpu_s:,.0f} "
-        f"samples per actor CPU-second); fixed, {two:,.0f} "
-        f"({1e6 * two_run.faults / two_run.samples:,.0f}, "
-        f"{two_run.samples / two_run.actor_cpu_s:,.0f}): "
-        f"**{two / best[GLIBC_NAME].samples_per_s:.2f}×**.",
+        f"- Heap thresholds (workers/heap.py), a 2-actor pool left with glibc's adaptive "
+        f"ones against a fresh default one, rounds interleaved: "
+        f"{best[GLIBC_NAME].samples_per_s:,.0f} against {hf.samples_per_s:,.0f} samples/s "
+        f"(**{hf.samples_per_s / best[GLIBC_NAME].samples_per_s:.2f}×**); page faults per "
+        f"million samples {1e6 * best[GLIBC_NAME].faults / best[GLIBC_NAME].samples:,.0f} "
+        f"against {1e6 * hf.faults / hf.samples:,.0f}; samples per actor CPU-second "
+        f"{best[GLIBC_NAME].samples / best[GLIBC_NAME].actor_cpu_s:,.0f} against "
+        f"{hf.samples / hf.actor_cpu_s:,.0f}.",
         f"- Utilisation, 2 actors, uniform runs: "
         f"{', '.join(f'{u:.0%}' for u in ps['uniform_util'])}; duplicate-build ratio "
         f"{uj.duplicate_build_ratio:.2f} ({uj.builds} builds of {uj.arms_built} arms).",
@@ -459,9 +475,11 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     (OUT / "pool.md").write_text(text)
     sys.stdout.write(text)
     _plot(best, ps, efficiency)
-    ok = scaling >= TARGET_SCALING and efficiency["pool, 2 actors"] >= TARGET_EFFICIENCY
+    ok = (min(scaling, scaling_long) >= TARGET_SCALING
+          and efficiency["pool, 2 actors"] >= TARGET_EFFICIENCY)
     if not ok:
-        log.error("below target: scaling %.2f, efficiency %.2f", scaling,
+        log.error("below target: scaling %.2f (50 ms calls) and %.2f (%.0f ms), "
+                  "efficiency %.2f", scaling, scaling_long, LONG_CALL_S * 1e3,
                   efficiency["pool, 2 actors"])
     return 0 if ok else 1
 
