@@ -27,7 +27,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import logging
-import resource
 from functools import cache
 from typing import Any
 
@@ -100,5 +99,9 @@ def release_freed_memory() -> bool:
 
 
 def minor_faults() -> int:
-    """Minor page faults of this process so far (all threads)."""
+    """Minor page faults of this process so far (all threads; 0 where not counted)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not a POSIX system
+        return 0
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_minflt)
