@@ -193,9 +193,11 @@ async def test_warm_actors_reuse_their_buffers_instead_of_faulting_them_in(
         run = config(2, 600_000)
         final = await Coordinator(make_job_policy("uniform", sampler, run), sampler, run).run()
         after = pool.stats()
-    faults = [a.minor_faults - b.minor_faults
-              for a, b in zip(after.actors, before.actors, strict=True)]
-    samples = [a.samples - b.samples for a, b in zip(after.actors, before.actors, strict=True)]
+    pairs = list(zip(after.actors, before.actors, strict=True))
+    faults = [a.minor_faults - b.minor_faults for a, b in pairs]
+    samples = [a.samples - b.samples for a, b in pairs]
     assert sum(samples) == final.samples == 600_000
     for f, n in zip(faults, samples, strict=True):
-        assert f < 1_000 * n / 1e6 + 300, (faults, samples)  # measured: 27-325; unfixed 1,512-3,463
+        # Measured here: 27-325 per actor (also with both cores busy, when calls are
+        # five times as many), 1,512-3,463 without the fix.
+        assert f < 1_000 * n / 1e6 + 300, (faults, samples)
