@@ -73,7 +73,7 @@ class Settings(BaseSettings):
     default_deadline_s: float = Field(
         default=60.0, gt=0, description="deadline of jobs that give none, seconds")
     batch_size: int = Field(default=256, ge=1, description="most pulls per batch (local)")
-    pool_batch_size: int = Field(default=2048, ge=1,
+    pool_batch_size: int = Field(default=1024, ge=1,
                                  description="most pulls per batch on the Ray pool")
     max_in_flight: int = Field(default=2, ge=1, description="batches out at once per job")
     snapshot_interval_s: float = Field(default=0.1, ge=0,
