@@ -64,7 +64,7 @@ class Settings(BaseSettings):
         default=64.0, ge=0, description="free heap the local backend's process keeps, MiB "
                                          "(glibc; 0 keeps glibc's adaptive threshold)")
     heap_mmap_mb: float = Field(
-        default=32.0, ge=0, le=32, description="blocks this large get pages of their own, MiB "
+        default=32.0, ge=0, description="blocks this large get pages of their own, MiB "
                                                "(glibc; 0 keeps glibc's adaptive threshold)")
     default_policy: str | None = Field(
         default=None, description="policy of jobs that name none (None: the engine's default)")

@@ -65,8 +65,8 @@ def keep_freed_memory(trim_mb: float, mmap_mb: float) -> bool:
     trim_mb : float
         Free heap kept before any is returned to the kernel, MiB (> 0).
     mmap_mb : float
-        Blocks at least this large get pages of their own, MiB (> 0; glibc
-        accepts at most 32 MiB on 64-bit systems).
+        Blocks at least this large get pages of their own, MiB (> 0). A
+        piece's temporaries stay well below the default 32 MiB.
 
     Returns
     -------

@@ -129,7 +129,7 @@ class PoolSettings(BaseSettings):
     task_retries: int = Field(default=0, ge=-1)
     blas_threads: int = Field(default=1, ge=1)
     heap_trim_mb: float = Field(default=64.0, ge=0)
-    heap_mmap_mb: float = Field(default=32.0, ge=0, le=32)
+    heap_mmap_mb: float = Field(default=32.0, ge=0)
     task_events: bool = False
     gcs_max_task_events: int = Field(default=10_000, ge=0)
     log_to_driver: bool = True

@@ -312,7 +312,7 @@ class SamplerWorker:
             job = _JobCache(self._resolve(spec), self.cache_bytes)
             self._jobs[state] = job
             while len(self._jobs) > self.max_jobs:
-                old, _ = self._jobs.popitem(last=False)
+                old = self._jobs.popitem(last=False)[0]  # the state itself is freed here
                 log.info("dropped job state %s (more than %d held)", old, self.max_jobs)
                 self._released()
         self._jobs.move_to_end(state)
