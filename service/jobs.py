@@ -70,7 +70,7 @@ from graspbandit.service.store import (
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.errors import GraspBanditError, ValidationError
 from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
-from graspbandit.workers.heap import keep_freed_memory
+from graspbandit.workers.heap import heap_thresholds, keep_freed_memory
 from graspbandit.workers.quality import quality_upper_bound
 
 __all__ = ["SAMPLER_BACKENDS", "JobManager", "LocalBackend", "SamplerBackend", "load_backend"]
@@ -211,8 +211,7 @@ class LocalBackend:
     def __init__(self, settings: Settings) -> None:
         self.threads = settings.local_threads
         self.workers = settings.local_workers or os.cpu_count() or 1
-        self.heap_mb = ((settings.heap_trim_mb, settings.heap_mmap_mb)
-                        if settings.heap_trim_mb > 0 and settings.heap_mmap_mb > 0 else None)
+        self.heap_mb = heap_thresholds(settings.heap_trim_mb, settings.heap_mmap_mb)
         self.heap_kept = False
         self._executor: ThreadPoolExecutor | None = None
         self._locks: weakref.WeakKeyDictionary[GraspEvaluator, threading.Lock] = (

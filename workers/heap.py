@@ -30,7 +30,7 @@ import logging
 from functools import cache
 from typing import Any
 
-__all__ = ["keep_freed_memory", "minor_faults", "release_freed_memory"]
+__all__ = ["heap_thresholds", "keep_freed_memory", "minor_faults", "release_freed_memory"]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +55,14 @@ def _glibc() -> Any:
     except (OSError, AttributeError):
         return None
     return libc
+
+
+def heap_thresholds(trim_mb: float, mmap_mb: float) -> tuple[float, float] | None:
+    """``(trim_mb, mmap_mb)`` for :func:`keep_freed_memory`, or None where a setting is 0.
+
+    The settings' convention: 0 for either keeps glibc's adaptive thresholds.
+    """
+    return (trim_mb, mmap_mb) if trim_mb > 0 and mmap_mb > 0 else None
 
 
 def keep_freed_memory(trim_mb: float, mmap_mb: float) -> bool:

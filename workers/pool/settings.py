@@ -13,6 +13,8 @@ import os
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from graspbandit.workers.heap import heap_thresholds
+
 __all__ = ["PoolSettings", "connect"]
 
 log = logging.getLogger(__name__)
@@ -149,9 +151,7 @@ class PoolSettings(BaseSettings):
     @property
     def heap_thresholds_mb(self) -> tuple[float, float] | None:
         """``(trim, mmap)`` for :func:`~graspbandit.workers.heap.keep_freed_memory`, or None."""
-        if self.heap_trim_mb > 0 and self.heap_mmap_mb > 0:
-            return (self.heap_trim_mb, self.heap_mmap_mb)
-        return None
+        return heap_thresholds(self.heap_trim_mb, self.heap_mmap_mb)
 
     def actor_env(self) -> dict[str, str]:
         """Environment of the actor processes (thread counts of the numeric libraries)."""
