@@ -26,6 +26,21 @@ def _rewards_by_entry(n: int, work: JobWork, pieces: list, values: np.ndarray
     return assemble(n, pieces, work.split(values))
 
 
+@pytest.mark.parametrize("counts", [[3, 0, 5, 2, 0, 7], [0, 0], []])
+def test_split_cuts_a_reply_by_piece_and_entry(counts: list[int]) -> None:
+    c = np.array(counts, dtype=np.int64)
+    pieces = [((0, 0), np.arange(c.size // 2), c[:c.size // 2], SEED),
+              ((0, 1), np.arange(c.size - c.size // 2), c[c.size // 2:], SEED)]
+    work = JobWork.pack("j", None, pieces)
+    values = np.arange(float(c.sum()))
+    want = np.split(values, np.cumsum(c)[:-1]) if c.size else []  # the reference cut
+    got = [e for piece in work.split(values) for e in piece]
+    assert [len(p) for p in work.split(values)] == [c.size // 2, c.size - c.size // 2]
+    assert len(got) == len(want)
+    for x, y in zip(got, want, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_worker_returns_the_reference_rewards(spec: JobSpec) -> None:
     arms = np.arange(0, 48, 3)
     counts = np.full(arms.size, 500)

@@ -30,6 +30,7 @@ import math
 import threading
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,11 +46,14 @@ __all__ = [
     "JobSpec",
     "Piece",
     "PieceSampler",
+    "SeedKey",
     "assemble",
     "piece_seed",
+    "piece_seed_key",
     "plan_pieces",
     "pull_piece",
     "sample_batch",
+    "seed_from_key",
 ]
 
 DEFAULT_ARM_BLOCKS = 16
@@ -229,11 +233,32 @@ def plan_pieces(arms: ArrayLike, counts: ArrayLike, block_arms: int,
     return pieces
 
 
+SeedKey = tuple[Any, tuple[int, ...], int]
+"""``(entropy, spawn_key, pool_size)``: what a ``SeedSequence`` is made from, as plain data."""
+
+
+def piece_seed_key(seed: np.random.SeedSequence, block: int, part: int) -> SeedKey:
+    """:func:`piece_seed` as a :data:`SeedKey`, without building the ``SeedSequence``.
+
+    The driver only ships piece seeds; building each one (about 10 µs, it
+    hashes the entropy pool) is left to the actor that draws with it.
+    """
+    entropy = seed.entropy
+    if not isinstance(entropy, int):
+        entropy = tuple(int(e) for e in entropy)
+    return (entropy, (*(int(k) for k in seed.spawn_key), int(block), int(part)),
+            int(seed.pool_size))
+
+
+def seed_from_key(key: SeedKey) -> np.random.SeedSequence:
+    """The ``SeedSequence`` a :data:`SeedKey` describes."""
+    entropy, spawn_key, pool_size = key
+    return np.random.SeedSequence(entropy, spawn_key=spawn_key, pool_size=pool_size)
+
+
 def piece_seed(seed: np.random.SeedSequence, block: int, part: int) -> np.random.SeedSequence:
     """Seed of part ``part`` of block ``block`` of the batch seeded by ``seed``."""
-    return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, int(block),
-                                                           int(part)),
-                                  pool_size=seed.pool_size)
+    return seed_from_key(piece_seed_key(seed, block, part))
 
 
 def pull_piece(evaluator: GraspEvaluator, arms: ArrayLike, counts: ArrayLike,

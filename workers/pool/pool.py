@@ -50,7 +50,7 @@ from graspbandit.workers.pool.pieces import (
     DEFAULT_PIECE_SAMPLES,
     JobSpec,
     assemble,
-    piece_seed,
+    piece_seed_key,
     plan_pieces,
 )
 from graspbandit.workers.pool.scheduler import PieceTask, Scheduler
@@ -572,7 +572,8 @@ class SamplerPool:
             return [np.empty(0) for _ in range(a.size)]
         rid = next(self._rids)
         tasks = [PieceTask(job_id, rid, i, p.block, a[p.entries], p.counts,
-                           piece_seed(seed, p.block, p.part)) for i, p in enumerate(pieces)]
+                           piece_seed_key(seed, p.block, p.part))
+                 for i, p in enumerate(pieces)]
         loop = asyncio.get_running_loop()
         req = _Request(rid, job_id, a.size, pieces, tasks, loop.create_future(),
                        [None] * len(pieces), len(pieces))

@@ -47,6 +47,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from graspbandit.workers.pool.pieces import SeedKey
+
 __all__ = ["DEFAULT_BUILD_S", "DEFAULT_SEC_PER_SAMPLE", "PieceTask", "Scheduler"]
 
 DEFAULT_SEC_PER_SAMPLE = 2e-6
@@ -73,7 +75,8 @@ class PieceTask:
         Its position in the batch's piece list.
     block : int
     arms, counts : ndarray of int64, shape (A_p,)
-    seed : numpy.random.SeedSequence
+    seed : SeedKey or numpy.random.SeedSequence
+        The piece's seed (the pool ships :data:`~graspbandit.workers.pool.pieces.SeedKey`).
     done : bool
         Its rewards were delivered (later copies are discarded).
     sends : int
@@ -88,7 +91,7 @@ class PieceTask:
     block: int
     arms: NDArray[np.int64]
     counts: NDArray[np.int64]
-    seed: np.random.SeedSequence
+    seed: SeedKey | np.random.SeedSequence
     done: bool = False
     sends: int = 0
 

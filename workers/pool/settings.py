@@ -48,9 +48,12 @@ class PoolSettings(BaseSettings):
         in-process sampler does not).
     inline_results_kb : int
         Largest call result the embedded local Ray returns inline instead of
-        through the object store (Ray's default is 100 KiB; one 50 ms call
-        returns about 270 KB of rewards, and the object-store round trip costs
-        the raylet about a millisecond of CPU per call). 0 keeps Ray's default.
+        through the object store (Ray's default is 100 KiB; ours 4 MiB). A
+        50 ms call returns about 270 KB of rewards and a 200 ms call about
+        1.1 MB; through the object store each costs the raylet about a
+        millisecond of CPU on a core the actors use (with 200 ms calls on 2
+        cores, a 1 MiB limit left the raylet 0.02 cores, 4 MiB 0.005).
+        0 keeps Ray's default.
     cache_mb : float
         Bound of one job's line-distribution cache in one actor, MiB (default 256).
     max_jobs_per_actor : int
@@ -118,7 +121,7 @@ class PoolSettings(BaseSettings):
     local_cpus: int | None = Field(default=None, ge=1)
     object_store_mb: int = Field(default=256, ge=64)
     worker_niceness: int | None = Field(default=None, ge=0, le=19)
-    inline_results_kb: int = Field(default=1024, ge=0)
+    inline_results_kb: int = Field(default=4096, ge=0)
     cache_mb: float = Field(default=256.0, gt=0)
     max_jobs_per_actor: int = Field(default=8, ge=1)
     retain_s: float = Field(default=60.0, ge=0)

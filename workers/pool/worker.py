@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from graspbandit.workers.evaluator import GraspEvaluator, LineCache
 from graspbandit.workers.heap import keep_freed_memory, minor_faults, release_freed_memory
-from graspbandit.workers.pool.pieces import JobSpec, pull_piece
+from graspbandit.workers.pool.pieces import JobSpec, SeedKey, pull_piece, seed_from_key
 
 __all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "SamplerWorker",
            "WorkerInfo", "rss_bytes"]
@@ -34,7 +34,9 @@ log = logging.getLogger(__name__)
 _EVICT_TO = 0.75  # after an eviction the cache holds at most this share of its bound
 
 
-def _seed_tuple(seed: np.random.SeedSequence) -> tuple[Any, tuple[int, ...], int]:
+def _seed_tuple(seed: np.random.SeedSequence | SeedKey) -> SeedKey:
+    if isinstance(seed, tuple):
+        return seed
     entropy = seed.entropy
     if not isinstance(entropy, int):
         entropy = tuple(int(e) for e in entropy)
@@ -61,7 +63,7 @@ class JobWork:
     offsets : ndarray of int64, shape (P + 1,)
         Piece ``p`` samples entries ``offsets[p]:offsets[p+1]`` of ``arms``/``counts``.
     arms, counts : ndarray of int64, shape (E,)
-    seeds : list of tuple
+    seeds : list of SeedKey
         ``(entropy, spawn_key, pool_size)`` of each piece's ``SeedSequence``
         (plain tuples: pickled by the fast path, no per-object reducer).
     """
@@ -73,14 +75,17 @@ class JobWork:
     offsets: NDArray[np.int64]
     arms: NDArray[np.int64]
     counts: NDArray[np.int64]
-    seeds: list[tuple[Any, tuple[int, ...], int]]
+    seeds: list[SeedKey]
 
     @classmethod
     def pack(cls, job_id: str, spec: Any,
              pieces: list[tuple[tuple[int, int], NDArray[np.int64], NDArray[np.int64],
-                                np.random.SeedSequence]], *,
+                                np.random.SeedSequence | SeedKey]], *,
              state: str | None = None) -> JobWork:
-        """Pack ``(key, arms, counts, seed)`` of each piece (``state`` defaults to the job)."""
+        """Pack ``(key, arms, counts, seed)`` of each piece (``state`` defaults to the job).
+
+        A seed is a ``SeedSequence`` or its :data:`~graspbandit.workers.pool.pieces.SeedKey`.
+        """
         sizes = [len(p[1]) for p in pieces]
         return cls(
             job_id=job_id, state=job_id if state is None else state, spec=spec,
@@ -99,15 +104,19 @@ class JobWork:
                                      np.random.SeedSequence]:
         """Arms, counts and seed of piece ``p``."""
         lo, hi = int(self.offsets[p]), int(self.offsets[p + 1])
-        entropy, spawn_key, pool_size = self.seeds[p]
-        seed = np.random.SeedSequence(entropy, spawn_key=spawn_key, pool_size=pool_size)
-        return self.arms[lo:hi], self.counts[lo:hi], seed
+        return self.arms[lo:hi], self.counts[lo:hi], seed_from_key(self.seeds[p])
 
     def split(self, values: NDArray[np.float64]) -> list[list[NDArray[np.float64]]]:
-        """Rewards by piece and entry from the flat ``values`` a :class:`JobReport` holds."""
-        per_entry = np.split(values, np.cumsum(self.counts)[:-1]) if self.counts.size else []
-        return [per_entry[int(self.offsets[p]):int(self.offsets[p + 1])]
-                for p in range(len(self))]
+        """Rewards by piece and entry from the flat ``values`` a :class:`JobReport` holds.
+
+        Views into ``values``, cut by plain slicing (``np.split`` costs about
+        a microsecond more per entry, and the driver runs this once per call).
+        """
+        ends = np.cumsum(self.counts).tolist()
+        starts = [0, *ends[:-1]] if ends else []
+        per_entry = [values[a:b] for a, b in zip(starts, ends, strict=True)]
+        offsets = self.offsets.tolist()
+        return [per_entry[offsets[p]:offsets[p + 1]] for p in range(len(self))]
 
 
 @dataclass(frozen=True)
