@@ -289,6 +289,8 @@ class JobOut(_Out):
     top: list[ArmOut] = Field(default_factory=list)
     stop_reason: str | None = None
     error: str | None = None
+    batches: int = 0
+    retries: int = 0
     settings: dict[str, Any] = Field(default_factory=dict)
     shape_id: str | None = None
     created_at: float | None = None

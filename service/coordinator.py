@@ -1,7 +1,9 @@
 """The coordinator core: one job's asyncio loop between a policy and a sampler.
 
 :class:`Coordinator` keeps up to ``max_in_flight`` batches of at most
-``batch_size`` pulls running against a :class:`~graspbandit.service.sampling.Sampler`,
+``batch_size`` pulls (or, with ``max_batch_size`` set, the sampler's
+``preferred_batch_size`` between the two) running against a
+:class:`~graspbandit.service.sampling.Sampler`,
 feeds every batch that comes back (in whatever order) to the policy, asks the
 policy for the next batch, and stops on the first of (checked in this order
 when several hold at once):
@@ -91,7 +93,14 @@ class JobConfig:
     stop_on_single_arm : bool
         Stop when one arm is left in the active set (default True).
     batch_size : int
-        Most pulls per batch (default 16).
+        Most pulls per batch (default 16); with ``max_batch_size`` set, the least.
+    max_batch_size : int or None
+        None (the default): every batch has at most ``batch_size`` pulls. Set,
+        each new batch is sized to the sampler's ``preferred_batch_size`` (read
+        when the batch is made; a sampler without one keeps ``batch_size``),
+        clamped to ``[batch_size, max_batch_size]``. The Ray pool's preferred
+        size follows its measured sample cost, so batch sizes — and with them
+        the policy's later choices — then depend on timing as well as the seed.
     max_in_flight : int
         Most batches out at once (default 4).
     max_retries : int
@@ -108,6 +117,7 @@ class JobConfig:
     stop_on_confidence: bool = True
     stop_on_single_arm: bool = True
     batch_size: int = 16
+    max_batch_size: int | None = None
     max_in_flight: int = 4
     max_retries: int = 2
     snapshot_interval_s: float = 0.1
@@ -127,6 +137,8 @@ class JobConfig:
         positive_int("top_k", 1)
         if self.budget is not None:
             positive_int("budget", 1)
+        if self.max_batch_size is not None:
+            positive_int("max_batch_size", self.batch_size)
         if self.deadline_s is not None and not (math.isfinite(self.deadline_s)
                                                 and self.deadline_s > 0):
             raise ValidationError("job.deadline_s", f"must be a positive number of seconds, "
@@ -471,7 +483,7 @@ class Coordinator:
             if self._queued:
                 self._launch(self._queued.pop(0))
                 continue
-            room = cfg.batch_size
+            room = self._batch_size()
             if cfg.budget is not None:
                 room = min(room, cfg.budget - self._samples - self._out())
             if room <= 0:
@@ -482,6 +494,16 @@ class Coordinator:
             batch = _Batch(self._next_batch, acts[:, 0].copy(), acts[:, 1].copy())
             self._next_batch += 1
             self._launch(batch)
+
+    def _batch_size(self) -> int:
+        """Pulls of the next batch (``batch_size``, or the sampler's preferred size)."""
+        cfg = self.config
+        if cfg.max_batch_size is None:
+            return cfg.batch_size
+        preferred = getattr(self.sampler, "preferred_batch_size", None)
+        if preferred is None:
+            return cfg.batch_size
+        return min(cfg.max_batch_size, max(cfg.batch_size, int(preferred)))
 
     def _launch(self, batch: _Batch) -> None:
         seed = batch_seed(self.config.seed, batch.index)

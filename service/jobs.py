@@ -322,6 +322,10 @@ class _CountingSampler:
     def reward_bound(self) -> float:
         return self.inner.reward_bound
 
+    @property
+    def preferred_batch_size(self) -> int | None:
+        return getattr(self.inner, "preferred_batch_size", None)
+
     async def sample(self, arms: Any, counts: Any, seed: np.random.SeedSequence
                      ) -> list[np.ndarray]:
         out = await self.inner.sample(arms, counts, seed)
@@ -584,6 +588,7 @@ class JobManager:
             "generate": None if body.generate is None else body.generate.model_dump(),
             "batch_size": (self.settings.batch_size if self.backend.name == "local"
                            else self.settings.pool_batch_size),
+            "max_batch_size": self._max_batch_size(deadline),
             "max_in_flight": self.settings.max_in_flight,
             "sampler": self.backend.name, "reward_bound": quality_upper_bound(body.friction),
         }
@@ -613,6 +618,20 @@ class JobManager:
         # Jobs ahead: queued ones, in submission order, then rows being written.
         queued = [j.deadline_s for j in self._live.values() if j.running_since is None]
         return self._waits.expected_wait_s(running, queued + self._reserving)
+
+    def _max_batch_size(self, deadline_s: float) -> int | None:
+        """``JobConfig.max_batch_size`` of a job with this deadline (None: fixed batches).
+
+        On the Ray pool a job with a deadline of at least
+        ``pool_auto_batch_deadline_s`` follows the pool's preferred batch size
+        (full calls for every actor), up to ``pool_max_batch_size``; shorter
+        plans keep ``pool_batch_size``, which serves many of them at once best.
+        """
+        st = self.settings
+        if (self.backend.name == "local" or deadline_s < st.pool_auto_batch_deadline_s
+                or st.pool_max_batch_size <= st.pool_batch_size):
+            return None
+        return st.pool_max_batch_size
 
     def _admit_in_time(self, deadline_s: float) -> None:
         """503 a job that would wait more than ``admission_max_wait`` of its deadline."""
@@ -752,6 +771,7 @@ class JobManager:
         s = row.settings
         config = JobConfig(seed=body.seed, budget=s["budget"]["samples"],
                            deadline_s=s["budget"]["deadline_s"], batch_size=s["batch_size"],
+                           max_batch_size=s.get("max_batch_size"),
                            max_in_flight=s["max_in_flight"],
                            snapshot_interval_s=self.settings.snapshot_interval_s,
                            top_k=body.top_k)

@@ -70,6 +70,9 @@ class Sampler(Protocol):
 
     Implementations must be deterministic in ``seed``: the same
     ``(arms, counts, seed)`` gives the same rewards (a retry is a replay).
+    A sampler may also have a ``preferred_batch_size`` (int): the pulls per
+    batch it runs best at, which a job with ``JobConfig.max_batch_size`` set
+    follows (the Ray pool's: one full call per actor at its measured cost).
     """
 
     @property

@@ -74,7 +74,16 @@ class Settings(BaseSettings):
         default=60.0, gt=0, description="deadline of jobs that give none, seconds")
     batch_size: int = Field(default=256, ge=1, description="most pulls per batch (local)")
     pool_batch_size: int = Field(default=1024, ge=1,
-                                 description="most pulls per batch on the Ray pool")
+                                 description="most pulls per batch on the Ray pool (plans "
+                                             "shorter than pool_auto_batch_deadline_s)")
+    pool_max_batch_size: int = Field(
+        default=65_536, ge=0,
+        description="most pulls per batch of a long job on the Ray pool, which follows the "
+                    "pool's preferred batch size (0 or <= pool_batch_size: fixed batches)")
+    pool_auto_batch_deadline_s: float = Field(
+        default=4.0, ge=0,
+        description="jobs with deadlines at least this long size their batches from the "
+                    "Ray pool's measured sample cost, seconds")
     max_in_flight: int = Field(default=2, ge=1, description="batches out at once per job")
     snapshot_interval_s: float = Field(default=0.1, ge=0,
                                        description="least time between anytime snapshots")

@@ -152,9 +152,15 @@ def test_ray_pool_backend(tmp_path: Path) -> None:
             assert time.monotonic() - t0 < 0.5 * 1.1 + 0.05 + 0.5  # + the first job's set-up
             assert out["status"] == "done" and out["samples"] > 0
             assert out["settings"]["sampler"] == "ray"
+            # A plan keeps fixed batches; a job with the default (60-s) deadline
+            # sizes them from the pool's measured cost: far fewer than 1,024-pull ones.
+            assert (out["settings"]["batch_size"], out["settings"]["max_batch_size"]) == (
+                1024, None)
             budget = c.post("/v1/plan", json=job_body({"id": sid},
-                                                      budget={"samples": 5000})).json()
-            assert budget["samples"] == 5000 and budget["stop_reason"] == "budget"
+                                                      budget={"samples": 200_000})).json()
+            assert budget["samples"] == 200_000 and budget["stop_reason"] == "budget"
+            assert budget["settings"]["max_batch_size"] == 65_536
+            assert budget["batches"] <= 50, budget["batches"]  # 196 at 1,024 pulls
             assert "graspbandit_pool_size 2.0" in c.get("/metrics").text
     finally:
         proc.stop()

@@ -63,20 +63,50 @@ def test_call_carries_the_target_cost_and_adapts_to_measured_cost() -> None:
     assert len(second) in (4, 5, 6)  # 10 us/sample: 4 pieces, one more within the overshoot
 
 
-def test_a_job_with_longer_calls_gets_longer_calls() -> None:
+def test_a_job_with_longer_calls_gets_them_unless_a_shorter_job_is_open() -> None:
     s = _sched(actors=1, target_call_s=0.04, max_calls=4)
-    s.add_job("short", 1)
     s.add_job("long", 1, call_s=0.16)
-    for job in ("short", "long"):
-        s.enqueue(_tasks(job, [0] * 400, samples=1000))
-        s.actors[0].built[job] = {0}
-    # Round-robin: the first call is the short job's, the second the long job's; a
-    # call's budget is that of the job supplying its first piece (prior 2 us/sample).
-    first, second = s.next_call(0), s.next_call(0)
-    assert {t.job for t in first} == {"short"} and 18 <= len(first) <= 21
-    assert {t.job for t in second} == {"long"} and 78 <= len(second) <= 81
+    s.enqueue(_tasks("long", [0] * 800, samples=1000))
+    s.actors[0].built["long"] = {0}
+
+    def call() -> list[PieceTask]:
+        out = s.next_call(0)
+        s.call_finished(0)  # keep the slots free: only the sizes are tested here
+        return out
+
+    # Alone, the long job's calls carry 0.16 s (80 pieces at the 2 us/sample prior).
+    assert 78 <= len(call()) <= 81
+    # While a job with short calls is open every call is short, the long job's
+    # too: the short job's pieces never wait behind 0.16-s calls.
+    s.add_job("short", 1)
+    s.enqueue(_tasks("short", [0] * 400, samples=1000))
+    s.actors[0].built["short"] = {0}
+    calls = [call() for _ in range(4)]
+    assert [{t.job for t in c} for c in calls] == [{"long"}, {"short"}, {"long"}, {"short"}]
+    assert all(18 <= len(c) <= 21 for c in calls)
+    s.remove_job("short")
+    assert 78 <= len(call()) <= 81
     with pytest.raises(ValueError, match="call_s"):
         s.add_job("bad", 1, call_s=0)
+
+
+def test_a_long_job_leaves_the_last_slot_to_a_job_with_shorter_calls() -> None:
+    s = _sched(actors=1, target_call_s=0.04, max_calls=2)
+    s.add_job("long", 1, call_s=0.16)
+    s.enqueue(_tasks("long", [0] * 800, samples=1000))
+    assert s.next_call(0) and s.next_call(0)  # alone: both slots
+    s.call_finished(0)
+    s.call_finished(0)
+    s.add_job("plan", 1)
+    assert {t.job for t in s.next_call(0)} == {"long"}
+    assert s.next_call(0) == []  # the plan has nothing waiting: the slot stays free
+    assert s.actors[0].in_flight == 1
+    s.enqueue(_tasks("plan", [0], samples=500))
+    assert {t.job for t in s.next_call(0)} == {"plan"}
+    s.call_finished(0)
+    s.call_finished(0)
+    s.remove_job("plan")
+    assert s.next_call(0) and s.next_call(0)  # the plan is gone: both slots again
 
 
 def test_call_length_follows_the_deadline() -> None:

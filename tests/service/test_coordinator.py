@@ -52,6 +52,49 @@ class BrokenSampler(SlowSampler):
         return self.result(arms, counts)
 
 
+class SizingSampler(SlowSampler):
+    """Has a ``preferred_batch_size`` (changeable) and records each batch's pulls."""
+
+    def __init__(self, inner: LocalSampler, preferred: int) -> None:
+        super().__init__(inner, 0.0)
+        self.preferred_batch_size = preferred
+        self.sizes: list[int] = []
+
+    async def sample(self, arms, counts, seed):
+        self.sizes.append(int(np.sum(counts)))
+        if len(self.sizes) == 3:
+            self.preferred_batch_size = 5  # the measured cost changed mid-job
+        return await super().sample(arms, counts, seed)
+
+
+async def test_batches_follow_the_samplers_preferred_size_within_bounds(
+        arms20: ZeroInflatedArms) -> None:
+    cfg = JobConfig(seed=1, budget=4000, batch_size=50, max_batch_size=400, max_in_flight=1)
+    sampler = SizingSampler(LocalSampler(arms20), preferred=1000)
+    final = await run_job(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+    assert final.samples == 4000
+    # Capped at max_batch_size while the sampler asks for 1,000; then floored at
+    # batch_size once it asks for 5; the last batch is what the budget leaves.
+    assert sampler.sizes[:3] == [400, 400, 400]
+    assert set(sampler.sizes[3:-1]) == {50} and sum(sampler.sizes) == 4000
+    # Without max_batch_size the preferred size is ignored.
+    fixed = SizingSampler(LocalSampler(arms20), preferred=1000)
+    cfg = JobConfig(seed=1, budget=500, batch_size=50, max_in_flight=1)
+    await run_job(make_job_policy("uniform", fixed, cfg), fixed, cfg)
+    assert set(fixed.sizes) == {50}
+    # A sampler with no preferred size keeps batch_size.
+    plain = SlowSampler(LocalSampler(arms20), 0.0)
+    cfg = JobConfig(seed=1, budget=500, batch_size=50, max_batch_size=400, max_in_flight=1)
+    final = await run_job(make_job_policy("uniform", plain, cfg), plain, cfg)
+    assert final.batches == 10
+
+
+def test_max_batch_size_below_batch_size_is_refused() -> None:
+    with pytest.raises(ValidationError) as err:
+        JobConfig(batch_size=64, max_batch_size=32)
+    assert err.value.field == "job.max_batch_size" and ">= 64" in str(err.value)
+
+
 async def test_budget_is_spent_exactly(arms20: ZeroInflatedArms) -> None:
     sampler = LocalSampler(arms20)
     cfg = JobConfig(seed=1, budget=1000, batch_size=7, max_in_flight=3)

@@ -6,9 +6,15 @@ slot — what should its next call carry?* The rules:
 
 - **Slots**: an actor has at most ``max_calls`` calls in flight (one running,
   the rest queued behind it in the actor, so it never idles between calls).
+  While a job with shorter calls is open, a job with longer ones leaves every
+  actor's last slot to it: a plan's next batch then waits for at most the
+  call running, not for a queue of other jobs' calls.
 - **Size**: a call carries pieces until their estimated cost reaches its
   budget: the call length of the job that supplies its first piece
-  (``target_call_s`` unless the job asked for longer calls), or, when
+  (``target_call_s`` unless the job asked for longer calls) but no more than
+  the shortest call length of any job in the pool: while a plan with a short
+  deadline is open, a long job's calls are as short as the plan's, so the
+  plan's pieces never queue behind long calls — or, when
   little work is waiting, the waiting work split evenly over the free slots
   (never below a quarter of the target) — so one batch is shared by every
   idle actor instead of filling one actor's call. Cost = samples × the
@@ -358,6 +364,9 @@ class Scheduler:
         if not actor.healthy or actor.in_flight >= self.max_calls:
             return []
         share = self._waiting_share()
+        cap = min(j.call_s for j in self.jobs.values()) if self.jobs else self.target_call_s
+        # The last free slot is kept for the jobs with the shortest calls.
+        reserve = self.max_calls > 1 and actor.in_flight >= self.max_calls - 1
         chosen: float | None = None  # the budget, once the call has its first piece
         spent = 0.0
         out: list[PieceTask] = []
@@ -365,7 +374,9 @@ class Scheduler:
         backlog = self._backlogs() if steal else {}
         for job_id in list(self._rr):
             job = self.jobs[job_id]
-            budget = chosen if chosen is not None else _budget(job.call_s, share)
+            if reserve and job.call_s > cap:
+                continue
+            budget = chosen if chosen is not None else _budget(min(job.call_s, cap), share)
             keep: list[PieceTask] = []
             planned: set[int] = set()
             for t in job.pending:
