@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/bench_pool.py            # about 4 minutes on 2 cores
+    .venv/bin/python bench/bench_pool.py            # about 5 minutes on 2 cores
 
 One GPIS (a bundled object), 64 random two-finger grasp plans, and the same
 coordinator workload for every sampler: the ``uniform`` policy, batches of
@@ -97,7 +97,7 @@ BUDGET = 1_500_000
 ROUNDS = 6
 LONG_CALL_S = 0.2
 LONG_BUDGET = 8_000_000  # long jobs: about 40 calls per actor at 2 actors
-LONG_ROUNDS = 4
+LONG_ROUNDS = 6
 LONG_NAME = f"pool, 2 actors, {LONG_CALL_S * 1e3:.0f} ms calls"
 LONG_ONE = f"pool, 1 actor, {LONG_CALL_S * 1e3:.0f} ms calls"
 LONG_PIECES = "in-process pieces, long jobs"
