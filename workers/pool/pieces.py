@@ -54,6 +54,7 @@ __all__ = [
     "pull_piece",
     "sample_batch",
     "seed_from_key",
+    "seed_key",
 ]
 
 DEFAULT_ARM_BLOCKS = 16
@@ -237,17 +238,22 @@ SeedKey = tuple[Any, tuple[int, ...], int]
 """``(entropy, spawn_key, pool_size)``: what a ``SeedSequence`` is made from, as plain data."""
 
 
+def seed_key(seed: np.random.SeedSequence) -> SeedKey:
+    """The :data:`SeedKey` of ``seed`` (plain ints and tuples)."""
+    entropy = seed.entropy
+    if not isinstance(entropy, int):
+        entropy = tuple(int(e) for e in entropy)
+    return (entropy, tuple(int(k) for k in seed.spawn_key), int(seed.pool_size))
+
+
 def piece_seed_key(seed: np.random.SeedSequence, block: int, part: int) -> SeedKey:
     """:func:`piece_seed` as a :data:`SeedKey`, without building the ``SeedSequence``.
 
     The driver only ships piece seeds; building each one (about 10 µs, it
     hashes the entropy pool) is left to the actor that draws with it.
     """
-    entropy = seed.entropy
-    if not isinstance(entropy, int):
-        entropy = tuple(int(e) for e in entropy)
-    return (entropy, (*(int(k) for k in seed.spawn_key), int(block), int(part)),
-            int(seed.pool_size))
+    entropy, spawn_key, pool_size = seed_key(seed)
+    return (entropy, (*spawn_key, int(block), int(part)), pool_size)
 
 
 def seed_from_key(key: SeedKey) -> np.random.SeedSequence:

@@ -24,7 +24,13 @@ from numpy.typing import NDArray
 
 from graspbandit.workers.evaluator import GraspEvaluator, LineCache
 from graspbandit.workers.heap import keep_freed_memory, minor_faults, release_freed_memory
-from graspbandit.workers.pool.pieces import JobSpec, SeedKey, pull_piece, seed_from_key
+from graspbandit.workers.pool.pieces import (
+    JobSpec,
+    SeedKey,
+    pull_piece,
+    seed_from_key,
+    seed_key,
+)
 
 __all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "SamplerWorker",
            "WorkerInfo", "rss_bytes"]
@@ -35,12 +41,7 @@ _EVICT_TO = 0.75  # after an eviction the cache holds at most this share of its 
 
 
 def _seed_tuple(seed: np.random.SeedSequence | SeedKey) -> SeedKey:
-    if isinstance(seed, tuple):
-        return seed
-    entropy = seed.entropy
-    if not isinstance(entropy, int):
-        entropy = tuple(int(e) for e in entropy)
-    return (entropy, tuple(int(k) for k in seed.spawn_key), int(seed.pool_size))
+    return seed if isinstance(seed, tuple) else seed_key(seed)
 
 
 @dataclass(frozen=True)
