@@ -183,12 +183,18 @@ def connect(settings: PoolSettings | None = None) -> bool:
         cpus = settings.local_cpus or os.cpu_count() or 1
         log.info("starting a local Ray: %d CPUs, %d MiB object store", cpus,
                  settings.object_store_mb)
-        system: dict[str, int] = {}
+        system: dict[str, int | bool] = {}
         if settings.worker_niceness is not None:
             system["worker_niceness"] = settings.worker_niceness
         system["task_events_max_num_task_in_gcs"] = settings.gcs_max_task_events
         if settings.inline_results_kb:
             system["max_direct_call_object_size"] = settings.inline_results_kb * 1024
+        # No prestarted workers: the pool runs only actors, each in a worker of
+        # its own runtime env (actor_env), so a worker Ray starts ahead for the
+        # driver's env is never used. With local_cpus above the pool's size,
+        # each one idled at about 0.5 % of a core (bench/bench_pool.py's Ray).
+        system["prestart_worker_first_driver"] = False
+        system["enable_worker_prestart"] = False
         # address="local": a new Ray of our own. With no address ray.init() joins
         # the newest cluster it finds on the machine (RAY_ADDRESS, then
         # /tmp/ray/ray_current_cluster), whoever started it: a server started
