@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/bench_pool.py            # about 5 minutes on 2 cores
+    .venv/bin/python bench/bench_pool.py            # about 6 minutes on 2 cores
 
 One GPIS (a bundled object), 64 random two-finger grasp plans, and the same
 coordinator workload for every sampler: the ``uniform`` policy, batches of
@@ -26,9 +26,13 @@ coordinator workload for every sampler: the ``uniform`` policy, batches of
 
 Three phases, each with only its own pools alive (a service runs one pool,
 and an idle actor still costs about 0.4 % of a core): 50 ms calls with the
-in-process baselines, long jobs, and the heap A/B. Within a phase rounds
-alternate the samplers and each keeps its best round: the machine is shared,
-so the best round is the one least disturbed by other jobs. Also measured:
+in-process baselines, long jobs, and the heap A/B. Within a phase every round
+runs each sampler once, in reverse order every other round, so a slow drift of
+the shared host weighs on all of them alike. The verdicts are medians of
+same-round ratios (2 actors over 1 actor; 2 actors per core over in-process):
+a ratio within a round cancels the drift, and the median of several ignores a
+round that another job disturbed. The table shows each sampler's best round,
+and the best-round ratios are reported beside the medians. Also measured:
 time from a cold job's start to its first anytime result, actor memory per
 job (RSS and cache, 64 and 512 arms), per-actor utilisation and duplicate
 builds under ``successive_elimination`` (the active
@@ -38,8 +42,8 @@ loads, and for the actors by the pool's settings). Writes
 ``bench/results/pool.md`` and ``bench/results/pool.png``; exits with status 1
 if 2 actors are less than 1.8× one actor on long jobs (the pool's throughput
 configuration) or the pool keeps less than 85 % of the in-process throughput
-per core. The 50 ms scaling is reported beside it and logged as a warning
-when below 1.8×.
+per core (both medians of same-round ratios). The 50 ms scaling is reported
+beside it and logged as a warning when below 1.8×.
 """
 
 from __future__ import annotations
@@ -97,7 +101,7 @@ BUDGET = 1_500_000
 ROUNDS = 6
 LONG_CALL_S = 0.2
 LONG_BUDGET = 8_000_000  # long jobs: about 40 calls per actor at 2 actors
-LONG_ROUNDS = 6
+LONG_ROUNDS = 8
 LONG_NAME = f"pool, 2 actors, {LONG_CALL_S * 1e3:.0f} ms calls"
 LONG_ONE = f"pool, 1 actor, {LONG_CALL_S * 1e3:.0f} ms calls"
 LONG_PIECES = "in-process pieces, long jobs"
@@ -279,15 +283,23 @@ def main() -> int:
     def phase(live: dict[str, tuple[SamplerPool, Any, int]], into: dict[str, list[Run]],
               baselines: dict[str, Any] | None = None, rounds: int = ROUNDS,
               config: Callable[[int], JobConfig] = _config) -> None:
-        """``rounds`` rounds over ``live`` and the in-process ``baselines``, interleaved."""
+        """``rounds`` rounds over ``live`` and the in-process ``baselines``, interleaved.
+
+        Odd rounds run the samplers in reverse order (A B C, C B A, ...): a
+        drift of the shared host over a pair of rounds then weighs on every
+        sampler alike, and round ``r`` of one sampler pairs with round ``r``
+        of another (:func:`_paired`).
+        """
+        order = [*(baselines or {}).items(), *live.items()]
         for r in range(rounds):
             log.info("%s: round %d/%d", ", ".join(live), r + 1, rounds)
-            for name, base in (baselines or {}).items():
-                into.setdefault(name, []).append(_throughput(
-                    name, 1, lambda r=r, b=base: _job(b, config(r))))
-            for name, (pool, sampler, n) in live.items():
-                into.setdefault(name, []).append(_throughput(
-                    name, n, lambda r=r, s=sampler: _job(s, config(r)), pool))
+            for name, what in (order if r % 2 == 0 else order[::-1]):
+                if isinstance(what, tuple):
+                    pool, sampler, n = what
+                    run = _throughput(name, n, lambda r=r, s=sampler: _job(s, config(r)), pool)
+                else:
+                    run = _throughput(name, 1, lambda r=r, b=what: _job(b, config(r)))
+                into.setdefault(name, []).append(run)
 
     def close(live: dict[str, tuple[SamplerPool, Any, int]]) -> None:
         for pool, sampler, _ in live.values():
@@ -393,6 +405,19 @@ def _memory(pool: SamplerPool, gpis: GPIS) -> list[dict[str, Any]]:
     return out
 
 
+def _paired(runs: dict[str, list[Run]], num: str, den: str, *,
+            per_core: bool = False) -> list[float]:
+    """``num``'s rate over ``den``'s, round by round (per core of ``num`` if asked)."""
+    return [a.samples_per_s / (a.cores if per_core else 1) / b.samples_per_s
+            for a, b in zip(runs[num], runs[den], strict=True)]
+
+
+def _spread(x: list[float], fmt: str = "{:.2f}") -> str:
+    """``"median (min–max)"`` of ``x``."""
+    return (f"{fmt.format(float(np.median(x)))} ({fmt.format(min(x))}–"
+            f"{fmt.format(max(x))})")
+
+
 def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, float],
             memory: list[dict[str, Any]], spec: JobSpec,
             load: tuple[tuple[float, ...], tuple[float, ...]],
@@ -401,8 +426,15 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     base = best["in-process"].samples_per_s
     base_pieces = best["in-process pieces"].samples_per_s
     one, two = best["pool, 1 actor"].samples_per_s, best["pool, 2 actors"].samples_per_s
-    scaling = two / one
-    scaling_long = best[LONG_NAME].samples_per_s / best[LONG_ONE].samples_per_s
+    # The verdicts: medians of same-round ratios (drift cancels within a round).
+    # The best-round ratios are reported beside them.
+    pairs_long = _paired(runs, LONG_NAME, LONG_ONE)
+    pairs = _paired(runs, "pool, 2 actors", "pool, 1 actor")
+    pairs_eff = _paired(runs, "pool, 2 actors", "in-process", per_core=True)
+    scaling_long, scaling, eff_paired = (float(np.median(x))
+                                         for x in (pairs_long, pairs, pairs_eff))
+    best_scaling_long = best[LONG_NAME].samples_per_s / best[LONG_ONE].samples_per_s
+    best_scaling = two / one
     two_run = best["pool, 2 actors"]
     one_rate = best["pool, 1 actor"].samples / best["pool, 1 actor"].actor_cpu_s  # per CPU-s
     overhead_cores = (2 * one_rate * (two_run.driver_cpu_s + two_run.daemon_cpu_s)
@@ -431,9 +463,10 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"Workload: {OBJECT} GPIS, {ARMS} grasp plans ({spec.num_blocks} blocks of "
         f"{spec.block_arms} arms, pieces of at most {spec.piece_samples} samples), `uniform` "
         f"policy, batches of {BATCH:,} pulls, {IN_FLIGHT} in flight, {BUDGET:,} samples per "
-        f"run, warm caches; best of {ROUNDS} alternating rounds. Long-job rows: batches "
-        f"of {ps['long_batch']:,} pulls, {LONG_BUDGET:,} samples per run, best of "
-        f"{LONG_ROUNDS}, compared per core with the in-process pieces sampler on that work "
+        f"run, warm caches; {ROUNDS} rounds, the samplers' order reversed every other "
+        f"round, each row its best round. Long-job rows: batches "
+        f"of {ps['long_batch']:,} pulls, {LONG_BUDGET:,} samples per run, "
+        f"{LONG_ROUNDS} rounds, compared per core with the in-process pieces sampler on that work "
         f"(larger pieces: more samples per CPU-second for every sampler).", "",
         "| sampler | cores | samples/s | per core vs in-process | per core vs in-process "
         "pieces | best run (s) | driver CPU (s) | actor CPU (s) | samples per CPU-s | "
@@ -448,15 +481,17 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
                      f"{r.samples_per_cpu_s:,.0f} | {1e6 * r.faults / r.samples:,.0f} |")
     uj, sj, hf = ps["uniform_job"], ps["se_job"], ps["heap_fixed"]
     lines += [
-        "", f"- Scaling 1 → 2 actors: **{scaling_long:.2f}×** on long jobs ("
-        f"{LONG_CALL_S * 1e3:.0f} ms calls, the service's jobs with deadlines of 4 s or more "
+        "", f"- Scaling 1 → 2 actors, the median of same-round ratios (range over the "
+        f"rounds; best round against best round): **{_spread(pairs_long)}×** on long jobs "
+        f"({LONG_CALL_S * 1e3:.0f} ms calls, the service's jobs with deadlines of 4 s or more "
         f"and its default jobs; batches of {ps['long_batch']:,} pulls, the pool's preferred "
-        f"size for 2 actors, {LONG_BUDGET:,} samples per run, best of {LONG_ROUNDS}), "
-        f"**{scaling:.2f}×** with 50 ms calls (plans with deadlines up to 1 s, which trade "
-        f"4× the calls for latency: each call costs the driver about 2 ms of CPU on a core "
-        f"the actors use); target ≥ {TARGET_SCALING}×. The 1-actor pool uses more than one "
-        f"core (its driver and Ray's daemons run on the other), so on 2 cores this ratio "
-        f"understates the scaling.",
+        f"size for 2 actors, {LONG_BUDGET:,} samples per run, {LONG_ROUNDS} rounds; best "
+        f"against best {best_scaling_long:.2f}×), **{_spread(pairs)}×** with 50 ms calls "
+        f"(plans with deadlines up to 1 s, which trade 4× the calls for latency: each call "
+        f"costs the driver about 2 ms of CPU on a core the actors use; best against best "
+        f"{best_scaling:.2f}×); target ≥ {TARGET_SCALING}×. The 1-actor pool uses more than "
+        f"one core (its driver and Ray's daemons run on the other), so on 2 cores this "
+        f"ratio understates the scaling.",
         f"- The machine's ceiling: the same work in 2 independent processes without Ray "
         f"gave {ceiling['two']:,.0f} samples/s ({ceiling['two'] / two_proc_base:.2f}× the "
         f"best single-process rate, {two_proc_base:,.0f}; one spawned process alone: "
@@ -464,8 +499,9 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"of it. On long jobs 2 actors keep {vs_pieces[LONG_NAME]:.0%} per core of the "
         f"in-process pieces sampler on the same work ({best[LONG_NAME].samples_per_s:,.0f} "
         f"against {base_long:,.0f} samples/s).",
-        f"- Per-core throughput of 2 actors: **{efficiency['pool, 2 actors']:.0%}** of the "
-        f"in-process sampler (target ≥ {TARGET_EFFICIENCY:.0%}), "
+        f"- Per-core throughput of 2 actors: **{_spread(pairs_eff, '{:.0%}')}** of the "
+        f"in-process sampler in the same round (target ≥ {TARGET_EFFICIENCY:.0%}); best "
+        f"against best {efficiency['pool, 2 actors']:.0%}, "
         f"{strict['pool, 2 actors']:.0%} of the faster of the two in-process samplers; "
         f"in-process pieces vs the plain evaluator: {base_pieces / base:.2f}×.",
         f"- Cores the actors got (actor CPU s / wall s): 1 actor "
@@ -516,10 +552,10 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     # The targets: throughput scaling on long jobs (the pool's throughput
     # configuration) and per-core efficiency. The 50 ms row is the latency
     # configuration; it is reported, and flagged when below the target.
-    ok = scaling_long >= TARGET_SCALING and efficiency["pool, 2 actors"] >= TARGET_EFFICIENCY
+    ok = scaling_long >= TARGET_SCALING and eff_paired >= TARGET_EFFICIENCY
     if not ok:
         log.error("below target: scaling %.2f on long jobs (%.0f ms calls), efficiency %.2f",
-                  scaling_long, LONG_CALL_S * 1e3, efficiency["pool, 2 actors"])
+                  scaling_long, LONG_CALL_S * 1e3, eff_paired)
     if scaling < TARGET_SCALING:
         log.warning("with 50 ms calls the scaling is %.2f (below %.1f)", scaling,
                     TARGET_SCALING)
