@@ -96,8 +96,9 @@ class Result:
         return float(np.sqrt(max(self.rms**2 - self.rms_se**2, 0.0)))
 
 
-def grasp_route(ev: GraspEvaluator, samples: int, rng: np.random.Generator,
-                chunk: int) -> tuple[np.ndarray, np.ndarray]:
+def grasp_route(
+    ev: GraspEvaluator, samples: int, rng: np.random.Generator, chunk: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance of each arm's reward over ``samples`` pulls."""
     arms = np.arange(ev.num_arms)
     total = np.zeros(arms.size)
@@ -116,37 +117,50 @@ def grasp_route(ev: GraspEvaluator, samples: int, rng: np.random.Generator,
 def bench(obj: str, n: int, plans_count: int, samples: int, seed: int) -> Result:
     gp = GPIS(seed=0).fit(make_object(obj, n).observations)
     mp = mass_properties(gp)
-    grasp_rng, shape_rng, plan_rng = (np.random.default_rng(s)
-                                      for s in np.random.SeedSequence(seed).spawn(3))
+    grasp_rng, shape_rng, plan_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)
+    )
     plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, plans_count, plan_rng)
-    ev = GraspEvaluator(gp, list(plans), center_of_mass=mp.center_of_mass,
-                        torque_scale=mp.torque_scale)
+    ev = GraspEvaluator(
+        gp, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
+    )
     start = time.perf_counter()
     ev.prepare(np.arange(plans_count))
     g_mean, g_var = grasp_route(ev, samples, grasp_rng, chunk=500)
     grasp_s = time.perf_counter() - start
     start = time.perf_counter()
-    q = shape_route_quality(gp, plans, samples, shape_rng, center_of_mass=mp.center_of_mass,
-                            torque_scale=mp.torque_scale, friction=ev.friction,
-                            field=field_distribution(gp))  # (S, G)
+    q = shape_route_quality(
+        gp,
+        plans,
+        samples,
+        shape_rng,
+        center_of_mass=mp.center_of_mass,
+        torque_scale=mp.torque_scale,
+        friction=ev.friction,
+        field=field_distribution(gp),
+    )  # (S, G)
     shape_s = time.perf_counter() - start
     se = np.sqrt(g_var / samples + q.var(axis=0, ddof=1) / samples)
     return Result(obj, n, samples, g_mean, q.mean(axis=0), se, grasp_s, shape_s)
 
 
 def markdown(results: list[Result]) -> str:
-    lines = ["| object | grid | plans | samples / route | mean E[Q] | mean diff | RMS diff "
-             "| max abs diff | RMS of MC se | χ²/G | RMS beyond MC noise | max abs(d)/se "
-             "| grasp route (s) | shape route (s) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| object | grid | plans | samples / route | mean E[Q] | mean diff | RMS diff "
+        "| max abs diff | RMS of MC se | χ²/G | RMS beyond MC noise | max abs(d)/se "
+        "| grasp route (s) | shape route (s) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in results:
         ok = r.se > 0
         zmax = float(np.max(np.abs(r.diff[ok]) / r.se[ok])) if ok.any() else float("nan")
-        lines.append(f"| {r.obj} | {r.n}×{r.n} | {r.grasp.size} | {r.samples:,} "
-                     f"| {r.grasp.mean():.4f} | {r.diff.mean():+.4f} | {r.rms:.4f} "
-                     f"| {np.abs(r.diff).max():.4f} "
-                     f"| {r.rms_se:.4f} | {r.chi2:.2f} | {r.excess_rms:.4f} | {zmax:.1f} "
-                     f"| {r.grasp_s:.1f} | {r.shape_s:.1f} |")
+        lines.append(
+            f"| {r.obj} | {r.n}×{r.n} | {r.grasp.size} | {r.samples:,} "
+            f"| {r.grasp.mean():.4f} | {r.diff.mean():+.4f} | {r.rms:.4f} "
+            f"| {np.abs(r.diff).max():.4f} "
+            f"| {r.rms_se:.4f} | {r.chi2:.2f} | {r.excess_rms:.4f} | {zmax:.1f} "
+            f"| {r.grasp_s:.1f} | {r.shape_s:.1f} |"
+        )
     return "\n".join(lines)
 
 
@@ -155,8 +169,17 @@ def plot(results: list[Result], path: Path) -> None:
     ax = axes[0]
     hi = max(max(r.grasp.max(), r.shape.max()) for r in results) * 1.05 + 1e-3
     for r in results:
-        ax.errorbar(r.grasp, r.shape, xerr=r.se / np.sqrt(2), yerr=r.se / np.sqrt(2), fmt="o",
-                    ms=3, elinewidth=0.6, alpha=0.8, label=f"{r.obj} (RMS {r.rms:.4f})")
+        ax.errorbar(
+            r.grasp,
+            r.shape,
+            xerr=r.se / np.sqrt(2),
+            yerr=r.se / np.sqrt(2),
+            fmt="o",
+            ms=3,
+            elinewidth=0.6,
+            alpha=0.8,
+            label=f"{r.obj} (RMS {r.rms:.4f})",
+        )
     ax.plot([0, hi], [0, hi], "k-", lw=0.7)
     ax.set_xlim(0, hi)
     ax.set_ylim(0, hi)
@@ -171,12 +194,16 @@ def plot(results: list[Result], path: Path) -> None:
     for r in results:
         ok = r.se > 0
         z = np.clip(r.diff[ok] / r.se[ok], edges[0] + 1e-9, edges[-1] - 1e-9)
-        ax.hist(z, bins=edges, histtype="step", lw=1.2,
-                label=f"{r.obj} (χ²/G {r.chi2:.2f})")
+        ax.hist(z, bins=edges, histtype="step", lw=1.2, label=f"{r.obj} (χ²/G {r.chi2:.2f})")
     x = np.linspace(edges[0], edges[-1], 300)
     per_object = np.mean([int((r.se > 0).sum()) for r in results])
-    ax.plot(x, per_object * width * np.exp(-x**2 / 2) / np.sqrt(2 * np.pi), "k--", lw=0.8,
-            label="N(0, 1): MC noise only")
+    ax.plot(
+        x,
+        per_object * width * np.exp(-(x**2) / 2) / np.sqrt(2 * np.pi),
+        "k--",
+        lw=0.8,
+        label="N(0, 1): MC noise only",
+    )
     ax.set_xlabel("(grasp − shape) / MC standard error (beyond ±6: in the end bins)")
     ax.set_ylabel("plans")
     ax.set_title("Differences in units of MC noise")
@@ -205,12 +232,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {obj} done (load {load()})", file=sys.stderr, flush=True)
     all_d = np.concatenate([r.diff for r in results])
     all_se = np.concatenate([r.se for r in results])
-    summary = (f"All {all_d.size} plans: RMS diff {np.sqrt(np.mean(all_d**2)):.4f}, "
-               f"max abs diff {np.abs(all_d).max():.4f}, RMS of MC se "
-               f"{np.sqrt(np.mean(all_se**2)):.4f} (paper: RMS {PAPER_RMS}).")
-    report = (f"{run.header(timings=False)}\n\nCommand: `{command_line(__file__, argv)}`; "
-              f"seed {args.seed}; friction 0.5, L = 50; each sampled field shared by all plans.\n\n"
-              f"{markdown(results)}\n\n{summary}\n")
+    summary = (
+        f"All {all_d.size} plans: RMS diff {np.sqrt(np.mean(all_d**2)):.4f}, "
+        f"max abs diff {np.abs(all_d).max():.4f}, RMS of MC se "
+        f"{np.sqrt(np.mean(all_se**2)):.4f} (paper: RMS {PAPER_RMS})."
+    )
+    report = (
+        f"{run.header(timings=False)}\n\nCommand: `{command_line(__file__, argv)}`; "
+        f"seed {args.seed}; friction 0.5, L = 50; each sampled field shared by all plans.\n\n"
+        f"{markdown(results)}\n\n{summary}\n"
+    )
     write_results(args.out, report, lambda path: plot(results, path))
     return 0
 

@@ -79,12 +79,18 @@ def free_port() -> int:
 def server(env: dict[str, str], log: Path) -> Iterator[str]:
     """``run_server`` in a subprocess; yields its URL once ``/readyz`` says 200."""
     port = free_port()
-    code = ("from graspbandit.service.app import run_server; "
-            f"run_server(host='127.0.0.1', port={port}, log_level='warning')")
+    code = (
+        "from graspbandit.service.app import run_server; "
+        f"run_server(host='127.0.0.1', port={port}, log_level='warning')"
+    )
     with log.open("ab") as out:
-        proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=out,
-                                stderr=subprocess.STDOUT,
-                                env={**os.environ, "OPENBLAS_NUM_THREADS": "1", **env})
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code],
+            cwd=REPO,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "OPENBLAS_NUM_THREADS": "1", **env},
+        )
     url = f"http://127.0.0.1:{port}"
     try:
         end = time.monotonic() + 180
@@ -106,25 +112,32 @@ def server(env: dict[str, str], log: Path) -> Iterator[str]:
             proc.kill()
 
 
-def ground_truth(gpis: GPIS, plans: np.ndarray, com: np.ndarray, rho: float,
-                 samples: int, seed: int) -> np.ndarray:
+def ground_truth(
+    gpis: GPIS, plans: np.ndarray, com: np.ndarray, rho: float, samples: int, seed: int
+) -> np.ndarray:
     """E[Q] of every plan from ``samples`` independent draws each, shape (G,)."""
     ev = GraspEvaluator(gpis, list(plans), center_of_mass=com, torque_scale=rho)
-    return ev.expected_quality(np.arange(len(plans)), samples,
-                               np.random.default_rng(np.random.SeedSequence(seed)))
+    return ev.expected_quality(
+        np.arange(len(plans)), samples, np.random.default_rng(np.random.SeedSequence(seed))
+    )
 
 
 def plans_body(plans: np.ndarray) -> list[dict[str, Any]]:
     return [{"lines": p.tolist()} for p in plans]
 
 
-def deadline_runs(url: str, shape_id: str, plans: np.ndarray, truth: np.ndarray,
-                  calls: int) -> list[dict[str, Any]]:
+def deadline_runs(
+    url: str, shape_id: str, plans: np.ndarray, truth: np.ndarray, calls: int
+) -> list[dict[str, Any]]:
     out = []
     with httpx.Client(base_url=url, timeout=60) as c:
         for i in range(calls):
-            body = {"shape": {"id": shape_id}, "grasps": plans_body(plans),
-                    "budget": {"deadline_s": DEADLINE_S}, "seed": i}
+            body = {
+                "shape": {"id": shape_id},
+                "grasps": plans_body(plans),
+                "budget": {"deadline_s": DEADLINE_S},
+                "seed": i,
+            }
             sent = time.time()
             t0 = time.perf_counter()
             r = c.post("/v1/plan", json=body)
@@ -134,35 +147,61 @@ def deadline_runs(url: str, shape_id: str, plans: np.ndarray, truth: np.ndarray,
             job = r.json()
             rec = job["best"]["index"]
             # Phases from the server's timestamps (same machine, same clock).
-            out.append({"wall_s": wall, "elapsed_s": job["elapsed_s"],
-                        "accept_s": job["created_at"] - sent,
-                        "setup_s": job["finished_at"] - job["started_at"] - job["elapsed_s"],
-                        "answer_s": got - job["finished_at"],
-                        "samples": job["samples"], "stop_reason": job["stop_reason"],
-                        "recommended": rec, "regret": float(truth.max() - truth[rec]),
-                        "policy": job["settings"]["policy"]})
+            out.append(
+                {
+                    "wall_s": wall,
+                    "elapsed_s": job["elapsed_s"],
+                    "accept_s": job["created_at"] - sent,
+                    "setup_s": job["finished_at"] - job["started_at"] - job["elapsed_s"],
+                    "answer_s": got - job["finished_at"],
+                    "samples": job["samples"],
+                    "stop_reason": job["stop_reason"],
+                    "recommended": rec,
+                    "regret": float(truth.max() - truth[rec]),
+                    "policy": job["settings"]["policy"],
+                }
+            )
     return out
 
 
-def confidence_runs(url: str, shape_id: str, plans: np.ndarray, truth: np.ndarray,
-                    epsilon: float, delta: float, cap_s: float, runs: int
-                    ) -> list[dict[str, Any]]:
+def confidence_runs(
+    url: str,
+    shape_id: str,
+    plans: np.ndarray,
+    truth: np.ndarray,
+    epsilon: float,
+    delta: float,
+    cap_s: float,
+    runs: int,
+) -> list[dict[str, Any]]:
     out = []
     with httpx.Client(base_url=url, timeout=cap_s + 120) as c:
         for i in range(runs):
-            body = {"shape": {"id": shape_id}, "grasps": plans_body(plans), "seed": i,
-                    "confidence": {"epsilon": epsilon, "delta": delta},
-                    "budget": {"deadline_s": cap_s}}
+            body = {
+                "shape": {"id": shape_id},
+                "grasps": plans_body(plans),
+                "seed": i,
+                "confidence": {"epsilon": epsilon, "delta": delta},
+                "budget": {"deadline_s": cap_s},
+            }
             t0 = time.perf_counter()
             r = c.post("/v1/plan", json=body)
             wall = time.perf_counter() - t0
             r.raise_for_status()
             job = r.json()
             rec = job["best"]["index"]
-            out.append({"wall_s": wall, "elapsed_s": job["elapsed_s"],
-                        "samples": job["samples"], "stop_reason": job["stop_reason"],
-                        "recommended": rec, "regret": float(truth.max() - truth[rec]),
-                        "active": job["active"], "policy": job["settings"]["policy"]})
+            out.append(
+                {
+                    "wall_s": wall,
+                    "elapsed_s": job["elapsed_s"],
+                    "samples": job["samples"],
+                    "stop_reason": job["stop_reason"],
+                    "recommended": rec,
+                    "regret": float(truth.max() - truth[rec]),
+                    "active": job["active"],
+                    "policy": job["settings"]["policy"],
+                }
+            )
     return out
 
 
@@ -172,19 +211,24 @@ def pct(values: list[float], q: float) -> float:
 
 def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     wall = [r["wall_s"] for r in runs]
-    return {"calls": len(runs), "p50_s": pct(wall, 50), "p99_s": pct(wall, 99),
-            "max_s": max(wall), "within_bound": sum(w <= BOUND_S for w in wall),
-            "samples_p50": pct([r["samples"] for r in runs], 50),
-            "accept_p50": pct([r["accept_s"] for r in runs], 50),
-            "accept_max": max(r["accept_s"] for r in runs),
-            "setup_max": max(r["setup_s"] for r in runs),
-            "elapsed_max": max(r["elapsed_s"] for r in runs),
-            "answer_max": max(r["answer_s"] for r in runs),
-            "regret_mean": float(np.mean([r["regret"] for r in runs])),
-            "regret_p50": pct([r["regret"] for r in runs], 50),
-            "regret_max": max(r["regret"] for r in runs),
-            "zero_regret": sum(r["regret"] == 0.0 for r in runs),
-            "stop_reasons": sorted({r["stop_reason"] for r in runs})}
+    return {
+        "calls": len(runs),
+        "p50_s": pct(wall, 50),
+        "p99_s": pct(wall, 99),
+        "max_s": max(wall),
+        "within_bound": sum(w <= BOUND_S for w in wall),
+        "samples_p50": pct([r["samples"] for r in runs], 50),
+        "accept_p50": pct([r["accept_s"] for r in runs], 50),
+        "accept_max": max(r["accept_s"] for r in runs),
+        "setup_max": max(r["setup_s"] for r in runs),
+        "elapsed_max": max(r["elapsed_s"] for r in runs),
+        "answer_max": max(r["answer_s"] for r in runs),
+        "regret_mean": float(np.mean([r["regret"] for r in runs])),
+        "regret_p50": pct([r["regret"] for r in runs], 50),
+        "regret_max": max(r["regret"] for r in runs),
+        "zero_regret": sum(r["regret"] == 0.0 for r in runs),
+        "stop_reasons": sorted({r["stop_reason"] for r in runs}),
+    }
 
 
 def main() -> int:
@@ -198,8 +242,9 @@ def main() -> int:
     ap.add_argument("--cap-s", type=float, default=300.0, help="deadline of confidence jobs")
     args = ap.parse_args()
     calls = args.calls or (10 if args.quick else 40)
-    conf_runs = (args.confidence_runs if args.confidence_runs is not None
-                 else (1 if args.quick else 3))
+    conf_runs = (
+        args.confidence_runs if args.confidence_runs is not None else (1 if args.quick else 3)
+    )
     truth_100, truth_1000 = (5000, 1000) if args.quick else (20000, 4000)
     RESULTS.mkdir(exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench_api_"))
@@ -218,40 +263,65 @@ def main() -> int:
         result["fit_s"] = time.perf_counter() - t0
         gpis = GPIS.from_params(shape["gp"]).fit(obj.observations)
         com, rho = np.asarray(shape["center_of_mass"]), float(shape["torque_scale"])
-        plans100 = random_grasp_plans(com, rho, 100, np.random.default_rng(
-            np.random.SeedSequence(1)))
-        plans1000 = random_grasp_plans(com, rho, 1000, np.random.default_rng(
-            np.random.SeedSequence(2)))
+        plans100 = random_grasp_plans(
+            com, rho, 100, np.random.default_rng(np.random.SeedSequence(1))
+        )
+        plans1000 = random_grasp_plans(
+            com, rho, 1000, np.random.default_rng(np.random.SeedSequence(2))
+        )
         t0 = time.perf_counter()
         eq100 = ground_truth(gpis, plans100, com, rho, truth_100, 101)
-        eq1000 = (ground_truth(gpis, plans1000, com, rho, truth_1000, 102) if conf_runs
-                  else np.zeros(len(plans1000)))
+        eq1000 = (
+            ground_truth(gpis, plans1000, com, rho, truth_1000, 102)
+            if conf_runs
+            else np.zeros(len(plans1000))
+        )
         result["truth_s"] = time.perf_counter() - t0
-        print(f"fit {result['fit_s']:.2f} s; ground truth {result['truth_s']:.1f} s; "
-              f"best E[Q] {eq100.max():.4f} (100), {eq1000.max():.4f} (1000)", flush=True)
+        print(
+            f"fit {result['fit_s']:.2f} s; ground truth {result['truth_s']:.1f} s; "
+            f"best E[Q] {eq100.max():.4f} (100), {eq1000.max():.4f} (1000)",
+            flush=True,
+        )
         warm = deadline_runs(url, shape["id"], plans100, eq100, calls)
         print("warm", summarise(warm), flush=True)
-        conf = confidence_runs(url, shape["id"], plans1000, eq1000, args.epsilon,
-                               args.delta, args.cap_s, conf_runs)
+        conf = confidence_runs(
+            url, shape["id"], plans1000, eq1000, args.epsilon, args.delta, args.cap_s, conf_runs
+        )
         print("confidence", conf, flush=True)
-    with server({**base_env, "GRASPBANDIT_DB": str(tmp / "cold.db"),
-                 "GRASPBANDIT_EVALUATOR_CACHE_SIZE": "0"}, log) as url:
+    with server(
+        {
+            **base_env,
+            "GRASPBANDIT_DB": str(tmp / "cold.db"),
+            "GRASPBANDIT_EVALUATOR_CACHE_SIZE": "0",
+        },
+        log,
+    ) as url:
         shape2 = httpx.post(f"{url}/v1/shapes", json=shape_body, timeout=300).json()
         assert shape2["gp"] == shape["gp"], "the fit is deterministic"
         cold = deadline_runs(url, shape2["id"], plans100, eq100, calls)
         print("cold", summarise(cold), flush=True)
 
-    result.update({
-        "object": OBJECT, "n": N, "sampler": args.sampler, "deadline_s": DEADLINE_S,
-        "bound_s": BOUND_S, "truth_samples": {"100": truth_100, "1000": truth_1000},
-        "best_eq": {"100": float(eq100.max()), "1000": float(eq1000.max())},
-        "warm": {"summary": summarise(warm), "runs": warm},
-        "cold": {"summary": summarise(cold), "runs": cold},
-        "confidence": {"epsilon": args.epsilon, "delta": args.delta, "runs": conf},
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "load_before": load_before, "load_after": os.getloadavg()},
-        "date": datetime.date.today().isoformat(),
-    })
+    result.update(
+        {
+            "object": OBJECT,
+            "n": N,
+            "sampler": args.sampler,
+            "deadline_s": DEADLINE_S,
+            "bound_s": BOUND_S,
+            "truth_samples": {"100": truth_100, "1000": truth_1000},
+            "best_eq": {"100": float(eq100.max()), "1000": float(eq1000.max())},
+            "warm": {"summary": summarise(warm), "runs": warm},
+            "cold": {"summary": summarise(cold), "runs": cold},
+            "confidence": {"epsilon": args.epsilon, "delta": args.delta, "runs": conf},
+            "machine": {
+                "cpus": os.cpu_count(),
+                "python": platform.python_version(),
+                "load_before": load_before,
+                "load_after": os.getloadavg(),
+            },
+            "date": datetime.date.today().isoformat(),
+        }
+    )
     name = "api" + ("_ray" if args.sampler == "ray" else "") + ("_quick" if args.quick else "")
     (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1))
     (RESULTS / f"{name}.md").write_text(report(result))
@@ -261,46 +331,67 @@ def main() -> int:
 
 
 def report(res: dict[str, Any]) -> str:
-    lines = [f"# POST /v1/plan — {res['object']} {res['n']}×{res['n']}, "
-             f"{res['sampler']} sampler, {res['date']}", "",
-             f"GPIS fit through POST /v1/shapes: {res['fit_s']:.2f} s. Ground truth: "
-             f"{res['truth_samples']['100']:,} (100 grasps) and "
-             + (f"{res['truth_samples']['1000']:,} (1000 grasps) samples per arm; best E[Q] "
-                f"{res['best_eq']['100']:.4f} and {res['best_eq']['1000']:.4f}. "
-                if res["confidence"]["runs"] else
-                f"(no 1000-grasp runs) samples per arm; best E[Q] {res['best_eq']['100']:.4f}. ")
-             + "Load average "
-             f"before/after: {res['machine']['load_before'][0]:.2f} / "
-             f"{res['machine']['load_after'][0]:.2f} on {res['machine']['cpus']} CPUs.", "",
-             f"## 100 grasps, deadline_s {res['deadline_s']} (bound {res['bound_s']:.3f} s)",
-             "", "| setting | calls | p50 (s) | p99 (s) | max (s) | within bound | samples p50 "
-             "| regret mean | regret p50 | regret max | regret 0 | stop |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    lines = [
+        f"# POST /v1/plan — {res['object']} {res['n']}×{res['n']}, "
+        f"{res['sampler']} sampler, {res['date']}",
+        "",
+        f"GPIS fit through POST /v1/shapes: {res['fit_s']:.2f} s. Ground truth: "
+        f"{res['truth_samples']['100']:,} (100 grasps) and "
+        + (
+            f"{res['truth_samples']['1000']:,} (1000 grasps) samples per arm; best E[Q] "
+            f"{res['best_eq']['100']:.4f} and {res['best_eq']['1000']:.4f}. "
+            if res["confidence"]["runs"]
+            else f"(no 1000-grasp runs) samples per arm; best E[Q] {res['best_eq']['100']:.4f}. "
+        )
+        + "Load average "
+        f"before/after: {res['machine']['load_before'][0]:.2f} / "
+        f"{res['machine']['load_after'][0]:.2f} on {res['machine']['cpus']} CPUs.",
+        "",
+        f"## 100 grasps, deadline_s {res['deadline_s']} (bound {res['bound_s']:.3f} s)",
+        "",
+        "| setting | calls | p50 (s) | p99 (s) | max (s) | within bound | samples p50 "
+        "| regret mean | regret p50 | regret max | regret 0 | stop |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
     for key in ("warm", "cold"):
         s = res[key]["summary"]
-        lines.append(f"| {key} | {s['calls']} | {s['p50_s']:.3f} | {s['p99_s']:.3f} | "
-                     f"{s['max_s']:.3f} | {s['within_bound']}/{s['calls']} | "
-                     f"{s['samples_p50']:,.0f} | {s['regret_mean']:.4f} | "
-                     f"{s['regret_p50']:.4f} | {s['regret_max']:.4f} | "
-                     f"{s['zero_regret']}/{s['calls']} | {', '.join(s['stop_reasons'])} |")
-    lines += ["", "Where the time goes (server timestamps): *accept* = request sent → job "
-              "stored (parse, validation), *setup* = job start → coordinator start and its "
-              "stop → job end (shape, arms, writes), *sampling* = the coordinator's "
-              "`elapsed_s`, *answer* = job end → response received.", "",
-              "| setting | accept p50 (s) | accept max | setup max | sampling max | "
-              "answer max |", "|---|---:|---:|---:|---:|---:|"]
+        lines.append(
+            f"| {key} | {s['calls']} | {s['p50_s']:.3f} | {s['p99_s']:.3f} | "
+            f"{s['max_s']:.3f} | {s['within_bound']}/{s['calls']} | "
+            f"{s['samples_p50']:,.0f} | {s['regret_mean']:.4f} | "
+            f"{s['regret_p50']:.4f} | {s['regret_max']:.4f} | "
+            f"{s['zero_regret']}/{s['calls']} | {', '.join(s['stop_reasons'])} |"
+        )
+    lines += [
+        "",
+        "Where the time goes (server timestamps): *accept* = request sent → job "
+        "stored (parse, validation), *setup* = job start → coordinator start and its "
+        "stop → job end (shape, arms, writes), *sampling* = the coordinator's "
+        "`elapsed_s`, *answer* = job end → response received.",
+        "",
+        "| setting | accept p50 (s) | accept max | setup max | sampling max | answer max |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for key in ("warm", "cold"):
         s = res[key]["summary"]
-        lines.append(f"| {key} | {s['accept_p50']:.3f} | {s['accept_max']:.3f} | "
-                     f"{s['setup_max']:.3f} | {s['elapsed_max']:.3f} | {s['answer_max']:.3f} |")
+        lines.append(
+            f"| {key} | {s['accept_p50']:.3f} | {s['accept_max']:.3f} | "
+            f"{s['setup_max']:.3f} | {s['elapsed_max']:.3f} | {s['answer_max']:.3f} |"
+        )
     c = res["confidence"]
-    lines += ["", f"## 1000 grasps, confidence epsilon {c['epsilon']}, delta {c['delta']}", "",
-              "| run | policy | time to answer (s) | samples | stop | active left | regret | "
-              "ε-good |", "|---:|---|---:|---:|---|---:|---:|---|"]
+    lines += [
+        "",
+        f"## 1000 grasps, confidence epsilon {c['epsilon']}, delta {c['delta']}",
+        "",
+        "| run | policy | time to answer (s) | samples | stop | active left | regret | ε-good |",
+        "|---:|---|---:|---:|---|---:|---:|---|",
+    ]
     for i, r in enumerate(c["runs"]):
-        lines.append(f"| {i} | {r['policy']} | {r['wall_s']:.2f} | {r['samples']:,} | "
-                     f"{r['stop_reason']} | {r['active']} | {r['regret']:.4f} | "
-                     f"{'yes' if r['regret'] <= c['epsilon'] else 'no'} |")
+        lines.append(
+            f"| {i} | {r['policy']} | {r['wall_s']:.2f} | {r['samples']:,} | "
+            f"{r['stop_reason']} | {r['active']} | {r['regret']:.4f} | "
+            f"{'yes' if r['regret'] <= c['epsilon'] else 'no'} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -325,12 +416,20 @@ def figure(res: dict[str, Any], path: Path) -> None:
     runs = res["confidence"]["runs"]
     ax.bar(range(len(runs)), [r["wall_s"] for r in runs], color="tab:green")
     for i, r in enumerate(runs):
-        ax.text(i, r["wall_s"], f"{r['stop_reason']}\nregret {r['regret']:.3f}",
-                ha="center", va="bottom", fontsize=7)
+        ax.text(
+            i,
+            r["wall_s"],
+            f"{r['stop_reason']}\nregret {r['regret']:.3f}",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+        )
     ax.set_xlabel("run (job seed)")
     ax.set_ylabel("time to answer (s)")
-    ax.set_title(f"1000 grasps, ε = {res['confidence']['epsilon']}, "
-                 f"δ = {res['confidence']['delta']}", fontsize=9)
+    ax.set_title(
+        f"1000 grasps, ε = {res['confidence']['epsilon']}, δ = {res['confidence']['delta']}",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

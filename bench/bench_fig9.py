@@ -120,35 +120,50 @@ class Row:
         return sum(self.independent.values())
 
 
-def grasp_route(gp: GPIS, plans: np.ndarray, com: np.ndarray, rho: float, samples: int,
-                rng: np.random.Generator) -> dict[str, float]:
+def grasp_route(
+    gp: GPIS, plans: np.ndarray, com: np.ndarray, rho: float, samples: int, rng: np.random.Generator
+) -> dict[str, float]:
     sw = Stopwatch()
     arms = np.arange(len(plans))
-    ev = GraspEvaluator(gp, list(plans), center_of_mass=com, torque_scale=rho,
-                        friction=FRICTION, line_points=LINE_POINTS)
+    ev = GraspEvaluator(
+        gp,
+        list(plans),
+        center_of_mass=com,
+        torque_scale=rho,
+        friction=FRICTION,
+        line_points=LINE_POINTS,
+    )
     sw.time(GRASP[0], lambda: ev.prepare(arms))
     sw.time(GRASP[1], lambda: ev.pull(arms, np.full(arms.size, samples), rng))
     return sw.seconds
 
 
-def quality_in_fields(fields: np.ndarray, gp: GPIS, plans: np.ndarray, com: np.ndarray,
-                      rho: float) -> np.ndarray:
+def quality_in_fields(
+    fields: np.ndarray, gp: GPIS, plans: np.ndarray, com: np.ndarray, rho: float
+) -> np.ndarray:
     """Qualities of every plan in every field, (S, G): ``shape_route_quality``'s inner step."""
     S = fields.shape[0]
     G, m = plans.shape[:2]
     c, n, v = march_lines(fields, gp, plans.reshape(G * m, 2, 2), line_points=LINE_POINTS)
-    q = ferrari_canny(c.reshape(S * G, m, 2), n.reshape(S * G, m, 2), v.reshape(S * G, m),
-                      com, rho, FRICTION)
+    q = ferrari_canny(
+        c.reshape(S * G, m, 2), n.reshape(S * G, m, 2), v.reshape(S * G, m), com, rho, FRICTION
+    )
     return q.reshape(S, G)
 
 
-def shape_routes(gp: GPIS, plans: np.ndarray, com: np.ndarray, rho: float, samples: int,
-                 rng: np.random.Generator, independent: bool, chunk: int = 250
-                 ) -> tuple[dict[str, float], dict[str, float], int]:
+def shape_routes(
+    gp: GPIS,
+    plans: np.ndarray,
+    com: np.ndarray,
+    rho: float,
+    samples: int,
+    rng: np.random.Generator,
+    independent: bool,
+    chunk: int = 250,
+) -> tuple[dict[str, float], dict[str, float], int]:
     """Component times of the shared-field route and (optionally) the independent one."""
     sw = Stopwatch()
-    mean, cov = sw.time(SHAPE[0], lambda: gp.predict(gp.workspace_.cell_centers(),
-                                                     return_cov=True))
+    mean, cov = sw.time(SHAPE[0], lambda: gp.predict(gp.workspace_.cell_centers(), return_cov=True))
     factor = sw.time(SHAPE[1], lambda: psd_factor(cov))
     dist = FieldDistribution(mean=mean, factor=factor, size=gp.workspace_.size)
     for start in range(0, samples, chunk):  # chunked as shape_route_quality does
@@ -162,8 +177,12 @@ def shape_routes(gp: GPIS, plans: np.ndarray, com: np.ndarray, rho: float, sampl
         iw.seconds = {SHAPE[0]: shared[SHAPE[0]], SHAPE[1]: shared[SHAPE[1]]}
         for g in range(len(plans)):
             fields = iw.time(SHAPE[2], lambda: dist.sample(samples, rng))
-            iw.time(SHAPE[3], lambda fields=fields, g=g:
-                    quality_in_fields(fields, gp, plans[g:g + 1], com, rho))
+            iw.time(
+                SHAPE[3],
+                lambda fields=fields, g=g: quality_in_fields(
+                    fields, gp, plans[g : g + 1], com, rho
+                ),
+            )
         indep = iw.seconds
     return shared, indep, factor.rank
 
@@ -173,8 +192,9 @@ def best_of(runs: list[dict[str, float]]) -> dict[str, float]:
     return min(runs, key=lambda d: sum(d.values()))
 
 
-def bench(obj: str, sizes: list[int], plans_count: int, samples: int, repeats: int,
-          independent_max_n: int) -> tuple[list[Row], dict[str, Any]]:
+def bench(
+    obj: str, sizes: list[int], plans_count: int, samples: int, repeats: int, independent_max_n: int
+) -> tuple[list[Row], dict[str, Any]]:
     base = GPIS(seed=0).fit(make_object(obj, FIT_N).observations)
     params = base.params_.to_dict()
     mp = mass_properties(base)
@@ -185,45 +205,54 @@ def bench(obj: str, sizes: list[int], plans_count: int, samples: int, repeats: i
         obs = make_object(obj, n).observations
         start = now()
         gp = GPIS.from_params(params).fit(obs)
-        row = Row(n=n, train=gp.X_train_.shape[0], rank=0,
-                  condition_s=now() - start)
+        row = Row(n=n, train=gp.X_train_.shape[0], rank=0, condition_s=now() - start)
         rng = np.random.default_rng([SEED, n])
         grasp, shared, indep = [], [], []
         for rep in range(repeats):  # interleaved, so both routes see the same load
             grasp.append(grasp_route(gp, plans, com, rho, samples, rng))
-            s, i, row.rank = shape_routes(gp, plans, com, rho, samples, rng,
-                                          independent=n <= independent_max_n and rep == 0)
+            s, i, row.rank = shape_routes(
+                gp, plans, com, rho, samples, rng, independent=n <= independent_max_n and rep == 0
+            )
             shared.append(s)
             indep += [i] if i else []
         row.grasp = best_of(grasp)
         row.shared = best_of(shared)
         row.independent = indep[0] if indep else {}
         rows.append(row)
-        print(f"  n={n}: grasp {row.grasp_total:.2f}s, shape shared {row.shared_total:.2f}s, "
-              f"independent {row.independent_total:.2f}s (load {load()})",
-              file=sys.stderr, flush=True)
+        print(
+            f"  n={n}: grasp {row.grasp_total:.2f}s, shape shared {row.shared_total:.2f}s, "
+            f"independent {row.independent_total:.2f}s (load {load()})",
+            file=sys.stderr,
+            flush=True,
+        )
     return rows, params
 
 
 def markdown(rows: list[Row]) -> str:
-    lines = ["| n×n | N observed | grasp: line set-up | grasp: sampling + quality "
-             "| **grasp total** | shape: grid cov | shape: factor | shape: field sampling "
-             "| shape: march + quality | **shape total (shared)** | shape/grasp (shared) "
-             "| shape, independent: sampling | independent: march + quality "
-             "| **shape total (independent)** | shape/grasp (independent) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| n×n | N observed | grasp: line set-up | grasp: sampling + quality "
+        "| **grasp total** | shape: grid cov | shape: factor | shape: field sampling "
+        "| shape: march + quality | **shape total (shared)** | shape/grasp (shared) "
+        "| shape, independent: sampling | independent: march + quality "
+        "| **shape total (independent)** | shape/grasp (independent) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in rows:
         ind = r.independent
-        ind_cells = ("| — | — | — | — |" if not ind else
-                     f"| {ind[SHAPE[2]]:.2f} | {ind[SHAPE[3]]:.2f} "
-                     f"| **{r.independent_total:.2f}** "
-                     f"| {r.independent_total / r.grasp_total:.1f}× |")
-        lines.append(f"| {r.n}×{r.n} | {r.train:,} | {r.grasp[GRASP[0]]:.3f} "
-                     f"| {r.grasp[GRASP[1]]:.3f} | **{r.grasp_total:.3f}** "
-                     f"| {r.shared[SHAPE[0]]:.3f} | {r.shared[SHAPE[1]]:.3f} "
-                     f"| {r.shared[SHAPE[2]]:.3f} | {r.shared[SHAPE[3]]:.3f} "
-                     f"| **{r.shared_total:.3f}** | {r.shared_total / r.grasp_total:.2f}× "
-                     + ind_cells)
+        ind_cells = (
+            "| — | — | — | — |"
+            if not ind
+            else f"| {ind[SHAPE[2]]:.2f} | {ind[SHAPE[3]]:.2f} "
+            f"| **{r.independent_total:.2f}** "
+            f"| {r.independent_total / r.grasp_total:.1f}× |"
+        )
+        lines.append(
+            f"| {r.n}×{r.n} | {r.train:,} | {r.grasp[GRASP[0]]:.3f} "
+            f"| {r.grasp[GRASP[1]]:.3f} | **{r.grasp_total:.3f}** "
+            f"| {r.shared[SHAPE[0]]:.3f} | {r.shared[SHAPE[1]]:.3f} "
+            f"| {r.shared[SHAPE[2]]:.3f} | {r.shared[SHAPE[3]]:.3f} "
+            f"| **{r.shared_total:.3f}** | {r.shared_total / r.grasp_total:.2f}× " + ind_cells
+        )
     return "\n".join(lines)
 
 
@@ -232,14 +261,30 @@ def plot(rows: list[Row], obj: str, plans: int, samples: int, path: Path) -> Non
     ns = [r.n for r in rows]
     ax = axes[0]
     ax.plot(ns, [r.grasp_total for r in rows], "o-", color="tab:blue", label="grasp route")
-    ax.plot(ns, [r.shared_total for r in rows], "s-", color="tab:red",
-            label="shape route, fields shared by all plans")
-    ax.plot(ns, [r.grasp[GRASP[1]] for r in rows], "o:", color="tab:blue", alpha=0.6,
-            label="grasp route, sampling + quality only (set-up excluded)")
+    ax.plot(
+        ns,
+        [r.shared_total for r in rows],
+        "s-",
+        color="tab:red",
+        label="shape route, fields shared by all plans",
+    )
+    ax.plot(
+        ns,
+        [r.grasp[GRASP[1]] for r in rows],
+        "o:",
+        color="tab:blue",
+        alpha=0.6,
+        label="grasp route, sampling + quality only (set-up excluded)",
+    )
     ind = [r for r in rows if r.independent]
     if ind:
-        ax.plot([r.n for r in ind], [r.independent_total for r in ind], "^--",
-                color="tab:purple", label="shape route, independent fields per plan")
+        ax.plot(
+            [r.n for r in ind],
+            [r.independent_total for r in ind],
+            "^--",
+            color="tab:purple",
+            label="shape route, independent fields per plan",
+        )
     ax.set_yscale("log")
     ax.set_xticks(ns, [str(n) for n in ns])
     ax.set_xlabel("workspace grid n (n×n)")
@@ -250,15 +295,27 @@ def plot(rows: list[Row], obj: str, plans: int, samples: int, path: Path) -> Non
     ax = axes[1]
     x = np.arange(len(rows))
     width = 0.38
-    colours = {GRASP[0]: "#9ecae1", GRASP[1]: "#3182bd", SHAPE[0]: "#fcbba1",
-               SHAPE[1]: "#fb6a4a", SHAPE[2]: "#cb181d", SHAPE[3]: "#67000d"}
+    colours = {
+        GRASP[0]: "#9ecae1",
+        GRASP[1]: "#3182bd",
+        SHAPE[0]: "#fcbba1",
+        SHAPE[1]: "#fb6a4a",
+        SHAPE[2]: "#cb181d",
+        SHAPE[3]: "#67000d",
+    }
     for offset, parts, route in ((-width / 2, GRASP, "grasp"), (width / 2, SHAPE, "shared")):
         totals = np.array([sum(getattr(r, route).values()) for r in rows])
         bottom = np.zeros(len(rows))
         for name in parts:
             share = 100 * np.array([getattr(r, route)[name] for r in rows]) / totals
-            ax.bar(x + offset, share, width, bottom=bottom, color=colours[name],
-                   label=f"{'grasp' if route == 'grasp' else 'shape'}: {name}")
+            ax.bar(
+                x + offset,
+                share,
+                width,
+                bottom=bottom,
+                color=colours[name],
+                label=f"{'grasp' if route == 'grasp' else 'shape'}: {name}",
+            )
             bottom += share
         for xi, total in zip(x + offset, totals, strict=True):
             ax.text(xi, 101, f"{total:.2g}", ha="center", va="bottom", fontsize=6.5)
@@ -266,8 +323,7 @@ def plot(rows: list[Row], obj: str, plans: int, samples: int, path: Path) -> Non
     ax.set_ylim(0, 135)
     ax.set_yticks(range(0, 101, 20))
     ax.set_ylabel("share of the route's time (%); total in s above each bar")
-    ax.set_title("Where the time goes (left: grasp route; right: shape route, shared)",
-                 fontsize=10)
+    ax.set_title("Where the time goes (left: grasp route; right: shape route, shared)", fontsize=10)
     ax.legend(fontsize=7, loc="upper center", ncol=3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -281,8 +337,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plans", type=int, default=100)
     ap.add_argument("--samples", type=int, default=100, help="samples per plan")
     ap.add_argument("--repeats", type=int, default=2, help="best of this many runs")
-    ap.add_argument("--independent-max-n", type=int, default=64,
-                    help="largest n for the independent-fields shape route (it is slow)")
+    ap.add_argument(
+        "--independent-max-n",
+        type=int,
+        default=64,
+        help="largest n for the independent-fields shape route (it is slow)",
+    )
     ap.add_argument("--quick", action="store_true", help="sizes 16,24; 20 plans; 1 repeat")
     ap.add_argument("--out", default="fig9", help="results name (bench/results/<out>.md)")
     add_clock_option(ap)
@@ -292,20 +352,24 @@ def main(argv: list[str] | None = None) -> int:
         args.sizes, args.plans, args.repeats = "16,24", 20, 1
     sizes = [int(s) for s in args.sizes.split(",")]
     run = RunInfo.start()
-    rows, params = bench(args.object, sizes, args.plans, args.samples, args.repeats,
-                         args.independent_max_n)
+    rows, params = bench(
+        args.object, sizes, args.plans, args.samples, args.repeats, args.independent_max_n
+    )
     cond = ", ".join(f"{r.n}: {r.condition_s:.3f}" for r in rows)
     ranks = ", ".join(f"{r.n}: {r.rank}" for r in rows)
-    report = (f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; object "
-              f"`{args.object}`, {args.plans} plans × {args.samples} samples, L = "
-              f"{LINE_POINTS}, friction {FRICTION}; hyperparameters fitted at {FIT_N}×{FIT_N}: "
-              f"s2 = {params['variance']:.3g}, l = {params['lengthscale']:.3g} m, "
-              f"noise floor {params['noise_floor']:.3g}; best of {args.repeats} "
-              f"(independent-fields route: one run). Times in seconds.\n\n"
-              f"{markdown(rows)}\n\nConditioning the GPIS (common to both routes, excluded), "
-              f"s by n: {cond}. Rank of the grid covariance factor by n: {ranks}.\n")
-    write_results(args.out, report,
-                  lambda path: plot(rows, args.object, args.plans, args.samples, path))
+    report = (
+        f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; object "
+        f"`{args.object}`, {args.plans} plans × {args.samples} samples, L = "
+        f"{LINE_POINTS}, friction {FRICTION}; hyperparameters fitted at {FIT_N}×{FIT_N}: "
+        f"s2 = {params['variance']:.3g}, l = {params['lengthscale']:.3g} m, "
+        f"noise floor {params['noise_floor']:.3g}; best of {args.repeats} "
+        f"(independent-fields route: one run). Times in seconds.\n\n"
+        f"{markdown(rows)}\n\nConditioning the GPIS (common to both routes, excluded), "
+        f"s by n: {cond}. Rank of the grid covariance factor by n: {ranks}.\n"
+    )
+    write_results(
+        args.out, report, lambda path: plot(rows, args.object, args.plans, args.samples, path)
+    )
     return 0
 
 

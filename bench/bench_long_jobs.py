@@ -67,22 +67,29 @@ def _plans(c: httpx.Client, body: dict[str, Any], n: int, gap_s: float) -> list[
 
 
 def _one_mode(mode: int, shape_body: dict[str, Any], tmp: Path) -> dict[str, Any]:
-    env = {"GRASPBANDIT_SAMPLER": "ray", "GRASPBANDIT_POOL_MAX_BATCH_SIZE": str(mode),
-           "GRASPBANDIT_DB": str(tmp / f"{mode}.db")}
+    env = {
+        "GRASPBANDIT_SAMPLER": "ray",
+        "GRASPBANDIT_POOL_MAX_BATCH_SIZE": str(mode),
+        "GRASPBANDIT_DB": str(tmp / f"{mode}.db"),
+    }
     with server(env, tmp / "server.log") as url, httpx.Client(base_url=url, timeout=600) as c:
         shape = c.post("/v1/shapes", json=shape_body).json()
         com, rho = np.asarray(shape["center_of_mass"]), float(shape["torque_scale"])
         long_grasps = plans_body(random_grasp_plans(com, rho, 100, np.random.default_rng(1)))
         plan_grasps = plans_body(random_grasp_plans(com, rho, 100, np.random.default_rng(2)))
         long = {"shape": {"id": shape["id"]}, "grasps": long_grasps, "policy": "uniform"}
-        plan = {"shape": {"id": shape["id"]}, "grasps": plan_grasps,
-                "budget": {"deadline_s": DEADLINE_S}}
+        plan = {
+            "shape": {"id": shape["id"]},
+            "grasps": plan_grasps,
+            "budget": {"deadline_s": DEADLINE_S},
+        }
         c.post("/v1/plan", json=dict(long, budget={"samples": 20_000}))  # arms built, costs known
         _plans(c, plan, 2, 0.0)
         alone = c.post("/v1/plan", json=dict(long, budget={"samples": LONG_SAMPLES})).json()
         plans_alone = _plans(c, plan, PLANS_ALONE, 0.1)
-        job = c.post("/v1/jobs", json=dict(long, budget={"samples": 50_000_000,
-                                                         "deadline_s": 120})).json()
+        job = c.post(
+            "/v1/jobs", json=dict(long, budget={"samples": 50_000_000, "deadline_s": 120})
+        ).json()
         while c.get(f"/v1/jobs/{job['id']}").json()["samples"] == 0:
             time.sleep(0.05)
         before = c.get(f"/v1/jobs/{job['id']}").json()
@@ -90,19 +97,27 @@ def _one_mode(mode: int, shape_body: dict[str, Any], tmp: Path) -> dict[str, Any
         after = c.get(f"/v1/jobs/{job['id']}").json()
         c.post(f"/v1/jobs/{job['id']}/cancel")
     return {
-        "mode": mode, "settings": alone["settings"]["max_batch_size"],
-        "alone_rate": alone["samples"] / alone["elapsed_s"], "alone_batches": alone["batches"],
-        "plans_alone": plans_alone, "plans_beside": beside,
-        "beside_rate": ((after["samples"] - before["samples"])
-                        / (after["elapsed_s"] - before["elapsed_s"])),
+        "mode": mode,
+        "settings": alone["settings"]["max_batch_size"],
+        "alone_rate": alone["samples"] / alone["elapsed_s"],
+        "alone_batches": alone["batches"],
+        "plans_alone": plans_alone,
+        "plans_beside": beside,
+        "beside_rate": (
+            (after["samples"] - before["samples"]) / (after["elapsed_s"] - before["elapsed_s"])
+        ),
     }
 
 
 def _summary(plans: list[dict[str, float]]) -> tuple[float, float, int, float]:
     wall = np.array([p["wall"] for p in plans])
     samples = np.array([p["samples"] for p in plans])
-    return (float(np.median(wall)), float(wall.max()), int((wall > LATE_S).sum()),
-            float(np.median(samples)))
+    return (
+        float(np.median(wall)),
+        float(wall.max()),
+        int((wall > LATE_S).sum()),
+        float(np.median(samples)),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,14 +130,19 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(_one_mode(mode, shape_body, tmp))
         print(f"POOL_MAX_BATCH_SIZE={mode}: alone {rows[-1]['alone_rate']:,.0f}/s", flush=True)
     lines = [
-        "# Long jobs on the Ray backend", "", f"`{command_line(__file__, argv)}`", "",
-        info.header(timings=False), "",
+        "# Long jobs on the Ray backend",
+        "",
+        f"`{command_line(__file__, argv)}`",
+        "",
+        info.header(timings=False),
+        "",
         f"Server with `GRASPBANDIT_SAMPLER=ray` (one actor per core), measuring_cup 25×25. "
         f"*Alone*: one `uniform` job of 100 grasps, {LONG_SAMPLES:,} samples, default "
         f"deadline (60 s). *Beside*: the same job running while a robot makes {PLANS} "
         f"sequential {DEADLINE_S}-s plans of 100 other grasps (default policy, 0.1 s "
         f"apart); *plans alone*: {PLANS_ALONE} such plans on an idle pool. Late: wall time "
-        f"over {LATE_S:.2f} s.", "",
+        f"over {LATE_S:.2f} s.",
+        "",
         "| POOL_MAX_BATCH_SIZE | long job alone (samples/s) | batches | plans alone: "
         "samples (median) | plans beside: samples (median) | plans beside: wall p50 / max "
         "(s) | late | long job beside plans (samples/s) |",
@@ -132,12 +152,18 @@ def main(argv: list[str] | None = None) -> int:
         _, _, _, s_alone = _summary(r["plans_alone"])
         p50, pmax, late, s_beside = _summary(r["plans_beside"])
         label = "0 (fixed 1,024)" if r["mode"] == 0 else f"{r['mode']:,}"
-        lines.append(f"| {label} | {r['alone_rate']:,.0f} | {r['alone_batches']} | "
-                     f"{s_alone:,.0f} | {s_beside:,.0f} | {p50:.3f} / {pmax:.3f} | "
-                     f"{late}/{len(r['plans_beside'])} | {r['beside_rate']:,.0f} |")
+        lines.append(
+            f"| {label} | {r['alone_rate']:,.0f} | {r['alone_batches']} | "
+            f"{s_alone:,.0f} | {s_beside:,.0f} | {p50:.3f} / {pmax:.3f} | "
+            f"{late}/{len(r['plans_beside'])} | {r['beside_rate']:,.0f} |"
+        )
     base = rows[0]["alone_rate"]
-    lines += ["", "Long job alone against fixed batches: " + ", ".join(
-        f"{r['mode']:,}: {r['alone_rate'] / base:.1f}×" for r in rows[1:]) + "."]
+    lines += [
+        "",
+        "Long job alone against fixed batches: "
+        + ", ".join(f"{r['mode']:,}: {r['alone_rate'] / base:.1f}×" for r in rows[1:])
+        + ".",
+    ]
     report = "\n".join(lines) + "\n"
 
     def draw(path: Path) -> None:
@@ -150,10 +176,15 @@ def main(argv: list[str] | None = None) -> int:
         ax1.set_ylabel("long job, thousand samples / s")
         ax1.set_xlabel("POOL_MAX_BATCH_SIZE")
         ax1.legend(fontsize=8)
-        ax2.bar(x - 0.2, [_summary(r["plans_alone"])[3] / 1e3 for r in rows], 0.4,
-                label="plans alone")
-        ax2.bar(x + 0.2, [_summary(r["plans_beside"])[3] / 1e3 for r in rows], 0.4,
-                label="plans beside the long job")
+        ax2.bar(
+            x - 0.2, [_summary(r["plans_alone"])[3] / 1e3 for r in rows], 0.4, label="plans alone"
+        )
+        ax2.bar(
+            x + 0.2,
+            [_summary(r["plans_beside"])[3] / 1e3 for r in rows],
+            0.4,
+            label="plans beside the long job",
+        )
         ax2.set_xticks(x, labels)
         ax2.set_ylabel(f"samples per {DEADLINE_S}-s plan, thousands (median)")
         ax2.set_xlabel("POOL_MAX_BATCH_SIZE")

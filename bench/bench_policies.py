@@ -90,23 +90,37 @@ class Config:
     horizon: int = 200_000
 
 
-CONFIGS: dict[str, Config] = {c.label: c for c in (
-    Config("uniform", "uniform", drive="round", horizon=100_000_000),
-    Config("successive_elimination", "successive_elimination", drive="round",
-           horizon=5_000_000),
-    Config("anytime_elimination", "anytime_elimination", drive="round", horizon=2_000_000),
-    Config("lucb", "lucb", horizon=40_000),
-    Config("sequential_halving", "sequential_halving", drive="round", horizon=2_000_000),
-    Config("top_two_thompson", "top_two_thompson", horizon=400_000),
-    # Tuning variants of the default (not run unless named in --policies).
-    Config("top_two_thompson_w05", "top_two_thompson", {"prior_weight": 0.5}, horizon=400_000),
-    Config("top_two_thompson_w1", "top_two_thompson", {"prior_weight": 1.0}, horizon=400_000),
-    Config("top_two_thompson_bound", "top_two_thompson", {"prior": "bound", "prior_weight": 1.0},
-           horizon=400_000),
-)}
+CONFIGS: dict[str, Config] = {
+    c.label: c
+    for c in (
+        Config("uniform", "uniform", drive="round", horizon=100_000_000),
+        Config(
+            "successive_elimination", "successive_elimination", drive="round", horizon=5_000_000
+        ),
+        Config("anytime_elimination", "anytime_elimination", drive="round", horizon=2_000_000),
+        Config("lucb", "lucb", horizon=40_000),
+        Config("sequential_halving", "sequential_halving", drive="round", horizon=2_000_000),
+        Config("top_two_thompson", "top_two_thompson", horizon=400_000),
+        # Tuning variants of the default (not run unless named in --policies).
+        Config("top_two_thompson_w05", "top_two_thompson", {"prior_weight": 0.5}, horizon=400_000),
+        Config("top_two_thompson_w1", "top_two_thompson", {"prior_weight": 1.0}, horizon=400_000),
+        Config(
+            "top_two_thompson_bound",
+            "top_two_thompson",
+            {"prior": "bound", "prior_weight": 1.0},
+            horizon=400_000,
+        ),
+    )
+}
 DEFAULT_LABEL = "top_two_thompson"
-DEFAULT_CONFIGS = ("uniform", "successive_elimination", "anytime_elimination", "lucb",
-                   "sequential_halving", "top_two_thompson")
+DEFAULT_CONFIGS = (
+    "uniform",
+    "successive_elimination",
+    "anytime_elimination",
+    "lucb",
+    "sequential_halving",
+    "top_two_thompson",
+)
 FIXED_CONFIDENCE = ("lucb", "anytime_elimination")
 DEFAULT_OBJECTS = ("measuring_cup", "water_bottle", "stapler")
 
@@ -116,8 +130,9 @@ def load_table(name: str) -> RewardTable:
     if name.startswith("synthetic"):
         seed = int(name.partition(":")[2] or 0)
         arms = ZeroInflatedArms.random(1000, np.random.default_rng(seed), best_gap=0.02)
-        samples = np.stack(arms.pull(np.arange(1000), np.full(1000, 2000),
-                                     np.random.default_rng(seed + 1))).astype(np.float32)
+        samples = np.stack(
+            arms.pull(np.arange(1000), np.full(1000, 2000), np.random.default_rng(seed + 1))
+        ).astype(np.float32)
         return RewardTable(samples, arms.reward_bound, {"object": name})
     path = DATA / f"{name}.npz"
     if not path.exists():
@@ -135,11 +150,18 @@ def grid(horizon: int, start: int = 100) -> np.ndarray:
 class Run:
     """One seeded run: a policy, its replay stream, and its completed samples."""
 
-    def __init__(self, cfg: Config, table: RewardTable, seed: np.random.SeedSequence,
-                 parallel: int, batches: int) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        table: RewardTable,
+        seed: np.random.SeedSequence,
+        parallel: int,
+        batches: int,
+    ) -> None:
         pseed, dseed = seed.spawn(2)
-        self.p = make_policy(cfg.policy, table.num_arms, table.reward_bound, seed=pseed,
-                             **cfg.params)
+        self.p = make_policy(
+            cfg.policy, table.num_arms, table.reward_bound, seed=pseed, **cfg.params
+        )
         self.rng = np.random.default_rng(dseed)
         self.S = table.samples
         self.cfg = cfg
@@ -155,8 +177,12 @@ class Run:
 
     @property
     def finished(self) -> bool:
-        return self.cfg.drive == "round" and self.p.name != "uniform" and \
-            self.p.name != "sequential_halving" and self.p.num_active == 1
+        return (
+            self.cfg.drive == "round"
+            and self.p.name != "uniform"
+            and self.p.name != "sequential_halving"
+            and self.p.num_active == 1
+        )
 
     def _bootstrap(self, acts: np.ndarray) -> list[np.ndarray]:
         owner = np.repeat(acts[:, 0], acts[:, 1])
@@ -181,14 +207,15 @@ class Run:
             S, p = self.S, self.p
             for col in cols.tolist():
                 arm = int(p.actions(1)[0, 0])
-                p.update(arm, S[arm, col:col + 1])
+                p.update(arm, S[arm, col : col + 1])
             self.t = max(self.t, target)
         else:
             while self.t < target and not self.finished:
                 # A round: one pull per active arm (64 for uniform, which never
                 # eliminates), but at least MIN_STEP pulls once few arms are left.
-                per_round = max(MIN_STEP, self.p.num_active * (64 if self.p.name == "uniform"
-                                                               else 1))
+                per_round = max(
+                    MIN_STEP, self.p.num_active * (64 if self.p.name == "uniform" else 1)
+                )
                 acts = self.p.actions(min(per_round, target - self.t))
                 if acts.shape[0] == 0:
                     break
@@ -208,8 +235,9 @@ def _stable(ok: np.ndarray, checks: np.ndarray) -> bool:
     return checks[-1] >= STABLE_FACTOR * since
 
 
-def run_config(obj: str, label: str, runs: int, seed: int, parallel: int, batches: int,
-               horizon_scale: float) -> dict[str, Any]:
+def run_config(
+    obj: str, label: str, runs: int, seed: int, parallel: int, batches: int, horizon_scale: float
+) -> dict[str, Any]:
     """All runs of one configuration on one object, in lockstep; returns the curves."""
     cfg = CONFIGS[label]
     table = load_table(obj)
@@ -218,8 +246,10 @@ def run_config(obj: str, label: str, runs: int, seed: int, parallel: int, batche
     horizon = max(2000, int(cfg.horizon * horizon_scale))
     checks = grid(horizon)
     base = np.random.SeedSequence([seed, zlib.crc32(obj.encode())])
-    all_runs = [Run(cfg, table, np.random.SeedSequence(base.entropy, spawn_key=(r,)),
-                    parallel, batches) for r in range(runs)]
+    all_runs = [
+        Run(cfg, table, np.random.SeedSequence(base.entropy, spawn_key=(r,)), parallel, batches)
+        for r in range(runs)
+    ]
     R = len(RECOMMENDATION_RULES)
     recs = np.zeros((runs, checks.size, R), dtype=np.int32)
     rule = RECOMMENDATION_RULES.index(all_runs[0].p.recommend)
@@ -234,7 +264,7 @@ def run_config(obj: str, label: str, runs: int, seed: int, parallel: int, batche
         if all(_stable(o, checks[: c + 1]) for o in ok) or all(r.finished for r in all_runs):
             last = c + 1
             if all(r.finished for r in all_runs):
-                recs[:, last:] = recs[:, c:c + 1]
+                recs[:, last:] = recs[:, c : c + 1]
                 last = checks.size
             break
     best_arm = int(np.argmax(mu))
@@ -249,14 +279,30 @@ def run_config(obj: str, label: str, runs: int, seed: int, parallel: int, batche
             "final_samples": float(np.mean([r.t for r in all_runs])),
         }
     dt = time.perf_counter() - t0
-    log.info("%s %s parallel=%d: %d runs to %d samples in %.0f s", obj, label, parallel, runs,
-             checks[last - 1], dt)
-    return {"object": obj, "label": label, "parallel": parallel, "checks": checks[:last],
-            "recs": recs[:, :last], "rule": rule, "seconds": dt, **extra}
+    log.info(
+        "%s %s parallel=%d: %d runs to %d samples in %.0f s",
+        obj,
+        label,
+        parallel,
+        runs,
+        checks[last - 1],
+        dt,
+    )
+    return {
+        "object": obj,
+        "label": label,
+        "parallel": parallel,
+        "checks": checks[:last],
+        "recs": recs[:, :last],
+        "rule": rule,
+        "seconds": dt,
+        **extra,
+    }
 
 
-def run_fixed_confidence(obj: str, label: str, runs: int, seed: int, epsilon: float,
-                         delta: float, cap: int) -> dict[str, Any]:
+def run_fixed_confidence(
+    obj: str, label: str, runs: int, seed: int, epsilon: float, delta: float, cap: int
+) -> dict[str, Any]:
     """Runs stopping on the valid bounds: samples used and whether the answer was ε-good."""
     cfg = CONFIGS[label]
     table = load_table(obj)
@@ -267,8 +313,15 @@ def run_fixed_confidence(obj: str, label: str, runs: int, seed: int, epsilon: fl
     t0 = time.perf_counter()
     for r in range(runs):
         pseed, dseed = np.random.SeedSequence(base.entropy, spawn_key=(r,)).spawn(2)
-        p = make_policy(cfg.policy, table.num_arms, table.reward_bound, seed=pseed,
-                        epsilon_rel=epsilon, delta=delta, **cfg.params)
+        p = make_policy(
+            cfg.policy,
+            table.num_arms,
+            table.reward_bound,
+            seed=pseed,
+            epsilon_rel=epsilon,
+            delta=delta,
+            **cfg.params,
+        )
         rng = np.random.default_rng(dseed)
         t = 0
         while t < cap and not p.confidence_reached() and p.num_active > 1:
@@ -283,14 +336,23 @@ def run_fixed_confidence(obj: str, label: str, runs: int, seed: int, epsilon: fl
         wrong.append(bool(done and mu[p.recommendation()] < (1 - epsilon) * best))
     dt = time.perf_counter() - t0
     log.info("%s %s fixed confidence: %d runs in %.0f s", obj, label, runs, dt)
-    return {"object": obj, "label": label, "samples": np.array(samples),
-            "wrong": np.array(wrong), "stopped": np.array(stopped), "epsilon": epsilon,
-            "delta": delta, "cap": cap, "seconds": dt}
+    return {
+        "object": obj,
+        "label": label,
+        "samples": np.array(samples),
+        "wrong": np.array(wrong),
+        "stopped": np.array(stopped),
+        "epsilon": epsilon,
+        "delta": delta,
+        "cap": cap,
+        "seconds": dt,
+    }
 
 
 # ----------------------------------------------------------------- analysis
-def samples_to_target(res: dict[str, Any], mu: np.ndarray, epsilon: float,
-                      rule: int | None = None) -> float:
+def samples_to_target(
+    res: dict[str, Any], mu: np.ndarray, epsilon: float, rule: int | None = None
+) -> float:
     """First grid point from which P(ε-good) ≥ TARGET holds to the end; inf if never."""
     rule = res["rule"] if rule is None else rule
     good = mu[res["recs"][:, :, rule]] >= (1 - epsilon) * mu.max()
@@ -315,12 +377,15 @@ def _ratio(u: float, p: float, u_end: float, p_end: float) -> str:
     return f"{u / p:.1f}×" if u / p < 10 else f"{u / p:.0f}×"
 
 
-def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argparse.Namespace,
-           tables: dict[str, RewardTable]) -> str:
+def report(
+    results: list[dict[str, Any]],
+    fc: list[dict[str, Any]],
+    args: argparse.Namespace,
+    tables: dict[str, RewardTable],
+) -> str:
     objects = list(dict.fromkeys(r["object"] for r in results))
     seq = {(r["object"], r["label"]): r for r in results if r["parallel"] == 1}
-    par = {(r["object"], r["parallel"]): r for r in results
-           if r["label"] == DEFAULT_LABEL}
+    par = {(r["object"], r["parallel"]): r for r in results if r["label"] == DEFAULT_LABEL}
     labels = [lb for lb in CONFIGS if any((o, lb) in seq for o in objects)]
     lines = [
         "# Best-arm identification benchmark (paper Fig. 8)",
@@ -345,13 +410,22 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
             f"| {o} | {mu.size} | {top[0]:.4f} | {top[1]:.4f} "
             f"({100 * (1 - top[1] / top[0]):.1f} % below) | {(mu >= 0.99 * top[0]).sum()} | "
             f"{(mu >= 0.95 * top[0]).sum()} | {100 * (tables[o].samples == 0).mean():.0f} % | "
-            f"{100 * tables[o].meta.get('observed_fraction', float('nan')):.0f} % |")
-    lines += ["", "## Samples until P(recommendation is ε-good) ≥ 0.95", "",
-              "Sequential (one pull at a time), each policy's own recommendation rule; "
-              "in brackets: how many times fewer samples than `uniform`. "
-              "\"> N\": not reached by the end of that configuration's runs.", ""]
-    head = "| policy | " + " | ".join(f"{o} ε={int(e * 100)} %" for o in objects
-                                      for e in EPSILONS) + " | geo-mean ratio |"
+            f"{100 * tables[o].meta.get('observed_fraction', float('nan')):.0f} % |"
+        )
+    lines += [
+        "",
+        "## Samples until P(recommendation is ε-good) ≥ 0.95",
+        "",
+        "Sequential (one pull at a time), each policy's own recommendation rule; "
+        "in brackets: how many times fewer samples than `uniform`. "
+        '"> N": not reached by the end of that configuration\'s runs.',
+        "",
+    ]
+    head = (
+        "| policy | "
+        + " | ".join(f"{o} ε={int(e * 100)} %" for o in objects for e in EPSILONS)
+        + " | geo-mean ratio |"
+    )
     lines += [head, "|---|" + "---:|" * (len(objects) * len(EPSILONS) + 1)]
     summary: dict[str, list[float]] = {}
     for lb in labels:
@@ -381,16 +455,24 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
             gm = f"— (not reached in {never} of {len(objects) * len(EPSILONS)})"
         summary[lb] = logs
         lines.append(f"| `{lb}` | " + " | ".join(cells) + f" | {gm} |")
-    lines += ["", "Geometric mean over the objects and both ε; where `uniform` did not "
-              "reach the target its horizon is used, so those ratios are lower bounds.", ""]
+    lines += [
+        "",
+        "Geometric mean over the objects and both ε; where `uniform` did not "
+        "reach the target its horizon is used, so those ratios are lower bounds.",
+        "",
+    ]
 
     d = seq.get
-    lines += ["## Recommendation rules", "",
-              "Samples to P(ε-good) ≥ 0.95 when the same runs name their arm by each rule "
-              "(`mean`: highest empirical mean; `lcb`: highest valid lower bound; "
-              "`most_pulled`: most pulls).", "",
-              "| policy | object | ε | " + " | ".join(RECOMMENDATION_RULES) + " |",
-              "|---|---|---:|" + "---:|" * len(RECOMMENDATION_RULES)]
+    lines += [
+        "## Recommendation rules",
+        "",
+        "Samples to P(ε-good) ≥ 0.95 when the same runs name their arm by each rule "
+        "(`mean`: highest empirical mean; `lcb`: highest valid lower bound; "
+        "`most_pulled`: most pulls).",
+        "",
+        "| policy | object | ε | " + " | ".join(RECOMMENDATION_RULES) + " |",
+        "|---|---|---:|" + "---:|" * len(RECOMMENDATION_RULES),
+    ]
     for lb in labels:
         if lb in ("uniform", "successive_elimination"):
             continue
@@ -399,17 +481,24 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
             if r is None:
                 continue
             for e in EPSILONS:
-                cells = [_fmt_n(samples_to_target(r, tables[o].means, e, k),
-                                float(r["checks"][-1])) for k in range(len(RECOMMENDATION_RULES))]
+                cells = [
+                    _fmt_n(samples_to_target(r, tables[o].means, e, k), float(r["checks"][-1]))
+                    for k in range(len(RECOMMENDATION_RULES))
+                ]
                 lines.append(f"| `{lb}` | {o} | {int(e * 100)} % | " + " | ".join(cells) + " |")
 
     if par:
         ps = sorted({p for (_, p) in par})
-        lines += ["", f"## Parallel workers (`{DEFAULT_LABEL}`)", "",
-                  "W pulls in flight as 4 batches of W/4, each returned after an Exp(1) "
-                  "delay (random order). Samples to P(ε-good) ≥ 0.95, and the ratio to W = 1.",
-                  "", "| object | ε | " + " | ".join(f"W = {p}" for p in ps) + " |",
-                  "|---|---:|" + "---:|" * len(ps)]
+        lines += [
+            "",
+            f"## Parallel workers (`{DEFAULT_LABEL}`)",
+            "",
+            "W pulls in flight as 4 batches of W/4, each returned after an Exp(1) "
+            "delay (random order). Samples to P(ε-good) ≥ 0.95, and the ratio to W = 1.",
+            "",
+            "| object | ε | " + " | ".join(f"W = {p}" for p in ps) + " |",
+            "|---|---:|" + "---:|" * len(ps),
+        ]
         for o in objects:
             for e in EPSILONS:
                 mu = tables[o].means
@@ -428,36 +517,62 @@ def report(results: list[dict[str, Any]], fc: list[dict[str, Any]], args: argpar
                 lines.append(f"| {o} | {int(e * 100)} % | " + " | ".join(cells) + " |")
 
     if fc:
-        lines += ["", "## Fixed confidence", "",
-                  f"Stop when the valid bounds certify the recommendation ε-good "
-                  f"(ε = {int(fc[0]['epsilon'] * 100)} % relative, δ = {fc[0]['delta']}), or "
-                  f"at {fc[0]['cap']:,} samples; synchronous batches of 64 pulls.", "",
-                  "| policy | object | stopped | median samples | wrong answers | δ |",
-                  "|---|---|---:|---:|---:|---:|"]
+        lines += [
+            "",
+            "## Fixed confidence",
+            "",
+            f"Stop when the valid bounds certify the recommendation ε-good "
+            f"(ε = {int(fc[0]['epsilon'] * 100)} % relative, δ = {fc[0]['delta']}), or "
+            f"at {fc[0]['cap']:,} samples; synchronous batches of 64 pulls.",
+            "",
+            "| policy | object | stopped | median samples | wrong answers | δ |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
         for f in fc:
             stopped = f["stopped"]
             med = f"{np.median(f['samples'][stopped]):,.0f}" if stopped.any() else "—"
-            lines.append(f"| `{f['label']}` | {f['object']} | {stopped.sum()}/{stopped.size} | "
-                         f"{med} | {f['wrong'].sum()}/{stopped.sum()} | {f['delta']} |")
+            lines.append(
+                f"| `{f['label']}` | {f['object']} | {stopped.sum()}/{stopped.size} | "
+                f"{med} | {f['wrong'].sum()}/{stopped.sum()} | {f['delta']} |"
+            )
 
-    se = [(o, d((o, "successive_elimination"))) for o in objects
-          if d((o, "successive_elimination")) is not None]
+    se = [
+        (o, d((o, "successive_elimination")))
+        for o in objects
+        if d((o, "successive_elimination")) is not None
+    ]
     if se:
-        lines += ["", "## What paper-faithful elimination costs", "",
-                  "`successive_elimination` (n_init = 2, 1.96·σ̂/√n), run to one arm left; "
-                  "`anytime_elimination` for comparison at the end of its runs.", "",
-                  "| object | policy | discarded the best arm | no 1 %-good arm left | "
-                  "no 5 %-good arm left | mean samples used |", "|---|---|---:|---:|---:|---:|"]
+        lines += [
+            "",
+            "## What paper-faithful elimination costs",
+            "",
+            "`successive_elimination` (n_init = 2, 1.96·σ̂/√n), run to one arm left; "
+            "`anytime_elimination` for comparison at the end of its runs.",
+            "",
+            "| object | policy | discarded the best arm | no 1 %-good arm left | "
+            "no 5 %-good arm left | mean samples used |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
         for o, r in se:
-            for lb, rr in (("successive_elimination", r), ("anytime_elimination",
-                                                          d((o, "anytime_elimination")))):
+            for lb, rr in (
+                ("successive_elimination", r),
+                ("anytime_elimination", d((o, "anytime_elimination"))),
+            ):
                 if rr is None:
                     continue
-                lines.append(f"| {o} | `{lb}` | {100 * rr['best_dropped']:.0f} % | "
-                             f"{100 * rr['no_good1_left']:.0f} % | "
-                             f"{100 * rr['no_good5_left']:.0f} % | {rr['final_samples']:,.0f} |")
-    lines += ["", "Figures: " + ", ".join(f"`policies_{o}.png`" for o in objects)
-              + (", `policies_parallel.png`" if par else "") + ".", ""]
+                lines.append(
+                    f"| {o} | `{lb}` | {100 * rr['best_dropped']:.0f} % | "
+                    f"{100 * rr['no_good1_left']:.0f} % | "
+                    f"{100 * rr['no_good5_left']:.0f} % | {rr['final_samples']:,.0f} |"
+                )
+    lines += [
+        "",
+        "Figures: "
+        + ", ".join(f"`policies_{o}.png`" for o in objects)
+        + (", `policies_parallel.png`" if par else "")
+        + ".",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -478,19 +593,30 @@ def plot(results: list[dict[str, Any]], tables: dict[str, RewardTable], out: Pat
             x = r["checks"]
             reg = (best - mu[r["recs"][:, :, r["rule"]]]) / best
             lw = 2.5 if r["label"] == DEFAULT_LABEL else 1.2
-            (line,) = ax[0].loglog(x, np.maximum(reg.mean(axis=0), 1e-5), lw=lw,
-                                   label=r["label"])
-            ax[0].loglog(x, np.maximum(np.quantile(reg, 0.9, axis=0), 1e-5), lw=lw * 0.7,
-                         ls="--", color=line.get_color())
+            (line,) = ax[0].loglog(x, np.maximum(reg.mean(axis=0), 1e-5), lw=lw, label=r["label"])
+            ax[0].loglog(
+                x,
+                np.maximum(np.quantile(reg, 0.9, axis=0), 1e-5),
+                lw=lw * 0.7,
+                ls="--",
+                color=line.get_color(),
+            )
             for k, (e, ls) in enumerate(zip(EPSILONS, ("-", ":"), strict=True)):
                 p = (reg <= e).mean(axis=0)
                 ax[1 + k].semilogx(x, p, lw=lw, ls=ls, color=line.get_color(), label=r["label"])
-        ax[0].set(xlabel="samples", ylabel="simple regret / best E[Q]",
-                  title=f"{o}: mean (solid) and 90th percentile (dashed)")
+        ax[0].set(
+            xlabel="samples",
+            ylabel="simple regret / best E[Q]",
+            title=f"{o}: mean (solid) and 90th percentile (dashed)",
+        )
         for k, e in enumerate(EPSILONS):
             ax[1 + k].axhline(TARGET, color="k", lw=0.6)
-            ax[1 + k].set(xlabel="samples", ylabel=f"P(recommendation {int(e * 100)} %-good)",
-                          ylim=(-0.02, 1.02), title=f"{o}: ε = {int(e * 100)} % of best E[Q]")
+            ax[1 + k].set(
+                xlabel="samples",
+                ylabel=f"P(recommendation {int(e * 100)} %-good)",
+                ylim=(-0.02, 1.02),
+                title=f"{o}: ε = {int(e * 100)} % of best E[Q]",
+            )
         ax[0].legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(out / f"policies_{o}.png", dpi=110)
@@ -504,8 +630,12 @@ def plot(results: list[dict[str, Any]], tables: dict[str, RewardTable], out: Pat
                 good = mu[r["recs"][:, :, r["rule"]]] >= 0.99 * mu.max()
                 ax[0, j].semilogx(r["checks"], good.mean(axis=0), label=f"W = {r['parallel']}")
             ax[0, j].axhline(TARGET, color="k", lw=0.6)
-            ax[0, j].set(title=f"{o}: {DEFAULT_LABEL}, ε = 1 %", xlabel="samples",
-                         ylabel="P(1 %-good)", ylim=(-0.02, 1.02))
+            ax[0, j].set(
+                title=f"{o}: {DEFAULT_LABEL}, ε = 1 %",
+                xlabel="samples",
+                ylabel="P(1 %-good)",
+                ylim=(-0.02, 1.02),
+            )
             ax[0, j].legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(out / "policies_parallel.png", dpi=110)
@@ -538,25 +668,32 @@ def _load(path: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--objects", default=",".join(DEFAULT_OBJECTS))
-    p.add_argument("--policies", default=",".join(DEFAULT_CONFIGS),
-                   help=f"configuration labels, from {', '.join(CONFIGS)}")
+    p.add_argument(
+        "--policies",
+        default=",".join(DEFAULT_CONFIGS),
+        help=f"configuration labels, from {', '.join(CONFIGS)}",
+    )
     p.add_argument("--runs", type=int, default=100)
-    p.add_argument("--parallel", default="16,64",
-                   help="pulls in flight for the default policy ('' for none)")
+    p.add_argument(
+        "--parallel", default="16,64", help="pulls in flight for the default policy ('' for none)"
+    )
     p.add_argument("--batches", type=int, default=4, help="batches in flight (parallel runs)")
-    p.add_argument("--horizon-scale", type=float, default=1.0,
-                   help="multiplies every configuration's horizon")
+    p.add_argument(
+        "--horizon-scale", type=float, default=1.0, help="multiplies every configuration's horizon"
+    )
     p.add_argument("--fc-policies", default=",".join(FIXED_CONFIDENCE))
     p.add_argument("--fc-epsilon", type=float, default=0.1)
     p.add_argument("--fc-delta", type=float, default=0.05)
     p.add_argument("--fc-cap", type=int, default=1_000_000)
     p.add_argument("--seed", type=int, default=8)
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
-    p.add_argument("--quick", action="store_true",
-                   help="smoke run: 8 runs, horizons / 20, one object")
+    p.add_argument(
+        "--quick", action="store_true", help="smoke run: 8 runs, horizons / 20, one object"
+    )
     p.add_argument("--out", type=Path, default=RESULTS)
-    p.add_argument("--report-only", action="store_true",
-                   help="redraw tables and figures from the saved runs")
+    p.add_argument(
+        "--report-only", action="store_true", help="redraw tables and figures from the saved runs"
+    )
     p.add_argument("--force", action="store_true", help="rerun jobs that have saved results")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -589,18 +726,32 @@ def main(argv: list[str] | None = None) -> int:
         todo = [j for j in jobs if args.force or not path(*j).exists()]
         # Longest first, so the workers finish together.
         todo.sort(key=lambda j: -(CONFIGS[j[2]].horizon * (1 if j[3] <= 1 else 0.3)))
-        log.info("%d of %d jobs to run (%d cached in %s)", len(todo), len(jobs),
-                 len(jobs) - len(todo), cache)
+        log.info(
+            "%d of %d jobs to run (%d cached in %s)",
+            len(todo),
+            len(jobs),
+            len(jobs) - len(todo),
+            cache,
+        )
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             futs = {}
             for j in todo:
                 kind, o, lb, w = j
                 if kind == "c":
-                    fut = pool.submit(run_config, o, lb, args.runs, args.seed, w,
-                                      args.batches, args.horizon_scale)
+                    fut = pool.submit(
+                        run_config, o, lb, args.runs, args.seed, w, args.batches, args.horizon_scale
+                    )
                 else:
-                    fut = pool.submit(run_fixed_confidence, o, lb, args.runs, args.seed,
-                                      args.fc_epsilon, args.fc_delta, args.fc_cap)
+                    fut = pool.submit(
+                        run_fixed_confidence,
+                        o,
+                        lb,
+                        args.runs,
+                        args.seed,
+                        args.fc_epsilon,
+                        args.fc_delta,
+                        args.fc_cap,
+                    )
                 futs[fut] = j
             for fut in as_completed(futs):
                 _save(path(*futs[fut]), [fut.result()], [])

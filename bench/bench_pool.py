@@ -130,11 +130,18 @@ class Run:
         return self.samples / (self.driver_cpu_s + self.actor_cpu_s)
 
 
-def _config(seed: int, budget: int = BUDGET, snapshot_interval_s: float = 0.1,
-            batch: int = BATCH) -> JobConfig:
-    return JobConfig(seed=seed, budget=budget, batch_size=batch, max_in_flight=IN_FLIGHT,
-                     stop_on_single_arm=False, stop_on_confidence=False,
-                     snapshot_interval_s=snapshot_interval_s)
+def _config(
+    seed: int, budget: int = BUDGET, snapshot_interval_s: float = 0.1, batch: int = BATCH
+) -> JobConfig:
+    return JobConfig(
+        seed=seed,
+        budget=budget,
+        batch_size=batch,
+        max_in_flight=IN_FLIGHT,
+        stop_on_single_arm=False,
+        stop_on_confidence=False,
+        snapshot_interval_s=snapshot_interval_s,
+    )
 
 
 async def _job(sampler: Any, config: JobConfig, policy: str = "uniform") -> tuple[float, Any]:
@@ -174,8 +181,9 @@ def _daemon_cpu(actor_pids: set[int]) -> float:
     return total
 
 
-def _throughput(name: str, cores: int, run: Callable[[], Any],
-                pool: SamplerPool | None = None) -> Run:
+def _throughput(
+    name: str, cores: int, run: Callable[[], Any], pool: SamplerPool | None = None
+) -> Run:
     before = pool.stats() if pool is not None else None
     pids = {a.pid for a in before.actors} if before is not None else set()
     d0 = _daemon_cpu(pids) if pool is not None else 0.0
@@ -188,11 +196,13 @@ def _throughput(name: str, cores: int, run: Callable[[], Any],
     if pool is not None and before is not None:
         after = pool.stats().actors
         actors = sum(a.cpu_s - b.cpu_s for a, b in zip(after, before.actors, strict=True))
-        faults = sum(a.minor_faults - b.minor_faults
-                     for a, b in zip(after, before.actors, strict=True))
+        faults = sum(
+            a.minor_faults - b.minor_faults for a, b in zip(after, before.actors, strict=True)
+        )
         daemons = _daemon_cpu(pids) - d0
-    return Run(name, cores, final.samples / wall, wall, driver, actors, final.samples,
-               daemons, faults)
+    return Run(
+        name, cores, final.samples / wall, wall, driver, actors, final.samples, daemons, faults
+    )
 
 
 def _ceiling_child(spec: JobSpec, barrier: Any, out: Any) -> None:
@@ -220,8 +230,7 @@ def _machine_ceiling(spec: JobSpec) -> dict[str, float]:
     rates: dict[int, list[float]] = {}
     for n in (1, 2):
         barrier, out = ctx.Barrier(n), ctx.Queue()
-        procs = [ctx.Process(target=_ceiling_child, args=(spec, barrier, out))
-                 for _ in range(n)]
+        procs = [ctx.Process(target=_ceiling_child, args=(spec, barrier, out)) for _ in range(n)]
         for p in procs:
             p.start()
         got = [out.get(timeout=300) for _ in range(n * ROUNDS)]
@@ -236,10 +245,10 @@ def _machine_ceiling(spec: JobSpec) -> dict[str, float]:
 
 def _evaluator(gpis: GPIS, n: int, seed: int) -> GraspEvaluator:
     mp = mass_properties(gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, n,
-                               np.random.default_rng(seed))
-    return GraspEvaluator(gpis, list(plans), center_of_mass=mp.center_of_mass,
-                          torque_scale=mp.torque_scale)
+    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, n, np.random.default_rng(seed))
+    return GraspEvaluator(
+        gpis, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
+    )
 
 
 def main() -> int:
@@ -280,9 +289,13 @@ def main() -> int:
             out[name] = (pool, sampler, n)
         return out
 
-    def phase(live: dict[str, tuple[SamplerPool, Any, int]], into: dict[str, list[Run]],
-              baselines: dict[str, Any] | None = None, rounds: int = ROUNDS,
-              config: Callable[[int], JobConfig] = _config) -> None:
+    def phase(
+        live: dict[str, tuple[SamplerPool, Any, int]],
+        into: dict[str, list[Run]],
+        baselines: dict[str, Any] | None = None,
+        rounds: int = ROUNDS,
+        config: Callable[[int], JobConfig] = _config,
+    ) -> None:
         """``rounds`` rounds over ``live`` and the in-process ``baselines``, interleaved.
 
         Odd rounds run the samplers in reverse order (A B C, C B A, ...): a
@@ -293,7 +306,7 @@ def main() -> int:
         order = [*(baselines or {}).items(), *live.items()]
         for r in range(rounds):
             log.info("%s: round %d/%d", ", ".join(live), r + 1, rounds)
-            for name, what in (order if r % 2 == 0 else order[::-1]):
+            for name, what in order if r % 2 == 0 else order[::-1]:
                 if isinstance(what, tuple):
                     pool, sampler, n = what
                     run = _throughput(name, n, lambda r=r, s=sampler: _job(s, config(r)), pool)
@@ -318,7 +331,8 @@ def main() -> int:
         two_wall = sum(r.wall_s for r in runs["pool, 2 actors"])
         pool_stats["uniform_util"] = [
             (a.busy_s - b.busy_s) / two_wall
-            for a, b in zip(p2.stats().actors, util_before.actors, strict=True)]
+            for a, b in zip(p2.stats().actors, util_before.actors, strict=True)
+        ]
         pool_stats["uniform_job"] = live["pool, 2 actors"][1].stats()
     finally:
         close(live)
@@ -330,8 +344,13 @@ def main() -> int:
     try:
         long_batch = suggested_batch(live[LONG_NAME][1])
         pool_stats["long_batch"] = long_batch
-        phase(live, runs, baselines={LONG_PIECES: pieces}, rounds=LONG_ROUNDS,
-              config=lambda r: _config(r, budget=LONG_BUDGET, batch=long_batch))
+        phase(
+            live,
+            runs,
+            baselines={LONG_PIECES: pieces},
+            rounds=LONG_ROUNDS,
+            config=lambda r: _config(r, budget=LONG_BUDGET, batch=long_batch),
+        )
     finally:
         close(live)
     # The heap A/B: the same pool with glibc's adaptive heap thresholds (what the
@@ -350,8 +369,9 @@ def main() -> int:
         # Shrinking active set: successive elimination on a cold job.
         before = pool2.stats()
         se = pool2.open_job(spec, job_id="bench-se")
-        se_wall, se_final = asyncio.run(_job(se, _config(7, budget=4_000_000),
-                                             "successive_elimination"))
+        se_wall, se_final = asyncio.run(
+            _job(se, _config(7, budget=4_000_000), "successive_elimination")
+        )
         pool_stats["se_util"] = pool2.stats().utilisation(before)
         pool_stats["se_job"] = se.stats()
         pool_stats["se_final"] = se_final
@@ -394,34 +414,45 @@ def _memory(pool: SamplerPool, gpis: GPIS) -> list[dict[str, Any]]:
         sampler.close()
         time.sleep(0.3)
         freed = asyncio.run(pool.memory())
-        out.append({
-            "arms": n, "spec_mb": stats.spec_bytes / 2**20,
-            "cache_mb": sum(m.cache_bytes.get(key, 0) for m in held) / 2**20,
-            "rss_idle_mb": sum(m.rss_bytes for m in idle) / 2**20,
-            "rss_held_mb": sum(m.rss_bytes for m in held) / 2**20,
-            "rss_after_mb": sum(m.rss_bytes for m in freed) / 2**20,
-            "actors": len(held), "dup": stats.duplicate_build_ratio,
-        })
+        out.append(
+            {
+                "arms": n,
+                "spec_mb": stats.spec_bytes / 2**20,
+                "cache_mb": sum(m.cache_bytes.get(key, 0) for m in held) / 2**20,
+                "rss_idle_mb": sum(m.rss_bytes for m in idle) / 2**20,
+                "rss_held_mb": sum(m.rss_bytes for m in held) / 2**20,
+                "rss_after_mb": sum(m.rss_bytes for m in freed) / 2**20,
+                "actors": len(held),
+                "dup": stats.duplicate_build_ratio,
+            }
+        )
     return out
 
 
-def _paired(runs: dict[str, list[Run]], num: str, den: str, *,
-            per_core: bool = False) -> list[float]:
+def _paired(
+    runs: dict[str, list[Run]], num: str, den: str, *, per_core: bool = False
+) -> list[float]:
     """``num``'s rate over ``den``'s, round by round (per core of ``num`` if asked)."""
-    return [a.samples_per_s / (a.cores if per_core else 1) / b.samples_per_s
-            for a, b in zip(runs[num], runs[den], strict=True)]
+    return [
+        a.samples_per_s / (a.cores if per_core else 1) / b.samples_per_s
+        for a, b in zip(runs[num], runs[den], strict=True)
+    ]
 
 
 def _spread(x: list[float], fmt: str = "{:.2f}") -> str:
     """``"median (min–max)"`` of ``x``."""
-    return (f"{fmt.format(float(np.median(x)))} ({fmt.format(min(x))}–"
-            f"{fmt.format(max(x))})")
+    return f"{fmt.format(float(np.median(x)))} ({fmt.format(min(x))}–{fmt.format(max(x))})"
 
 
-def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, float],
-            memory: list[dict[str, Any]], spec: JobSpec,
-            load: tuple[tuple[float, ...], tuple[float, ...]],
-            ceiling: dict[str, float]) -> int:
+def _report(
+    runs: dict[str, list[Run]],
+    ps: dict[str, Any],
+    first: dict[str, float],
+    memory: list[dict[str, Any]],
+    spec: JobSpec,
+    load: tuple[tuple[float, ...], tuple[float, ...]],
+    ceiling: dict[str, float],
+) -> int:
     best = {k: max(v, key=lambda r: r.samples_per_s) for k, v in runs.items()}
     base = best["in-process"].samples_per_s
     base_pieces = best["in-process pieces"].samples_per_s
@@ -431,21 +462,25 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     pairs_long = _paired(runs, LONG_NAME, LONG_ONE)
     pairs = _paired(runs, "pool, 2 actors", "pool, 1 actor")
     pairs_eff = _paired(runs, "pool, 2 actors", "in-process", per_core=True)
-    scaling_long, scaling, eff_paired = (float(np.median(x))
-                                         for x in (pairs_long, pairs, pairs_eff))
+    scaling_long, scaling, eff_paired = (
+        float(np.median(x)) for x in (pairs_long, pairs, pairs_eff)
+    )
     best_scaling_long = best[LONG_NAME].samples_per_s / best[LONG_ONE].samples_per_s
     best_scaling = two / one
     two_run = best["pool, 2 actors"]
     one_rate = best["pool, 1 actor"].samples / best["pool, 1 actor"].actor_cpu_s  # per CPU-s
-    overhead_cores = (2 * one_rate * (two_run.driver_cpu_s + two_run.daemon_cpu_s)
-                      / two_run.samples)
+    overhead_cores = 2 * one_rate * (two_run.driver_cpu_s + two_run.daemon_cpu_s) / two_run.samples
     # Per core against the in-process samplers on the same workload (long-job
     # rows: larger pieces, so more samples per CPU-second for everyone).
     base_long = best[LONG_PIECES].samples_per_s
-    efficiency = {k: r.samples_per_s / r.cores / (base_long if k in LONG_ROWS else base)
-                  for k, r in best.items()}
-    vs_pieces = {k: r.samples_per_s / r.cores / (base_long if k in LONG_ROWS else base_pieces)
-                 for k, r in best.items()}
+    efficiency = {
+        k: r.samples_per_s / r.cores / (base_long if k in LONG_ROWS else base)
+        for k, r in best.items()
+    }
+    vs_pieces = {
+        k: r.samples_per_s / r.cores / (base_long if k in LONG_ROWS else base_pieces)
+        for k, r in best.items()
+    }
     two_proc_base = max(ceiling["one"], base, base_pieces)
     strict = {k: r.samples_per_s / r.cores / max(base, base_pieces) for k, r in best.items()}
     cpu = platform.processor() or platform.machine()
@@ -455,11 +490,13 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
                 cpu = line.split(":", 1)[1].strip()
                 break
     lines = [
-        "# Ray actor pool benchmark", "",
+        "# Ray actor pool benchmark",
+        "",
         f"`.venv/bin/python bench/bench_pool.py` — {datetime.date.today().isoformat()}, "
         f"{cpu}, {os.cpu_count()} cores shared with other jobs (load average "
         f"{load[0][0]:.1f} at the start, {load[1][0]:.1f} at the end); Python "
-        f"{platform.python_version()}, numpy {np.__version__}, ray {ray.__version__}.", "",
+        f"{platform.python_version()}, numpy {np.__version__}, ray {ray.__version__}.",
+        "",
         f"Workload: {OBJECT} GPIS, {ARMS} grasp plans ({spec.num_blocks} blocks of "
         f"{spec.block_arms} arms, pieces of at most {spec.piece_samples} samples), `uniform` "
         f"policy, batches of {BATCH:,} pulls, {IN_FLIGHT} in flight, {BUDGET:,} samples per "
@@ -467,7 +504,8 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"round, each row its best round. Long-job rows: batches "
         f"of {ps['long_batch']:,} pulls, {LONG_BUDGET:,} samples per run, "
         f"{LONG_ROUNDS} rounds, compared per core with the in-process pieces sampler on that work "
-        f"(larger pieces: more samples per CPU-second for every sampler).", "",
+        f"(larger pieces: more samples per CPU-second for every sampler).",
+        "",
         "| sampler | cores | samples/s | per core vs in-process | per core vs in-process "
         "pieces | best run (s) | driver CPU (s) | actor CPU (s) | samples per CPU-s | "
         "page faults per M samples |",
@@ -475,13 +513,16 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     ]
     for k, r in best.items():
         plain = "—" if k in LONG_ROWS else f"{efficiency[k]:.0%}"
-        lines.append(f"| {k} | {r.cores} | {r.samples_per_s:,.0f} | {plain} | "
-                     f"{vs_pieces[k]:.0%} | {r.wall_s:.2f} | "
-                     f"{r.driver_cpu_s:.2f} | {r.actor_cpu_s:.2f} | "
-                     f"{r.samples_per_cpu_s:,.0f} | {1e6 * r.faults / r.samples:,.0f} |")
+        lines.append(
+            f"| {k} | {r.cores} | {r.samples_per_s:,.0f} | {plain} | "
+            f"{vs_pieces[k]:.0%} | {r.wall_s:.2f} | "
+            f"{r.driver_cpu_s:.2f} | {r.actor_cpu_s:.2f} | "
+            f"{r.samples_per_cpu_s:,.0f} | {1e6 * r.faults / r.samples:,.0f} |"
+        )
     uj, sj, hf = ps["uniform_job"], ps["se_job"], ps["heap_fixed"]
     lines += [
-        "", f"- Scaling 1 → 2 actors, the median of same-round ratios (range over the "
+        "",
+        f"- Scaling 1 → 2 actors, the median of same-round ratios (range over the "
         f"rounds; best round against best round): **{_spread(pairs_long)}×** on long jobs "
         f"({LONG_CALL_S * 1e3:.0f} ms calls, the service's jobs with deadlines of 4 s or more "
         f"and its default jobs; batches of {ps['long_batch']:,} pulls, the pool's preferred "
@@ -531,19 +572,28 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
         f"{', '.join(f'{u:.0%}' for u in ps['se_util'])}; duplicate-build ratio "
         f"{sj.duplicate_build_ratio:.2f} ({sj.builds} builds of {sj.arms_built} arms); "
         f"busy s by actor {', '.join(f'{v:.2f}' for v in sj.busy_by_actor.values())}.",
-        "", "Time from a cold job's start to its first anytime result (first batch of "
-        f"{BATCH:,} pulls over {ARMS} arms; every arm is built first):", "",
-        "| sampler | first result (s) |", "|---|---:|",
+        "",
+        "Time from a cold job's start to its first anytime result (first batch of "
+        f"{BATCH:,} pulls over {ARMS} arms; every arm is built first):",
+        "",
+        "| sampler | first result (s) |",
+        "|---|---:|",
     ]
     lines += [f"| {k} | {v:.3f} |" for k, v in first.items()]
-    lines += ["", "Actor memory per job (2 actors, summed; RSS from psutil):", "",
-              "| arms | spec (MB) | line cache (MB) | RSS idle (MB) | RSS holding the job "
-              "(MB) | RSS after it ended (MB) | duplicate builds |",
-              "|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [
+        "",
+        "Actor memory per job (2 actors, summed; RSS from psutil):",
+        "",
+        "| arms | spec (MB) | line cache (MB) | RSS idle (MB) | RSS holding the job "
+        "(MB) | RSS after it ended (MB) | duplicate builds |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for m in memory:
-        lines.append(f"| {m['arms']} | {m['spec_mb']:.2f} | {m['cache_mb']:.1f} | "
-                     f"{m['rss_idle_mb']:.0f} | {m['rss_held_mb']:.0f} | "
-                     f"{m['rss_after_mb']:.0f} | {m['dup']:.2f} |")
+        lines.append(
+            f"| {m['arms']} | {m['spec_mb']:.2f} | {m['cache_mb']:.1f} | "
+            f"{m['rss_idle_mb']:.0f} | {m['rss_held_mb']:.0f} | "
+            f"{m['rss_after_mb']:.0f} | {m['dup']:.2f} |"
+        )
     text = "\n".join(lines) + "\n"
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "pool.md").write_text(text)
@@ -554,11 +604,14 @@ def _report(runs: dict[str, list[Run]], ps: dict[str, Any], first: dict[str, flo
     # configuration; it is reported, and flagged when below the target.
     ok = scaling_long >= TARGET_SCALING and eff_paired >= TARGET_EFFICIENCY
     if not ok:
-        log.error("below target: scaling %.2f on long jobs (%.0f ms calls), efficiency %.2f",
-                  scaling_long, LONG_CALL_S * 1e3, eff_paired)
+        log.error(
+            "below target: scaling %.2f on long jobs (%.0f ms calls), efficiency %.2f",
+            scaling_long,
+            LONG_CALL_S * 1e3,
+            eff_paired,
+        )
     if scaling < TARGET_SCALING:
-        log.warning("with 50 ms calls the scaling is %.2f (below %.1f)", scaling,
-                    TARGET_SCALING)
+        log.warning("with 50 ms calls the scaling is %.2f (below %.1f)", scaling, TARGET_SCALING)
     return 0 if ok else 1
 
 
@@ -566,22 +619,35 @@ def _plot(best: dict[str, Run], ps: dict[str, Any], efficiency: dict[str, float]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
     names = list(best)
     vals = [best[k].samples_per_s / 1e3 for k in names]
-    bars = ax1.bar(range(len(names)), vals,
-                   color=["#888", "#aaa", "#4a7ab5", "#2b5b95", "#bbb", "#6a9ad5",
-                          "#1b3b65", "#c06040"][:len(names)])
+    bars = ax1.bar(
+        range(len(names)),
+        vals,
+        color=["#888", "#aaa", "#4a7ab5", "#2b5b95", "#bbb", "#6a9ad5", "#1b3b65", "#c06040"][
+            : len(names)
+        ],
+    )
     for b, k in zip(bars, names, strict=True):
-        ax1.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{efficiency[k]:.0%}/core",
-                 ha="center", va="bottom", fontsize=8)
+        ax1.text(
+            b.get_x() + b.get_width() / 2,
+            b.get_height(),
+            f"{efficiency[k]:.0%}/core",
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
     ax1.set_xticks(range(len(names)), [n.replace(", ", "\n") for n in names], fontsize=8)
     ax1.set_ylabel("thousand samples / s")
     ax1.set_title("throughput (warm caches)")
     width = 0.35
-    for i, (key, label) in enumerate((("uniform_util", "uniform"),
-                                      ("se_util", "successive elimination"))):
+    for i, (key, label) in enumerate(
+        (("uniform_util", "uniform"), ("se_util", "successive elimination"))
+    ):
         u = ps[key]
         ax2.bar(np.arange(len(u)) + i * width, [100 * x for x in u], width, label=label)
-    ax2.set_xticks(np.arange(len(ps["uniform_util"])) + width / 2,
-                   [f"actor {i}" for i in range(len(ps["uniform_util"]))])
+    ax2.set_xticks(
+        np.arange(len(ps["uniform_util"])) + width / 2,
+        [f"actor {i}" for i in range(len(ps["uniform_util"]))],
+    )
     ax2.set_ylabel("busy %")
     ax2.set_ylim(0, 105)
     ax2.set_title("utilisation, 2 actors")

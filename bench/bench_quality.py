@@ -82,8 +82,7 @@ def random_grasps(rng: np.random.Generator, batch: int, m: int) -> Grasps:
     contacts = radius * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
     inward = angle + np.pi + rng.normal(0.0, 0.4, (batch, m))
     normals = np.stack([np.cos(inward), np.sin(inward)], axis=-1)
-    return Grasps(contacts, normals, rng.normal(0.0, 0.1, (batch, 2)),
-                  rng.uniform(0.1, 1.0, batch))
+    return Grasps(contacts, normals, rng.normal(0.0, 0.1, (batch, 2)), rng.uniform(0.1, 1.0, batch))
 
 
 def best_time(fn: Callable[[], object], repeats: int) -> float:
@@ -114,11 +113,23 @@ def bench(rng: np.random.Generator, m: int, methods: tuple[str, ...]) -> list[Ro
     valid = np.ones(g.contacts.shape[:2], dtype=bool)
 
     def vectorised(method: str, n: int = N_VECTORISED) -> np.ndarray:
-        return ferrari_canny(g.contacts[:n], g.normals[:n], valid[:n], g.center_of_mass[:n],
-                             g.torque_scale, g.friction[:n], method=method)
+        return ferrari_canny(
+            g.contacts[:n],
+            g.normals[:n],
+            valid[:n],
+            g.center_of_mass[:n],
+            g.torque_scale,
+            g.friction[:n],
+            method=method,
+        )
 
-    wrenches = contact_wrenches(g.contacts[:N_QHULL], g.normals[:N_QHULL],
-                                g.center_of_mass[:N_QHULL], g.torque_scale, g.friction[:N_QHULL])
+    wrenches = contact_wrenches(
+        g.contacts[:N_QHULL],
+        g.normals[:N_QHULL],
+        g.center_of_mass[:N_QHULL],
+        g.torque_scale,
+        g.friction[:N_QHULL],
+    )
     reference = qhull_quality(wrenches)
     rows = [Row(m, "qhull loop", N_QHULL, best_time(lambda: qhull_quality(wrenches), 3))]
     for method in methods:
@@ -135,13 +146,17 @@ def speedups(rows: list[Row]) -> list[float]:
 
 
 def markdown(rows: list[Row]) -> str:
-    lines = ["| m | method | grasps | total (ms) | per grasp (µs) | speed-up vs qhull "
-             "| max abs diff vs qhull |",
-             "|---|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| m | method | grasps | total (ms) | per grasp (µs) | speed-up vs qhull "
+        "| max abs diff vs qhull |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
     for r, speedup in zip(rows, speedups(rows), strict=True):
         error = "—" if r.max_error is None else f"{r.max_error:.1e}"
-        lines.append(f"| {r.m} | {r.method} | {r.grasps:,} | {1e3 * r.seconds:.1f} "
-                     f"| {r.per_grasp_us:.3f} | {speedup:.0f}× | {error} |")
+        lines.append(
+            f"| {r.m} | {r.method} | {r.grasps:,} | {1e3 * r.seconds:.1f} "
+            f"| {r.per_grasp_us:.3f} | {speedup:.0f}× | {error} |"
+        )
     return "\n".join(lines)
 
 
@@ -160,8 +175,14 @@ def plot(rows: list[Row], path: Path) -> None:
     labels = [f"m={r.m}\n{r.method}" for r in rows]
     colours = ["tab:gray" if r.method == "qhull loop" else "tab:blue" for r in rows]
     bars = ax.bar(labels, [r.per_grasp_us for r in rows], color=colours)
-    ax.bar_label(bars, labels=["" if r.method == "qhull loop" else f"{s:.0f}×"
-                               for r, s in zip(rows, speedups(rows), strict=True)], fontsize=8)
+    ax.bar_label(
+        bars,
+        labels=[
+            "" if r.method == "qhull loop" else f"{s:.0f}×"
+            for r, s in zip(rows, speedups(rows), strict=True)
+        ],
+        fontsize=8,
+    )
     ax.set_yscale("log")
     ax.set_ylabel("time per grasp (µs, log scale)")
     ax.set_title("Ferrari–Canny L1 quality: vectorised numpy vs per-grasp qhull")
@@ -176,16 +197,21 @@ def main() -> int:
     rows = bench(rng, 2, ("closed_form", "general"))
     rows += bench(rng, 3, ("general",)) + bench(rng, 4, ("general",))
 
-    speedup = next(s for r, s in zip(rows, speedups(rows), strict=True)
-                   if r.method == "closed_form")
+    speedup = next(
+        s for r, s in zip(rows, speedups(rows), strict=True) if r.method == "closed_form"
+    )
     met = speedup >= TARGET_SPEEDUP
-    header = (f"Machine: {cpu_model()}, {os.cpu_count()} cores, OPENBLAS_NUM_THREADS="
-              f"{os.environ['OPENBLAS_NUM_THREADS']}; Python {platform.python_version()}, "
-              f"numpy {np.__version__}, scipy {scipy.__version__}; "
-              f"{datetime.date.today().isoformat()}.")
-    report = (f"{header}\n\n{markdown(rows)}\n\n"
-              f"m = 2 closed form vs qhull: {speedup:.0f}× faster "
-              f"(target ≥ {TARGET_SPEEDUP:.0f}×: {'met' if met else 'NOT met'}).\n")
+    header = (
+        f"Machine: {cpu_model()}, {os.cpu_count()} cores, OPENBLAS_NUM_THREADS="
+        f"{os.environ['OPENBLAS_NUM_THREADS']}; Python {platform.python_version()}, "
+        f"numpy {np.__version__}, scipy {scipy.__version__}; "
+        f"{datetime.date.today().isoformat()}."
+    )
+    report = (
+        f"{header}\n\n{markdown(rows)}\n\n"
+        f"m = 2 closed form vs qhull: {speedup:.0f}× faster "
+        f"(target ≥ {TARGET_SPEEDUP:.0f}×: {'met' if met else 'NOT met'}).\n"
+    )
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "quality.md").write_text(report)
     plot(rows, RESULTS / "quality.png")

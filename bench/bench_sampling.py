@@ -105,16 +105,23 @@ class Setup:
 def make_setup(obj: str, n: int, arms: int) -> Setup:
     gp = GPIS(seed=0).fit(make_object(obj, n).observations)
     mp = mass_properties(gp)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, arms,
-                               np.random.default_rng(SEED))
-    ev = GraspEvaluator(gp, list(plans), center_of_mass=mp.center_of_mass,
-                        torque_scale=mp.torque_scale, friction=FRICTION)
+    plans = random_grasp_plans(
+        mp.center_of_mass, mp.torque_scale, arms, np.random.default_rng(SEED)
+    )
+    ev = GraspEvaluator(
+        gp,
+        list(plans),
+        center_of_mass=mp.center_of_mass,
+        torque_scale=mp.torque_scale,
+        friction=FRICTION,
+    )
     ev.prepare(np.arange(arms))  # set-up, excluded from every timing below
     return Setup(obj, n, ev)
 
 
-def pull_round(ev: GraspEvaluator, arms: int, batch_arms: int, count: int,
-               rng: np.random.Generator) -> None:
+def pull_round(
+    ev: GraspEvaluator, arms: int, batch_arms: int, count: int, rng: np.random.Generator
+) -> None:
     """Every one of the first ``arms`` arms pulled ``count`` times, ``batch_arms`` per call."""
     for start in range(0, arms, batch_arms):
         sel = np.arange(start, min(start + batch_arms, arms))
@@ -138,9 +145,9 @@ class Clock:
         self._last = t
 
 
-def staged_sample_contacts(dist: LineDistributions, count: int, rng: np.random.Generator,
-                           rows: np.ndarray, clock: Clock
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def staged_sample_contacts(
+    dist: LineDistributions, count: int, rng: np.random.Generator, rows: np.ndarray, clock: Clock
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``lines.sample_contacts`` step by step, with a clock lap after each stage.
 
     Mirrors the library's code (segment tables ``seg_gain``/``seg_mean``/
@@ -186,8 +193,9 @@ def staged_sample_contacts(dist: LineDistributions, count: int, rng: np.random.G
     return contact, normals, valid
 
 
-def staged_pull(ev: GraspEvaluator, arms: np.ndarray, count: int, rng: np.random.Generator,
-                clock: Clock) -> np.ndarray:
+def staged_pull(
+    ev: GraspEvaluator, arms: np.ndarray, count: int, rng: np.random.Generator, clock: Clock
+) -> np.ndarray:
     """``GraspEvaluator.pull`` for equal counts of two-line arms, with stage laps; (A, count)."""
     rows = ev.cache.rows(ev._line_ids(arms))
     c, n, v = staged_sample_contacts(ev.cache.dist, count, rng, rows, clock)
@@ -205,8 +213,7 @@ def mirror_check(ev: GraspEvaluator, arms: np.ndarray, count: int) -> str:
     """Whether the staged code reproduces the library's draws and rewards exactly."""
     rows = ev.cache.rows(ev._line_ids(arms))
     try:
-        mine = staged_sample_contacts(ev.cache.dist, count, np.random.default_rng(1), rows,
-                                      Clock())
+        mine = staged_sample_contacts(ev.cache.dist, count, np.random.default_rng(1), rows, Clock())
         q_mine = staged_pull(ev, arms, count, np.random.default_rng(2), Clock())
     except (AttributeError, ValueError, IndexError) as exc:
         return f"FAILED ({type(exc).__name__}: {exc}) — library layout changed"
@@ -260,8 +267,15 @@ def breakdown(setup: Setup, arms: int, count: int, repeats: int) -> Breakdown:
     pull_s = min(pull_times)
     rows = ev.cache.rows(ev._line_ids(sel))
     _, _, valid = sample_contacts(ev.cache.dist, count, rng, rows=rows)
-    return Breakdown(setup.obj, count, arms, best, pull_s, int(ev.cache.dist.rank[rows].max()),
-                     float(valid.mean()))
+    return Breakdown(
+        setup.obj,
+        count,
+        arms,
+        best,
+        pull_s,
+        int(ev.cache.dist.rank[rows].max()),
+        float(valid.mean()),
+    )
 
 
 def flops_per_sample(L: int, r: int, m: int = 2) -> dict[str, float]:
@@ -278,26 +292,36 @@ def flops_per_sample(L: int, r: int, m: int = 2) -> dict[str, float]:
     return out
 
 
-def measure(setup: Setup, arm_counts: list[int], counts: list[int], shape_arms: list[int],
-            batch_arms: int, repeats: int
-            ) -> tuple[list[tuple[str, int, int, int, float]], list[tuple[str, int, int, float]],
-                       list[Breakdown]]:
+def measure(
+    setup: Setup,
+    arm_counts: list[int],
+    counts: list[int],
+    shape_arms: list[int],
+    batch_arms: int,
+    repeats: int,
+) -> tuple[
+    list[tuple[str, int, int, int, float]], list[tuple[str, int, int, float]], list[Breakdown]
+]:
     """Throughput rows, batch-shape rows and stage breakdowns of one object."""
     ev = setup.evaluator
     rng = np.random.default_rng([SEED, 1])
     tp = []
     for arms in arm_counts:
         for count in counts:
-            secs = best_time(lambda a=arms, c=count: pull_round(ev, a, batch_arms, c, rng),
-                             repeats, warm_up=True)
+            secs = best_time(
+                lambda a=arms, c=count: pull_round(ev, a, batch_arms, c, rng), repeats, warm_up=True
+            )
             tp.append((setup.obj, arms, batch_arms, count, secs))
     # The same work (the largest arm count × the extreme counts), cut differently.
     total_arms = max(shape_arms)
     shape = []
     for count in (min(counts), max(counts)):
         for batch in shape_arms:
-            secs = best_time(lambda b=batch, c=count: pull_round(ev, total_arms, b, c, rng),
-                             repeats, warm_up=True)
+            secs = best_time(
+                lambda b=batch, c=count: pull_round(ev, total_arms, b, c, rng),
+                repeats,
+                warm_up=True,
+            )
             shape.append((setup.obj, batch, count, total_arms * count / secs))
     items = [breakdown(setup, 100, count, repeats) for count in (min(counts), max(counts))]
     return tp, shape, items
@@ -305,62 +329,85 @@ def measure(setup: Setup, arm_counts: list[int], counts: list[int], shape_arms: 
 
 # ------------------------------------------------------------------ output
 def throughput_table(rows: list[tuple[str, int, int, int, float]]) -> str:
-    lines = ["| object | arms | arms per call | samples per arm per call | grasp samples "
-             f"| {clock_label()} (s) | grasp samples/s | vs 300k must | vs 1M aim |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| object | arms | arms per call | samples per arm per call | grasp samples "
+        f"| {clock_label()} (s) | grasp samples/s | vs 300k must | vs 1M aim |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for obj, arms, batch, count, secs in rows:
         rate = arms * count / secs
-        lines.append(f"| {obj} | {arms:,} | {batch} | {count:,} | {arms * count:,} "
-                     f"| {secs:.3f} | {rate / 1e3:,.0f}k | {rate / MUST:.2f}× "
-                     f"| {rate / AIM:.2f}× |")
+        lines.append(
+            f"| {obj} | {arms:,} | {batch} | {count:,} | {arms * count:,} "
+            f"| {secs:.3f} | {rate / 1e3:,.0f}k | {rate / MUST:.2f}× "
+            f"| {rate / AIM:.2f}× |"
+        )
     return "\n".join(lines)
 
 
 def breakdown_table(items: list[Breakdown], L: int) -> str:
     head = " | ".join(f"{s} (ns)" for s in STAGES)
-    lines = [f"| object | call | r | hit rate | {head} | staged total (ns) "
-             "| library pull (ns) | pull − staged (ns) | grasp samples/s (pull) |",
-             "|---|---|---:|---:|" + "---:|" * (len(STAGES) + 4)]
+    lines = [
+        f"| object | call | r | hit rate | {head} | staged total (ns) "
+        "| library pull (ns) | pull − staged (ns) | grasp samples/s (pull) |",
+        "|---|---|---:|---:|" + "---:|" * (len(STAGES) + 4),
+    ]
     for b in items:
-        cells = " | ".join(f"{b.ns(s):.0f} ({100 * b.seconds[s] / b.staged_total:.0f} %)"
-                           for s in STAGES)
+        cells = " | ".join(
+            f"{b.ns(s):.0f} ({100 * b.seconds[s] / b.staged_total:.0f} %)" for s in STAGES
+        )
         pull_ns = 1e9 * b.pull_s / b.samples
         staged_ns = 1e9 * b.staged_total / b.samples
-        lines.append(f"| {b.obj} | {b.arms} × {b.count} | {b.rank} | {b.hit_rate:.2f} "
-                     f"| {cells} | {staged_ns:.0f} | {pull_ns:.0f} | {pull_ns - staged_ns:.0f} "
-                     f"| {b.samples / b.pull_s / 1e3:,.0f}k |")
+        lines.append(
+            f"| {b.obj} | {b.arms} × {b.count} | {b.rank} | {b.hit_rate:.2f} "
+            f"| {cells} | {staged_ns:.0f} | {pull_ns:.0f} | {pull_ns - staged_ns:.0f} "
+            f"| {b.samples / b.pull_s / 1e3:,.0f}k |"
+        )
     return "\n".join(lines)
 
 
 def flops_table(items: list[Breakdown], L: int, peak: float) -> str:
-    lines = ["| object | call | flops / grasp sample | of which value matmul "
-             "| achieved GFLOP/s (pull) | share of 1-core peak | value matmul GFLOP/s "
-             "| normals / grasp sample |",
-             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| object | call | flops / grasp sample | of which value matmul "
+        "| achieved GFLOP/s (pull) | share of 1-core peak | value matmul GFLOP/s "
+        "| normals / grasp sample |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for b in items:
         fl = flops_per_sample(L, b.rank)
         total = sum(fl.values())
         rate = b.samples / b.pull_s
         mm = fl["value matmul"] * b.samples / b.seconds["value matmul"] / 1e9
-        lines.append(f"| {b.obj} | {b.arms} × {b.count} | {total:,.0f} "
-                     f"| {fl['value matmul']:,.0f} | {total * rate / 1e9:.2f} "
-                     f"| {100 * total * rate / 1e9 / peak:.1f} % | {mm:.1f} "
-                     f"| {2 * (b.rank + 2)} |")
+        lines.append(
+            f"| {b.obj} | {b.arms} × {b.count} | {total:,.0f} "
+            f"| {fl['value matmul']:,.0f} | {total * rate / 1e9:.2f} "
+            f"| {100 * total * rate / 1e9 / peak:.1f} % | {mm:.1f} "
+            f"| {2 * (b.rank + 2)} |"
+        )
     return "\n".join(lines)
 
 
-def plot(tp: list[tuple[str, int, int, int, float]], shape: list[tuple[str, int, int, float]],
-         items: list[Breakdown], path: Path) -> None:
+def plot(
+    tp: list[tuple[str, int, int, int, float]],
+    shape: list[tuple[str, int, int, float]],
+    items: list[Breakdown],
+    path: Path,
+) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     ax = axes[0]
     objects = list(dict.fromkeys(o for o, *_ in tp))
     configs = list(dict.fromkeys((a, c) for _, a, _, c, _ in tp))
     width = 0.8 / len(configs)
     for j, (arms, count) in enumerate(configs):
-        rates = [next(a * c / s for o, a, _, c, s in tp if o == obj and (a, c) == (arms, count))
-                 / 1e6 for obj in objects]
-        ax.bar(np.arange(len(objects)) + (j - (len(configs) - 1) / 2) * width, rates, width,
-               label=f"{arms} arms × {count}")
+        rates = [
+            next(a * c / s for o, a, _, c, s in tp if o == obj and (a, c) == (arms, count)) / 1e6
+            for obj in objects
+        ]
+        ax.bar(
+            np.arange(len(objects)) + (j - (len(configs) - 1) / 2) * width,
+            rates,
+            width,
+            label=f"{arms} arms × {count}",
+        )
     ax.axhline(MUST / 1e6, color="tab:red", ls="--", lw=1, label="must: 300k/s")
     ax.axhline(AIM / 1e6, color="tab:green", ls="--", lw=1, label="aim: 1M/s")
     ax.set_xticks(range(len(objects)), objects)
@@ -373,8 +420,12 @@ def plot(tp: list[tuple[str, int, int, int, float]], shape: list[tuple[str, int,
     for obj in objects:
         for count in sorted({c for o, _, c, _ in shape if o == obj}):
             pts = sorted((b, r) for o, b, c, r in shape if o == obj and c == count)
-            ax.plot([p[0] for p in pts], [p[1] / 1e6 for p in pts], "o-",
-                    label=f"{obj}, {count} samples/arm/call")
+            ax.plot(
+                [p[0] for p in pts],
+                [p[1] / 1e6 for p in pts],
+                "o-",
+                label=f"{obj}, {count} samples/arm/call",
+            )
     ax.axhline(MUST / 1e6, color="tab:red", ls="--", lw=1)
     ax.axhline(AIM / 1e6, color="tab:green", ls="--", lw=1)
     ax.set_xscale("log")
@@ -393,8 +444,9 @@ def plot(tp: list[tuple[str, int, int, int, float]], shape: list[tuple[str, int,
     pull = np.array([1e9 * b.pull_s / b.samples for b in items])
     ax.plot(range(len(items)), pull, "k_", ms=25, mew=2, label="library pull")
     ax.axhline(1e9 / AIM, color="tab:green", ls="--", lw=1, label="1M/s budget (1000 ns)")
-    ax.set_xticks(range(len(items)), [f"{b.obj}\n{b.arms}×{b.count}" for b in items],
-                  fontsize=6, rotation=20)
+    ax.set_xticks(
+        range(len(items)), [f"{b.obj}\n{b.arms}×{b.count}" for b in items], fontsize=6, rotation=20
+    )
     ax.set_ylabel("ns per grasp sample")
     ax.set_title("Where the time goes")
     ax.legend(fontsize=6, loc="upper left", ncol=2)
@@ -411,12 +463,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--arms", default="100,1000", help="arm counts, comma-separated")
     ap.add_argument("--batch-arms", type=int, default=100, help="arms per pull call")
     ap.add_argument("--counts", default="100,300,1000", help="samples per arm per call")
-    ap.add_argument("--shape-arms", default="10,25,100,400,1000",
-                    help="arms per call for the batch-shape table")
+    ap.add_argument(
+        "--shape-arms", default="10,25,100,400,1000", help="arms per call for the batch-shape table"
+    )
     ap.add_argument("--repeats", type=int, default=5, help="best of this many rounds")
     ap.add_argument("--peak-size", type=int, default=3000, help="matmul size for the peak")
-    ap.add_argument("--quick", action="store_true",
-                    help="one object, 100 arms, counts 100,300, 2 repeats")
+    ap.add_argument(
+        "--quick", action="store_true", help="one object, 100 arms, counts 100,300, 2 repeats"
+    )
     ap.add_argument("--out", default="sampling", help="results name (bench/results/<out>.md)")
     add_clock_option(ap)
     args = ap.parse_args(argv)
@@ -442,22 +496,27 @@ def main(argv: list[str] | None = None) -> int:
         setup = make_setup(obj, args.n, max(max(arm_counts), max(shape_arms)))
         L = setup.evaluator.line_points
         checks.append(f"{obj}: {mirror_check(setup.evaluator, np.arange(100), 50)}")
-        t, sh, it = measure(setup, arm_counts, counts, shape_arms, args.batch_arms,
-                            args.repeats)
+        t, sh, it = measure(setup, arm_counts, counts, shape_arms, args.batch_arms, args.repeats)
         tp, shape, items = tp + t, shape + sh, items + it
         print(f"  {obj} done (load {load()})", file=sys.stderr, flush=True)
 
     peak = max(peak, peak_gflops(args.peak_size))
     best_rate = max(a * c / s for _, a, _, c, s in tp)
     worst_rate = min(a * c / s for _, a, _, c, s in tp)
-    shape_md = ["| object | samples per arm per call | " + " | ".join(
-                    f"{b} arms/call" for b in shape_arms) + " |",
-                "|---|---:|" + "---:|" * len(shape_arms)]
+    shape_md = [
+        "| object | samples per arm per call | "
+        + " | ".join(f"{b} arms/call" for b in shape_arms)
+        + " |",
+        "|---|---:|" + "---:|" * len(shape_arms),
+    ]
     for obj in objects:
         for count in sorted({c for o, _, c, _ in shape if o == obj}):
             rates = {b: r for o, b, c, r in shape if o == obj and c == count}
-            shape_md.append(f"| {obj} | {count:,} | " + " | ".join(
-                f"{rates[b] / 1e3:,.0f}k" for b in shape_arms) + " |")
+            shape_md.append(
+                f"| {obj} | {count:,} | "
+                + " | ".join(f"{rates[b] / 1e3:,.0f}k" for b in shape_arms)
+                + " |"
+            )
     report = (
         f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; {args.n}×{args.n} grid, "
         f"L = {L}, friction {FRICTION}, m = 2 lines per plan; best of {args.repeats} rounds "
@@ -467,12 +526,14 @@ def main(argv: list[str] | None = None) -> int:
         f"≥ 300k: {'met' if worst_rate >= MUST else 'NOT met'} in every row; aim 1M: "
         f"best row at {best_rate / AIM:.2f}× ({AIM / best_rate:.2f}× short).\n\n"
         f"### Batch shape ({max(shape_arms):,} arms, grasp samples/s by arms per call)\n\n"
-        + "\n".join(shape_md) + "\n\n"
+        + "\n".join(shape_md)
+        + "\n\n"
         f"### Where the time goes (per grasp sample = 2 line draws + 1 quality)\n\n"
         f"{breakdown_table(items, L)}\n\nStage re-implementation vs library: "
         f"{'; '.join(checks)}.\n\n"
         f"### Flops (one core's peak: {peak:.1f} GFLOP/s, best {args.peak_size}² matmul "
-        f"at the start and end of this run)\n\n{flops_table(items, L, peak)}\n")
+        f"at the start and end of this run)\n\n{flops_table(items, L, peak)}\n"
+    )
     write_results(args.out, report, lambda path: plot(tp, shape, items, path))
     return 0 if worst_rate >= MUST else 1
 

@@ -119,39 +119,59 @@ def bench(obj: str, n: int, plans_count: int, repeats: int) -> Row:
     condition_s = best_time(lambda: GPIS.from_params(gp.params_).fit(obs), repeats)
     mass_s = best_time(lambda: mass_properties(gp), repeats)
     mp = mass_properties(gp)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, plans_count,
-                               np.random.default_rng(SEED))
+    plans = random_grasp_plans(
+        mp.center_of_mass, mp.torque_scale, plans_count, np.random.default_rng(SEED)
+    )
     arms = np.arange(plans_count)
     runs = []
     for _ in range(repeats):
         # A fresh evaluator each time: prepare builds only lines not yet cached.
-        ev = GraspEvaluator(gp, list(plans), center_of_mass=mp.center_of_mass,
-                            torque_scale=mp.torque_scale, line_points=LINE_POINTS)
+        ev = GraspEvaluator(
+            gp,
+            list(plans),
+            center_of_mass=mp.center_of_mass,
+            torque_scale=mp.torque_scale,
+            line_points=LINE_POINTS,
+        )
         inner = gp.factor_
         timed = gp.factor_ = TimedFactor(inner)
         try:
             start = now()
             ev.prepare(arms)
-            runs.append((now() - start, timed.seconds, timed.columns,
-                         float(np.mean(ev.cache.dist.rank))))
+            runs.append(
+                (now() - start, timed.seconds, timed.columns, float(np.mean(ev.cache.dist.rank)))
+            )
         finally:
             gp.factor_ = inner
     prepare_s, solve_s, columns, rank = min(runs)
-    return Row(obj, n, gp.X_train_.shape[0], fit_s, condition_s, mass_s,
-               1e3 * prepare_s / plans_count, 1e3 * solve_s / plans_count,
-               columns / (2 * plans_count), rank)
+    return Row(
+        obj,
+        n,
+        gp.X_train_.shape[0],
+        fit_s,
+        condition_s,
+        mass_s,
+        1e3 * prepare_s / plans_count,
+        1e3 * solve_s / plans_count,
+        columns / (2 * plans_count),
+        rank,
+    )
 
 
 def markdown(rows: list[Row]) -> str:
-    lines = ["| object | n×n | N observed | GPIS fit (s) | condition only (s) | COM + ρ (ms) "
-             "| set-up per plan (ms) | of which triangular solves (ms) | solve columns per line "
-             "| solve GFLOP/s | mean rank r |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| object | n×n | N observed | GPIS fit (s) | condition only (s) | COM + ρ (ms) "
+        "| set-up per plan (ms) | of which triangular solves (ms) | solve columns per line "
+        "| solve GFLOP/s | mean rank r |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in rows:
-        lines.append(f"| {r.obj} | {r.n}×{r.n} | {r.train:,} | {r.fit_s:.2f} "
-                     f"| {r.condition_s:.3f} | {1e3 * r.mass_s:.1f} | {r.plan_ms:.1f} "
-                     f"| {r.solve_ms:.1f} | {r.columns_per_line:.0f} | {r.solve_gflops:.1f} "
-                     f"| {r.mean_rank:.1f} |")
+        lines.append(
+            f"| {r.obj} | {r.n}×{r.n} | {r.train:,} | {r.fit_s:.2f} "
+            f"| {r.condition_s:.3f} | {1e3 * r.mass_s:.1f} | {r.plan_ms:.1f} "
+            f"| {r.solve_ms:.1f} | {r.columns_per_line:.0f} | {r.solve_gflops:.1f} "
+            f"| {r.mean_rank:.1f} |"
+        )
     return "\n".join(lines)
 
 
@@ -163,14 +183,38 @@ def plot(rows: list[Row], path: Path) -> None:
         rs = [r for r in rows if r.obj == obj]
         ns = [r.n for r in rs]
         ls = styles[j % len(styles)]
-        ax.plot(ns, [r.plan_ms for r in rs], ls, marker="o", color="tab:blue",
-                label=f"set-up per plan ({obj})")
-        ax.plot(ns, [1e3 * r.fit_s for r in rs], ls, marker="s", color="tab:red",
-                label=f"GPIS fit, once ({obj})")
-        ax.plot(ns, [1e3 * r.condition_s for r in rs], ls, marker="^", color="tab:orange",
-                label=f"condition only, once ({obj})")
-        ax.plot(ns, [1e3 * r.mass_s for r in rs], ls, marker="v", color="tab:green",
-                label=f"COM + ρ, once ({obj})")
+        ax.plot(
+            ns,
+            [r.plan_ms for r in rs],
+            ls,
+            marker="o",
+            color="tab:blue",
+            label=f"set-up per plan ({obj})",
+        )
+        ax.plot(
+            ns,
+            [1e3 * r.fit_s for r in rs],
+            ls,
+            marker="s",
+            color="tab:red",
+            label=f"GPIS fit, once ({obj})",
+        )
+        ax.plot(
+            ns,
+            [1e3 * r.condition_s for r in rs],
+            ls,
+            marker="^",
+            color="tab:orange",
+            label=f"condition only, once ({obj})",
+        )
+        ax.plot(
+            ns,
+            [1e3 * r.mass_s for r in rs],
+            ls,
+            marker="v",
+            color="tab:green",
+            label=f"COM + ρ, once ({obj})",
+        )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ns = sorted({r.n for r in rows})
@@ -207,9 +251,11 @@ def main(argv: list[str] | None = None) -> int:
         for n in sizes:
             rows.append(bench(obj, n, args.plans, args.repeats))
             print(f"  {obj} {n}×{n} done (load {load()})", file=sys.stderr, flush=True)
-    report = (f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; "
-              f"{args.plans} plans of 2 lines, L = {LINE_POINTS}, best of {args.repeats}.\n\n"
-              f"{markdown(rows)}\n")
+    report = (
+        f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; "
+        f"{args.plans} plans of 2 lines, L = {LINE_POINTS}, best of {args.repeats}.\n\n"
+        f"{markdown(rows)}\n"
+    )
     write_results(args.out, report, lambda path: plot(rows, path))
     return 0
 

@@ -46,8 +46,12 @@ _clock = CLOCKS[_clock_name]
 
 def add_clock_option(ap: argparse.ArgumentParser) -> None:
     """Add ``--clock {cpu,wall}`` to a benchmark's parser; pass its value to :func:`use_clock`."""
-    ap.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
-                    help="process CPU time (default) or wall time")
+    ap.add_argument(
+        "--clock",
+        choices=tuple(CLOCKS),
+        default="cpu",
+        help="process CPU time (default) or wall time",
+    )
 
 
 def use_clock(name: str) -> None:
@@ -107,8 +111,9 @@ def blas_single_threaded() -> str:
     bad = [i for i in blas if i["num_threads"] != 1]
     if bad:
         raise SystemExit(f"BLAS is not single-threaded: {bad}")
-    return ", ".join(f"{i['internal_api']} {i['version']} ({i['num_threads']} thread)"
-                     for i in blas)
+    return ", ".join(
+        f"{i['internal_api']} {i['version']} ({i['num_threads']} thread)" for i in blas
+    )
 
 
 def cpu_model() -> str:
@@ -126,11 +131,20 @@ def cpu_model() -> str:
 def git_state() -> str:
     """Short commit, with a note when tracked library sources differ from it."""
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
-                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
-                                "workers"], cwd=REPO, capture_output=True, text=True,
-                               check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "workers"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown commit"
     return f"{head} (workers/ has uncommitted edits)" if dirty else head
@@ -162,8 +176,9 @@ class RunInfo:
     @classmethod
     def start(cls) -> RunInfo:
         """Check the BLAS threads (exit if not one) and note the load and the time."""
-        return cls(blas_single_threaded(), load(),
-                   datetime.datetime.now().isoformat(timespec="seconds"))
+        return cls(
+            blas_single_threaded(), load(), datetime.datetime.now().isoformat(timespec="seconds")
+        )
 
     def header(self, timings: bool = True) -> str:
         """The header line: machine, BLAS, versions, commit, start, load at start and now.
@@ -174,10 +189,12 @@ class RunInfo:
             Whether to end with the clock the timings were taken with (for the
             benchmarks that have ``--clock``).
         """
-        text = (f"Machine: {cpu_model()}, {os.cpu_count()} cores (one used); BLAS: {self.blas}; "
-                f"Python {platform.python_version()}, numpy {np.__version__}, "
-                f"scipy {scipy.__version__}; commit {git_state()}; started {self.started}; "
-                f"load average (1/5/15 min) {self.load_start} at start, {load()} at end.")
+        text = (
+            f"Machine: {cpu_model()}, {os.cpu_count()} cores (one used); BLAS: {self.blas}; "
+            f"Python {platform.python_version()}, numpy {np.__version__}, "
+            f"scipy {scipy.__version__}; commit {git_state()}; started {self.started}; "
+            f"load average (1/5/15 min) {self.load_start} at start, {load()} at end."
+        )
         if timings:
             text += f" Timings: {'process CPU' if _clock_name == 'cpu' else 'wall'} time."
         return text

@@ -56,14 +56,28 @@ log = logging.getLogger("make_reward_tables")
 
 def _commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True, cwd=Path(__file__).parent).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
 
-def make_table(name: str, *, plans: int, samples: int, seed: int, grid: int, friction: float,
-               line_points: int, chunk: int) -> dict[str, np.ndarray]:
+def make_table(
+    name: str,
+    *,
+    plans: int,
+    samples: int,
+    seed: int,
+    grid: int,
+    friction: float,
+    line_points: int,
+    chunk: int,
+) -> dict[str, np.ndarray]:
     """Draw the (plans, samples) reward table of one object; returns the npz fields."""
     ss = np.random.SeedSequence([seed, zlib.crc32(name.encode())])
     plan_ss, sample_ss, gp_ss = ss.spawn(3)
@@ -71,10 +85,10 @@ def make_table(name: str, *, plans: int, samples: int, seed: int, grid: int, fri
     obj = make_object(name, n=grid, seed=seed)
     gpis = GPIS(seed=int(gp_ss.generate_state(1)[0])).fit(obj.observations)
     mp = mass_properties(gpis)
-    plan_arr = random_grasp_plans(mp.center_of_mass, mp.torque_scale, plans,
-                                  np.random.default_rng(plan_ss))
-    ev = GraspEvaluator(gpis, validate_plans(plan_arr), friction=friction,
-                        line_points=line_points)
+    plan_arr = random_grasp_plans(
+        mp.center_of_mass, mp.torque_scale, plans, np.random.default_rng(plan_ss)
+    )
+    ev = GraspEvaluator(gpis, validate_plans(plan_arr), friction=friction, line_points=line_points)
     ev.prepare(np.arange(plans))
     t_setup = time.perf_counter() - t0
     rng = np.random.default_rng(sample_ss)
@@ -85,29 +99,44 @@ def make_table(name: str, *, plans: int, samples: int, seed: int, grid: int, fri
     while done < samples:
         step = min(chunk, samples - done)
         rewards = ev.pull(arms, np.full(plans, step), rng)
-        table[:, done:done + step] = np.stack(rewards)
+        table[:, done : done + step] = np.stack(rewards)
         done += step
         log.info("%s: %d/%d samples per plan", name, done, samples)
     t_sample = time.perf_counter() - t1
     means = table.mean(axis=1, dtype=np.float64)
     meta = {
-        "object": name, "plans": plans, "samples": samples, "seed": seed, "grid": grid,
-        "friction": friction, "line_points": line_points,
-        "gp": gpis.params_.to_dict(), "center_of_mass": mp.center_of_mass.tolist(),
+        "object": name,
+        "plans": plans,
+        "samples": samples,
+        "seed": seed,
+        "grid": grid,
+        "friction": friction,
+        "line_points": line_points,
+        "gp": gpis.params_.to_dict(),
+        "center_of_mass": mp.center_of_mass.tolist(),
         "torque_scale": mp.torque_scale,
         "observed_fraction": float(obj.observations.observed.mean()),
-        "setup_s": round(t_setup, 2), "sampling_s": round(t_sample, 2),
-        "best_mean": float(means.max()), "zero_fraction": float((table == 0).mean()),
-        "commit": _commit(), "python": platform.python_version(), "numpy": np.__version__,
+        "setup_s": round(t_setup, 2),
+        "sampling_s": round(t_sample, 2),
+        "best_mean": float(means.max()),
+        "zero_fraction": float((table == 0).mean()),
+        "commit": _commit(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
     }
-    return {"samples": table, "plans": plan_arr, "reward_bound": np.float64(ev.reward_bound),
-            "meta": np.array(json.dumps(meta))}
+    return {
+        "samples": table,
+        "plans": plan_arr,
+        "reward_bound": np.float64(ev.reward_bound),
+        "meta": np.array(json.dumps(meta)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--objects", default=",".join(DEFAULT_OBJECTS),
-                   help="comma-separated bundled object names")
+    p.add_argument(
+        "--objects", default=",".join(DEFAULT_OBJECTS), help="comma-separated bundled object names"
+    )
     p.add_argument("--plans", type=int, default=1000, help="grasp plans (arms) per object")
     p.add_argument("--samples", type=int, default=5000, help="qualities drawn per plan")
     p.add_argument("--seed", type=int, default=20150824)
@@ -125,15 +154,27 @@ def main(argv: list[str] | None = None) -> int:
         if path.exists() and not args.force:
             log.info("%s exists; skipping (use --force to redo)", path)
             continue
-        fields = make_table(name, plans=args.plans, samples=args.samples, seed=args.seed,
-                            grid=args.grid, friction=args.friction,
-                            line_points=args.line_points, chunk=args.chunk)
+        fields = make_table(
+            name,
+            plans=args.plans,
+            samples=args.samples,
+            seed=args.seed,
+            grid=args.grid,
+            friction=args.friction,
+            line_points=args.line_points,
+            chunk=args.chunk,
+        )
         tmp = path.with_suffix(".tmp.npz")
         np.savez(tmp, **fields)
         tmp.replace(path)
         meta = json.loads(str(fields["meta"]))
-        log.info("wrote %s: best E[Q] %.4f, zero fraction %.2f, %.0f s", path,
-                 meta["best_mean"], meta["zero_fraction"], meta["setup_s"] + meta["sampling_s"])
+        log.info(
+            "wrote %s: best E[Q] %.4f, zero fraction %.2f, %.0f s",
+            path,
+            meta["best_mean"],
+            meta["zero_fraction"],
+            meta["setup_s"] + meta["sampling_s"],
+        )
     return 0
 
 

@@ -27,8 +27,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=25)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path,
-                        default=Path(__file__).parent / "results" / "objects.png")
+    parser.add_argument(
+        "--out", type=Path, default=Path(__file__).parent / "results" / "objects.png"
+    )
     args = parser.parse_args()
 
     names = list_objects()
@@ -48,11 +49,13 @@ def main() -> None:
         state = np.where(obs.observed, np.where(obs.sdf < 0, 2, 1), 0)
         std_mm = np.ma.masked_where(~obs.observed, np.sqrt(obs.noise) * 1e3)
         ax_obs, ax_noise = axes[k // cols, 2 * (k % cols)], axes[k // cols, 2 * (k % cols) + 1]
-        ax_obs.imshow(state, origin="lower", extent=box, cmap=states, vmin=0, vmax=2,
-                      interpolation="nearest")
+        ax_obs.imshow(
+            state, origin="lower", extent=box, cmap=states, vmin=0, vmax=2, interpolation="nearest"
+        )
         ax_noise.set_facecolor("0.55")
-        image = ax_noise.imshow(std_mm, origin="lower", extent=box, cmap="viridis", norm=norm,
-                                interpolation="nearest")
+        image = ax_noise.imshow(
+            std_mm, origin="lower", extent=box, cmap="viridis", norm=norm, interpolation="nearest"
+        )
         for ax in (ax_obs, ax_noise):
             for loop in obj.outline:
                 ax.plot(loop[:, 0], loop[:, 1], color="red", lw=1.0)
@@ -61,8 +64,12 @@ def main() -> None:
             ax.set_aspect("equal")
         centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
         tail = centre - 0.47 * (xmax - xmin) * obj.camera
-        ax_obs.annotate("", xy=tail + 0.12 * (xmax - xmin) * obj.camera, xytext=tail,
-                        arrowprops={"arrowstyle": "->", "color": "black", "lw": 1.5})
+        ax_obs.annotate(
+            "",
+            xy=tail + 0.12 * (xmax - xmin) * obj.camera,
+            xytext=tail,
+            arrowprops={"arrowstyle": "->", "color": "black", "lw": 1.5},
+        )
         ax_obs.set_title(f"{name}: observed {obs.observed.mean():.0%}", fontsize=9)
         ax_noise.set_title("noise std (mm)", fontsize=9)
     for k in range(len(names), rows * cols):

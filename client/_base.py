@@ -154,11 +154,12 @@ class Retry:
 
     def backoff(self, attempt: int, rng: random.Random) -> float:
         """Seconds to wait before retry number ``attempt`` (0-based), without ``Retry-After``."""
-        base = min(self.backoff_max, self.backoff_factor * 2.0 ** attempt)
+        base = min(self.backoff_max, self.backoff_factor * 2.0**attempt)
         return base * (1.0 - self.jitter * rng.random())
 
-    def after_response(self, attempt: int, response: httpx.Response,
-                       rng: random.Random) -> float | None:
+    def after_response(
+        self, attempt: int, response: httpx.Response, rng: random.Random
+    ) -> float | None:
         """Seconds to wait before retrying after ``response``, or None to stop."""
         if attempt >= self.retries or response.status_code not in self.statuses:
             return None
@@ -167,8 +168,9 @@ class Retry:
             return self.backoff(attempt, rng)
         return retry_after if retry_after <= self.retry_after_max else None
 
-    def after_error(self, attempt: int, exc: httpx.TransportError, replayable: bool,
-                    rng: random.Random) -> float | None:
+    def after_error(
+        self, attempt: int, exc: httpx.TransportError, replayable: bool, rng: random.Random
+    ) -> float | None:
         """Seconds to wait before retrying after a transport error, or None to stop."""
         if attempt >= self.retries:
             return None
@@ -226,15 +228,18 @@ def build_shape(observations: Any, gp: GPSpec | Mapping[str, Any] | None = None)
     if isinstance(observations, ShapeCreate):
         if gp is None:
             return observations
-        return ShapeCreate(observations=observations.observations,
-                           gp=GPSpec.model_validate(to_jsonable(gp)))
+        return ShapeCreate(
+            observations=observations.observations, gp=GPSpec.model_validate(to_jsonable(gp))
+        )
     if isinstance(observations, Mapping) and "observations" in observations:
         data = to_jsonable(observations)
         if gp is not None:
             data["gp"] = to_jsonable(gp)
         return ShapeCreate.model_validate(data)
-    return ShapeCreate(observations=_observations(observations),
-                       gp=None if gp is None else GPSpec.model_validate(to_jsonable(gp)))
+    return ShapeCreate(
+        observations=_observations(observations),
+        gp=None if gp is None else GPSpec.model_validate(to_jsonable(gp)),
+    )
 
 
 def _shape_field(value: Any) -> ShapeRef | ShapeCreate:
@@ -303,11 +308,13 @@ def build_job(job: JobCreate | Mapping[str, Any] | None = None, **fields: Any) -
     if isinstance(data.get("budget"), Mapping):
         data["budget"] = Budget.model_validate(to_jsonable(data["budget"]))
     return JobCreate.model_validate(
-        {k: v if isinstance(v, pydantic.BaseModel) else to_jsonable(v) for k, v in data.items()})
+        {k: v if isinstance(v, pydantic.BaseModel) else to_jsonable(v) for k, v in data.items()}
+    )
 
 
-def image_params(job: Any, top: int | None, grasps: Sequence[Any] | None,
-                 samples: int | None) -> dict[str, Any]:
+def image_params(
+    job: Any, top: int | None, grasps: Sequence[Any] | None, samples: int | None
+) -> dict[str, Any]:
     """Query parameters of ``GET /v1/shapes/{id}/image.png``."""
     params: dict[str, Any] = {"top": top, "samples": samples}
     if job is not None:
@@ -351,8 +358,12 @@ class SSEDecoder:
             if not self._data:
                 self._event, self._retry = "", None
                 return None
-            event = ServerSentEvent(event=self._event or "message", data="\n".join(self._data),
-                                    id=self.last_event_id, retry=self._retry)
+            event = ServerSentEvent(
+                event=self._event or "message",
+                data="\n".join(self._data),
+                id=self.last_event_id,
+                retry=self._retry,
+            )
             self._event, self._data, self._retry = "", [], None
             return event
         if line.startswith(":"):
@@ -389,8 +400,9 @@ def snapshot_from_event(event: ServerSentEvent) -> JobOut | None:
     try:
         payload = event.json()
     except ValueError as exc:
-        raise ProtocolError(f"event {event.event!r} does not carry JSON: "
-                            f"{event.data[:200]!r}") from exc
+        raise ProtocolError(
+            f"event {event.event!r} does not carry JSON: {event.data[:200]!r}"
+        ) from exc
     if event.event == "error":
         body = _error_body(payload)
         raise ServerError(500, body.code, body.message, body.details)
@@ -418,9 +430,13 @@ def _error_body(payload: Any, fallback: str = "error") -> ErrorBody:
         if isinstance(detail, str):
             return ErrorBody(code=fallback, message=detail)
         if isinstance(detail, list):  # FastAPI's default validation error shape
-            details = [ErrorDetail(field=".".join(str(p) for p in d.get("loc", ())),
-                                   reason=str(d.get("msg", "")))
-                       for d in detail if isinstance(d, dict)]
+            details = [
+                ErrorDetail(
+                    field=".".join(str(p) for p in d.get("loc", ())), reason=str(d.get("msg", ""))
+                )
+                for d in detail
+                if isinstance(d, dict)
+            ]
             return ErrorBody(code="validation_error", message="invalid request", details=details)
     return ErrorBody(code=fallback, message=str(payload)[:500] if payload is not None else "")
 
@@ -435,9 +451,13 @@ def api_error(response: httpx.Response) -> APIError:
     body = _error_body(payload, fallback=f"http_{status}")
     message = body.message or response.reason_phrase
     return error_for_status(status)(
-        status, body.code, message, body.details,
+        status,
+        body.code,
+        message,
+        body.details,
         retry_after=parse_retry_after(response.headers.get("Retry-After")),
-        request_id=response.headers.get("X-Request-ID"))
+        request_id=response.headers.get("X-Request-ID"),
+    )
 
 
 def decode(response: httpx.Response, model: type[M]) -> M:
@@ -447,17 +467,19 @@ def decode(response: httpx.Response, model: type[M]) -> M:
     try:
         return model.model_validate_json(response.content)
     except pydantic.ValidationError as exc:
-        raise ProtocolError(f"{response.request.method} {response.request.url.path} answered "
-                            f"{response.status_code} with a body that is not a "
-                            f"{model.__name__}: {exc}") from exc
+        raise ProtocolError(
+            f"{response.request.method} {response.request.url.path} answered "
+            f"{response.status_code} with a body that is not a "
+            f"{model.__name__}: {exc}"
+        ) from exc
 
 
-def transport_error(request: httpx.Request, exc: httpx.TransportError,
-                    attempts: int = 1) -> TransportError:
+def transport_error(
+    request: httpx.Request, exc: httpx.TransportError, attempts: int = 1
+) -> TransportError:
     tries = f" (after {attempts} attempts)" if attempts > 1 else ""
     detail = str(exc) or "no detail"
-    return TransportError(f"{request.method} {request.url}: {type(exc).__name__}: "
-                          f"{detail}{tries}")
+    return TransportError(f"{request.method} {request.url}: {type(exc).__name__}: {detail}{tries}")
 
 
 # ---------------------------------------------------------------------- requests
@@ -493,10 +515,15 @@ class BaseClient:
         Extra headers on every request.
     """
 
-    def __init__(self, base_url: str = DEFAULT_BASE_URL, api_key: str | None = None, *,
-                 timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
-                 retries: int | Retry | None = 3,
-                 headers: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str = DEFAULT_BASE_URL,
+        api_key: str | None = None,
+        *,
+        timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
+        retries: int | Retry | None = 3,
+        headers: Mapping[str, str] | None = None,
+    ) -> None:
         url = httpx.URL(base_url)
         if url.scheme not in ("http", "https") or not url.host:
             raise ValueError(f"base_url must be an absolute http(s) URL, got {base_url!r}")
@@ -504,8 +531,11 @@ class BaseClient:
         self.api_key = api_key
         self.timeout = httpx.Timeout(timeout)
         self.retry = Retry.coerce(retries)
-        self._headers = {"User-Agent": USER_AGENT, "Accept": "application/json",
-                         **dict(headers or {})}
+        self._headers = {
+            "User-Agent": USER_AGENT,
+            "Accept": "application/json",
+            **dict(headers or {}),
+        }
         if api_key:
             self._headers["Authorization"] = f"Bearer {api_key}"
         self._random = random.Random()
@@ -517,9 +547,17 @@ class BaseClient:
     def _url(self, path: str) -> str:
         return self.base_url + path
 
-    def _call(self, method: str, path: str, *, body: pydantic.BaseModel | None = None,
-              params: Mapping[str, Any] | None = None, headers: Mapping[str, str] | None = None,
-              timeout: Any = USE_CLIENT_DEFAULT, idempotency_key: str | None = None) -> Call:
+    def _call(
+        self,
+        method: str,
+        path: str,
+        *,
+        body: pydantic.BaseModel | None = None,
+        params: Mapping[str, Any] | None = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: Any = USE_CLIENT_DEFAULT,
+        idempotency_key: str | None = None,
+    ) -> Call:
         hdrs = dict(self._headers)
         content = None
         if body is not None:
@@ -529,14 +567,23 @@ class BaseClient:
             hdrs["Idempotency-Key"] = idempotency_key
         hdrs.update(headers or {})
         query = {k: v for k, v in (params or {}).items() if v is not None} or None
-        return Call(method=method, url=self._url(path), content=content, params=query,
-                    headers=hdrs,
-                    timeout=self.timeout if timeout is USE_CLIENT_DEFAULT else timeout,
-                    replayable=method in ("GET", "HEAD", "DELETE") or idempotency_key is not None)
+        return Call(
+            method=method,
+            url=self._url(path),
+            content=content,
+            params=query,
+            headers=hdrs,
+            timeout=self.timeout if timeout is USE_CLIENT_DEFAULT else timeout,
+            replayable=method in ("GET", "HEAD", "DELETE") or idempotency_key is not None,
+        )
 
-    def _submit_call(self, job: JobCreate, idempotency_key: str | None,
-                     path: str = f"/{API_VERSION}/jobs", timeout: Any = USE_CLIENT_DEFAULT,
-                     ) -> tuple[Call, str]:
+    def _submit_call(
+        self,
+        job: JobCreate,
+        idempotency_key: str | None,
+        path: str = f"/{API_VERSION}/jobs",
+        timeout: Any = USE_CLIENT_DEFAULT,
+    ) -> tuple[Call, str]:
         key = idempotency_key or uuid.uuid4().hex
         return self._call("POST", path, body=job, idempotency_key=key, timeout=timeout), key
 
@@ -544,25 +591,40 @@ class BaseClient:
         if timeout is not USE_CLIENT_DEFAULT:
             return timeout
         deadline = job.budget.deadline_s
-        read = None if deadline is None else max(self.timeout.read or 0.0,
-                                                 deadline + PLAN_READ_SLACK)
-        return httpx.Timeout(self.timeout.connect, read=read, write=self.timeout.write,
-                             pool=self.timeout.pool)
+        read = (
+            None if deadline is None else max(self.timeout.read or 0.0, deadline + PLAN_READ_SLACK)
+        )
+        return httpx.Timeout(
+            self.timeout.connect, read=read, write=self.timeout.write, pool=self.timeout.pool
+        )
 
-    def _events_call(self, job_id: str, last_event_id: str | None,
-                     read_timeout: float | None) -> Call:
+    def _events_call(
+        self, job_id: str, last_event_id: str | None, read_timeout: float | None
+    ) -> Call:
         headers = {"Accept": "text/event-stream", "Cache-Control": "no-cache"}
         if last_event_id is not None:
             headers["Last-Event-ID"] = last_event_id
         read = STREAM_READ_TIMEOUT if read_timeout is None else read_timeout
-        timeout = httpx.Timeout(self.timeout.connect, read=read, write=self.timeout.write,
-                                pool=self.timeout.pool)
-        return self._call("GET", f"/{API_VERSION}/jobs/{quote_id(job_id)}/events", headers=headers,
-                          timeout=timeout)
+        timeout = httpx.Timeout(
+            self.timeout.connect, read=read, write=self.timeout.write, pool=self.timeout.pool
+        )
+        return self._call(
+            "GET",
+            f"/{API_VERSION}/jobs/{quote_id(job_id)}/events",
+            headers=headers,
+            timeout=timeout,
+        )
 
     def _log_retry(self, call: Call, attempt: int, delay: float, why: str) -> None:
-        log.warning("%s %s: %s; retry %d/%d in %.2f s", call.method, call.url, why, attempt + 1,
-                    self.retry.retries, delay)
+        log.warning(
+            "%s %s: %s; retry %d/%d in %.2f s",
+            call.method,
+            call.url,
+            why,
+            attempt + 1,
+            self.retry.retries,
+            delay,
+        )
 
 
 def quote_id(value: str) -> str:
@@ -582,4 +644,3 @@ class PollSchedule:
         wait = self._next
         self._next = min(self._longest, self._next * self._factor)
         return wait if remaining is None else max(0.0, min(wait, remaining))
-

@@ -76,11 +76,17 @@ class AsyncClient(BaseClient):
     ...         print(snap.samples, snap.best)
     """
 
-    def __init__(self, base_url: str = DEFAULT_BASE_URL, api_key: str | None = None, *,
-                 timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
-                 retries: int | Retry | None = 3, headers: Mapping[str, str] | None = None,
-                 transport: httpx.AsyncBaseTransport | None = None,
-                 http_client: httpx.AsyncClient | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str = DEFAULT_BASE_URL,
+        api_key: str | None = None,
+        *,
+        timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
+        retries: int | Retry | None = 3,
+        headers: Mapping[str, str] | None = None,
+        transport: httpx.AsyncBaseTransport | None = None,
+        http_client: httpx.AsyncClient | None = None,
+    ) -> None:
         super().__init__(base_url, api_key, timeout=timeout, retries=retries, headers=headers)
         if http_client is not None and transport is not None:
             raise ValueError("give either transport or http_client, not both")
@@ -98,15 +104,24 @@ class AsyncClient(BaseClient):
     async def __aenter__(self) -> AsyncClient:
         return self
 
-    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         await self.aclose()
 
     # -- I/O
     async def _send(self, call: Call, *, stream: bool = False) -> httpx.Response:
-        request = self._http.build_request(call.method, call.url, content=call.content,
-                                           params=call.params, headers=call.headers,
-                                           timeout=call.timeout)
+        request = self._http.build_request(
+            call.method,
+            call.url,
+            content=call.content,
+            params=call.params,
+            headers=call.headers,
+            timeout=call.timeout,
+        )
         for attempt in itertools.count():
             try:
                 response = await self._http.send(request, stream=stream)
@@ -129,8 +144,13 @@ class AsyncClient(BaseClient):
         return decode(await self._send(call), model)
 
     # -- shapes
-    async def create_shape(self, observations: Any, gp: GPSpec | Mapping[str, Any] | None = None,
-                     *, timeout: Any = USE_CLIENT_DEFAULT) -> ShapeOut:
+    async def create_shape(
+        self,
+        observations: Any,
+        gp: GPSpec | Mapping[str, Any] | None = None,
+        *,
+        timeout: Any = USE_CLIENT_DEFAULT,
+    ) -> ShapeOut:
         """Fit a GPIS to observations on the server (``POST /v1/shapes``).
 
         Parameters
@@ -148,16 +168,23 @@ class AsyncClient(BaseClient):
         ShapeOut
             ``id``, the full fitted ``gp``, ``center_of_mass``, ``torque_scale``, …
         """
-        call = self._call("POST", f"{V}/shapes", body=build_shape(observations, gp),
-                          timeout=timeout)
+        call = self._call(
+            "POST", f"{V}/shapes", body=build_shape(observations, gp), timeout=timeout
+        )
         return await self._request(call, ShapeOut)
 
     async def get_shape(self, shape_id: str) -> ShapeOut:
         return await self._request(self._call("GET", f"{V}/shapes/{quote_id(shape_id)}"), ShapeOut)
 
-    async def shape_image(self, shape_id: str, *, job: str | AsyncJob | None = None,
-                    top: int | None = None, grasps: Sequence[Any] | None = None,
-                    samples: int | None = None) -> bytes:
+    async def shape_image(
+        self,
+        shape_id: str,
+        *,
+        job: str | AsyncJob | None = None,
+        top: int | None = None,
+        grasps: Sequence[Any] | None = None,
+        samples: int | None = None,
+    ) -> bytes:
         """The GPIS picture as PNG (``GET /v1/shapes/{id}/image.png``).
 
         Parameters
@@ -170,16 +197,25 @@ class AsyncClient(BaseClient):
             Sampled outlines drawn to show the shape's uncertainty.
         """
         params = image_params(job, top, grasps, samples)
-        call = self._call("GET", f"{V}/shapes/{quote_id(shape_id)}/image.png", params=params,
-                          headers={"Accept": "image/png"})
+        call = self._call(
+            "GET",
+            f"{V}/shapes/{quote_id(shape_id)}/image.png",
+            params=params,
+            headers={"Accept": "image/png"},
+        )
         response = await self._send(call)
         if response.is_error:
             raise api_error(response)
         return response.content
 
     # -- jobs
-    async def submit(self, job: JobCreate | Mapping[str, Any] | None = None, *,
-               idempotency_key: str | None = None, **fields: Any) -> AsyncJob:
+    async def submit(
+        self,
+        job: JobCreate | Mapping[str, Any] | None = None,
+        *,
+        idempotency_key: str | None = None,
+        **fields: Any,
+    ) -> AsyncJob:
         """Start a job (``POST /v1/jobs``) and return its handle at once.
 
         ``job`` and/or keyword fields (``shape``, ``grasps``, ``generate``,
@@ -191,17 +227,23 @@ class AsyncClient(BaseClient):
         out = await self._request(call, JobOut)
         return AsyncJob(self, out.id, last=out, idempotency_key=key)
 
-    async def plan(self, job: JobCreate | Mapping[str, Any] | None = None, *,
-             timeout: Any = USE_CLIENT_DEFAULT, idempotency_key: str | None = None,
-             **fields: Any) -> JobOut:
+    async def plan(
+        self,
+        job: JobCreate | Mapping[str, Any] | None = None,
+        *,
+        timeout: Any = USE_CLIENT_DEFAULT,
+        idempotency_key: str | None = None,
+        **fields: Any,
+    ) -> JobOut:
         """Run a job to its end in one call (``POST /v1/plan``) and return the final result.
 
         The read timeout defaults to the job's ``budget.deadline_s`` plus a minute
         (no limit without a deadline).
         """
         body = build_job(job, **fields)
-        call, _ = self._submit_call(body, idempotency_key, path=f"{V}/plan",
-                                    timeout=self._plan_timeout(body, timeout))
+        call, _ = self._submit_call(
+            body, idempotency_key, path=f"{V}/plan", timeout=self._plan_timeout(body, timeout)
+        )
         return await self._request(call, JobOut)
 
     def job(self, job_id: str) -> AsyncJob:
@@ -213,21 +255,24 @@ class AsyncClient(BaseClient):
 
     async def get_arms(self, job_id: str, *, lines: bool = False) -> ArmsOut:
         """Every arm's statistics; ``lines=True`` adds each grasp plan's lines."""
-        call = self._call("GET", f"{V}/jobs/{quote_id(job_id)}/arms",
-                          params={"lines": "true"} if lines else None)
+        call = self._call(
+            "GET", f"{V}/jobs/{quote_id(job_id)}/arms", params={"lines": "true"} if lines else None
+        )
         return await self._request(call, ArmsOut)
 
     async def cancel(self, job_id: str) -> JobOut:
         return await self._request(self._call("DELETE", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
 
-    async def list_jobs(self, *, limit: int | None = None, cursor: str | None = None,
-                  status: str | None = None) -> JobList:
+    async def list_jobs(
+        self, *, limit: int | None = None, cursor: str | None = None, status: str | None = None
+    ) -> JobList:
         """One page of the caller's jobs (``GET /v1/jobs``)."""
         params = {"limit": limit, "cursor": cursor, "status": status}
         return await self._request(self._call("GET", f"{V}/jobs", params=params), JobList)
 
-    async def iter_jobs(self, *, limit: int | None = None, status: str | None = None
-                  ) -> AsyncIterator[JobOut]:
+    async def iter_jobs(
+        self, *, limit: int | None = None, status: str | None = None
+    ) -> AsyncIterator[JobOut]:
         """Every job of the caller, following ``next_cursor`` page by page."""
         cursor = None
         while True:
@@ -238,12 +283,14 @@ class AsyncClient(BaseClient):
                 return
             cursor = page.next_cursor
 
-    async def stream_job(self, job_id: str, *, last_event_id: str | None = None,
-                   read_timeout: float | None = None) -> AsyncIterator[tuple[JobOut, str | None]]:
+    async def stream_job(
+        self, job_id: str, *, last_event_id: str | None = None, read_timeout: float | None = None
+    ) -> AsyncIterator[tuple[JobOut, str | None]]:
         """One connection to ``GET /v1/jobs/{id}/events``: ``(snapshot, event id)`` pairs
         until the server closes it. Prefer :meth:`Job.stream`, which reconnects."""
-        response = await self._send(self._events_call(job_id, last_event_id, read_timeout),
-                              stream=True)
+        response = await self._send(
+            self._events_call(job_id, last_event_id, read_timeout), stream=True
+        )
         try:
             if response.is_error:
                 await response.aread()
@@ -271,8 +318,9 @@ class AsyncClient(BaseClient):
         cannot be reached.
         """
         call = self._call("GET", "/readyz")
-        request = self._http.build_request(call.method, call.url, headers=call.headers,
-                                           timeout=call.timeout)
+        request = self._http.build_request(
+            call.method, call.url, headers=call.headers, timeout=call.timeout
+        )
         try:
             response = await self._http.send(request)
         except httpx.TransportError as exc:
@@ -307,8 +355,14 @@ class AsyncJob:
         The key its submit was sent with.
     """
 
-    def __init__(self, client: AsyncClient, job_id: str, *, last: JobOut | None = None,
-                 idempotency_key: str | None = None) -> None:
+    def __init__(
+        self,
+        client: AsyncClient,
+        job_id: str,
+        *,
+        last: JobOut | None = None,
+        idempotency_key: str | None = None,
+    ) -> None:
         self.client = client
         self.id = job_id
         self.last = last
@@ -383,8 +437,9 @@ class AsyncJob:
             remaining = None if timeout is None else timeout - (self.client._clock() - start)
             error: TransportError | None = None
             try:
-                events = self.client.stream_job(self.id, last_event_id=last_id,
-                                                read_timeout=remaining)
+                events = self.client.stream_job(
+                    self.id, last_event_id=last_id, read_timeout=remaining
+                )
                 async with contextlib.aclosing(events):
                     async for snap, event_id in events:
                         failures = 0
@@ -407,6 +462,7 @@ class AsyncJob:
             if failures >= self.client.retry.retries:
                 raise error or TransportError(
                     f"the event stream of job {self.id} closed before the job stopped "
-                    f"(status {snap.status!r})")
+                    f"(status {snap.status!r})"
+                )
             await self.client._sleep(self.client.retry.backoff(failures, self.client._random))
             failures += 1

@@ -77,9 +77,16 @@ class APIError(GraspBanditClientError):
 
     status: int = 0
 
-    def __init__(self, status: int, code: str, message: str,
-                 details: list[ErrorDetail] | None = None, *,
-                 retry_after: float | None = None, request_id: str | None = None) -> None:
+    def __init__(
+        self,
+        status: int,
+        code: str,
+        message: str,
+        details: list[ErrorDetail] | None = None,
+        *,
+        retry_after: float | None = None,
+        request_id: str | None = None,
+    ) -> None:
         self.status = status
         self.code = code
         self.message = message
@@ -95,8 +102,10 @@ class APIError(GraspBanditClientError):
         return text
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(status={self.status}, code={self.code!r}, "
-                f"message={self.message!r}, details={self.details!r})")
+        return (
+            f"{type(self).__name__}(status={self.status}, code={self.code!r}, "
+            f"message={self.message!r}, details={self.details!r})"
+        )
 
     @property
     def fields(self) -> list[str]:
@@ -187,8 +196,18 @@ class JobTimeout(GraspBanditClientError):
 
 _BY_STATUS: dict[int, type[APIError]] = {
     cls.status: cls
-    for cls in (BadRequest, ValidationFailed, Unauthorized, Forbidden, NotFound, Conflict,
-                PayloadTooLarge, RateLimited, ServerError, ServiceUnavailable)
+    for cls in (
+        BadRequest,
+        ValidationFailed,
+        Unauthorized,
+        Forbidden,
+        NotFound,
+        Conflict,
+        PayloadTooLarge,
+        RateLimited,
+        ServerError,
+        ServiceUnavailable,
+    )
 }
 
 

@@ -64,8 +64,8 @@ def _edt(features: NDArray[np.bool_]) -> NDArray[np.float64]:
     out = np.empty((rows, cols))
     step = max(1, _EDT_CHUNK // (cols * cols))
     for lo in range(0, rows, step):
-        block = g2[lo:lo + step, None, :] + dc2[None, :, :]  # (b, cols, cols')
-        out[lo:lo + step] = block.min(axis=2)
+        block = g2[lo : lo + step, None, :] + dc2[None, :, :]  # (b, cols, cols')
+        out[lo : lo + step] = block.min(axis=2)
     return np.sqrt(out)
 
 
@@ -122,9 +122,13 @@ def signed_distance_from_mask(mask: ArrayLike, resolution: float = 1.0) -> NDArr
     return np.where(occ, -(_edt(~occ) - 0.5), _edt(occ) - 0.5) * h
 
 
-def observations_from_mask(mask: ArrayLike, resolution: float,
-                           origin: Sequence[float] = (0.0, 0.0), noise: float | ArrayLike = 0.0,
-                           observed: ArrayLike | None = None) -> GridObservationsIn:
+def observations_from_mask(
+    mask: ArrayLike,
+    resolution: float,
+    origin: Sequence[float] = (0.0, 0.0),
+    noise: float | ArrayLike = 0.0,
+    observed: ArrayLike | None = None,
+) -> GridObservationsIn:
     """Grid observations (SPEC §1) from a binary occupancy image.
 
     Parameters
@@ -147,8 +151,11 @@ def observations_from_mask(mask: ArrayLike, resolution: float,
         ``sdf`` from :func:`signed_distance_from_mask`.
     """
     sdf = signed_distance_from_mask(mask, resolution)
-    data: dict[str, Any] = {"sdf": sdf.tolist(), "origin": _point(origin, "origin"),
-                            "resolution": float(resolution)}
+    data: dict[str, Any] = {
+        "sdf": sdf.tolist(),
+        "origin": _point(origin, "origin"),
+        "resolution": float(resolution),
+    }
     if observed is not None:
         obs = _as_mask(observed, "observed")
         if obs.shape != sdf.shape:
@@ -160,8 +167,9 @@ def observations_from_mask(mask: ArrayLike, resolution: float,
     elif noise_arr.shape == sdf.shape:
         data["noise"] = noise_arr.tolist()
     else:
-        raise ValueError(f"noise must be a scalar or have the shape of mask {sdf.shape}, "
-                         f"got {noise_arr.shape}")
+        raise ValueError(
+            f"noise must be a scalar or have the shape of mask {sdf.shape}, got {noise_arr.shape}"
+        )
     return GridObservationsIn.model_validate(data)
 
 
@@ -193,7 +201,7 @@ def estimate_normals(points: ArrayLike, neighbours: int = 6) -> NDArray[np.float
     n = len(pts)
     k = min(max(2, int(neighbours)), n - 1)
     dist = _pairwise(pts, pts)
-    near = np.argsort(dist, axis=1)[:, :k + 1]  # (N, k+1), the point itself included
+    near = np.argsort(dist, axis=1)[:, : k + 1]  # (N, k+1), the point itself included
     local = pts[near] - pts[near].mean(axis=1, keepdims=True)  # (N, k+1, 2)
     cov = np.einsum("nki,nkj->nij", local, local)  # (N, 2, 2)
     _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues
@@ -203,11 +211,18 @@ def estimate_normals(points: ArrayLike, neighbours: int = 6) -> NDArray[np.float
     return normals
 
 
-def observations_from_points(points: ArrayLike, normals: ArrayLike | None = None, *,
-                             offset: float | None = None, noise: float = 0.0,
-                             off_surface_noise: float | None = None,
-                             resolution: float | None = None, cells: int = 32,
-                             margin: float = 0.5, neighbours: int = 6) -> PointObservationsIn:
+def observations_from_points(
+    points: ArrayLike,
+    normals: ArrayLike | None = None,
+    *,
+    offset: float | None = None,
+    noise: float = 0.0,
+    off_surface_noise: float | None = None,
+    resolution: float | None = None,
+    cells: int = 32,
+    margin: float = 0.5,
+    neighbours: int = 6,
+) -> PointObservationsIn:
     """Point observations (SPEC §1) from a 2-D point cloud of the object's surface.
 
     The method (as for implicit-surface fitting of scans, Carr et al. 2001):
@@ -267,8 +282,9 @@ def observations_from_points(points: ArrayLike, normals: ArrayLike | None = None
     workspace = _workspace_around(pts, resolution, cells, margin)
     d = workspace.resolution if offset is None else _positive(offset, "offset")
     noise = _variance(noise, "noise")
-    off_noise = noise if off_surface_noise is None else _variance(off_surface_noise,
-                                                                  "off_surface_noise")
+    off_noise = (
+        noise if off_surface_noise is None else _variance(off_surface_noise, "off_surface_noise")
+    )
 
     extra_pts, extra_vals = [], []
     for sign in (1.0, -1.0):
@@ -292,12 +308,14 @@ def observations_from_points(points: ArrayLike, normals: ArrayLike | None = None
         noise_out = noise
     else:
         noise_out = [noise] * len(pts) + [off_noise] * (len(all_pts) - len(pts))
-    return PointObservationsIn(points=all_pts.tolist(), values=values.tolist(), noise=noise_out,
-                               workspace=workspace)
+    return PointObservationsIn(
+        points=all_pts.tolist(), values=values.tolist(), noise=noise_out, workspace=workspace
+    )
 
 
-def _workspace_around(pts: NDArray[np.float64], resolution: float | None, cells: int,
-                      margin: float) -> WorkspaceIn:
+def _workspace_around(
+    pts: NDArray[np.float64], resolution: float | None, cells: int, margin: float
+) -> WorkspaceIn:
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = hi - lo
     side = float(span.max())
@@ -313,14 +331,22 @@ def _workspace_around(pts: NDArray[np.float64], resolution: float | None, cells:
     cols, rows = (np.maximum(2, np.ceil(extent / h - 1e-9).astype(int) + 1)).tolist()
     center = (lo + hi) / 2.0
     origin = center - 0.5 * h * np.array([cols - 1, rows - 1])
-    return WorkspaceIn(origin=(float(origin[0]), float(origin[1])), resolution=h,
-                       size=(int(rows), int(cols)))
+    return WorkspaceIn(
+        origin=(float(origin[0]), float(origin[1])), resolution=h, size=(int(rows), int(cols))
+    )
 
 
 # ------------------------------------------------------------------ grasp plans
-def random_grasps(center: Sequence[float], radius: float, count: int,
-                  seed: int | np.random.Generator = 0, *, margin: float = 0.3,
-                  offset: float = 0.6, max_angle: float = math.pi / 6) -> list[GraspIn]:
+def random_grasps(
+    center: Sequence[float],
+    radius: float,
+    count: int,
+    seed: int | np.random.Generator = 0,
+    *,
+    margin: float = 0.3,
+    offset: float = 0.6,
+    max_angle: float = math.pi / 6,
+) -> list[GraspIn]:
     """Seeded random two-finger grasp plans around an object.
 
     The server's ``generate`` draws the same plans for the same centre, radius,

@@ -71,7 +71,8 @@ class WorkspaceIn(_Model):
     origin: Point
     resolution: Annotated[float, Field(gt=0, description="cell size h, metres")]
     size: tuple[Annotated[int, Field(ge=2)], Annotated[int, Field(ge=2)]] = Field(
-        description="[rows, cols]")
+        description="[rows, cols]"
+    )
 
 
 class GridObservationsIn(_Model):
@@ -82,9 +83,11 @@ class GridObservationsIn(_Model):
     origin: Point = Field(description="centre of cell (0, 0), [x0, y0] metres")
     resolution: Annotated[float, Field(gt=0, description="cell size h, metres")]
     observed: list[list[bool]] | None = Field(
-        default=None, description="rows×cols: cells that carry a measurement (default all)")
+        default=None, description="rows×cols: cells that carry a measurement (default all)"
+    )
     noise: float | list[list[float]] = Field(
-        default=0.0, description="measurement-noise variance per cell, m², or one scalar")
+        default=0.0, description="measurement-noise variance per cell, m², or one scalar"
+    )
 
     @model_validator(mode="after")
     def _shapes(self) -> GridObservationsIn:
@@ -96,8 +99,9 @@ class GridObservationsIn(_Model):
             raise ValueError("sdf must be a rectangular array of at least 2x2")
         for name in ("observed", "noise"):
             value = getattr(self, name)
-            if isinstance(value, list) and (len(value) != rows
-                                            or any(len(r) != cols for r in value)):
+            if isinstance(value, list) and (
+                len(value) != rows or any(len(r) != cols for r in value)
+            ):
                 raise ValueError(f"{name} must have the shape of sdf ({rows}x{cols})")
         if isinstance(self.noise, float):
             if self.noise < 0:
@@ -215,10 +219,12 @@ class GenerateSpec(_Model):
 
 
 class Budget(_Model):
-    samples: Annotated[int, Field(ge=1)] | None = Field(default=None,
-                                                        description="most grasp samples")
+    samples: Annotated[int, Field(ge=1)] | None = Field(
+        default=None, description="most grasp samples"
+    )
     deadline_s: Annotated[float, Field(gt=0)] | None = Field(
-        default=None, description="wall-clock limit from the start of the job, seconds")
+        default=None, description="wall-clock limit from the start of the job, seconds"
+    )
 
 
 class Confidence(_Model):
@@ -233,8 +239,13 @@ class JobCreate(_Model):
 
     shape: Annotated[ShapeRef, Tag("ref")] | Annotated[ShapeCreate, Tag("inline")] = Field(
         discriminator=Discriminator(
-            lambda v: "ref" if (isinstance(v, dict) and "id" in v) or isinstance(v, ShapeRef)
-            else "inline"))
+            lambda v: (
+                "ref"
+                if (isinstance(v, dict) and "id" in v) or isinstance(v, ShapeRef)
+                else "inline"
+            )
+        )
+    )
     grasps: list[GraspIn] | None = None
     generate: GenerateSpec | None = None
     friction: Annotated[float, Field(ge=0)] = 0.5

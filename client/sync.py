@@ -72,11 +72,17 @@ class Client(BaseClient):
     ...     result = job.wait(timeout=60)
     """
 
-    def __init__(self, base_url: str = DEFAULT_BASE_URL, api_key: str | None = None, *,
-                 timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
-                 retries: int | Retry | None = 3, headers: Mapping[str, str] | None = None,
-                 transport: httpx.BaseTransport | None = None,
-                 http_client: httpx.Client | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str = DEFAULT_BASE_URL,
+        api_key: str | None = None,
+        *,
+        timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
+        retries: int | Retry | None = 3,
+        headers: Mapping[str, str] | None = None,
+        transport: httpx.BaseTransport | None = None,
+        http_client: httpx.Client | None = None,
+    ) -> None:
         super().__init__(base_url, api_key, timeout=timeout, retries=retries, headers=headers)
         if http_client is not None and transport is not None:
             raise ValueError("give either transport or http_client, not both")
@@ -94,15 +100,24 @@ class Client(BaseClient):
     def __enter__(self) -> Client:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
     # -- I/O
     def _send(self, call: Call, *, stream: bool = False) -> httpx.Response:
-        request = self._http.build_request(call.method, call.url, content=call.content,
-                                           params=call.params, headers=call.headers,
-                                           timeout=call.timeout)
+        request = self._http.build_request(
+            call.method,
+            call.url,
+            content=call.content,
+            params=call.params,
+            headers=call.headers,
+            timeout=call.timeout,
+        )
         for attempt in itertools.count():
             try:
                 response = self._http.send(request, stream=stream)
@@ -125,8 +140,13 @@ class Client(BaseClient):
         return decode(self._send(call), model)
 
     # -- shapes
-    def create_shape(self, observations: Any, gp: GPSpec | Mapping[str, Any] | None = None,
-                     *, timeout: Any = USE_CLIENT_DEFAULT) -> ShapeOut:
+    def create_shape(
+        self,
+        observations: Any,
+        gp: GPSpec | Mapping[str, Any] | None = None,
+        *,
+        timeout: Any = USE_CLIENT_DEFAULT,
+    ) -> ShapeOut:
         """Fit a GPIS to observations on the server (``POST /v1/shapes``).
 
         Parameters
@@ -144,16 +164,23 @@ class Client(BaseClient):
         ShapeOut
             ``id``, the full fitted ``gp``, ``center_of_mass``, ``torque_scale``, …
         """
-        call = self._call("POST", f"{V}/shapes", body=build_shape(observations, gp),
-                          timeout=timeout)
+        call = self._call(
+            "POST", f"{V}/shapes", body=build_shape(observations, gp), timeout=timeout
+        )
         return self._request(call, ShapeOut)
 
     def get_shape(self, shape_id: str) -> ShapeOut:
         return self._request(self._call("GET", f"{V}/shapes/{quote_id(shape_id)}"), ShapeOut)
 
-    def shape_image(self, shape_id: str, *, job: str | Job | None = None,
-                    top: int | None = None, grasps: Sequence[Any] | None = None,
-                    samples: int | None = None) -> bytes:
+    def shape_image(
+        self,
+        shape_id: str,
+        *,
+        job: str | Job | None = None,
+        top: int | None = None,
+        grasps: Sequence[Any] | None = None,
+        samples: int | None = None,
+    ) -> bytes:
         """The GPIS picture as PNG (``GET /v1/shapes/{id}/image.png``).
 
         Parameters
@@ -166,16 +193,25 @@ class Client(BaseClient):
             Sampled outlines drawn to show the shape's uncertainty.
         """
         params = image_params(job, top, grasps, samples)
-        call = self._call("GET", f"{V}/shapes/{quote_id(shape_id)}/image.png", params=params,
-                          headers={"Accept": "image/png"})
+        call = self._call(
+            "GET",
+            f"{V}/shapes/{quote_id(shape_id)}/image.png",
+            params=params,
+            headers={"Accept": "image/png"},
+        )
         response = self._send(call)
         if response.is_error:
             raise api_error(response)
         return response.content
 
     # -- jobs
-    def submit(self, job: JobCreate | Mapping[str, Any] | None = None, *,
-               idempotency_key: str | None = None, **fields: Any) -> Job:
+    def submit(
+        self,
+        job: JobCreate | Mapping[str, Any] | None = None,
+        *,
+        idempotency_key: str | None = None,
+        **fields: Any,
+    ) -> Job:
         """Start a job (``POST /v1/jobs``) and return its handle at once.
 
         ``job`` and/or keyword fields (``shape``, ``grasps``, ``generate``,
@@ -187,17 +223,23 @@ class Client(BaseClient):
         out = self._request(call, JobOut)
         return Job(self, out.id, last=out, idempotency_key=key)
 
-    def plan(self, job: JobCreate | Mapping[str, Any] | None = None, *,
-             timeout: Any = USE_CLIENT_DEFAULT, idempotency_key: str | None = None,
-             **fields: Any) -> JobOut:
+    def plan(
+        self,
+        job: JobCreate | Mapping[str, Any] | None = None,
+        *,
+        timeout: Any = USE_CLIENT_DEFAULT,
+        idempotency_key: str | None = None,
+        **fields: Any,
+    ) -> JobOut:
         """Run a job to its end in one call (``POST /v1/plan``) and return the final result.
 
         The read timeout defaults to the job's ``budget.deadline_s`` plus a minute
         (no limit without a deadline).
         """
         body = build_job(job, **fields)
-        call, _ = self._submit_call(body, idempotency_key, path=f"{V}/plan",
-                                    timeout=self._plan_timeout(body, timeout))
+        call, _ = self._submit_call(
+            body, idempotency_key, path=f"{V}/plan", timeout=self._plan_timeout(body, timeout)
+        )
         return self._request(call, JobOut)
 
     def job(self, job_id: str) -> Job:
@@ -209,21 +251,22 @@ class Client(BaseClient):
 
     def get_arms(self, job_id: str, *, lines: bool = False) -> ArmsOut:
         """Every arm's statistics; ``lines=True`` adds each grasp plan's lines."""
-        call = self._call("GET", f"{V}/jobs/{quote_id(job_id)}/arms",
-                          params={"lines": "true"} if lines else None)
+        call = self._call(
+            "GET", f"{V}/jobs/{quote_id(job_id)}/arms", params={"lines": "true"} if lines else None
+        )
         return self._request(call, ArmsOut)
 
     def cancel(self, job_id: str) -> JobOut:
         return self._request(self._call("DELETE", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
 
-    def list_jobs(self, *, limit: int | None = None, cursor: str | None = None,
-                  status: str | None = None) -> JobList:
+    def list_jobs(
+        self, *, limit: int | None = None, cursor: str | None = None, status: str | None = None
+    ) -> JobList:
         """One page of the caller's jobs (``GET /v1/jobs``)."""
         params = {"limit": limit, "cursor": cursor, "status": status}
         return self._request(self._call("GET", f"{V}/jobs", params=params), JobList)
 
-    def iter_jobs(self, *, limit: int | None = None, status: str | None = None
-                  ) -> Iterator[JobOut]:
+    def iter_jobs(self, *, limit: int | None = None, status: str | None = None) -> Iterator[JobOut]:
         """Every job of the caller, following ``next_cursor`` page by page."""
         cursor = None
         while True:
@@ -233,12 +276,12 @@ class Client(BaseClient):
                 return
             cursor = page.next_cursor
 
-    def stream_job(self, job_id: str, *, last_event_id: str | None = None,
-                   read_timeout: float | None = None) -> Iterator[tuple[JobOut, str | None]]:
+    def stream_job(
+        self, job_id: str, *, last_event_id: str | None = None, read_timeout: float | None = None
+    ) -> Iterator[tuple[JobOut, str | None]]:
         """One connection to ``GET /v1/jobs/{id}/events``: ``(snapshot, event id)`` pairs
         until the server closes it. Prefer :meth:`Job.stream`, which reconnects."""
-        response = self._send(self._events_call(job_id, last_event_id, read_timeout),
-                              stream=True)
+        response = self._send(self._events_call(job_id, last_event_id, read_timeout), stream=True)
         try:
             if response.is_error:
                 response.read()
@@ -266,8 +309,9 @@ class Client(BaseClient):
         cannot be reached.
         """
         call = self._call("GET", "/readyz")
-        request = self._http.build_request(call.method, call.url, headers=call.headers,
-                                           timeout=call.timeout)
+        request = self._http.build_request(
+            call.method, call.url, headers=call.headers, timeout=call.timeout
+        )
         try:
             response = self._http.send(request)
         except httpx.TransportError as exc:
@@ -302,8 +346,14 @@ class Job:
         The key its submit was sent with.
     """
 
-    def __init__(self, client: Client, job_id: str, *, last: JobOut | None = None,
-                 idempotency_key: str | None = None) -> None:
+    def __init__(
+        self,
+        client: Client,
+        job_id: str,
+        *,
+        last: JobOut | None = None,
+        idempotency_key: str | None = None,
+    ) -> None:
         self.client = client
         self.id = job_id
         self.last = last
@@ -378,8 +428,9 @@ class Job:
             remaining = None if timeout is None else timeout - (self.client._clock() - start)
             error: TransportError | None = None
             try:
-                events = self.client.stream_job(self.id, last_event_id=last_id,
-                                                read_timeout=remaining)
+                events = self.client.stream_job(
+                    self.id, last_event_id=last_id, read_timeout=remaining
+                )
                 with contextlib.closing(events):
                     for snap, event_id in events:
                         failures = 0
@@ -402,6 +453,7 @@ class Job:
             if failures >= self.client.retry.retries:
                 raise error or TransportError(
                     f"the event stream of job {self.id} closed before the job stopped "
-                    f"(status {snap.status!r})")
+                    f"(status {snap.status!r})"
+                )
             self.client._sleep(self.client.retry.backoff(failures, self.client._random))
             failures += 1

@@ -60,16 +60,18 @@ class WaitEstimator:
         if not deadline_s > 0 or not run_s >= 0:
             return
         r = min(self.max_ratio, run_s / deadline_s)
-        self.ratio = r if self.observed == 0 else (
-            (1 - self.smoothing) * self.ratio + self.smoothing * r)
+        self.ratio = (
+            r if self.observed == 0 else ((1 - self.smoothing) * self.ratio + self.smoothing * r)
+        )
         self.observed += 1
 
     def expected_run_s(self, deadline_s: float) -> float:
         """Expected slot time of a job with this deadline."""
         return self.ratio * deadline_s
 
-    def expected_wait_s(self, running: Iterable[tuple[float, float]],
-                        queued: Iterable[float]) -> float:
+    def expected_wait_s(
+        self, running: Iterable[tuple[float, float]], queued: Iterable[float]
+    ) -> float:
         """Seconds until a new job would get a slot.
 
         Parameters

@@ -54,8 +54,9 @@ class BodyLimitMiddleware:
         self.drain_bytes = max(4 * max_bytes, 64 * 2**20) if drain_bytes is None else drain_bytes
 
     def _error(self) -> ApiError:
-        return ApiError.limit(413, "body", f"the request body exceeds the limit of "
-                                           f"{self.max_bytes} bytes")
+        return ApiError.limit(
+            413, "body", f"the request body exceeds the limit of {self.max_bytes} bytes"
+        )
 
     async def _drain(self, receive: Receive, more: bool) -> bool:
         """Read and drop the rest of the body; False if the client left or sent too much."""
@@ -76,15 +77,25 @@ class BodyLimitMiddleware:
             return
         length = dict(scope.get("headers") or ()).get(b"content-length")
         if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
-            exc = self._error() if length.isdigit() else ApiError(
-                400, "bad_request", "invalid Content-Length")
-            drained = length.isdigit() and int(length) <= self.drain_bytes and \
-                await self._drain(receive, True)
-            body = ErrorBody(code=exc.code, message=exc.message,
-                             details=[ErrorDetail(field=f, reason=r) for f, r in exc.details])
+            exc = (
+                self._error()
+                if length.isdigit()
+                else ApiError(400, "bad_request", "invalid Content-Length")
+            )
+            drained = (
+                length.isdigit()
+                and int(length) <= self.drain_bytes
+                and await self._drain(receive, True)
+            )
+            body = ErrorBody(
+                code=exc.code,
+                message=exc.message,
+                details=[ErrorDetail(field=f, reason=r) for f, r in exc.details],
+            )
             headers = None if drained else {"Connection": "close"}
-            await JSONResponse(body.model_dump(mode="json"), status_code=exc.status,
-                               headers=headers)(scope, receive, send)
+            await JSONResponse(
+                body.model_dump(mode="json"), status_code=exc.status, headers=headers
+            )(scope, receive, send)
             return
         seen = 0
 
@@ -102,8 +113,9 @@ class BodyLimitMiddleware:
 
 
 def _key_hashes(settings: Settings) -> set[str]:
-    return ({hash_key(k.get_secret_value()) for k in settings.api_keys}
-            | set(settings.api_key_hashes))
+    return {hash_key(k.get_secret_value()) for k in settings.api_keys} | set(
+        settings.api_key_hashes
+    )
 
 
 @contextlib.asynccontextmanager
@@ -160,17 +172,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="graspbandit",
         version=VERSION,
         summary="Grasp planning under shape uncertainty: GPIS, Ferrari–Canny quality, "
-                "best-arm bandits",
+        "best-arm bandits",
         description="API v1. Errors are JSON `ErrorBody` objects naming the field and the "
-                    "reason. With API keys configured every `/v1` call needs "
-                    "`Authorization: Bearer <key>`. See docs/api.md.",
+        "reason. With API keys configured every `/v1` call needs "
+        "`Authorization: Bearer <key>`. See docs/api.md.",
         lifespan=lifespan,
     )
     app.state.settings = settings
     metrics = Metrics()
     app.state.metrics = metrics
-    metrics.watch_store(lambda: app.state.store.count_jobs_by_status()
-                        if hasattr(app.state, "store") else {})
+    metrics.watch_store(
+        lambda: app.state.store.count_jobs_by_status() if hasattr(app.state, "store") else {}
+    )
     install_handlers(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
@@ -179,8 +192,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def run_server(settings: Settings | None = None, host: str = "127.0.0.1", port: int = 8000,
-               **uvicorn_options: Any) -> None:
+def run_server(
+    settings: Settings | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    **uvicorn_options: Any,
+) -> None:
     """Serve the app with uvicorn (blocks until stopped).
 
     Raises
@@ -192,7 +209,9 @@ def run_server(settings: Settings | None = None, host: str = "127.0.0.1", port: 
 
     settings = Settings() if settings is None else settings
     check_bind(settings, host)
-    options: dict[str, Any] = {"timeout_graceful_shutdown": settings.shutdown_grace_s,
-                               "log_level": "info"}
+    options: dict[str, Any] = {
+        "timeout_graceful_shutdown": settings.shutdown_grace_s,
+        "log_level": "info",
+    }
     options.update(uvicorn_options)
     uvicorn.run(create_app(settings), host=host, port=port, **options)

@@ -19,13 +19,21 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from graspbandit.service.errors import ApiError
 from graspbandit.service.settings import Settings
 
-__all__ = ["ANONYMOUS", "Caller", "check_bind", "hash_key", "is_loopback", "require_caller",
-           "require_metrics_access"]
+__all__ = [
+    "ANONYMOUS",
+    "Caller",
+    "check_bind",
+    "hash_key",
+    "is_loopback",
+    "require_caller",
+    "require_metrics_access",
+]
 
 ANONYMOUS = "anonymous"
 
-_bearer = HTTPBearer(auto_error=False, description="an API key of this server",
-                     scheme_name="ApiKey")
+_bearer = HTTPBearer(
+    auto_error=False, description="an API key of this server", scheme_name="ApiKey"
+)
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 
 
@@ -88,6 +96,8 @@ def check_bind(settings: Settings, host: str) -> None:
         ``host`` is not loopback and no key is configured.
     """
     if not is_loopback(host) and not settings.auth_enabled:
-        raise ValueError(f"refusing to bind {host!r} without an API key: set "
-                         "GRASPBANDIT_API_KEYS (or GRASPBANDIT_API_KEY_HASHES), or bind "
-                         "127.0.0.1")
+        raise ValueError(
+            f"refusing to bind {host!r} without an API key: set "
+            "GRASPBANDIT_API_KEYS (or GRASPBANDIT_API_KEY_HASHES), or bind "
+            "127.0.0.1"
+        )

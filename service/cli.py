@@ -57,8 +57,9 @@ class ProgressBar:
     written each time another tenth of the work is done, so logs stay short.
     """
 
-    def __init__(self, budget: int | None, deadline_s: float | None, width: int = 24,
-                 stream: Any = None) -> None:
+    def __init__(
+        self, budget: int | None, deadline_s: float | None, width: int = 24, stream: Any = None
+    ) -> None:
         self.budget, self.deadline_s, self.width = budget, deadline_s, width
         self.stream = stream or sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
@@ -75,8 +76,10 @@ class ProgressBar:
     def line(self, snap: JobOut) -> str:
         f = self.fraction(snap)
         filled = round(self.width * f)
-        text = (f"  [{'#' * filled}{'.' * (self.width - filled)}] {100 * f:3.0f}%  "
-                f"{snap.samples:>9,} samples  {snap.elapsed_s:5.1f} s  {snap.status:<9}")
+        text = (
+            f"  [{'#' * filled}{'.' * (self.width - filled)}] {100 * f:3.0f}%  "
+            f"{snap.samples:>9,} samples  {snap.elapsed_s:5.1f} s  {snap.status:<9}"
+        )
         if snap.active is not None:
             text += f"  active {snap.active:>4}"
         if snap.best is not None:
@@ -111,11 +114,18 @@ def demo_offline(args: argparse.Namespace) -> int:
     gpis = GPIS(seed=args.seed).fit(obj.observations)
     mp = mass_properties(gpis)
     t_fit = time.perf_counter() - t0
-    print(f"object {obj.name} ({args.n}x{args.n}, {int(obj.observations.observed.sum())} "
-          f"observed cells): GPIS fitted in {t_fit:.2f} s")
+    print(
+        f"object {obj.name} ({args.n}x{args.n}, {int(obj.observations.observed.sum())} "
+        f"observed cells): GPIS fitted in {t_fit:.2f} s"
+    )
     plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, args.grasps, rng)
-    ev = GraspEvaluator(gpis, list(plans), center_of_mass=mp.center_of_mass,
-                        torque_scale=mp.torque_scale, friction=args.friction)
+    ev = GraspEvaluator(
+        gpis,
+        list(plans),
+        center_of_mass=mp.center_of_mass,
+        torque_scale=mp.torque_scale,
+        friction=args.friction,
+    )
     arms = np.arange(args.grasps)
     sums = np.zeros(args.grasps)
     sq = np.zeros(args.grasps)
@@ -141,23 +151,36 @@ def demo_offline(args: argparse.Namespace) -> int:
         "torque_scale": mp.torque_scale,
         "samples": int(done * args.grasps),
         "samples_per_s": round(done * args.grasps / t_sample),
-        "best": {"index": best, "lines": plans[best].tolist(), "mean": float(mean[best]),
-                 "ci": [float(mean[best] - 1.96 * se[best]), float(mean[best] + 1.96 * se[best])]},
+        "best": {
+            "index": best,
+            "lines": plans[best].tolist(),
+            "mean": float(mean[best]),
+            "ci": [float(mean[best] - 1.96 * se[best]), float(mean[best] + 1.96 * se[best])],
+        },
         "top": [{"index": int(i), "mean": float(mean[i])} for i in order[:5]],
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     png = out / f"{obj.name}.png"
-    png.write_bytes(render_png(gpis, center_of_mass=mp.center_of_mass,
-                               grasps=[plans[i] for i in order[:5]],
-                               labels=[f"#{i}" for i in order[:5]],
-                               observed=obj.observations.observed))
+    png.write_bytes(
+        render_png(
+            gpis,
+            center_of_mass=mp.center_of_mass,
+            grasps=[plans[i] for i in order[:5]],
+            labels=[f"#{i}" for i in order[:5]],
+            observed=obj.observations.observed,
+        )
+    )
     (out / f"{obj.name}.json").write_text(json.dumps(result, indent=2))
     b = result["best"]
-    print(f"{result['samples']:,} grasp samples over {args.grasps} plans in {t_sample:.2f} s "
-          f"({result['samples_per_s']:,} /s, line set-up included)")
-    print(f"best grasp #{b['index']}: E[Q] = {b['mean']:.4f}  95% CI [{b['ci'][0]:.4f}, "
-          f"{b['ci'][1]:.4f}]")
+    print(
+        f"{result['samples']:,} grasp samples over {args.grasps} plans in {t_sample:.2f} s "
+        f"({result['samples_per_s']:,} /s, line set-up included)"
+    )
+    print(
+        f"best grasp #{b['index']}: E[Q] = {b['mean']:.4f}  95% CI [{b['ci'][0]:.4f}, "
+        f"{b['ci'][1]:.4f}]"
+    )
     for j, (a, e) in enumerate(plans[best]):
         print(f"  line {j}: ({a[0]:.4f}, {a[1]:.4f}) -> ({e[0]:.4f}, {e[1]:.4f})")
     print("top 5: " + ", ".join(f"#{t['index']} {t['mean']:.4f}" for t in result["top"]))
@@ -167,8 +190,9 @@ def demo_offline(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------ the service
 @contextlib.contextmanager
-def background_server(settings: Settings, host: str = "127.0.0.1",
-                      start_timeout: float = 60.0) -> Iterator[str]:
+def background_server(
+    settings: Settings, host: str = "127.0.0.1", start_timeout: float = 60.0
+) -> Iterator[str]:
     """Run the API server in a background thread on a free port; yields its base URL.
 
     uvicorn serves ``create_app(settings)`` (its lifespan included) on a socket
@@ -182,11 +206,13 @@ def background_server(settings: Settings, host: str = "127.0.0.1",
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.bind((host, 0))
     port = sock.getsockname()[1]
-    config = uvicorn.Config(create_app(settings), log_level="warning", lifespan="on",
-                            timeout_graceful_shutdown=5)
+    config = uvicorn.Config(
+        create_app(settings), log_level="warning", lifespan="on", timeout_graceful_shutdown=5
+    )
     server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]},
-                              name="graspbandit-server", daemon=True)
+    thread = threading.Thread(
+        target=server.run, kwargs={"sockets": [sock]}, name="graspbandit-server", daemon=True
+    )
     thread.start()
     try:
         deadline = time.monotonic() + start_timeout
@@ -208,8 +234,9 @@ def _wait_ready(client: Any, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while not (state := client.ready()).ready:
         if time.monotonic() > deadline:
-            raise TimeoutError(f"{client.base_url}/readyz did not turn 200 in {timeout:g} s "
-                               f"({state.detail})")
+            raise TimeoutError(
+                f"{client.base_url}/readyz did not turn 200 in {timeout:g} s ({state.detail})"
+            )
         time.sleep(0.1)
 
 
@@ -217,8 +244,14 @@ def _embedded_settings(db: Path) -> Settings:
     """The demo's server: a temporary SQLite store, the local sampler, no keys."""
     from graspbandit.service.settings import Settings
 
-    return Settings(db=str(db), sampler="local", ray_address=None, api_keys=[],
-                    api_key_hashes=[], local_threads=max(1, min(4, os.cpu_count() or 1)))
+    return Settings(
+        db=str(db),
+        sampler="local",
+        ray_address=None,
+        api_keys=[],
+        api_key_hashes=[],
+        local_threads=max(1, min(4, os.cpu_count() or 1)),
+    )
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -267,12 +300,20 @@ def _interval_plot(history: list[JobOut], arm: int, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
     try:
         if t:
-            ax.fill_between(t, lo, hi, step="post", alpha=0.3, color="tab:green",
-                            label=f"interval of #{arm}")
+            ax.fill_between(
+                t, lo, hi, step="post", alpha=0.3, color="tab:green", label=f"interval of #{arm}"
+            )
             ax.step(t, mean, where="post", color="tab:green", lw=1.8, label=f"mean of #{arm}")
         if rec_t:
-            ax.step(rec_t, rec, where="post", color="0.3", lw=1.0, ls="--",
-                    label="recommended arm's mean")
+            ax.step(
+                rec_t,
+                rec,
+                where="post",
+                color="0.3",
+                lw=1.0,
+                ls="--",
+                label="recommended arm's mean",
+            )
         ax.set_xlabel("elapsed (s)")
         ax.set_ylabel("E[Q] (Ferrari–Canny L1)")
         ax.set_title(f"best grasp #{arm}: anytime estimate")
@@ -306,16 +347,26 @@ def demo(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         shape = client.create_shape(obj.observations, timeout=Timeout(600.0, connect=5.0))
         observed = int(obj.observations.observed.sum())
-        print(f"object {obj.name} ({obj.n}x{obj.n}, {observed} observed cells): shape "
-              f"{shape.id}, GPIS fitted in {time.perf_counter() - t0:.2f} s, centre of mass "
-              f"({shape.center_of_mass[0]:.4f}, {shape.center_of_mass[1]:.4f}), "
-              f"torque scale {shape.torque_scale:.4f}")
+        print(
+            f"object {obj.name} ({obj.n}x{obj.n}, {observed} observed cells): shape "
+            f"{shape.id}, GPIS fitted in {time.perf_counter() - t0:.2f} s, centre of mass "
+            f"({shape.center_of_mass[0]:.4f}, {shape.center_of_mass[1]:.4f}), "
+            f"torque scale {shape.torque_scale:.4f}"
+        )
         grasps = random_grasps(shape.center_of_mass, shape.torque_scale, args.grasps, args.seed)
         budget = {"samples": args.budget, "deadline_s": args.deadline}
-        job = client.submit(shape=shape, grasps=grasps, policy=args.policy, budget=budget,
-                            friction=args.friction, seed=args.seed)
-        print(f"job {job.id}: {args.grasps} grasp plans, budget {args.budget:,} samples or "
-              f"{args.deadline:g} s")
+        job = client.submit(
+            shape=shape,
+            grasps=grasps,
+            policy=args.policy,
+            budget=budget,
+            friction=args.friction,
+            seed=args.seed,
+        )
+        print(
+            f"job {job.id}: {args.grasps} grasp plans, budget {args.budget:,} samples or "
+            f"{args.deadline:g} s"
+        )
         bar = ProgressBar(args.budget, args.deadline)
         history: list[JobOut] = []
         for snap in job.stream(timeout=args.deadline + 120.0):
@@ -326,28 +377,40 @@ def demo(args: argparse.Namespace) -> int:
 
     best = final.best
     if best is None:
-        print(f"job {final.id} ended {final.status} with no recommendation "
-              f"({final.error or final.stop_reason})", file=sys.stderr)
+        print(
+            f"job {final.id} ended {final.status} with no recommendation "
+            f"({final.error or final.stop_reason})",
+            file=sys.stderr,
+        )
         return 1
     (out / "demo.png").write_bytes(picture)
     _interval_plot(history, best.index, out / "interval.png")
-    result = {"object": obj.name, "shape": shape.model_dump(mode="json"),
-              "job": final.model_dump(mode="json"),
-              "grasps": [g.model_dump(mode="json")["lines"] for g in grasps]}
+    result = {
+        "object": obj.name,
+        "shape": shape.model_dump(mode="json"),
+        "job": final.model_dump(mode="json"),
+        "grasps": [g.model_dump(mode="json")["lines"] for g in grasps],
+    }
     (out / "demo.json").write_text(json.dumps(result, indent=2))
 
     rate = final.samples / final.elapsed_s if final.elapsed_s > 0 else float("nan")
     policy = final.settings.get("policy", args.policy or "default")
-    print(f"job {final.id}: {final.status} ({final.stop_reason}) - {final.samples:,} grasp "
-          f"samples in {final.elapsed_s:.2f} s ({rate:,.0f} /s), policy {policy}, "
-          f"active set {final.active}")
-    print(f"best grasp #{best.index}: E[Q] = {best.mean:.4f}  interval [{best.ci[0]:.4f}, "
-          f"{best.ci[1]:.4f}]  ({best.pulls} pulls)")
+    print(
+        f"job {final.id}: {final.status} ({final.stop_reason}) - {final.samples:,} grasp "
+        f"samples in {final.elapsed_s:.2f} s ({rate:,.0f} /s), policy {policy}, "
+        f"active set {final.active}"
+    )
+    print(
+        f"best grasp #{best.index}: E[Q] = {best.mean:.4f}  interval [{best.ci[0]:.4f}, "
+        f"{best.ci[1]:.4f}]  ({best.pulls} pulls)"
+    )
     for j, (a, b) in enumerate(grasps[best.index].lines):
         print(f"  line {j}: ({a[0]:.4f}, {a[1]:.4f}) -> ({b[0]:.4f}, {b[1]:.4f})")
     print("top 5: " + ", ".join(f"#{a.index} {a.mean:.4f}" for a in final.top[:5]))
-    print(f"picture:  {out / 'demo.png'}\ninterval: {out / 'interval.png'}\n"
-          f"result:   {out / 'demo.json'}")
+    print(
+        f"picture:  {out / 'demo.png'}\ninterval: {out / 'interval.png'}\n"
+        f"result:   {out / 'demo.json'}"
+    )
     return 0
 
 
@@ -365,20 +428,28 @@ def plan(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graspbandit", description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="\n".join(__doc__.splitlines()[2:]))
+    parser = argparse.ArgumentParser(
+        prog="graspbandit",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join(__doc__.splitlines()[2:]),
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("serve", help="run the API server")
     s.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback)")
     s.add_argument("--port", type=int, default=8000)
-    s.add_argument("--ray-address", default=None,
-                   help="join this Ray cluster (default: start a local Ray)")
-    s.add_argument("--sampler", choices=("local", "ray"), default=None,
-                   help="where pulls run: the Ray pool or in-process threads "
-                        "(default: GRASPBANDIT_SAMPLER, else ray)")
+    s.add_argument(
+        "--ray-address", default=None, help="join this Ray cluster (default: start a local Ray)"
+    )
+    s.add_argument(
+        "--sampler",
+        choices=("local", "ray"),
+        default=None,
+        help="where pulls run: the Ray pool or in-process threads "
+        "(default: GRASPBANDIT_SAMPLER, else ray)",
+    )
     s.add_argument("--db", default=None, help="SQLite store (default: GRASPBANDIT_DB)")
     s.set_defaults(func=serve)
 
@@ -386,31 +457,53 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--object", default="measuring_cup", help="bundled object or glyph:<char>")
     d.add_argument("--n", type=int, default=25, help="workspace grid size n (n x n cells)")
     d.add_argument("--grasps", type=int, default=100, help="number of candidate grasp plans")
-    d.add_argument("--budget", type=int, default=40_000,
-                   help="sample budget of the job (grasp samples, all plans)")
+    d.add_argument(
+        "--budget",
+        type=int,
+        default=40_000,
+        help="sample budget of the job (grasp samples, all plans)",
+    )
     d.add_argument("--deadline", type=float, default=12.0, help="deadline of the job, seconds")
     d.add_argument("--policy", default=None, help="bandit policy (default: the server's)")
     d.add_argument("--friction", type=float, default=0.5)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", default="out", help="folder for the pictures and the JSON result")
-    d.add_argument("--url", default=None,
-                   help="use this running server instead of starting one in-process")
-    d.add_argument("--api-key", default=os.environ.get("GRASPBANDIT_API_KEY"),
-                   help="API key for --url (default: GRASPBANDIT_API_KEY)")
-    d.add_argument("--offline", action="store_true",
-                   help="no server: fit, sample uniformly and rank with the core alone")
-    d.add_argument("--samples", type=int, default=500,
-                   help="--offline only: samples per grasp plan")
+    d.add_argument(
+        "--url", default=None, help="use this running server instead of starting one in-process"
+    )
+    d.add_argument(
+        "--api-key",
+        default=os.environ.get("GRASPBANDIT_API_KEY"),
+        help="API key for --url (default: GRASPBANDIT_API_KEY)",
+    )
+    d.add_argument(
+        "--offline",
+        action="store_true",
+        help="no server: fit, sample uniformly and rank with the core alone",
+    )
+    d.add_argument(
+        "--samples", type=int, default=500, help="--offline only: samples per grasp plan"
+    )
     d.set_defaults(func=demo)
 
     p = sub.add_parser("plan", help="run a job file on a server and print the final result")
     p.add_argument("file", help="a JobCreate JSON file ('-': standard input)")
-    p.add_argument("--url", default=os.environ.get("GRASPBANDIT_URL", "http://127.0.0.1:8000"),
-                   help="server base URL (default: GRASPBANDIT_URL or http://127.0.0.1:8000)")
-    p.add_argument("--api-key", default=os.environ.get("GRASPBANDIT_API_KEY"),
-                   help="API key (default: GRASPBANDIT_API_KEY)")
-    p.add_argument("--timeout", type=float, default=None,
-                   help="seconds to wait for the answer (default: the job's deadline + 60)")
+    p.add_argument(
+        "--url",
+        default=os.environ.get("GRASPBANDIT_URL", "http://127.0.0.1:8000"),
+        help="server base URL (default: GRASPBANDIT_URL or http://127.0.0.1:8000)",
+    )
+    p.add_argument(
+        "--api-key",
+        default=os.environ.get("GRASPBANDIT_API_KEY"),
+        help="API key (default: GRASPBANDIT_API_KEY)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="seconds to wait for the answer (default: the job's deadline + 60)",
+    )
     p.add_argument("--retries", type=int, default=3, help="retries on connection errors and 503")
     p.set_defaults(func=plan)
     return parser
@@ -418,8 +511,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     import pydantic
 
     from graspbandit.client import GraspBanditClientError

@@ -127,8 +127,7 @@ class JobConfig:
         def positive_int(name: str, minimum: int) -> None:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-                raise ValidationError(f"job.{name}", f"must be an integer >= {minimum}, "
-                                                     f"got {v!r}")
+                raise ValidationError(f"job.{name}", f"must be an integer >= {minimum}, got {v!r}")
 
         positive_int("seed", 0)
         positive_int("batch_size", 1)
@@ -139,10 +138,12 @@ class JobConfig:
             positive_int("budget", 1)
         if self.max_batch_size is not None:
             positive_int("max_batch_size", self.batch_size)
-        if self.deadline_s is not None and not (math.isfinite(self.deadline_s)
-                                                and self.deadline_s > 0):
-            raise ValidationError("job.deadline_s", f"must be a positive number of seconds, "
-                                                    f"got {self.deadline_s!r}")
+        if self.deadline_s is not None and not (
+            math.isfinite(self.deadline_s) and self.deadline_s > 0
+        ):
+            raise ValidationError(
+                "job.deadline_s", f"must be a positive number of seconds, got {self.deadline_s!r}"
+            )
         if not (math.isfinite(self.snapshot_interval_s) and self.snapshot_interval_s >= 0):
             raise ValidationError("job.snapshot_interval_s", "must be >= 0")
 
@@ -292,19 +293,31 @@ class Coordinator:
         Monotonic seconds (injectable for tests).
     """
 
-    def __init__(self, policy: Policy, sampler: Sampler, config: JobConfig | None = None, *,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        policy: Policy,
+        sampler: Sampler,
+        config: JobConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         config = JobConfig() if config is None else config
         if sampler.num_arms != policy.num_arms:
-            raise ValidationError("sampler", f"has {sampler.num_arms} arms, the policy "
-                                             f"{policy.num_arms}")
+            raise ValidationError(
+                "sampler", f"has {sampler.num_arms} arms, the policy {policy.num_arms}"
+            )
         if sampler.reward_bound > policy.reward_bound * (1 + _REWARD_SLACK):
-            raise ValidationError("sampler", f"reward bound {sampler.reward_bound} exceeds "
-                                             f"the policy's {policy.reward_bound}")
+            raise ValidationError(
+                "sampler",
+                f"reward bound {sampler.reward_bound} exceeds the policy's {policy.reward_bound}",
+            )
         targeted = config.stop_on_confidence and policy.has_target and policy.valid_bounds
         if config.budget is None and config.deadline_s is None and not targeted:
-            raise ValidationError("job", "needs a budget, a deadline or a confidence target "
-                                         "(epsilon/epsilon_rel on a policy with valid bounds)")
+            raise ValidationError(
+                "job",
+                "needs a budget, a deadline or a confidence target "
+                "(epsilon/epsilon_rel on a policy with valid bounds)",
+            )
         self.policy = policy
         self.sampler = sampler
         self.config = config
@@ -389,8 +402,9 @@ class Coordinator:
                 timeout = None
                 if self.config.deadline_s is not None:
                     timeout = max(0.0, self.config.deadline_s - self.elapsed_s)
-                done, _ = await asyncio.wait([*self._pending, waker], timeout=timeout,
-                                             return_when=asyncio.FIRST_COMPLETED)
+                done, _ = await asyncio.wait(
+                    [*self._pending, waker], timeout=timeout, return_when=asyncio.FIRST_COMPLETED
+                )
                 for fut in done:
                     if fut is not waker:
                         self._complete(fut)
@@ -437,21 +451,32 @@ class Coordinator:
         }
 
     @classmethod
-    def from_checkpoint(cls, checkpoint: dict[str, Any], sampler: Sampler,
-                        config: JobConfig | None = None, *,
-                        clock: Callable[[], float] = time.monotonic) -> Coordinator:
+    def from_checkpoint(
+        cls,
+        checkpoint: dict[str, Any],
+        sampler: Sampler,
+        config: JobConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> Coordinator:
         """Resume a job; ``config`` may change limits (not the seed)."""
         if checkpoint.get("version") != CHECKPOINT_VERSION:
-            raise ValidationError("checkpoint.version",
-                                  f"unsupported version {checkpoint.get('version')!r}")
+            raise ValidationError(
+                "checkpoint.version", f"unsupported version {checkpoint.get('version')!r}"
+            )
         saved = JobConfig(**checkpoint["config"])
         if config is not None and config.seed != saved.seed:
             raise ValidationError("job.seed", "a resumed job keeps its seed")
         coord = cls(restore_policy(checkpoint["policy"]), sampler, config or saved, clock=clock)
         coord._next_batch = int(checkpoint["next_batch"])
-        coord._queued = [_Batch(int(b["batch"]), np.asarray(b["arms"], dtype=np.int64),
-                                np.asarray(b["counts"], dtype=np.int64))
-                         for b in checkpoint["unfinished"]]
+        coord._queued = [
+            _Batch(
+                int(b["batch"]),
+                np.asarray(b["arms"], dtype=np.int64),
+                np.asarray(b["counts"], dtype=np.int64),
+            )
+            for b in checkpoint["unfinished"]
+        ]
         coord._samples = int(checkpoint["samples"])
         coord._batches = int(checkpoint["batches"])
         coord._retries = int(checkpoint["retries"])
@@ -528,12 +553,14 @@ class Coordinator:
             return
         batch.errors.append(problem)
         if batch.attempt >= self.config.max_retries:
-            raise SamplerError(f"batch {batch.index} failed {batch.attempt + 1} time(s): "
-                               f"{'; '.join(batch.errors)}")
+            raise SamplerError(
+                f"batch {batch.index} failed {batch.attempt + 1} time(s): {'; '.join(batch.errors)}"
+            )
         batch.attempt += 1
         self._retries += 1
-        log.warning("batch %d failed (%s); retry %d with the same seed", batch.index,
-                    problem, batch.attempt)
+        log.warning(
+            "batch %d failed (%s); retry %d with the same seed", batch.index, problem, batch.attempt
+        )
         self._launch(batch)
 
     def _check(self, batch: _Batch, result: Any) -> tuple[list[NDArray[np.float64]], str | None]:
@@ -551,11 +578,13 @@ class Coordinator:
         # One pass over the whole batch; the per-arm search only runs on a bad batch.
         b = self.policy.reward_bound * (1 + _REWARD_SLACK)
         flat = np.concatenate(rewards) if rewards else np.empty(0)
-        if flat.size and not (np.isfinite(flat).all() and flat.min() >= -b * _REWARD_SLACK
-                              and flat.max() <= b):
+        if flat.size and not (
+            np.isfinite(flat).all() and flat.min() >= -b * _REWARD_SLACK and flat.max() <= b
+        ):
             for arm, r in zip(batch.arms.tolist(), rewards, strict=True):
-                if r.size and not (np.isfinite(r).all() and r.min() >= -b * _REWARD_SLACK
-                                   and r.max() <= b):
+                if r.size and not (
+                    np.isfinite(r).all() and r.min() >= -b * _REWARD_SLACK and r.max() <= b
+                ):
                     return [], f"arm {arm}: rewards outside [0, {self.policy.reward_bound}]"
         return rewards, None
 
@@ -570,17 +599,29 @@ class Coordinator:
         p = self.policy
 
         def summary(arm: int) -> ArmSummary:
-            return ArmSummary(arm=int(arm), mean=float(p.means_[arm]),
-                              lower=float(p.lower_[arm]), upper=float(p.upper_[arm]),
-                              pulls=int(p.counts_[arm]), active=bool(p.active_[arm]))
+            return ArmSummary(
+                arm=int(arm),
+                mean=float(p.means_[arm]),
+                lower=float(p.lower_[arm]),
+                upper=float(p.upper_[arm]),
+                pulls=int(p.counts_[arm]),
+                active=bool(p.active_[arm]),
+            )
 
         self._seq += 1
         return Snapshot(
-            seq=self._seq, recommendation=summary(p.recommendation()), samples=self._samples,
-            in_flight=p.total_in_flight, active=p.num_active,
+            seq=self._seq,
+            recommendation=summary(p.recommendation()),
+            samples=self._samples,
+            in_flight=p.total_in_flight,
+            active=p.num_active,
             top_k=tuple(summary(a) for a in p.top_k(self.config.top_k).tolist()),
-            elapsed_s=self.elapsed_s, batches=self._batches, retries=self._retries,
-            stop_reason=reason, error=error)
+            elapsed_s=self.elapsed_s,
+            batches=self._batches,
+            retries=self._retries,
+            stop_reason=reason,
+            error=error,
+        )
 
     def _publish(self, force: bool = False) -> None:
         now = self._clock()
@@ -604,8 +645,9 @@ class Coordinator:
         final = self._snapshot(reason, None if error is None else str(error))
         self.final = final
         self._offer(final)
-        log.info("job stopped: %s after %d samples, %.3f s", reason.value, self._samples,
-                 final.elapsed_s)
+        log.info(
+            "job stopped: %s after %d samples, %.3f s", reason.value, self._samples, final.elapsed_s
+        )
         return final
 
 

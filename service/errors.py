@@ -38,10 +38,20 @@ log = logging.getLogger(__name__)
 # Union tags pydantic puts into locations; they are not request fields.
 _TAGS_AFTER = {"shape": {"inline", "ref"}, "observations": {"grid", "points"}}
 
-_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
-          405: "method_not_allowed", 406: "not_acceptable", 409: "conflict",
-          413: "too_large", 415: "unsupported_media_type", 422: "invalid_request",
-          429: "too_many_requests", 503: "unavailable"}
+_CODES = {
+    400: "bad_request",
+    401: "unauthorized",
+    403: "forbidden",
+    404: "not_found",
+    405: "method_not_allowed",
+    406: "not_acceptable",
+    409: "conflict",
+    413: "too_large",
+    415: "unsupported_media_type",
+    422: "invalid_request",
+    429: "too_many_requests",
+    503: "unavailable",
+}
 
 
 class ApiError(StarletteHTTPException):
@@ -61,9 +71,14 @@ class ApiError(StarletteHTTPException):
         E.g. ``Retry-After`` for 429 and 503.
     """
 
-    def __init__(self, status: int, code: str, message: str,
-                 details: Sequence[tuple[str, str]] = (),
-                 headers: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        status: int,
+        code: str,
+        message: str,
+        details: Sequence[tuple[str, str]] = (),
+        headers: dict[str, str] | None = None,
+    ) -> None:
         super().__init__(status_code=status, detail=message, headers=headers)
         self.status = status
         self.code = code
@@ -72,8 +87,11 @@ class ApiError(StarletteHTTPException):
         self.headers = headers or {}
 
     def body(self) -> ErrorBody:
-        return ErrorBody(code=self.code, message=self.message,
-                         details=[ErrorDetail(field=f, reason=r) for f, r in self.details])
+        return ErrorBody(
+            code=self.code,
+            message=self.message,
+            details=[ErrorDetail(field=f, reason=r) for f, r in self.details],
+        )
 
     @classmethod
     def not_found(cls, what: str, ident: str, field: str | None = None) -> ApiError:
@@ -107,12 +125,12 @@ def field_prefix(prefix: str) -> Iterator[None]:
     try:
         yield
     except ValidationError as exc:
-        raise ValidationError(f"{prefix}.{exc.field}" if prefix else exc.field,
-                              exc.reason) from None
+        raise ValidationError(
+            f"{prefix}.{exc.field}" if prefix else exc.field, exc.reason
+        ) from None
 
 
-def _response(status: int, body: ErrorBody, headers: dict[str, str] | None = None
-              ) -> JSONResponse:
+def _response(status: int, body: ErrorBody, headers: dict[str, str] | None = None) -> JSONResponse:
     return JSONResponse(body.model_dump(mode="json"), status_code=status, headers=headers)
 
 
@@ -130,8 +148,14 @@ async def _request_validation(_: Request, exc: RequestValidationError) -> JSONRe
 
 
 async def _core_validation(_: Request, exc: ValidationError) -> JSONResponse:
-    return _response(422, ErrorBody(code="invalid_input", message=str(exc),
-                                    details=[ErrorDetail(field=exc.field, reason=exc.reason)]))
+    return _response(
+        422,
+        ErrorBody(
+            code="invalid_input",
+            message=str(exc),
+            details=[ErrorDetail(field=exc.field, reason=exc.reason)],
+        ),
+    )
 
 
 async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
@@ -140,22 +164,26 @@ async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
 
 async def _http_exception(_: Request, exc: StarletteHTTPException) -> JSONResponse:
     message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-    return _response(exc.status_code,
-                     ErrorBody(code=_CODES.get(exc.status_code, "error"), message=message),
-                     dict(exc.headers or {}))
+    return _response(
+        exc.status_code,
+        ErrorBody(code=_CODES.get(exc.status_code, "error"), message=message),
+        dict(exc.headers or {}),
+    )
 
 
 async def _store_error(request: Request, exc: sqlite3.Error) -> JSONResponse:
     status, message = store_unavailable(exc)
     log.error("store error on %s %s: %s", request.method, request.url.path, exc)
-    return _response(status, ErrorBody(code="store_unavailable", message=message),
-                     {"Retry-After": "5"})
+    return _response(
+        status, ErrorBody(code="store_unavailable", message=message), {"Retry-After": "5"}
+    )
 
 
 async def _unhandled(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path)
-    return _response(500, ErrorBody(code="internal_error",
-                                    message=f"internal error ({type(exc).__name__})"))
+    return _response(
+        500, ErrorBody(code="internal_error", message=f"internal error ({type(exc).__name__})")
+    )
 
 
 def install_handlers(app: FastAPI) -> None:

@@ -99,8 +99,14 @@ class SamplerBackend(Protocol):
     def size(self) -> int:
         """Workers available (for ``graspbandit_pool_size``)."""
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False,
-                deadline_s: float | None = None) -> Sampler:
+    def sampler(
+        self,
+        evaluator: GraspEvaluator,
+        *,
+        job_id: str,
+        shared: bool = False,
+        deadline_s: float | None = None,
+    ) -> Sampler:
         """A :class:`Sampler` over ``evaluator``'s arms; ``shared``: other jobs will reuse
         the evaluator (and its line distributions); ``deadline_s``: the job's deadline
         (a backend may size its work by it)."""
@@ -132,7 +138,7 @@ class _SerialEvaluator:
             if abandoned.is_set() and not finish:
                 return False
             with self.lock:
-                self.inner.prepare(todo[i:i + self.PREPARE_CHUNK])
+                self.inner.prepare(todo[i : i + self.PREPARE_CHUNK])
         return not abandoned.is_set()
 
     @property
@@ -159,8 +165,13 @@ class _LocalJobSampler:
     the server's event loop needs).
     """
 
-    def __init__(self, evaluator: _SerialEvaluator, executor: ThreadPoolExecutor,
-                 concurrency: int, shared: bool) -> None:
+    def __init__(
+        self,
+        evaluator: _SerialEvaluator,
+        executor: ThreadPoolExecutor,
+        concurrency: int,
+        shared: bool,
+    ) -> None:
         self.evaluator = evaluator
         self.shared = shared
         self.local = LocalSampler(evaluator, concurrency=concurrency)
@@ -175,8 +186,9 @@ class _LocalJobSampler:
     def reward_bound(self) -> float:
         return self.local.reward_bound
 
-    async def sample(self, arms: Any, counts: Any, seed: np.random.SeedSequence
-                     ) -> list[np.ndarray]:
+    async def sample(
+        self, arms: Any, counts: Any, seed: np.random.SeedSequence
+    ) -> list[np.ndarray]:
         abandoned = threading.Event()
 
         def work() -> list[np.ndarray] | None:
@@ -215,7 +227,8 @@ class LocalBackend:
         self.heap_kept = False
         self._executor: ThreadPoolExecutor | None = None
         self._locks: weakref.WeakKeyDictionary[GraspEvaluator, threading.Lock] = (
-            weakref.WeakKeyDictionary())
+            weakref.WeakKeyDictionary()
+        )
 
     async def start(self) -> None:
         if self.heap_mb is not None:
@@ -235,12 +248,19 @@ class LocalBackend:
     def size(self) -> int:
         return self.workers
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False,
-                deadline_s: float | None = None) -> Sampler:
+    def sampler(
+        self,
+        evaluator: GraspEvaluator,
+        *,
+        job_id: str,
+        shared: bool = False,
+        deadline_s: float | None = None,
+    ) -> Sampler:
         assert self._executor is not None, "the backend is not started"
         lock = self._locks.setdefault(evaluator, threading.Lock())
-        return _LocalJobSampler(_SerialEvaluator(evaluator, lock), self._executor,
-                                self.threads, shared)
+        return _LocalJobSampler(
+            _SerialEvaluator(evaluator, lock), self._executor, self.threads, shared
+        )
 
     def release(self, sampler: Sampler) -> None:
         pass
@@ -263,8 +283,11 @@ class RayBackend:
     async def start(self) -> None:
         from graspbandit.workers.pool import PoolSettings, SamplerPool
 
-        pool_settings = (PoolSettings(address=self.settings.ray_address)
-                         if self.settings.ray_address else PoolSettings())
+        pool_settings = (
+            PoolSettings(address=self.settings.ray_address)
+            if self.settings.ray_address
+            else PoolSettings()
+        )
         self.pool = await asyncio.to_thread(SamplerPool, pool_settings)
 
     async def close(self) -> None:
@@ -279,8 +302,14 @@ class RayBackend:
     def size(self) -> int:
         return 0 if self.pool is None else int(self.pool.num_actors)
 
-    def sampler(self, evaluator: GraspEvaluator, *, job_id: str, shared: bool = False,
-                deadline_s: float | None = None) -> Sampler:
+    def sampler(
+        self,
+        evaluator: GraspEvaluator,
+        *,
+        job_id: str,
+        shared: bool = False,
+        deadline_s: float | None = None,
+    ) -> Sampler:
         return self.pool.open_job(evaluator, job_id=job_id, deadline_s=deadline_s)
 
     def release(self, sampler: Sampler) -> None:
@@ -302,8 +331,9 @@ def load_backend(settings: Settings) -> SamplerBackend:
     try:
         cls = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as exc:
-        raise RuntimeError(f"sampler backend {settings.sampler!r} ({target}) is not "
-                           f"available: {exc}") from exc
+        raise RuntimeError(
+            f"sampler backend {settings.sampler!r} ({target}) is not available: {exc}"
+        ) from exc
     return cls(settings)
 
 
@@ -326,8 +356,9 @@ class _CountingSampler:
     def preferred_batch_size(self) -> int | None:
         return getattr(self.inner, "preferred_batch_size", None)
 
-    async def sample(self, arms: Any, counts: Any, seed: np.random.SeedSequence
-                     ) -> list[np.ndarray]:
+    async def sample(
+        self, arms: Any, counts: Any, seed: np.random.SeedSequence
+    ) -> list[np.ndarray]:
         out = await self.inner.sample(arms, counts, seed)
         self.metrics.add_samples(int(np.sum(counts)))
         return out
@@ -343,30 +374,44 @@ def check_job_limits(settings: Settings, body: JobCreate) -> None:
     n = body.num_grasps
     if n > settings.max_grasps:
         name = "body.grasps" if body.grasps is not None else "body.generate.count"
-        raise ApiError.limit(413, name, f"{n} grasp plans exceed the limit of "
-                                        f"{settings.max_grasps}")
+        raise ApiError.limit(
+            413, name, f"{n} grasp plans exceed the limit of {settings.max_grasps}"
+        )
     lines = 2 * n
     if body.grasps is not None:
         for i, g in enumerate(body.grasps):
             if len(g.lines) > settings.max_lines_per_grasp:
-                raise ApiError.limit(422, f"body.grasps[{i}].lines",
-                                     f"{len(g.lines)} lines of action exceed the limit of "
-                                     f"{settings.max_lines_per_grasp} per grasp plan")
+                raise ApiError.limit(
+                    422,
+                    f"body.grasps[{i}].lines",
+                    f"{len(g.lines)} lines of action exceed the limit of "
+                    f"{settings.max_lines_per_grasp} per grasp plan",
+                )
         lines = sum(len(g.lines) for g in body.grasps)
     if lines > settings.max_total_lines:
-        raise ApiError.limit(413, "body.grasps", f"{lines} lines of action in all exceed the "
-                                                 f"limit of {settings.max_total_lines}")
+        raise ApiError.limit(
+            413,
+            "body.grasps",
+            f"{lines} lines of action in all exceed the limit of {settings.max_total_lines}",
+        )
     if body.line_points > settings.max_line_points:
-        raise ApiError.limit(422, "body.line_points", f"{body.line_points} exceeds the limit "
-                                                      f"of {settings.max_line_points}")
+        raise ApiError.limit(
+            422,
+            "body.line_points",
+            f"{body.line_points} exceeds the limit of {settings.max_line_points}",
+        )
     if body.budget.samples is not None and body.budget.samples > settings.max_budget_samples:
-        raise ApiError.limit(422, "body.budget.samples",
-                             f"{body.budget.samples} exceeds the limit of "
-                             f"{settings.max_budget_samples}")
+        raise ApiError.limit(
+            422,
+            "body.budget.samples",
+            f"{body.budget.samples} exceeds the limit of {settings.max_budget_samples}",
+        )
     if body.budget.deadline_s is not None and body.budget.deadline_s > settings.max_deadline_s:
-        raise ApiError.limit(422, "body.budget.deadline_s",
-                             f"{body.budget.deadline_s} s exceeds the limit of "
-                             f"{settings.max_deadline_s:g} s")
+        raise ApiError.limit(
+            422,
+            "body.budget.deadline_s",
+            f"{body.budget.deadline_s} s exceeds the limit of {settings.max_deadline_s:g} s",
+        )
 
 
 def _policy_field(field: str) -> str:
@@ -389,10 +434,12 @@ def policy_args(settings: Settings, body: JobCreate) -> tuple[str, dict[str, Any
     if body.confidence is not None:
         clash = sorted({"epsilon", "epsilon_rel", "delta"} & set(params))
         if clash:
-            raise ApiError(422, "invalid_request", "give the confidence target in "
-                           "'confidence', not in 'policy_params'",
-                           [(f"body.policy_params.{k}", "conflicts with 'confidence'")
-                            for k in clash])
+            raise ApiError(
+                422,
+                "invalid_request",
+                "give the confidence target in 'confidence', not in 'policy_params'",
+                [(f"body.policy_params.{k}", "conflicts with 'confidence'") for k in clash],
+            )
         params["epsilon"] = body.confidence.epsilon
         params["delta"] = body.confidence.delta
     return name, params
@@ -404,19 +451,26 @@ def resolve_policy(settings: Settings, body: JobCreate) -> tuple[str, dict[str, 
     try:
         cls = get_policy_class(name)
         if body.confidence is not None and not cls.valid_bounds:
-            raise ValidationError("policy", f"{name!r} has no valid confidence bounds, so it "
-                                            "cannot meet a 'confidence' target")
+            raise ValidationError(
+                "policy",
+                f"{name!r} has no valid confidence bounds, so it cannot meet a 'confidence' target",
+            )
         probe = dict(params)
         probe.setdefault("seed", 0)
         if name == "sequential_halving" and body.budget.samples is not None:
             probe.setdefault("budget", body.budget.samples)
         policy = make_policy(name, body.num_grasps, quality_upper_bound(body.friction), **probe)
     except ValidationError as exc:
-        raise ApiError(422, "invalid_input", f"{_policy_field(exc.field)}: {exc.reason}",
-                       [(_policy_field(exc.field), exc.reason)]) from None
+        raise ApiError(
+            422,
+            "invalid_input",
+            f"{_policy_field(exc.field)}: {exc.reason}",
+            [(_policy_field(exc.field), exc.reason)],
+        ) from None
     except TypeError as exc:  # an unknown keyword
-        raise ApiError(422, "invalid_input", f"body.policy_params: {exc}",
-                       [("body.policy_params", str(exc))]) from None
+        raise ApiError(
+            422, "invalid_input", f"body.policy_params: {exc}", [("body.policy_params", str(exc))]
+        ) from None
     full = {k: v for k, v in policy.params().items() if k != "seed"}
     return name, full
 
@@ -458,38 +512,59 @@ class _Live:
 
 
 def _arm(a: ArmSummary, plans: list[np.ndarray] | None, active: bool = True) -> dict[str, Any]:
-    return {"index": a.arm, "mean": a.mean, "ci": [a.lower, a.upper], "pulls": a.pulls,
-            "active": active,
-            "lines": None if plans is None else plans[a.arm].tolist()}
+    return {
+        "index": a.arm,
+        "mean": a.mean,
+        "ci": [a.lower, a.upper],
+        "pulls": a.pulls,
+        "active": active,
+        "lines": None if plans is None else plans[a.arm].tolist(),
+    }
 
 
-def snapshot_fields(snap: Snapshot, plans: list[np.ndarray] | None,
-                    active: np.ndarray | None = None) -> dict[str, Any]:
+def snapshot_fields(
+    snap: Snapshot, plans: list[np.ndarray] | None, active: np.ndarray | None = None
+) -> dict[str, Any]:
     """The anytime part of a :class:`JobOut` from a coordinator snapshot."""
+
     def is_active(i: int) -> bool:
         return True if active is None else bool(active[i])
 
     return {
-        "samples": snap.samples, "elapsed_s": snap.elapsed_s,
+        "samples": snap.samples,
+        "elapsed_s": snap.elapsed_s,
         "best": _arm(snap.recommendation, plans, is_active(snap.recommendation.arm)),
         "active": snap.active,
         "top": [_arm(a, plans, is_active(a.arm)) for a in snap.top_k],
         "stop_reason": None if snap.stop_reason is None else snap.stop_reason.value,
-        "error": snap.error, "batches": snap.batches, "retries": snap.retries,
+        "error": snap.error,
+        "batches": snap.batches,
+        "retries": snap.retries,
     }
 
 
 def _arms_table(policy: Any) -> dict[str, list[Any]]:
-    return {"mean": policy.means_.tolist(), "lower": policy.lower_.tolist(),
-            "upper": policy.upper_.tolist(), "pulls": policy.counts_.tolist(),
-            "active": policy.active_.tolist()}
+    return {
+        "mean": policy.means_.tolist(),
+        "lower": policy.lower_.tolist(),
+        "upper": policy.upper_.tolist(),
+        "pulls": policy.counts_.tolist(),
+        "active": policy.active_.tolist(),
+    }
 
 
 class JobManager:
     """Submits, runs, checkpoints, resumes, cancels and reports jobs."""
 
-    def __init__(self, settings: Settings, store: Store, shapes: ShapeService,
-                 backend: SamplerBackend, metrics: Metrics, db: StoreThread) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        store: Store,
+        shapes: ShapeService,
+        backend: SamplerBackend,
+        metrics: Metrics,
+        db: StoreThread,
+    ) -> None:
         self.settings = settings
         self.store = store
         self.db = db
@@ -505,7 +580,8 @@ class JobManager:
         self._reserved: collections.Counter[str] = collections.Counter()
         self._reserving: list[float] = []  # deadlines of the rows being written
         self._evaluators: collections.OrderedDict[tuple[Any, ...], GraspEvaluator] = (
-            collections.OrderedDict())
+            collections.OrderedDict()
+        )
         metrics.jobs_running.set_function(lambda: self._count("running"))
         metrics.jobs_queued.set_function(lambda: self._count("queued"))
         metrics.expected_wait.set_function(self.expected_wait_s)
@@ -518,8 +594,12 @@ class JobManager:
         """Resume every job the store lists as queued or running; returns how many."""
         rows = await self.db(self.store.jobs_with_status, ACTIVE_STATUSES)
         for row in rows:
-            log.info("resuming job %s (%s, %s)", row.id, row.status,
-                     "from its checkpoint" if row.checkpoint else "from scratch")
+            log.info(
+                "resuming job %s (%s, %s)",
+                row.id,
+                row.status,
+                "from its checkpoint" if row.checkpoint else "from scratch",
+            )
             self._launch(row)
         return len(rows)
 
@@ -539,13 +619,17 @@ class JobManager:
             await asyncio.gather(*self._writes, return_exceptions=True)
 
     # ---------------------------------------------------------- admission
-    async def submit(self, owner: str, body: JobCreate, idempotency_key: str | None = None
-                     ) -> JobRow:
+    async def submit(
+        self, owner: str, body: JobCreate, idempotency_key: str | None = None
+    ) -> JobRow:
         """Validate, admit and start a job; returns its row at once (status ``queued``)."""
         if not self.backend.ready:
-            raise ApiError(503, "not_ready", f"the {self.backend.name} sampler is starting; "
-                           "retry shortly (see /readyz)",
-                           headers={"Retry-After": str(self.settings.retry_after_s)})
+            raise ApiError(
+                503,
+                "not_ready",
+                f"the {self.backend.name} sampler is starting; retry shortly (see /readyz)",
+                headers={"Retry-After": str(self.settings.retry_after_s)},
+            )
         check_job_limits(self.settings, body)
         name, params = resolve_policy(self.settings, body)
         plans: list[np.ndarray] | None = None
@@ -566,35 +650,56 @@ class JobManager:
         mine = sum(1 for j in self._live.values() if j.row.owner == owner)
         mine += self._reserved[owner]
         if mine >= self.settings.max_jobs_per_key:
-            raise ApiError(429, "too_many_jobs",
-                           f"this key already has {mine} queued or running jobs (the limit is "
-                           f"{self.settings.max_jobs_per_key}); wait for one to finish",
-                           headers={"Retry-After": str(self.settings.retry_after_s)})
+            raise ApiError(
+                429,
+                "too_many_jobs",
+                f"this key already has {mine} queued or running jobs (the limit is "
+                f"{self.settings.max_jobs_per_key}); wait for one to finish",
+                headers={"Retry-After": str(self.settings.retry_after_s)},
+            )
         capacity = self.settings.max_running_jobs + self.settings.max_queued_jobs
         if len(self._live) + sum(self._reserved.values()) >= capacity:
-            raise ApiError(503, "saturated", f"the server is running and queueing {capacity} "
-                           "jobs; retry later",
-                           headers={"Retry-After": str(self.settings.retry_after_s)})
+            raise ApiError(
+                503,
+                "saturated",
+                f"the server is running and queueing {capacity} jobs; retry later",
+                headers={"Retry-After": str(self.settings.retry_after_s)},
+            )
         deadline = body.budget.deadline_s or self.settings.default_deadline_s
         if body.budget.deadline_s is not None:  # a job that asked for an answer in time
             self._admit_in_time(deadline)
         resolved = {
-            "policy": name, "policy_params": params, "friction": body.friction,
-            "line_points": body.line_points, "center_of_mass": body.center_of_mass,
+            "policy": name,
+            "policy_params": params,
+            "friction": body.friction,
+            "line_points": body.line_points,
+            "center_of_mass": body.center_of_mass,
             "torque_scale": body.torque_scale,
             "budget": {"samples": body.budget.samples, "deadline_s": deadline},
             "confidence": None if body.confidence is None else body.confidence.model_dump(),
-            "seed": body.seed, "top_k": body.top_k, "num_grasps": body.num_grasps,
+            "seed": body.seed,
+            "top_k": body.top_k,
+            "num_grasps": body.num_grasps,
             "generate": None if body.generate is None else body.generate.model_dump(),
-            "batch_size": (self.settings.batch_size if self.backend.name == "local"
-                           else self.settings.pool_batch_size),
+            "batch_size": (
+                self.settings.batch_size
+                if self.backend.name == "local"
+                else self.settings.pool_batch_size
+            ),
             "max_batch_size": self._max_batch_size(deadline),
             "max_in_flight": self.settings.max_in_flight,
-            "sampler": self.backend.name, "reward_bound": quality_upper_bound(body.friction),
+            "sampler": self.backend.name,
+            "reward_bound": quality_upper_bound(body.friction),
         }
-        row = JobRow(id=f"job_{secrets.token_hex(10)}", owner=owner, status="queued",
-                     request=body.model_dump(mode="json"), settings=resolved, shape_id=sid,
-                     plans=None if plans is None else [p.tolist() for p in plans])
+        row = JobRow(
+            id=f"job_{secrets.token_hex(10)}",
+            owner=owner,
+            status="queued",
+            request=body.model_dump(mode="json"),
+            settings=resolved,
+            shape_id=sid,
+            plans=None if plans is None else [p.tolist() for p in plans],
+        )
         self._reserved[owner] += 1  # counted by concurrent submits while the row is written
         self._reserving.append(deadline)
         try:
@@ -613,8 +718,11 @@ class JobManager:
     def expected_wait_s(self) -> float:
         """Seconds a job submitted now would wait ``queued`` for a running slot."""
         now = time.monotonic()
-        running = [(now - j.running_since, j.deadline_s) for j in self._live.values()
-                   if j.running_since is not None]
+        running = [
+            (now - j.running_since, j.deadline_s)
+            for j in self._live.values()
+            if j.running_since is not None
+        ]
         # Jobs ahead: queued ones, in submission order, then rows being written.
         queued = [j.deadline_s for j in self._live.values() if j.running_since is None]
         return self._waits.expected_wait_s(running, queued + self._reserving)
@@ -628,8 +736,11 @@ class JobManager:
         plans keep ``pool_batch_size``, which serves many of them at once best.
         """
         st = self.settings
-        if (self.backend.name == "local" or deadline_s < st.pool_auto_batch_deadline_s
-                or st.pool_max_batch_size <= st.pool_batch_size):
+        if (
+            self.backend.name == "local"
+            or deadline_s < st.pool_auto_batch_deadline_s
+            or st.pool_max_batch_size <= st.pool_batch_size
+        ):
             return None
         return st.pool_max_batch_size
 
@@ -642,12 +753,15 @@ class JobManager:
         if wait > limit:
             self.metrics.jobs_rejected_late.inc()
             raise ApiError(
-                503, "saturated",
+                503,
+                "saturated",
                 f"a running slot is expected to free in {wait:.2f} s, more than "
                 f"{self.settings.admission_max_wait:.0%} of this job's {deadline_s:g}-s "
                 "deadline; retry later or elsewhere",
-                headers={"Retry-After": str(max(1, min(self.settings.retry_after_s,
-                                                       math.ceil(wait))))})
+                headers={
+                    "Retry-After": str(max(1, min(self.settings.retry_after_s, math.ceil(wait))))
+                },
+            )
 
     def _idempotent(self, owner: str, idem: tuple[str, str]) -> JobRow | None:
         try:
@@ -657,9 +771,12 @@ class JobManager:
 
     @staticmethod
     def _idempotency_conflict(exc: IdempotencyConflict) -> ApiError:
-        return ApiError(409, "idempotency_key_reused",
-                        f"this Idempotency-Key was used for job {exc.job_id} with a different "
-                        "request body", [("header.Idempotency-Key", "reused with another body")])
+        return ApiError(
+            409,
+            "idempotency_key_reused",
+            f"this Idempotency-Key was used for job {exc.job_id} with a different request body",
+            [("header.Idempotency-Key", "reused with another body")],
+        )
 
     def _launch(self, row: JobRow, plans: list[np.ndarray] | None = None) -> _Live:
         live = _Live(row=row, plans=plans)
@@ -694,8 +811,12 @@ class JobManager:
                 if live.cancel_requested:
                     raise asyncio.CancelledError
                 live.running_since = time.monotonic()
-                await self._set(live, wait=False, status="running",
-                                started_at=live.row.started_at or time.time())
+                await self._set(
+                    live,
+                    wait=False,
+                    status="running",
+                    started_at=live.row.started_at or time.time(),
+                )
                 coord = await self._prepare(live)
                 live.coordinator = coord
                 live.started.set()
@@ -745,8 +866,11 @@ class JobManager:
             await self.shapes.ensure(row.owner, body.shape, "shape")
         assert row.shape_id is not None
         fitted = await self.shapes.fitted(row.shape_id)
-        com = (np.asarray(body.center_of_mass, dtype=float) if body.center_of_mass is not None
-               else fitted.center_of_mass)
+        com = (
+            np.asarray(body.center_of_mass, dtype=float)
+            if body.center_of_mass is not None
+            else fitted.center_of_mass
+        )
         rho = body.torque_scale if body.torque_scale is not None else fitted.torque_scale
         plans = live.plans
         if plans is None and row.plans is not None:
@@ -756,41 +880,67 @@ class JobManager:
             rng = np.random.default_rng(np.random.SeedSequence(body.generate.seed))
             plans = list(random_grasp_plans(com, rho, body.generate.count, rng))
         live.plans = plans
-        settings = dict(row.settings, center_of_mass=[float(c) for c in com],
-                        torque_scale=float(rho))
+        settings = dict(
+            row.settings, center_of_mass=[float(c) for c in com], torque_scale=float(rho)
+        )
         update: dict[str, Any] = {"settings": settings}
         if row.plans is None:
             update["plans"] = [p.tolist() for p in plans]
         await self._set(live, wait=False, **update)
         # Cheap (no line set-up happens here): on the loop, not behind numpy work in a pool.
         evaluator = self._evaluator(fitted, plans, body, com, rho)
-        live.sampler = self.backend.sampler(evaluator, job_id=row.id,
-                                            shared=self.settings.evaluator_cache_size > 0,
-                                            deadline_s=live.deadline_s)
+        live.sampler = self.backend.sampler(
+            evaluator,
+            job_id=row.id,
+            shared=self.settings.evaluator_cache_size > 0,
+            deadline_s=live.deadline_s,
+        )
         sampler = _CountingSampler(live.sampler, self.metrics)
         s = row.settings
-        config = JobConfig(seed=body.seed, budget=s["budget"]["samples"],
-                           deadline_s=s["budget"]["deadline_s"], batch_size=s["batch_size"],
-                           max_batch_size=s.get("max_batch_size"),
-                           max_in_flight=s["max_in_flight"],
-                           snapshot_interval_s=self.settings.snapshot_interval_s,
-                           top_k=body.top_k)
+        config = JobConfig(
+            seed=body.seed,
+            budget=s["budget"]["samples"],
+            deadline_s=s["budget"]["deadline_s"],
+            batch_size=s["batch_size"],
+            max_batch_size=s.get("max_batch_size"),
+            max_in_flight=s["max_in_flight"],
+            snapshot_interval_s=self.settings.snapshot_interval_s,
+            top_k=body.top_k,
+        )
         if row.checkpoint:
             return Coordinator.from_checkpoint(row.checkpoint, sampler, config)
         name, params = policy_args(self.settings, body)
         return Coordinator(make_job_policy(name, sampler, config, **params), sampler, config)
 
-    def _evaluator(self, fitted: FittedShape, plans: list[np.ndarray], body: JobCreate,
-                   com: np.ndarray, rho: float) -> GraspEvaluator:
+    def _evaluator(
+        self,
+        fitted: FittedShape,
+        plans: list[np.ndarray],
+        body: JobCreate,
+        com: np.ndarray,
+        rho: float,
+    ) -> GraspEvaluator:
         """The arms of a job; an identical grasp set on the same shape reuses its line cache."""
-        key = (fitted.id, _plans_digest(plans), body.line_points, body.friction,
-               tuple(float(c) for c in com), float(rho))
+        key = (
+            fitted.id,
+            _plans_digest(plans),
+            body.line_points,
+            body.friction,
+            tuple(float(c) for c in com),
+            float(rho),
+        )
         hit = self._evaluators.get(key)
         if hit is not None:
             self._evaluators.move_to_end(key)
             return hit
-        ev = GraspEvaluator(fitted.gpis, plans, friction=body.friction,
-                            line_points=body.line_points, center_of_mass=com, torque_scale=rho)
+        ev = GraspEvaluator(
+            fitted.gpis,
+            plans,
+            friction=body.friction,
+            line_points=body.line_points,
+            center_of_mass=com,
+            torque_scale=rho,
+        )
         if self.settings.evaluator_cache_size > 0:
             self._evaluators[key] = ev
             while len(self._evaluators) > self.settings.evaluator_cache_size:
@@ -809,8 +959,9 @@ class JobManager:
             now = time.time()
             live.row.snapshot, live.row.updated_at = fields, now
             try:
-                await self.db(self.store.update_job, live.id, snapshot=fields,
-                              checkpoint=ckpt, updated_at=now)
+                await self.db(
+                    self.store.update_job, live.id, snapshot=fields, checkpoint=ckpt, updated_at=now
+                )
             except sqlite3.Error as exc:  # e.g. a full disk: keep sampling, retry next time
                 log.warning("could not checkpoint job %s: %s", live.id, exc)
 
@@ -819,8 +970,15 @@ class JobManager:
         fields = snapshot_fields(final, live.plans, coord.policy.active_)
         result = {"job": fields, "arms": _arms_table(coord.policy)}
         try:
-            await self._set(live, status=status, snapshot=fields, result=result,
-                            checkpoint=None, error=final.error, finished_at=time.time())
+            await self._set(
+                live,
+                status=status,
+                snapshot=fields,
+                result=result,
+                checkpoint=None,
+                error=final.error,
+                finished_at=time.time(),
+            )
         except sqlite3.Error as exc:
             # The answer is in the live row for callers waiting now; the store keeps
             # the job running with its last checkpoint, so a restart finishes it again.
@@ -830,8 +988,12 @@ class JobManager:
 
     async def _end_without_result(self, live: _Live, status: str, error: str | None) -> None:
         coord = live.coordinator
-        update: dict[str, Any] = {"status": status, "error": error, "finished_at": time.time(),
-                                  "checkpoint": None}
+        update: dict[str, Any] = {
+            "status": status,
+            "error": error,
+            "finished_at": time.time(),
+            "checkpoint": None,
+        }
         if coord is not None and coord.latest is not None:
             update["snapshot"] = snapshot_fields(coord.latest, live.plans, coord.policy.active_)
             update["result"] = {"job": update["snapshot"], "arms": _arms_table(coord.policy)}
@@ -897,25 +1059,40 @@ class JobManager:
             fields = snapshot_fields(coord.latest, live.plans, coord.policy.active_)
             if row.status in ACTIVE_STATUSES:
                 fields["stop_reason"] = None
-        return JobOut(id=row.id, status=row.status, settings=row.settings, shape_id=row.shape_id,
-                      created_at=row.created_at, updated_at=row.updated_at,
-                      started_at=row.started_at, finished_at=row.finished_at,
-                      error=fields.pop("error", None) or row.error, **fields)
+        return JobOut(
+            id=row.id,
+            status=row.status,
+            settings=row.settings,
+            shape_id=row.shape_id,
+            created_at=row.created_at,
+            updated_at=row.updated_at,
+            started_at=row.started_at,
+            finished_at=row.finished_at,
+            error=fields.pop("error", None) or row.error,
+            **fields,
+        )
 
-    def list(self, owner: str, *, limit: int, cursor: str | None, status: str | None
-             ) -> tuple[list[JobOut], str | None]:
+    def list(
+        self, owner: str, *, limit: int, cursor: str | None, status: str | None
+    ) -> tuple[list[JobOut], str | None]:
         before = None
         if cursor is not None:
             try:
                 before = int(cursor)
             except ValueError:
-                raise ApiError(422, "invalid_request", "cursor: not a cursor of this server",
-                               [("query.cursor", "not a cursor of this server")]) from None
+                raise ApiError(
+                    422,
+                    "invalid_request",
+                    "cursor: not a cursor of this server",
+                    [("query.cursor", "not a cursor of this server")],
+                ) from None
         rows = self.store.list_jobs(owner, limit=limit + 1, before=before, status=status)
         more = len(rows) > limit
         rows = rows[:limit]
-        items = [self._out(self._live[r.id].row if r.id in self._live else r,
-                           self._live.get(r.id)) for r in rows]
+        items = [
+            self._out(self._live[r.id].row if r.id in self._live else r, self._live.get(r.id))
+            for r in rows
+        ]
         nxt = str(rows[-1].seq) if more and rows else None
         return items, nxt
 
@@ -938,24 +1115,49 @@ class JobManager:
             ckpt = full.checkpoint
             if ckpt:
                 st = ckpt["policy"]["state"]
-                table = {"mean": st["means"], "lower": st["lower"], "upper": st["upper"],
-                         "pulls": st["counts"], "active": st["active"]}
+                table = {
+                    "mean": st["means"],
+                    "lower": st["lower"],
+                    "upper": st["upper"],
+                    "pulls": st["counts"],
+                    "active": st["active"],
+                }
             else:
                 k = int(row.settings["num_grasps"])
                 b = float(row.settings["reward_bound"])
-                table = {"mean": [0.0] * k, "lower": [0.0] * k, "upper": [b] * k,
-                         "pulls": [0] * k, "active": [True] * k}
+                table = {
+                    "mean": [0.0] * k,
+                    "lower": [0.0] * k,
+                    "upper": [b] * k,
+                    "pulls": [0] * k,
+                    "active": [True] * k,
+                }
         if live is not None and live.coordinator is not None and live.coordinator.latest:
             samples = live.coordinator.latest.samples
         if include_lines and plans is None:
             full = full or self.store.get_job(job_id)
             if full is not None and full.plans is not None:
                 plans = [np.asarray(p) for p in full.plans]
-        arms = [ArmOut(index=i, mean=m, ci=(lo, hi), pulls=n, active=a,
-                       lines=None if not include_lines or plans is None else plans[i].tolist())
-                for i, (m, lo, hi, n, a) in enumerate(zip(
-                    table["mean"], table["lower"], table["upper"], table["pulls"],
-                    table["active"], strict=True))]
+        arms = [
+            ArmOut(
+                index=i,
+                mean=m,
+                ci=(lo, hi),
+                pulls=n,
+                active=a,
+                lines=None if not include_lines or plans is None else plans[i].tolist(),
+            )
+            for i, (m, lo, hi, n, a) in enumerate(
+                zip(
+                    table["mean"],
+                    table["lower"],
+                    table["upper"],
+                    table["pulls"],
+                    table["active"],
+                    strict=True,
+                )
+            )
+        ]
         return ArmsOut(job_id=job_id, arms=arms, status=row.status, samples=samples)
 
     async def plans_of(self, job_id: str, owner: str) -> list[np.ndarray] | None:
@@ -987,11 +1189,19 @@ class JobManager:
                         break
                     fields = snapshot_fields(snap, live.plans, coord.policy.active_)
                     row = live.row
-                    yield "snapshot", JobOut(id=row.id, status=row.status,
-                                             settings=row.settings, shape_id=row.shape_id,
-                                             created_at=row.created_at,
-                                             updated_at=row.updated_at,
-                                             started_at=row.started_at, **fields)
+                    yield (
+                        "snapshot",
+                        JobOut(
+                            id=row.id,
+                            status=row.status,
+                            settings=row.settings,
+                            shape_id=row.shape_id,
+                            created_at=row.created_at,
+                            updated_at=row.updated_at,
+                            started_at=row.started_at,
+                            **fields,
+                        ),
+                    )
             finally:
                 coord.unsubscribe(sub)
         await live.done.wait()

@@ -30,8 +30,25 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 __all__ = ["CONTENT_TYPE_LATEST", "Metrics", "MetricsMiddleware"]
 
-_LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 0.6, 0.75, 1.0, 2.5, 5.0, 10.0,
-                    30.0, 60.0, 120.0, 600.0)
+_LATENCY_BUCKETS = (
+    0.005,
+    0.01,
+    0.025,
+    0.05,
+    0.1,
+    0.25,
+    0.5,
+    0.6,
+    0.75,
+    1.0,
+    2.5,
+    5.0,
+    10.0,
+    30.0,
+    60.0,
+    120.0,
+    600.0,
+)
 
 
 class _StoreCollector(Collector):
@@ -39,8 +56,9 @@ class _StoreCollector(Collector):
         self._counts = counts
 
     def collect(self) -> Iterable[GaugeMetricFamily]:
-        fam = GaugeMetricFamily("graspbandit_jobs", "jobs in the store by status",
-                                labels=["status"])
+        fam = GaugeMetricFamily(
+            "graspbandit_jobs", "jobs in the store by status", labels=["status"]
+        )
         try:
             counts = self._counts()
         except Exception:  # a closed store must not break the scrape
@@ -60,33 +78,49 @@ class Metrics:
         self.jobs_rejected_late = Counter(
             "graspbandit_jobs_rejected_late",
             "jobs refused with 503 because their wait for a slot would eat their deadline",
-            registry=r)
-        self.expected_wait = Gauge("graspbandit_expected_wait_seconds",
-                                   "expected wait of a new job for a running slot", registry=r)
-        self.jobs_finished = Counter("graspbandit_jobs_finished", "jobs that stopped",
-                                     ["status", "stop_reason"], registry=r)
+            registry=r,
+        )
+        self.expected_wait = Gauge(
+            "graspbandit_expected_wait_seconds",
+            "expected wait of a new job for a running slot",
+            registry=r,
+        )
+        self.jobs_finished = Counter(
+            "graspbandit_jobs_finished", "jobs that stopped", ["status", "stop_reason"], registry=r
+        )
         self.jobs_running = Gauge("graspbandit_jobs_running", "jobs sampling now", registry=r)
-        self.jobs_queued = Gauge("graspbandit_jobs_queued", "jobs waiting for a slot",
-                                 registry=r)
+        self.jobs_queued = Gauge("graspbandit_jobs_queued", "jobs waiting for a slot", registry=r)
         self.samples = Counter("graspbandit_samples", "grasp samples (pulls) drawn", registry=r)
-        self.samples_rate = Gauge("graspbandit_samples_per_second",
-                                  f"grasp samples per second over the last {window_s:g} s",
-                                  registry=r)
+        self.samples_rate = Gauge(
+            "graspbandit_samples_per_second",
+            f"grasp samples per second over the last {window_s:g} s",
+            registry=r,
+        )
         self.samples_rate.set_function(self._rate)
-        self.requests = Histogram("graspbandit_request_duration_seconds",
-                                  "HTTP request latency", ["method", "route", "status"],
-                                  buckets=_LATENCY_BUCKETS, registry=r)
-        self.job_duration = Histogram("graspbandit_job_duration_seconds",
-                                      "sampling wall time of finished jobs",
-                                      buckets=_LATENCY_BUCKETS, registry=r)
-        self.fit_seconds = Histogram("graspbandit_shape_fit_seconds",
-                                     "GPIS fit and centre of mass", buckets=_LATENCY_BUCKETS,
-                                     registry=r)
-        self.shape_cache = Counter("graspbandit_shape_cache", "shape look-ups", ["result"],
-                                   registry=r)
+        self.requests = Histogram(
+            "graspbandit_request_duration_seconds",
+            "HTTP request latency",
+            ["method", "route", "status"],
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.job_duration = Histogram(
+            "graspbandit_job_duration_seconds",
+            "sampling wall time of finished jobs",
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.fit_seconds = Histogram(
+            "graspbandit_shape_fit_seconds",
+            "GPIS fit and centre of mass",
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.shape_cache = Counter(
+            "graspbandit_shape_cache", "shape look-ups", ["result"], registry=r
+        )
         self.pool_size = Gauge("graspbandit_pool_size", "sampler workers", registry=r)
-        self.pool_ready = Gauge("graspbandit_pool_ready", "1 once the sampler is up",
-                                registry=r)
+        self.pool_ready = Gauge("graspbandit_pool_ready", "1 once the sampler is up", registry=r)
         self.window_s = window_s
         self._events: collections.deque[tuple[float, int]] = collections.deque()
         self._lock = threading.Lock()
@@ -147,4 +181,5 @@ class MetricsMiddleware:
             route = scope.get("route")
             path = getattr(route, "path", None) or "unmatched"
             self.metrics.requests.labels(scope["method"], path, str(status)).observe(
-                time.perf_counter() - start)
+                time.perf_counter() - start
+            )

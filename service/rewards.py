@@ -29,8 +29,9 @@ from graspbandit.workers.errors import ValidationError
 __all__ = ["RewardTable", "ZeroInflatedArms"]
 
 
-def _check_request(arms: ArrayLike, counts: ArrayLike, num_arms: int
-                   ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _check_request(
+    arms: ArrayLike, counts: ArrayLike, num_arms: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     a = np.asarray(arms, dtype=np.int64).ravel()
     c = np.asarray(counts, dtype=np.int64).ravel()
     if a.shape != c.shape:
@@ -81,9 +82,15 @@ class ZeroInflatedArms:
         object.__setattr__(self, "_beta", self.concentration * (1.0 - frac))
 
     @classmethod
-    def random(cls, num_arms: int, rng: np.random.Generator, *, best_gap: float = 0.2,
-               reward_bound: float = float(np.sqrt(1.25)),
-               concentration: float = 8.0) -> ZeroInflatedArms:
+    def random(
+        cls,
+        num_arms: int,
+        rng: np.random.Generator,
+        *,
+        best_gap: float = 0.2,
+        reward_bound: float = float(np.sqrt(1.25)),
+        concentration: float = 8.0,
+    ) -> ZeroInflatedArms:
         """A random instance shaped like grasp qualities, with one clearly best arm.
 
         Success probabilities ``~ Beta(0.6, 1.4)`` (most grasps usually fail),
@@ -110,8 +117,9 @@ class ZeroInflatedArms:
         """Exact ``E[Q_i] = success_i · quality_i``, shape (K,)."""
         return self.success * self.quality
 
-    def pull(self, arms: ArrayLike, counts: ArrayLike,
-             rng: np.random.Generator) -> list[NDArray[np.float64]]:
+    def pull(
+        self, arms: ArrayLike, counts: ArrayLike, rng: np.random.Generator
+    ) -> list[NDArray[np.float64]]:
         """``counts[i]`` independent rewards of ``arms[i]``; list of arrays (counts[i],)."""
         a, c = _check_request(arms, counts, self.num_arms)
         owner = np.repeat(a, c)
@@ -134,8 +142,9 @@ class RewardTable:
         Provenance (object, seeds, ...).
     """
 
-    def __init__(self, samples: ArrayLike, reward_bound: float,
-                 meta: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self, samples: ArrayLike, reward_bound: float, meta: dict[str, Any] | None = None
+    ) -> None:
         arr = np.asarray(samples)
         if arr.ndim != 2 or arr.shape[0] == 0 or arr.shape[1] == 0:
             raise ValidationError("samples", f"must have shape (arms, samples), got {arr.shape}")
@@ -161,8 +170,9 @@ class RewardTable:
     def reward_bound(self) -> float:
         return self._reward_bound
 
-    def pull(self, arms: ArrayLike, counts: ArrayLike,
-             rng: np.random.Generator) -> list[NDArray[np.float64]]:
+    def pull(
+        self, arms: ArrayLike, counts: ArrayLike, rng: np.random.Generator
+    ) -> list[NDArray[np.float64]]:
         """``counts[i]`` rewards of ``arms[i]`` drawn from its row with replacement."""
         a, c = _check_request(arms, counts, self.num_arms)
         owner = np.repeat(a, c)

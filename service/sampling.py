@@ -58,8 +58,9 @@ class Evaluator(Protocol):
     @property
     def reward_bound(self) -> float: ...
 
-    def pull(self, arms: ArrayLike, counts: ArrayLike,
-             rng: np.random.Generator) -> list[NDArray[np.float64]]:
+    def pull(
+        self, arms: ArrayLike, counts: ArrayLike, rng: np.random.Generator
+    ) -> list[NDArray[np.float64]]:
         """``counts[i]`` independent rewards of ``arms[i]``; list of A arrays (counts[i],)."""
         ...
 
@@ -81,8 +82,9 @@ class Sampler(Protocol):
     @property
     def reward_bound(self) -> float: ...
 
-    async def sample(self, arms: NDArray[np.int64], counts: NDArray[np.int64],
-                     seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+    async def sample(
+        self, arms: NDArray[np.int64], counts: NDArray[np.int64], seed: np.random.SeedSequence
+    ) -> list[NDArray[np.float64]]:
         """Rewards of one batch: a list of A arrays, the i-th of shape (counts[i],).
 
         Parameters
@@ -137,8 +139,9 @@ class LocalSampler:
     def reward_bound(self) -> float:
         return float(self.evaluator.reward_bound)
 
-    async def sample(self, arms: NDArray[np.int64], counts: NDArray[np.int64],
-                     seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+    async def sample(
+        self, arms: NDArray[np.int64], counts: NDArray[np.int64], seed: np.random.SeedSequence
+    ) -> list[NDArray[np.float64]]:
         # One semaphore per event loop: a sampler may outlive the loop it first ran on.
         loop = asyncio.get_running_loop()
         limit = self._limits.get(loop)
@@ -148,8 +151,9 @@ class LocalSampler:
         async with limit:
             return await asyncio.to_thread(self.pull_now, arms, counts, seed)
 
-    def pull_now(self, arms: NDArray[np.int64], counts: NDArray[np.int64],
-                 seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+    def pull_now(
+        self, arms: NDArray[np.int64], counts: NDArray[np.int64], seed: np.random.SeedSequence
+    ) -> list[NDArray[np.float64]]:
         """The synchronous work of :meth:`sample` (what the thread runs)."""
         rng = np.random.default_rng(seed)
         rewards = self.evaluator.pull(np.asarray(arms), np.asarray(counts), rng)

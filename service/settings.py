@@ -32,97 +32,139 @@ def _split_list(value: Any) -> Any:
 class Settings(BaseSettings):
     """Everything the server can be told (env ``GRASPBANDIT_<NAME>``)."""
 
-    model_config = SettingsConfigDict(env_prefix="GRASPBANDIT_", extra="ignore",
-                                      validate_default=True)
+    model_config = SettingsConfigDict(
+        env_prefix="GRASPBANDIT_", extra="ignore", validate_default=True
+    )
 
     # ------------------------------------------------------------ storage
-    db: str = Field(default="graspbandit.db",
-                    description="SQLite file of jobs, shapes and keys (WAL); ':memory:' "
-                                "keeps nothing across restarts")
+    db: str = Field(
+        default="graspbandit.db",
+        description="SQLite file of jobs, shapes and keys (WAL); ':memory:' "
+        "keeps nothing across restarts",
+    )
 
     # --------------------------------------------------------------- auth
     api_keys: Annotated[list[SecretStr], NoDecode] = Field(
-        default_factory=list, description="API keys accepted as 'Authorization: Bearer <key>'; "
-                                          "only their SHA-256 hashes are stored")
+        default_factory=list,
+        description="API keys accepted as 'Authorization: Bearer <key>'; "
+        "only their SHA-256 hashes are stored",
+    )
     api_key_hashes: Annotated[list[str], NoDecode] = Field(
-        default_factory=list, description="hex SHA-256 hashes of further accepted keys "
-                                          "(so raw keys need not be in the environment)")
-    metrics_public: bool = Field(default=False,
-                                 description="serve /metrics without a key when keys are set")
+        default_factory=list,
+        description="hex SHA-256 hashes of further accepted keys "
+        "(so raw keys need not be in the environment)",
+    )
+    metrics_public: bool = Field(
+        default=False, description="serve /metrics without a key when keys are set"
+    )
 
     # ----------------------------------------------------------- sampling
     sampler: Literal["local", "ray"] = Field(
-        default="local", description="where pulls run: in-process threads or the Ray pool")
-    ray_address: str | None = Field(default=None,
-                                    description="Ray cluster to join (None: start a local one)")
-    local_threads: int = Field(default=1, ge=1,
-                               description="batches one job samples at once (local)")
-    local_workers: int | None = Field(default=None, ge=1,
-                                      description="sampling threads of the local backend "
-                                                  "(None: one per CPU)")
+        default="local", description="where pulls run: in-process threads or the Ray pool"
+    )
+    ray_address: str | None = Field(
+        default=None, description="Ray cluster to join (None: start a local one)"
+    )
+    local_threads: int = Field(
+        default=1, ge=1, description="batches one job samples at once (local)"
+    )
+    local_workers: int | None = Field(
+        default=None, ge=1, description="sampling threads of the local backend (None: one per CPU)"
+    )
     heap_trim_mb: float = Field(
-        default=64.0, ge=0, description="free heap the local backend's process keeps, MiB "
-                                         "(glibc; 0 keeps glibc's adaptive threshold)")
+        default=64.0,
+        ge=0,
+        description="free heap the local backend's process keeps, MiB "
+        "(glibc; 0 keeps glibc's adaptive threshold)",
+    )
     heap_mmap_mb: float = Field(
-        default=32.0, ge=0, description="blocks this large get pages of their own, MiB "
-                                               "(glibc; 0 keeps glibc's adaptive threshold)")
+        default=32.0,
+        ge=0,
+        description="blocks this large get pages of their own, MiB "
+        "(glibc; 0 keeps glibc's adaptive threshold)",
+    )
     default_policy: str | None = Field(
-        default=None, description="policy of jobs that name none (None: the engine's default)")
+        default=None, description="policy of jobs that name none (None: the engine's default)"
+    )
     confidence_policy: str = Field(
-        default="lucb", description="policy of jobs that set 'confidence' but name no policy")
+        default="lucb", description="policy of jobs that set 'confidence' but name no policy"
+    )
     default_deadline_s: float = Field(
-        default=60.0, gt=0, description="deadline of jobs that give none, seconds")
+        default=60.0, gt=0, description="deadline of jobs that give none, seconds"
+    )
     batch_size: int = Field(default=256, ge=1, description="most pulls per batch (local)")
-    pool_batch_size: int = Field(default=1024, ge=1,
-                                 description="most pulls per batch on the Ray pool (plans "
-                                             "shorter than pool_auto_batch_deadline_s)")
+    pool_batch_size: int = Field(
+        default=1024,
+        ge=1,
+        description="most pulls per batch on the Ray pool (plans "
+        "shorter than pool_auto_batch_deadline_s)",
+    )
     pool_max_batch_size: int = Field(
-        default=65_536, ge=0,
+        default=65_536,
+        ge=0,
         description="most pulls per batch of a long job on the Ray pool, which follows the "
-                    "pool's preferred batch size (0 or <= pool_batch_size: fixed batches)")
+        "pool's preferred batch size (0 or <= pool_batch_size: fixed batches)",
+    )
     pool_auto_batch_deadline_s: float = Field(
-        default=4.0, ge=0,
+        default=4.0,
+        ge=0,
         description="jobs with deadlines at least this long size their batches from the "
-                    "Ray pool's measured sample cost, seconds")
+        "Ray pool's measured sample cost, seconds",
+    )
     max_in_flight: int = Field(default=2, ge=1, description="batches out at once per job")
-    snapshot_interval_s: float = Field(default=0.1, ge=0,
-                                       description="least time between anytime snapshots")
-    checkpoint_interval_s: float = Field(default=0.5, gt=0,
-                                         description="how often a running job is checkpointed")
-    max_running_jobs: int = Field(default_factory=lambda: 2 * (os.cpu_count() or 1), ge=1,
-                                  description="jobs sampling at once; more wait 'queued'")
-    max_queued_jobs: int = Field(default=64, ge=0,
-                                 description="jobs waiting beyond max_running_jobs before 503")
+    snapshot_interval_s: float = Field(
+        default=0.1, ge=0, description="least time between anytime snapshots"
+    )
+    checkpoint_interval_s: float = Field(
+        default=0.5, gt=0, description="how often a running job is checkpointed"
+    )
+    max_running_jobs: int = Field(
+        default_factory=lambda: 2 * (os.cpu_count() or 1),
+        ge=1,
+        description="jobs sampling at once; more wait 'queued'",
+    )
+    max_queued_jobs: int = Field(
+        default=64, ge=0, description="jobs waiting beyond max_running_jobs before 503"
+    )
     admission_max_wait: float = Field(
-        default=0.1, ge=0,
+        default=0.1,
+        ge=0,
         description="503 a job with a deadline whose expected wait for a running slot is "
-                    "more than this fraction of it (0: admit up to max_queued_jobs)")
-    max_concurrent_fits: int = Field(default=2, ge=1,
-                                     description="GPIS fits (and pictures) at once")
+        "more than this fraction of it (0: admit up to max_queued_jobs)",
+    )
+    max_concurrent_fits: int = Field(
+        default=2, ge=1, description="GPIS fits (and pictures) at once"
+    )
     shape_cache_size: int = Field(default=32, ge=1, description="fitted shapes kept in memory")
     evaluator_cache_size: int = Field(
-        default=4, ge=0, description="grasp sets whose line distributions are kept for reuse")
+        default=4, ge=0, description="grasp sets whose line distributions are kept for reuse"
+    )
 
     # ------------------------------------------------------------- limits
     max_body_bytes: int = Field(default=8 * _MiB, ge=1024, description="request body (413)")
     max_grid_cells: int = Field(default=128 * 128, ge=4, description="workspace cells (413)")
     max_training_points: int = Field(
-        default=4096, ge=1, description="observed cells or points: the GPIS is O(N^3) (413)")
+        default=4096, ge=1, description="observed cells or points: the GPIS is O(N^3) (413)"
+    )
     max_image_cells: int = Field(
-        default=48 * 48, ge=4, description="largest workspace drawn with sampled outlines")
+        default=48 * 48, ge=4, description="largest workspace drawn with sampled outlines"
+    )
     max_grasps: int = Field(default=5000, ge=1, description="grasp plans per job (413)")
     max_lines_per_grasp: int = Field(default=8, ge=2, description="lines per grasp plan (422)")
-    max_total_lines: int = Field(default=10_000, ge=2,
-                                 description="lines of action per job, all plans (413)")
+    max_total_lines: int = Field(
+        default=10_000, ge=2, description="lines of action per job, all plans (413)"
+    )
     max_line_points: int = Field(default=200, ge=2, description="line_points (422)")
     max_budget_samples: int = Field(default=50_000_000, ge=1, description="budget.samples (422)")
     max_deadline_s: float = Field(default=600.0, gt=0, description="budget.deadline_s (422)")
-    max_jobs_per_key: int = Field(default=8, ge=1,
-                                  description="queued + running jobs per key (429)")
+    max_jobs_per_key: int = Field(
+        default=8, ge=1, description="queued + running jobs per key (429)"
+    )
     max_page_size: int = Field(default=100, ge=1, description="jobs per page of GET /v1/jobs")
     retry_after_s: int = Field(default=1, ge=1, description="Retry-After of 429 and 503")
-    shutdown_grace_s: float = Field(default=5.0, ge=0,
-                                    description="uvicorn graceful-shutdown timeout, seconds")
+    shutdown_grace_s: float = Field(
+        default=5.0, ge=0, description="uvicorn graceful-shutdown timeout, seconds"
+    )
 
     @field_validator("api_keys", "api_key_hashes", mode="before")
     @classmethod
@@ -158,7 +200,17 @@ class Settings(BaseSettings):
 
     def limits(self) -> dict[str, Any]:
         """The client-visible limits (``GET /v1/info``)."""
-        names = ("max_body_bytes", "max_grid_cells", "max_training_points", "max_grasps",
-                 "max_lines_per_grasp", "max_total_lines", "max_line_points",
-                 "max_budget_samples", "max_deadline_s", "max_jobs_per_key", "max_page_size")
+        names = (
+            "max_body_bytes",
+            "max_grid_cells",
+            "max_training_points",
+            "max_grasps",
+            "max_lines_per_grasp",
+            "max_total_lines",
+            "max_line_points",
+            "max_budget_samples",
+            "max_deadline_s",
+            "max_jobs_per_key",
+            "max_page_size",
+        )
         return {n: getattr(self, n) for n in names}

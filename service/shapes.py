@@ -44,8 +44,7 @@ from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.observations import GridObservations, PointObservations
 
-__all__ = ["FittedShape", "ShapeService", "check_shape_limits", "shape_id",
-           "to_core_observations"]
+__all__ = ["FittedShape", "ShapeService", "check_shape_limits", "shape_id", "to_core_observations"]
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +71,11 @@ def check_shape_limits(settings: Settings, body: ShapeCreate, prefix: str) -> No
     field = f"{prefix}.observations"
     if obs.cells > settings.max_grid_cells:
         name = "sdf" if isinstance(obs, GridObservationsIn) else "workspace.size"
-        raise ApiError.limit(413, f"{field}.{name}",
-                             f"{obs.cells} workspace cells exceed the limit of "
-                             f"{settings.max_grid_cells}")
+        raise ApiError.limit(
+            413,
+            f"{field}.{name}",
+            f"{obs.cells} workspace cells exceed the limit of {settings.max_grid_cells}",
+        )
     if isinstance(obs, GridObservationsIn):
         n = obs.cells if obs.observed is None else sum(sum(r) for r in obs.observed)
         name = "observed"
@@ -82,28 +83,39 @@ def check_shape_limits(settings: Settings, body: ShapeCreate, prefix: str) -> No
         n = len(obs.points)
         name = "points"
     if n > settings.max_training_points:
-        raise ApiError.limit(413, f"{field}.{name}",
-                             f"{n} observed cells or points exceed the limit of "
-                             f"{settings.max_training_points} (the GPIS costs O(N³))")
+        raise ApiError.limit(
+            413,
+            f"{field}.{name}",
+            f"{n} observed cells or points exceed the limit of "
+            f"{settings.max_training_points} (the GPIS costs O(N³))",
+        )
 
 
-def to_core_observations(obs: GridObservationsIn | PointObservationsIn, prefix: str
-                         ) -> GridObservations | PointObservations:
+def to_core_observations(
+    obs: GridObservationsIn | PointObservationsIn, prefix: str
+) -> GridObservations | PointObservations:
     """Validate wire observations into the core's (``ValidationError`` names the field)."""
     with field_prefix(prefix):
         if isinstance(obs, GridObservationsIn):
-            return GridObservations.create(obs.sdf, obs.origin, obs.resolution,
-                                           observed=obs.observed, noise=obs.noise)
-        return PointObservations.create(obs.points, obs.values, obs.workspace.model_dump(),
-                                        noise=obs.noise)
+            return GridObservations.create(
+                obs.sdf, obs.origin, obs.resolution, observed=obs.observed, noise=obs.noise
+            )
+        return PointObservations.create(
+            obs.points, obs.values, obs.workspace.model_dump(), noise=obs.noise
+        )
 
 
 def _gpis_for(spec: GPSpec | None) -> GPIS:
     if spec is None:
         return GPIS(seed=FIT_SEED)
     mean = None if spec.mean is None else spec.mean.model_dump(exclude_none=True)
-    return GPIS(mean=mean, variance=spec.variance, lengthscale=spec.lengthscale,
-                noise_floor=spec.noise_floor, seed=FIT_SEED)
+    return GPIS(
+        mean=mean,
+        variance=spec.variance,
+        lengthscale=spec.lengthscale,
+        noise_floor=spec.noise_floor,
+        seed=FIT_SEED,
+    )
 
 
 @dataclass
@@ -124,8 +136,9 @@ def _finite(value: Any) -> bool:
         return False
 
 
-def _fit(sid: str, body: ShapeCreate, record: dict[str, Any] | None, prefix: str
-         ) -> tuple[FittedShape, dict[str, Any]]:
+def _fit(
+    sid: str, body: ShapeCreate, record: dict[str, Any] | None, prefix: str
+) -> tuple[FittedShape, dict[str, Any]]:
     """Fit (or, given a stored ``record``, rebuild) one shape; runs in a worker thread."""
     obs = to_core_observations(body.observations, prefix)
     t0 = time.perf_counter()
@@ -142,20 +155,34 @@ def _fit(sid: str, body: ShapeCreate, record: dict[str, Any] | None, prefix: str
     except ValidationError:
         raise
     except (GraspBanditError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
-        raise ApiError(422, "fit_failed", f"the GPIS could not be fitted to these observations "
-                       f"({type(exc).__name__}: {exc})",
-                       [(f"{prefix}.observations", str(exc) or type(exc).__name__)]) from None
+        raise ApiError(
+            422,
+            "fit_failed",
+            f"the GPIS could not be fitted to these observations ({type(exc).__name__}: {exc})",
+            [(f"{prefix}.observations", str(exc) or type(exc).__name__)],
+        ) from None
     seconds = time.perf_counter() - t0
     gp = gpis.params_.to_dict()
-    if not (_finite([gp["variance"], gp["lengthscale"], gp["noise_floor"]]) and _finite(com)
-            and np.isfinite(rho) and rho > 0):
-        raise ApiError(422, "fit_failed", "the GPIS fit to these observations is not finite "
-                       "(check their scale)", [(f"{prefix}.observations", "non-finite fit")])
+    if not (
+        _finite([gp["variance"], gp["lengthscale"], gp["noise_floor"]])
+        and _finite(com)
+        and np.isfinite(rho)
+        and rho > 0
+    ):
+        raise ApiError(
+            422,
+            "fit_failed",
+            "the GPIS fit to these observations is not finite (check their scale)",
+            [(f"{prefix}.observations", "non-finite fit")],
+        )
     observed = obs.observed if isinstance(obs, GridObservations) else None
     fitted = FittedShape(sid, gpis, com, rho, observed)
     out = record or {
-        "gp": gp, "center_of_mass": com.tolist(), "torque_scale": rho,
-        "workspace": obs.workspace.to_dict(), "training_points": int(gpis.X_train_.shape[0]),
+        "gp": gp,
+        "center_of_mass": com.tolist(),
+        "torque_scale": rho,
+        "workspace": obs.workspace.to_dict(),
+        "training_points": int(gpis.X_train_.shape[0]),
         "log_marginal_likelihood": float(gpis.log_marginal_likelihood_value_),
         "fit_seconds": seconds,
     }
@@ -165,8 +192,7 @@ def _fit(sid: str, body: ShapeCreate, record: dict[str, Any] | None, prefix: str
 class ShapeService:
     """Creates, caches and draws shapes."""
 
-    def __init__(self, store: Store, settings: Settings, metrics: Metrics,
-                 db: StoreThread) -> None:
+    def __init__(self, store: Store, settings: Settings, metrics: Metrics, db: StoreThread) -> None:
         self.store = store
         self.db = db
         self.settings = settings
@@ -185,8 +211,9 @@ class ShapeService:
         to_core_observations(body.observations, prefix)
         return shape_id(body)
 
-    async def ensure(self, owner: str, body: ShapeCreate, prefix: str = "body"
-                     ) -> tuple[ShapeRow, bool]:
+    async def ensure(
+        self, owner: str, body: ShapeCreate, prefix: str = "body"
+    ) -> tuple[ShapeRow, bool]:
         """The shape of ``body``, fitted now or found; returns ``(row, cached)``."""
         sid = self.prepare(body, prefix)
         row = await self.db(self.store.get_shape, sid)
@@ -208,19 +235,27 @@ class ShapeService:
         row = await self.db(self.store.get_shape, sid)
         if row is None:
             raise ApiError.not_found("shape", sid)
-        return await self._fitted(sid, ShapeCreate.model_validate(row.request), row.record,
-                                  "shape", None)
+        return await self._fitted(
+            sid, ShapeCreate.model_validate(row.request), row.record, "shape", None
+        )
 
-    async def _fitted(self, sid: str, body: ShapeCreate, record: dict[str, Any] | None,
-                      prefix: str, owner: str | None) -> FittedShape:
+    async def _fitted(
+        self,
+        sid: str,
+        body: ShapeCreate,
+        record: dict[str, Any] | None,
+        prefix: str,
+        owner: str | None,
+    ) -> FittedShape:
         hit = self._cache.get(sid)
         if hit is None:
             task = self._inflight.get(sid)
             if task is None:
                 # Its own task: a caller that gives up (a cancelled job) does not cancel a
                 # fit that other callers of the same shape wait for.
-                task = asyncio.create_task(self._fit(sid, body, record, prefix, owner),
-                                           name=f"fit {sid}")
+                task = asyncio.create_task(
+                    self._fit(sid, body, record, prefix, owner), name=f"fit {sid}"
+                )
                 self._inflight[sid] = task
                 task.add_done_callback(lambda _: self._inflight.pop(sid, None))
             hit = await asyncio.shield(task)
@@ -230,16 +265,23 @@ class ShapeService:
             await self.db(self.store.add_shape_owner, sid, owner)
         return hit
 
-    async def _fit(self, sid: str, body: ShapeCreate, record: dict[str, Any] | None,
-                   prefix: str, owner: str | None) -> FittedShape:
+    async def _fit(
+        self,
+        sid: str,
+        body: ShapeCreate,
+        record: dict[str, Any] | None,
+        prefix: str,
+        owner: str | None,
+    ) -> FittedShape:
         async with self._fits:
             t0 = time.perf_counter()
             fitted, rec = await asyncio.to_thread(_fit, sid, body, record, prefix)
             if record is None:
                 self.metrics.fit_seconds.observe(time.perf_counter() - t0)
                 self.metrics.shape_cache.labels("miss").inc()
-                row = ShapeRow(id=sid, request=body.model_dump(mode="json"), record=rec,
-                               created_at=time.time())
+                row = ShapeRow(
+                    id=sid, request=body.model_dump(mode="json"), record=rec, created_at=time.time()
+                )
                 await self.db(self.store.put_shape, row, owner or "")
             else:
                 self.metrics.shape_cache.labels("refit").inc()
@@ -262,16 +304,22 @@ class ShapeService:
     @staticmethod
     def to_out(row: ShapeRow, cached: bool = False) -> ShapeOut:
         rec = row.record
-        return ShapeOut(id=row.id, gp=GPSpec.model_validate(rec["gp"]),
-                        center_of_mass=tuple(rec["center_of_mass"]),
-                        torque_scale=rec["torque_scale"],
-                        workspace=WorkspaceIn.model_validate(rec["workspace"]),
-                        training_points=rec["training_points"], created_at=row.created_at,
-                        cached=cached, fit_seconds=rec.get("fit_seconds"),
-                        log_marginal_likelihood=rec.get("log_marginal_likelihood"))
+        return ShapeOut(
+            id=row.id,
+            gp=GPSpec.model_validate(rec["gp"]),
+            center_of_mass=tuple(rec["center_of_mass"]),
+            torque_scale=rec["torque_scale"],
+            workspace=WorkspaceIn.model_validate(rec["workspace"]),
+            training_points=rec["training_points"],
+            created_at=row.created_at,
+            cached=cached,
+            fit_seconds=rec.get("fit_seconds"),
+            log_marginal_likelihood=rec.get("log_marginal_likelihood"),
+        )
 
-    async def render(self, sid: str, grasps: list[np.ndarray], labels: list[str],
-                     samples: int) -> tuple[bytes, int]:
+    async def render(
+        self, sid: str, grasps: list[np.ndarray], labels: list[str], samples: int
+    ) -> tuple[bytes, int]:
         """The GPIS picture as PNG; returns ``(png, sampled outlines drawn)``.
 
         Sampled outlines need the joint posterior over every workspace cell
@@ -286,9 +334,15 @@ class ShapeService:
 
         def draw() -> bytes:
             with _RENDER_LOCK:
-                return render_png(fitted.gpis, center_of_mass=fitted.center_of_mass,
-                                  grasps=grasps, labels=labels or None, shape_samples=samples,
-                                  observed=fitted.observed, rng=np.random.default_rng(0))
+                return render_png(
+                    fitted.gpis,
+                    center_of_mass=fitted.center_of_mass,
+                    grasps=grasps,
+                    labels=labels or None,
+                    shape_samples=samples,
+                    observed=fitted.observed,
+                    rng=np.random.default_rng(0),
+                )
 
         async with self._fits:
             return await asyncio.to_thread(draw), samples

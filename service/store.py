@@ -170,8 +170,9 @@ class Store(ABC):
     def update_job(self, job_id: str, **fields: Any) -> None: ...
 
     @abstractmethod
-    def list_jobs(self, owner: str, *, limit: int, before: int | None = None,
-                  status: str | None = None) -> list[JobRow]:
+    def list_jobs(
+        self, owner: str, *, limit: int, before: int | None = None, status: str | None = None
+    ) -> list[JobRow]:
         """Newest first, light rows; ``before``: the ``seq`` of the previous page's last row."""
 
     @abstractmethod
@@ -185,13 +186,39 @@ class Store(ABC):
 
 
 _JSON_COLUMNS = ("request", "settings", "plans", "snapshot", "checkpoint", "result")
-_JOB_COLUMNS = ("id", "owner", "status", "shape_id", "request", "settings", "plans", "snapshot",
-                "checkpoint", "result", "error", "created_at", "updated_at", "started_at",
-                "finished_at")
+_JOB_COLUMNS = (
+    "id",
+    "owner",
+    "status",
+    "shape_id",
+    "request",
+    "settings",
+    "plans",
+    "snapshot",
+    "checkpoint",
+    "result",
+    "error",
+    "created_at",
+    "updated_at",
+    "started_at",
+    "finished_at",
+)
 # What a listing or a status read needs: not the request body, plans, checkpoint or the
 # final arm table (each can be megabytes for thousands of arms).
-_LIGHT_COLUMNS = ("seq", "id", "owner", "status", "shape_id", "settings", "snapshot", "error",
-                  "created_at", "updated_at", "started_at", "finished_at")
+_LIGHT_COLUMNS = (
+    "seq",
+    "id",
+    "owner",
+    "status",
+    "shape_id",
+    "settings",
+    "snapshot",
+    "error",
+    "created_at",
+    "updated_at",
+    "started_at",
+    "finished_at",
+)
 
 
 def _dumps(value: Any) -> str | None:
@@ -213,8 +240,9 @@ class SQLiteStore(Store):
             Path(target).parent.mkdir(parents=True, exist_ok=True)
         self.path = target
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(target, check_same_thread=False, isolation_level=None,
-                                   timeout=30.0)
+        self._db = sqlite3.connect(
+            target, check_same_thread=False, isolation_level=None, timeout=30.0
+        )
         self._db.row_factory = sqlite3.Row
         with self._lock:
             if target != ":memory:":
@@ -250,10 +278,14 @@ class SQLiteStore(Store):
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
-                self._db.execute(f"DELETE FROM api_keys WHERE hash NOT IN "
-                                 f"({', '.join('?' * len(keep))})", tuple(keep))
-                self._db.executemany("INSERT OR IGNORE INTO api_keys (hash, created_at) "
-                                     "VALUES (?, ?)", [(h, now) for h in keep])
+                self._db.execute(
+                    f"DELETE FROM api_keys WHERE hash NOT IN ({', '.join('?' * len(keep))})",
+                    tuple(keep),
+                )
+                self._db.executemany(
+                    "INSERT OR IGNORE INTO api_keys (hash, created_at) VALUES (?, ?)",
+                    [(h, now) for h in keep],
+                )
                 self._db.execute("COMMIT")
             except BaseException:
                 self._rollback()
@@ -270,9 +302,11 @@ class SQLiteStore(Store):
                 self._db.execute(
                     "INSERT OR IGNORE INTO shapes (id, request, record, created_at) "
                     "VALUES (?, ?, ?, ?)",
-                    (row.id, _dumps(row.request), _dumps(row.record), row.created_at))
-                self._db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)",
-                                 (row.id, owner))
+                    (row.id, _dumps(row.request), _dumps(row.record), row.created_at),
+                )
+                self._db.execute(
+                    "INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (row.id, owner)
+                )
                 self._db.execute("COMMIT")
             except BaseException:
                 self._rollback()
@@ -280,29 +314,38 @@ class SQLiteStore(Store):
 
     def add_shape_owner(self, shape_id: str, owner: str) -> bool:
         with self._lock:
-            if self._db.execute("SELECT 1 FROM shapes WHERE id = ?", (shape_id,)).fetchone() \
-                    is None:
+            if (
+                self._db.execute("SELECT 1 FROM shapes WHERE id = ?", (shape_id,)).fetchone()
+                is None
+            ):
                 return False
-            self._db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)",
-                             (shape_id, owner))
+            self._db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (shape_id, owner))
             return True
 
     def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
         if owner is None:
             rows = self._tx("SELECT * FROM shapes WHERE id = ?", (shape_id,))
         else:
-            rows = self._tx("SELECT s.* FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
-                            "WHERE s.id = ? AND o.owner = ?", (shape_id, owner))
+            rows = self._tx(
+                "SELECT s.* FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
+                "WHERE s.id = ? AND o.owner = ?",
+                (shape_id, owner),
+            )
         if not rows:
             return None
         r = rows[0]
-        return ShapeRow(id=r["id"], request=json.loads(r["request"]),
-                        record=json.loads(r["record"]), created_at=r["created_at"])
+        return ShapeRow(
+            id=r["id"],
+            request=json.loads(r["request"]),
+            record=json.loads(r["record"]),
+            created_at=r["created_at"],
+        )
 
     # --------------------------------------------------------------- jobs
     def _idempotent_locked(self, owner: str, key: str, request_hash: str) -> JobRow | None:
-        hit = self._db.execute("SELECT request_hash, job_id FROM idempotency "
-                               "WHERE owner = ? AND key = ?", (owner, key)).fetchone()
+        hit = self._db.execute(
+            "SELECT request_hash, job_id FROM idempotency WHERE owner = ? AND key = ?", (owner, key)
+        ).fetchone()
         if hit is None:
             return None
         if hit["request_hash"] != request_hash:
@@ -315,8 +358,9 @@ class SQLiteStore(Store):
             return self._idempotent_locked(owner, key, request_hash)
 
     def create_job(self, row: JobRow, idempotency: tuple[str, str] | None = None) -> JobRow:
-        values = tuple(_dumps(getattr(row, c)) if c in _JSON_COLUMNS else getattr(row, c)
-                       for c in _JOB_COLUMNS)
+        values = tuple(
+            _dumps(getattr(row, c)) if c in _JSON_COLUMNS else getattr(row, c) for c in _JOB_COLUMNS
+        )
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
@@ -327,12 +371,15 @@ class SQLiteStore(Store):
                         return existing
                 cur = self._db.execute(
                     f"INSERT INTO jobs ({', '.join(_JOB_COLUMNS)}) "
-                    f"VALUES ({', '.join('?' * len(_JOB_COLUMNS))})", values)
+                    f"VALUES ({', '.join('?' * len(_JOB_COLUMNS))})",
+                    values,
+                )
                 row.seq = cur.lastrowid
                 if idempotency is not None:
-                    self._db.execute("INSERT INTO idempotency VALUES (?, ?, ?, ?, ?)",
-                                     (row.owner, idempotency[0], idempotency[1], row.id,
-                                      time.time()))
+                    self._db.execute(
+                        "INSERT INTO idempotency VALUES (?, ?, ?, ?, ?)",
+                        (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
+                    )
                 self._db.execute("COMMIT")
             except BaseException:
                 self._rollback()
@@ -351,11 +398,13 @@ class SQLiteStore(Store):
         fields.setdefault("updated_at", time.time())
         cols = list(fields)
         args = tuple(_dumps(fields[c]) if c in _JSON_COLUMNS else fields[c] for c in cols)
-        self._tx(f"UPDATE jobs SET {', '.join(f'{c} = ?' for c in cols)} WHERE id = ?",
-                 (*args, job_id))
+        self._tx(
+            f"UPDATE jobs SET {', '.join(f'{c} = ?' for c in cols)} WHERE id = ?", (*args, job_id)
+        )
 
-    def list_jobs(self, owner: str, *, limit: int, before: int | None = None,
-                  status: str | None = None) -> list[JobRow]:
+    def list_jobs(
+        self, owner: str, *, limit: int, before: int | None = None, status: str | None = None
+    ) -> list[JobRow]:
         sql = f"SELECT {', '.join(_LIGHT_COLUMNS)} FROM jobs WHERE owner = ?"
         args: list[Any] = [owner]
         if before is not None:
@@ -370,13 +419,17 @@ class SQLiteStore(Store):
 
     def jobs_with_status(self, statuses: Iterable[str]) -> list[JobRow]:
         st = list(statuses)
-        rows = self._tx(f"SELECT * FROM jobs WHERE status IN ({', '.join('?' * len(st))}) "
-                        "ORDER BY seq", tuple(st))
+        rows = self._tx(
+            f"SELECT * FROM jobs WHERE status IN ({', '.join('?' * len(st))}) ORDER BY seq",
+            tuple(st),
+        )
         return [self._job(r) for r in rows]
 
     def count_jobs_by_status(self) -> dict[str, int]:
-        return {r["status"]: r["n"] for r in
-                self._tx("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")}
+        return {
+            r["status"]: r["n"]
+            for r in self._tx("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
+        }
 
     def close(self) -> None:
         with self._lock:

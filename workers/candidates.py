@@ -24,9 +24,16 @@ from graspbandit.workers.errors import ValidationError
 __all__ = ["random_grasp_plans"]
 
 
-def random_grasp_plans(center: np.ndarray, radius: float, count: int,
-                       rng: np.random.Generator, *, margin: float = 0.3,
-                       offset: float = 0.6, max_angle: float = np.pi / 6) -> np.ndarray:
+def random_grasp_plans(
+    center: np.ndarray,
+    radius: float,
+    count: int,
+    rng: np.random.Generator,
+    *,
+    margin: float = 0.3,
+    offset: float = 0.6,
+    max_angle: float = np.pi / 6,
+) -> np.ndarray:
     """Draw ``count`` two-finger grasp plans around an object.
 
     Parameters

@@ -48,13 +48,15 @@ def validate_plans(plans: Any, field: str = "grasps") -> list[np.ndarray]:
     for i, plan in enumerate(seq):
         arr = as_finite_array(plan, f"{field}[{i}].lines")
         if arr.ndim != 3 or arr.shape[1:] != (2, 2):
-            raise ValidationError(f"{field}[{i}].lines",
-                                  f"must be a list of lines [[ax, ay], [bx, by]], got shape "
-                                  f"{arr.shape}")
+            raise ValidationError(
+                f"{field}[{i}].lines",
+                f"must be a list of lines [[ax, ay], [bx, by]], got shape {arr.shape}",
+            )
         if arr.shape[0] < 2:
-            raise ValidationError(f"{field}[{i}].lines",
-                                  f"a grasp plan needs at least 2 lines of action, got "
-                                  f"{arr.shape[0]}")
+            raise ValidationError(
+                f"{field}[{i}].lines",
+                f"a grasp plan needs at least 2 lines of action, got {arr.shape[0]}",
+            )
         if np.any(np.all(arr[:, 0] == arr[:, 1], axis=1)):
             raise ValidationError(f"{field}[{i}].lines", "a line of action has a == b")
         out.append(arr)
@@ -83,8 +85,9 @@ class LineCache:
             self.index[lid] = start + j
 
     def rows(self, line_ids: np.ndarray) -> np.ndarray:
-        return np.fromiter((self.index[i] for i in line_ids.tolist()), dtype=np.intp,
-                           count=line_ids.size)
+        return np.fromiter(
+            (self.index[i] for i in line_ids.tolist()), dtype=np.intp, count=line_ids.size
+        )
 
     @property
     def nbytes(self) -> int:
@@ -112,10 +115,17 @@ class GraspEvaluator:
         Eigen truncation of the line covariance (see :mod:`graspbandit.workers.lines`).
     """
 
-    def __init__(self, gpis: GPIS, plans: list[np.ndarray], *,
-                 friction: float = DEFAULT_FRICTION, line_points: int = DEFAULT_LINE_POINTS,
-                 center_of_mass: np.ndarray | None = None, torque_scale: float | None = None,
-                 rank_rtol: float = 1e-10) -> None:
+    def __init__(
+        self,
+        gpis: GPIS,
+        plans: list[np.ndarray],
+        *,
+        friction: float = DEFAULT_FRICTION,
+        line_points: int = DEFAULT_LINE_POINTS,
+        center_of_mass: np.ndarray | None = None,
+        torque_scale: float | None = None,
+        rank_rtol: float = 1e-10,
+    ) -> None:
         if not np.isfinite(friction) or friction < 0:
             raise ValidationError("friction", f"must be a finite value >= 0, got {friction}")
         if line_points < 2:
@@ -151,8 +161,12 @@ class GraspEvaluator:
         return quality_upper_bound(self.friction)
 
     def _line_ids(self, arms: np.ndarray) -> np.ndarray:
-        return np.concatenate([np.arange(self.line_start[a], self.line_start[a] + self.arm_lines[a])
-                               for a in arms.tolist()])
+        return np.concatenate(
+            [
+                np.arange(self.line_start[a], self.line_start[a] + self.arm_lines[a])
+                for a in arms.tolist()
+            ]
+        )
 
     def prepare(self, arms: np.ndarray) -> int:
         """Build the line distributions of ``arms`` not built yet; returns how many lines."""
@@ -160,9 +174,12 @@ class GraspEvaluator:
         ids = self._line_ids(arms) if arms.size else np.empty(0, np.intp)
         missing = np.unique([i for i in ids.tolist() if i not in self.cache])
         if missing.size:
-            dist = build_line_distributions(self.gpis, self.lines[missing],
-                                            line_points=self.line_points,
-                                            rank_rtol=self.rank_rtol)
+            dist = build_line_distributions(
+                self.gpis,
+                self.lines[missing],
+                line_points=self.line_points,
+                rank_rtol=self.rank_rtol,
+            )
             self.cache.add(missing, dist)
         return int(missing.size)
 
@@ -172,8 +189,9 @@ class GraspEvaluator:
             raise ValidationError("arms", f"arm indices must lie in [0, {self.num_arms})")
         return arms
 
-    def sample_grasps(self, arms: np.ndarray, count: int, rng: np.random.Generator
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sample_grasps(
+        self, arms: np.ndarray, count: int, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Draw ``count`` grasps of each arm (all arms must have the same number of lines m).
 
         Returns
@@ -230,16 +248,22 @@ class GraspEvaluator:
                 continue
             c, n, v = self.sample_grasps(arms[sel], count, rng)
             A, _, m, _ = c.shape
-            q = ferrari_canny(c.reshape(A * count, m, 2), n.reshape(A * count, m, 2),
-                              v.reshape(A * count, m), self.center_of_mass,
-                              self.torque_scale, self.friction)
+            q = ferrari_canny(
+                c.reshape(A * count, m, 2),
+                n.reshape(A * count, m, 2),
+                v.reshape(A * count, m),
+                self.center_of_mass,
+                self.torque_scale,
+                self.friction,
+            )
             q = q.reshape(A, count)
             for j, i in enumerate(sel.tolist()):
                 out[i] = q[j]
         return out
 
-    def expected_quality(self, arms: Any, samples: int, rng: np.random.Generator,
-                         chunk: int = 500) -> np.ndarray:
+    def expected_quality(
+        self, arms: Any, samples: int, rng: np.random.Generator, chunk: int = 500
+    ) -> np.ndarray:
         """Monte-Carlo estimate of ``E[Q(Γ)]`` (Eq. 11) for each arm, shape (A,)."""
         arms = self._check_arms(arms)
         total = np.zeros(arms.size)
@@ -252,24 +276,41 @@ class GraspEvaluator:
         return total / samples
 
 
-def build_evaluator(observations: GridObservations | PointObservations, plans: Any, *,
-                    gp: GPParams | dict[str, Any] | None = None,
-                    friction: float = DEFAULT_FRICTION, line_points: int = DEFAULT_LINE_POINTS,
-                    center_of_mass: Any = None, torque_scale: float | None = None,
-                    seed: int = 0, **gpis_kwargs: Any) -> GraspEvaluator:
+def build_evaluator(
+    observations: GridObservations | PointObservations,
+    plans: Any,
+    *,
+    gp: GPParams | dict[str, Any] | None = None,
+    friction: float = DEFAULT_FRICTION,
+    line_points: int = DEFAULT_LINE_POINTS,
+    center_of_mass: Any = None,
+    torque_scale: float | None = None,
+    seed: int = 0,
+    **gpis_kwargs: Any,
+) -> GraspEvaluator:
     """Fit a GPIS to ``observations`` (unless ``gp`` fixes it) and wrap ``plans`` as arms."""
     if isinstance(gp, (GPParams, dict)) and _complete(gp):
         gpis = GPIS.from_params(gp, seed=seed, **gpis_kwargs)
     elif isinstance(gp, dict):
-        gpis = GPIS(mean=gp.get("mean"), variance=gp.get("variance"),
-                    lengthscale=gp.get("lengthscale"), noise_floor=gp.get("noise_floor"),
-                    seed=seed, **gpis_kwargs)
+        gpis = GPIS(
+            mean=gp.get("mean"),
+            variance=gp.get("variance"),
+            lengthscale=gp.get("lengthscale"),
+            noise_floor=gp.get("noise_floor"),
+            seed=seed,
+            **gpis_kwargs,
+        )
     else:
         gpis = GPIS(seed=seed, **gpis_kwargs)
     gpis.fit(observations)
-    return GraspEvaluator(gpis, validate_plans(plans), friction=friction,
-                          line_points=line_points, center_of_mass=center_of_mass,
-                          torque_scale=torque_scale)
+    return GraspEvaluator(
+        gpis,
+        validate_plans(plans),
+        friction=friction,
+        line_points=line_points,
+        center_of_mass=center_of_mass,
+        torque_scale=torque_scale,
+    )
 
 
 def _complete(gp: GPParams | dict[str, Any]) -> bool:

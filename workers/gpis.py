@@ -54,13 +54,21 @@ class GPParams:
     noise_floor: float
 
     def to_dict(self) -> dict[str, Any]:
-        return {"mean": self.mean.to_dict(), "variance": self.variance,
-                "lengthscale": self.lengthscale, "noise_floor": self.noise_floor}
+        return {
+            "mean": self.mean.to_dict(),
+            "variance": self.variance,
+            "lengthscale": self.lengthscale,
+            "noise_floor": self.noise_floor,
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> GPParams:
-        return cls(mean=PriorMean.from_dict(d["mean"]), variance=float(d["variance"]),
-                   lengthscale=float(d["lengthscale"]), noise_floor=float(d["noise_floor"]))
+        return cls(
+            mean=PriorMean.from_dict(d["mean"]),
+            variance=float(d["variance"]),
+            lengthscale=float(d["lengthscale"]),
+            noise_floor=float(d["noise_floor"]),
+        )
 
 
 def _positive(value: float | None, field: str, *, allow_zero: bool = False) -> float | None:
@@ -68,8 +76,9 @@ def _positive(value: float | None, field: str, *, allow_zero: bool = False) -> f
         return None
     v = float(value)
     if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValidationError(field, f"must be {'non-negative' if allow_zero else 'positive'} "
-                              f"and finite, got {value}")
+        raise ValidationError(
+            field, f"must be {'non-negative' if allow_zero else 'positive'} and finite, got {value}"
+        )
     return v
 
 
@@ -110,11 +119,18 @@ class GPIS:
     log_marginal_likelihood_value_ : float
     """
 
-    def __init__(self, mean: PriorMean | dict[str, Any] | str | None = None,
-                 variance: float | None = None, lengthscale: float | None = None,
-                 noise_floor: float | None = None, *, n_restarts: int = 2,
-                 max_fit_points: int = 800, seed: int = 0,
-                 lengthscale_bounds: tuple[float, float] = (0.5, 1.0)) -> None:
+    def __init__(
+        self,
+        mean: PriorMean | dict[str, Any] | str | None = None,
+        variance: float | None = None,
+        lengthscale: float | None = None,
+        noise_floor: float | None = None,
+        *,
+        n_restarts: int = 2,
+        max_fit_points: int = 800,
+        seed: int = 0,
+        lengthscale_bounds: tuple[float, float] = (0.5, 1.0),
+    ) -> None:
         self.mean = PriorMean.from_dict(mean)
         self.variance = _positive(variance, "gp.variance")
         self.lengthscale = _positive(lengthscale, "gp.lengthscale")
@@ -129,8 +145,13 @@ class GPIS:
         """A GPIS that fits nothing: rebuilds exactly the posterior ``params`` describe."""
         if isinstance(params, dict):
             params = GPParams.from_dict(params)
-        return cls(mean=params.mean, variance=params.variance,
-                   lengthscale=params.lengthscale, noise_floor=params.noise_floor, **kwargs)
+        return cls(
+            mean=params.mean,
+            variance=params.variance,
+            lengthscale=params.lengthscale,
+            noise_floor=params.noise_floor,
+            **kwargs,
+        )
 
     # ------------------------------------------------------------------ fit
     def fit(self, observations: GridObservations | PointObservations) -> GPIS:
@@ -140,22 +161,30 @@ class GPIS:
         mean = self.mean
         if mean.kind == "radial" and not mean.is_complete:
             center, radius = estimate_radial(X, y)
-            mean = PriorMean(kind="radial",
-                             center=center if mean.center is None else mean.center,
-                             radius=radius if mean.radius is None else mean.radius)
-        free = [name for name in ("variance", "lengthscale", "noise_floor")
-                if getattr(self, name) is None]
+            mean = PriorMean(
+                kind="radial",
+                center=center if mean.center is None else mean.center,
+                radius=radius if mean.radius is None else mean.radius,
+            )
+        free = [
+            name
+            for name in ("variance", "lengthscale", "noise_floor")
+            if getattr(self, name) is None
+        ]
         fit_constant = mean.kind == "constant" and mean.value is None
         if free or fit_constant:
             params = self._optimise(X, y, noise, mean, free, fit_constant)
         else:
-            params = GPParams(mean=mean, variance=self.variance,
-                              lengthscale=self.lengthscale, noise_floor=self.noise_floor)
+            params = GPParams(
+                mean=mean,
+                variance=self.variance,
+                lengthscale=self.lengthscale,
+                noise_floor=self.noise_floor,
+            )
         self._condition(X, y, noise, params)
         return self
 
-    def _condition(self, X: np.ndarray, y: np.ndarray, noise: np.ndarray,
-                   params: GPParams) -> None:
+    def _condition(self, X: np.ndarray, y: np.ndarray, noise: np.ndarray, params: GPParams) -> None:
         self.params_ = params
         self.X_train_ = X
         self.y_train_ = y
@@ -166,11 +195,14 @@ class GPIS:
         resid = y - params.mean(X)
         self.alpha_ = self.factor_.solve(resid)
         self.log_marginal_likelihood_value_ = float(
-            -0.5 * resid @ self.alpha_ - 0.5 * self.factor_.logdet()
-            - 0.5 * len(y) * math.log(2 * math.pi))
+            -0.5 * resid @ self.alpha_
+            - 0.5 * self.factor_.logdet()
+            - 0.5 * len(y) * math.log(2 * math.pi)
+        )
         if self.factor_.method != "cholesky" or self.factor_.jitter > 0:
-            log.info("GPIS covariance needed %s (jitter %.3g)", self.factor_.method,
-                     self.factor_.jitter)
+            log.info(
+                "GPIS covariance needed %s (jitter %.3g)", self.factor_.method, self.factor_.jitter
+            )
 
     # --------------------------------------------------- marginal likelihood
     def _bounds(self, X: np.ndarray, y_scale: float) -> dict[str, tuple[float, float]]:
@@ -178,11 +210,21 @@ class GPIS:
         lo_l = self.lengthscale_bounds[0] * ws.resolution
         hi_l = self.lengthscale_bounds[1] * max(ws.diagonal, 2 * lo_l)
         v = max(y_scale, 1e-12)
-        return {"variance": (1e-4 * v, 1e2 * v), "lengthscale": (lo_l, hi_l),
-                "noise_floor": (1e-10 * v, 1e-1 * v)}
+        return {
+            "variance": (1e-4 * v, 1e2 * v),
+            "lengthscale": (lo_l, hi_l),
+            "noise_floor": (1e-10 * v, 1e-1 * v),
+        }
 
-    def _optimise(self, X: np.ndarray, y: np.ndarray, noise: np.ndarray, mean: PriorMean,
-                  free: list[str], fit_constant: bool) -> GPParams:
+    def _optimise(
+        self,
+        X: np.ndarray,
+        y: np.ndarray,
+        noise: np.ndarray,
+        mean: PriorMean,
+        free: list[str],
+        fit_constant: bool,
+    ) -> GPParams:
         rng = np.random.default_rng(self.seed)
         if X.shape[0] > self.max_fit_points:
             idx = np.sort(rng.choice(X.shape[0], self.max_fit_points, replace=False))
@@ -192,8 +234,11 @@ class GPIS:
         base = mean if not fit_constant else PriorMean(kind="constant", value=0.0)
         y_scale = float(np.mean((yf - base(Xf)) ** 2)) + float(np.var(yf)) * 1e-2
         bounds = self._bounds(Xf, y_scale)
-        fixed = {"variance": self.variance, "lengthscale": self.lengthscale,
-                 "noise_floor": self.noise_floor}
+        fixed = {
+            "variance": self.variance,
+            "lengthscale": self.lengthscale,
+            "noise_floor": self.noise_floor,
+        }
         # The constant mean is searched on the data's range in raw units.
         c_bounds = (float(yf.min()), float(yf.max()))
         D2 = np.sum((Xf[:, None, :] - Xf[None, :, :]) ** 2, axis=-1)
@@ -220,8 +265,7 @@ class GPIS:
         best = None
         for x0 in starts:
             try:
-                res = optimize.minimize(neg_lml, x0, jac=True, method="L-BFGS-B",
-                                        bounds=log_bounds)
+                res = optimize.minimize(neg_lml, x0, jac=True, method="L-BFGS-B", bounds=log_bounds)
             except (np.linalg.LinAlgError, FloatingPointError) as exc:  # pragma: no cover
                 log.warning("GPIS restart failed: %s", exc)
                 continue
@@ -230,14 +274,25 @@ class GPIS:
         vals, c = unpack(best.x)
         if fit_constant:
             mean = PriorMean(kind="constant", value=c)
-        return GPParams(mean=mean, variance=vals["variance"], lengthscale=vals["lengthscale"],
-                        noise_floor=vals["noise_floor"])
+        return GPParams(
+            mean=mean,
+            variance=vals["variance"],
+            lengthscale=vals["lengthscale"],
+            noise_floor=vals["noise_floor"],
+        )
 
-    def _initial(self, free: list[str], bounds: dict[str, tuple[float, float]],
-                 fit_constant: bool, y: np.ndarray) -> np.ndarray:
-        guess = {"variance": bounds["variance"][0] * 1e4,
-                 "lengthscale": 4.0 * self.workspace_.resolution,
-                 "noise_floor": bounds["noise_floor"][0] * 1e6}
+    def _initial(
+        self,
+        free: list[str],
+        bounds: dict[str, tuple[float, float]],
+        fit_constant: bool,
+        y: np.ndarray,
+    ) -> np.ndarray:
+        guess = {
+            "variance": bounds["variance"][0] * 1e4,
+            "lengthscale": 4.0 * self.workspace_.resolution,
+            "noise_floor": bounds["noise_floor"][0] * 1e6,
+        }
         theta = [np.log(np.clip(guess[n], *bounds[n])) for n in free]
         if fit_constant:
             theta.append(float(np.median(y)))
@@ -248,8 +303,11 @@ class GPIS:
         params = params or self.params_
         X = self.X_train_
         D2 = np.sum((X[:, None, :] - X[None, :, :]) ** 2, axis=-1)
-        vals = {"variance": params.variance, "lengthscale": params.lengthscale,
-                "noise_floor": params.noise_floor}
+        vals = {
+            "variance": params.variance,
+            "lengthscale": params.lengthscale,
+            "noise_floor": params.noise_floor,
+        }
         noise = self.noise_ - self.params_.noise_floor
         lml, _ = _lml_and_grad(D2, self.y_train_ - params.mean(X), noise, vals, [], False)
         return lml
@@ -259,8 +317,9 @@ class GPIS:
         if not hasattr(self, "params_"):
             raise RuntimeError("GPIS is not fitted; call fit(observations) first")
 
-    def predict(self, P: np.ndarray, *, return_std: bool = False,
-                return_cov: bool = False) -> tuple[np.ndarray, ...] | np.ndarray:
+    def predict(
+        self, P: np.ndarray, *, return_std: bool = False, return_cov: bool = False
+    ) -> tuple[np.ndarray, ...] | np.ndarray:
         """Posterior of the latent SDF (no measurement noise) at points P.
 
         Parameters
@@ -315,9 +374,14 @@ class GPIS:
         return mu, cov
 
 
-def _lml_and_grad(D2: np.ndarray, resid: np.ndarray, noise: np.ndarray,
-                  vals: dict[str, float], free: list[str],
-                  fit_constant: bool) -> tuple[float, np.ndarray]:
+def _lml_and_grad(
+    D2: np.ndarray,
+    resid: np.ndarray,
+    noise: np.ndarray,
+    vals: dict[str, float],
+    free: list[str],
+    fit_constant: bool,
+) -> tuple[float, np.ndarray]:
     """Log marginal likelihood and its gradient in log hyperparameters (and raw c).
 
     Parameters

@@ -23,8 +23,9 @@ __all__ = [
 ]
 
 
-def _diffs(P: np.ndarray, X: np.ndarray, lengthscale: float
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _diffs(
+    P: np.ndarray, X: np.ndarray, lengthscale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # Per-axis differences as 2-D arrays: far cheaper than an (L, N, 2) cube
     # plus an einsum when N is a few thousand.
     dx = P[:, 0, None] - X[None, :, 0]
@@ -53,8 +54,9 @@ def se_kernel(A: np.ndarray, B: np.ndarray, variance: float, lengthscale: float)
     return k
 
 
-def se_gradient_cross(P: np.ndarray, X: np.ndarray, variance: float,
-                      lengthscale: float) -> np.ndarray:
+def se_gradient_cross(
+    P: np.ndarray, X: np.ndarray, variance: float, lengthscale: float
+) -> np.ndarray:
     """Prior covariance of ``[∂f/∂x(P), ∂f/∂y(P)]`` with the values ``f(X)``.
 
     Parameters
@@ -75,8 +77,9 @@ def se_gradient_cross(P: np.ndarray, X: np.ndarray, variance: float,
     return out
 
 
-def se_value_gradient_cross(P: np.ndarray, X: np.ndarray, variance: float,
-                            lengthscale: float) -> np.ndarray:
+def se_value_gradient_cross(
+    P: np.ndarray, X: np.ndarray, variance: float, lengthscale: float
+) -> np.ndarray:
     """Prior covariance of ``[f(P), ∂f/∂x(P), ∂f/∂y(P)]`` with the values ``f(X)``.
 
     Parameters
@@ -103,14 +106,14 @@ def se_value_gradient_cross(P: np.ndarray, X: np.ndarray, variance: float,
     return out
 
 
-def se_gradient_value_prior(G: np.ndarray, P: np.ndarray, variance: float,
-                            lengthscale: float) -> np.ndarray:
+def se_gradient_value_prior(
+    G: np.ndarray, P: np.ndarray, variance: float, lengthscale: float
+) -> np.ndarray:
     """Prior ``cov(∂f/∂x_a(G_i), f(P_j))``, shape (2, M, L), for G (M, 2) and P (L, 2)."""
     return se_gradient_cross(G, P, variance, lengthscale)
 
 
-def se_gradient_gradient_prior(G: np.ndarray, variance: float,
-                               lengthscale: float) -> np.ndarray:
+def se_gradient_gradient_prior(G: np.ndarray, variance: float, lengthscale: float) -> np.ndarray:
     """Prior ``cov(∂f/∂x_a(G_i), ∂f/∂x_b(G_j))``, shape (2M, 2M), x block then y block."""
     d = G[:, None, :] - G[None, :, :]
     l2 = lengthscale**2
@@ -119,8 +122,9 @@ def se_gradient_gradient_prior(G: np.ndarray, variance: float,
     out = np.empty((2 * M, 2 * M))
     for a in range(2):
         for b in range(2):
-            out[a * M:(a + 1) * M, b * M:(b + 1) * M] = (
-                ((a == b) / l2 - d[..., a] * d[..., b] / l2**2) * k)
+            out[a * M : (a + 1) * M, b * M : (b + 1) * M] = (
+                (a == b) / l2 - d[..., a] * d[..., b] / l2**2
+            ) * k
     return out
 
 
@@ -145,9 +149,9 @@ def se_joint_prior(P: np.ndarray, variance: float, lengthscale: float) -> np.nda
     for a in range(2):
         # cov(∂_a f(p), f(p')) = -d_a/l² k; the transpose block follows by symmetry.
         gf = -d[..., a] / l2 * k
-        out[(a + 1) * L:(a + 2) * L, :L] = gf
-        out[:L, (a + 1) * L:(a + 2) * L] = gf.T
+        out[(a + 1) * L : (a + 2) * L, :L] = gf
+        out[:L, (a + 1) * L : (a + 2) * L] = gf.T
         for b in range(2):
             gg = ((a == b) / l2 - d[..., a] * d[..., b] / l2**2) * k
-            out[(a + 1) * L:(a + 2) * L, (b + 1) * L:(b + 2) * L] = gg
+            out[(a + 1) * L : (a + 2) * L, (b + 1) * L : (b + 2) * L] = gg
     return out

@@ -71,8 +71,13 @@ class PSDFactor:
         return float(np.sum(np.log(self.eigvals)))
 
 
-def psd_factor(K: np.ndarray, *, jitter_schedule: tuple[float, ...] = JITTER_SCHEDULE,
-               eig_rtol: float = 1e-12, prefer_eigen: bool = False) -> PSDFactor:
+def psd_factor(
+    K: np.ndarray,
+    *,
+    jitter_schedule: tuple[float, ...] = JITTER_SCHEDULE,
+    eig_rtol: float = 1e-12,
+    prefer_eigen: bool = False,
+) -> PSDFactor:
     """Factorise a symmetric PSD matrix without ever failing on numerical singularity.
 
     Parameters
@@ -100,8 +105,7 @@ def psd_factor(K: np.ndarray, *, jitter_schedule: tuple[float, ...] = JITTER_SCH
         for rel in jitter_schedule:
             jitter = rel * scale
             try:
-                F = linalg.cholesky(K + jitter * np.eye(K.shape[0]), lower=True,
-                                    check_finite=False)
+                F = linalg.cholesky(K + jitter * np.eye(K.shape[0]), lower=True, check_finite=False)
             except linalg.LinAlgError:
                 continue
             # LAPACK can "succeed" on a matrix that is indefinite by rounding;

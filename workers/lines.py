@@ -127,8 +127,9 @@ class LineDistributions:
         """Stack several sets, zero-padding their ranks to the largest."""
         r = max(p.max_rank for p in parts)
         padded = [_pad_rank(p, r) for p in parts]
-        return LineDistributions(*(np.concatenate([getattr(p, f) for p in padded])
-                                   for f in _FIELDS))
+        return LineDistributions(
+            *(np.concatenate([getattr(p, f) for p in padded]) for f in _FIELDS)
+        )
 
     @property
     def nbytes(self) -> int:
@@ -143,10 +144,15 @@ def _pad_rank(d: LineDistributions, r: int) -> LineDistributions:
     if extra == 0:
         return d
     return LineDistributions(
-        points=d.points, mean_f=d.mean_f,
+        points=d.points,
+        mean_f=d.mean_f,
         factor=np.pad(d.factor, ((0, 0), (0, extra), (0, 0))),
-        seg_mean=d.seg_mean, seg_gain=np.pad(d.seg_gain, ((0, 0), (0, 0), (0, 0), (0, extra))),
-        seg_cov=d.seg_cov, seg_ok=d.seg_ok, rank=d.rank)
+        seg_mean=d.seg_mean,
+        seg_gain=np.pad(d.seg_gain, ((0, 0), (0, 0), (0, 0), (0, extra))),
+        seg_cov=d.seg_cov,
+        seg_ok=d.seg_ok,
+        rank=d.rank,
+    )
 
 
 def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -168,8 +174,9 @@ def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np
     # (3, n·L, N) → (n, 3L, N): values, x-derivatives, y-derivatives per line.
     cross = cross.reshape(3, n, L, -1).transpose(1, 0, 2, 3).reshape(n, 3 * L, -1)
     prior_mean = np.concatenate(
-        [p.mean(flat).reshape(n, 1, L),
-         p.mean.gradient(flat).reshape(n, L, 2).transpose(0, 2, 1)], axis=1).reshape(n, 3 * L)
+        [p.mean(flat).reshape(n, 1, L), p.mean.gradient(flat).reshape(n, L, 2).transpose(0, 2, 1)],
+        axis=1,
+    ).reshape(n, 3 * L)
     mean = prior_mean + cross @ gpis.alpha_
     # One triangular solve for every line's columns: a BLAS-3 call, not n small ones.
     V = gpis.factor_.whiten(cross.reshape(n * 3 * L, -1).T)  # (r, n·3L)
@@ -183,11 +190,15 @@ def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np
 DEFAULT_CROSSING_SIGMAS = 8.0
 
 
-def build_line_distributions(gpis: GPIS, lines: np.ndarray, *,
-                             line_points: int = DEFAULT_LINE_POINTS,
-                             rank_rtol: float = 1e-10,
-                             crossing_sigmas: float = DEFAULT_CROSSING_SIGMAS,
-                             chunk: int = 32) -> LineDistributions:
+def build_line_distributions(
+    gpis: GPIS,
+    lines: np.ndarray,
+    *,
+    line_points: int = DEFAULT_LINE_POINTS,
+    rank_rtol: float = 1e-10,
+    crossing_sigmas: float = DEFAULT_CROSSING_SIGMAS,
+    chunk: int = 32,
+) -> LineDistributions:
     """Pre-compute the sampling factors of each line of action.
 
     Parameters
@@ -211,13 +222,16 @@ def build_line_distributions(gpis: GPIS, lines: np.ndarray, *,
     """
     lines = np.asarray(lines, dtype=float)
     points = discretise_lines(lines, line_points)
-    parts = [_build_chunk(gpis, points[i:i + chunk], rank_rtol, crossing_sigmas)
-             for i in range(0, points.shape[0], chunk)]
+    parts = [
+        _build_chunk(gpis, points[i : i + chunk], rank_rtol, crossing_sigmas)
+        for i in range(0, points.shape[0], chunk)
+    ]
     return LineDistributions.concatenate(parts)
 
 
-def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
-                 crossing_sigmas: float) -> LineDistributions:
+def _build_chunk(
+    gpis: GPIS, points: np.ndarray, rank_rtol: float, crossing_sigmas: float
+) -> LineDistributions:
     """Two passes over one chunk: the values on every point, the gradients only where needed.
 
     The triangular solve against the training factor dominates set-up; solving
@@ -241,8 +255,9 @@ def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
     prior_ff = s2 * np.exp(-0.5 * np.einsum("nijk,nijk->nij", d, d) / ell**2)
     S_ff = prior_ff - np.matmul(Vf.transpose(0, 2, 1), Vf)  # (n, L, L)
     sd = np.sqrt(np.maximum(np.einsum("nii->ni", S_ff), 0.0))
-    seg_ok = ((mean_f[:, :-1] > -crossing_sigmas * sd[:, :-1])
-              & (mean_f[:, 1:] < crossing_sigmas * sd[:, 1:]))  # (n, L-1)
+    seg_ok = (mean_f[:, :-1] > -crossing_sigmas * sd[:, :-1]) & (
+        mean_f[:, 1:] < crossing_sigmas * sd[:, 1:]
+    )  # (n, L-1)
     need = np.zeros((n, L), dtype=bool)
     need[:, :-1] |= seg_ok
     need[:, 1:] |= seg_ok
@@ -252,8 +267,9 @@ def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
     M = G_pts.shape[0]
     if M:
         Kg = se_gradient_cross(G_pts, X, s2, ell).reshape(2 * M, -1)  # x rows, then y rows
-        mean_g_sel = (p.mean.gradient(G_pts)
-                      + np.einsum("ij,j->i", Kg, gpis.alpha_).reshape(2, M).T)  # (M, 2)
+        mean_g_sel = (
+            p.mean.gradient(G_pts) + np.einsum("ij,j->i", Kg, gpis.alpha_).reshape(2, M).T
+        )  # (M, 2)
         Vg = gpis.factor_.whiten(Kg.T)  # (R, 2M)
     starts = np.searchsorted(li, np.arange(n + 1))
     factors, ranks = [], []
@@ -269,7 +285,7 @@ def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
     seg_cov = np.zeros((n, L - 1, 3, 3))
     seg_mean = np.zeros((n, L - 1, 4))
     for i in range(n):
-        factor[i, :ranks[i]] = factors[i]
+        factor[i, : ranks[i]] = factors[i]
         lo, hi = starts[i], starts[i + 1]
         m = hi - lo
         if m == 0:
@@ -302,13 +318,21 @@ def _build_chunk(gpis: GPIS, points: np.ndarray, rank_rtol: float,
             seg_cov[i, segs, e, 0] = C[ia0, ib0]
             seg_cov[i, segs, e, 1] = C[ia0, ib1] + C[ia1, ib0]
             seg_cov[i, segs, e, 2] = C[ia1, ib1]
-    return LineDistributions(points=points, mean_f=mean_f, factor=factor,
-                             seg_mean=seg_mean, seg_gain=seg_gain, seg_cov=seg_cov,
-                             seg_ok=seg_ok, rank=np.asarray(ranks))
+    return LineDistributions(
+        points=points,
+        mean_f=mean_f,
+        factor=factor,
+        seg_mean=seg_mean,
+        seg_gain=seg_gain,
+        seg_cov=seg_cov,
+        seg_ok=seg_ok,
+        rank=np.asarray(ranks),
+    )
 
 
-def apply_contact_rule(points: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray,
-                                                                    np.ndarray, np.ndarray]:
+def apply_contact_rule(
+    points: np.ndarray, f: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The SPEC §3 first-crossing rule.
 
     Parameters
@@ -351,9 +375,9 @@ def _inward_normals(g: np.ndarray, hit: np.ndarray) -> tuple[np.ndarray, np.ndar
     return np.where(valid[..., None], n, 0.0), valid
 
 
-def sample_contacts(dist: LineDistributions, count: int, rng: np.random.Generator,
-                    rows: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample_contacts(
+    dist: LineDistributions, count: int, rng: np.random.Generator, rows: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Draw ``count`` contacts on every line of ``dist`` (exact conditional route).
 
     Parameters
@@ -404,8 +428,9 @@ def sample_contacts(dist: LineDistributions, count: int, rng: np.random.Generato
     built = dist.seg_ok.reshape(-1)[seg].reshape(n, count)
     stray = hit & ~built
     if stray.any():  # an event rarer than Φ(-crossing_sigmas): see build_line_distributions
-        log.warning("%d contact(s) fell on segments without tables; counted as no contact",
-                    int(stray.sum()))
+        log.warning(
+            "%d contact(s) fell on segments without tables; counted as no contact", int(stray.sum())
+        )
         hit = hit & built
     normals, valid = _inward_normals(g, hit)
     return contact, normals, valid
@@ -436,9 +461,14 @@ def _sample_2x2(cov: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.stack([a * e[0], b * e[0] + d * e[1]], axis=1)
 
 
-def sample_contacts_joint(gpis: GPIS, lines: np.ndarray, count: int, rng: np.random.Generator,
-                          *, line_points: int = DEFAULT_LINE_POINTS
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample_contacts_joint(
+    gpis: GPIS,
+    lines: np.ndarray,
+    count: int,
+    rng: np.random.Generator,
+    *,
+    line_points: int = DEFAULT_LINE_POINTS,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Reference route: draw all 3L values and gradients jointly, then apply the rule.
 
     Slow (a 3L-dimensional draw per sample); used to validate :func:`sample_contacts`.
@@ -453,11 +483,16 @@ def sample_contacts_joint(gpis: GPIS, lines: np.ndarray, count: int, rng: np.ran
     for i in range(n):
         F = psd_factor(cov[i], prefer_eigen=True)
         draws = mean[i] + rng.standard_normal((count, F.rank)) @ F.factor.T  # (count, 3L)
-        f, gx, gy = draws[:, :L], draws[:, L:2 * L], draws[:, 2 * L:]
+        f, gx, gy = draws[:, :L], draws[:, L : 2 * L], draws[:, 2 * L :]
         hit, k, s, contact = apply_contact_rule(points[i][None], f)
         rows = np.arange(count)
-        g = np.stack([(1 - s) * gx[rows, k - 1] + s * gx[rows, k],
-                      (1 - s) * gy[rows, k - 1] + s * gy[rows, k]], axis=-1)
+        g = np.stack(
+            [
+                (1 - s) * gx[rows, k - 1] + s * gx[rows, k],
+                (1 - s) * gy[rows, k - 1] + s * gy[rows, k],
+            ],
+            axis=-1,
+        )
         out_n[i], out_v[i] = _inward_normals(g, hit)
         out_c[i] = contact
     return out_c, out_n, out_v

@@ -22,10 +22,10 @@ def occupancy_probability(gpis: GPIS, chunk: int = 4096) -> np.ndarray:
     X = ws.cell_centers()
     out = np.empty(X.shape[0])
     for i in range(0, X.shape[0], chunk):
-        mu, sd = gpis.predict(X[i:i + chunk], return_std=True)
+        mu, sd = gpis.predict(X[i : i + chunk], return_std=True)
         with np.errstate(divide="ignore", invalid="ignore"):
             p = ndtr(-mu / sd)
-        out[i:i + chunk] = np.where(sd > 0, p, 0.5 * (1.0 - np.sign(mu)))
+        out[i : i + chunk] = np.where(sd > 0, p, 0.5 * (1.0 - np.sign(mu)))
     return out.reshape(ws.size)
 
 

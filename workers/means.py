@@ -35,8 +35,9 @@ class PriorMean:
 
     def __post_init__(self) -> None:
         if self.kind not in MEAN_KINDS:
-            raise ValidationError("gp.mean.kind", f"must be one of {list(MEAN_KINDS)}, "
-                                  f"got {self.kind!r}")
+            raise ValidationError(
+                "gp.mean.kind", f"must be one of {list(MEAN_KINDS)}, got {self.kind!r}"
+            )
         if self.value is not None and not np.isfinite(self.value):
             raise ValidationError("gp.mean.value", "must be finite")
         if self.center is not None:
@@ -94,8 +95,12 @@ class PriorMean:
         unknown = set(d) - {"kind", "value", "center", "radius"}
         if unknown:
             raise ValidationError("gp.mean", f"unknown parameter(s) {sorted(unknown)}")
-        return cls(kind=d.get("kind", "radial"), value=d.get("value"),
-                   center=d.get("center"), radius=d.get("radius"))
+        return cls(
+            kind=d.get("kind", "radial"),
+            value=d.get("value"),
+            center=d.get("center"),
+            radius=d.get("radius"),
+        )
 
 
 def estimate_radial(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:

@@ -25,8 +25,9 @@ from graspbandit.workers.errors import ValidationError
 __all__ = ["GridObservations", "PointObservations", "Workspace", "as_finite_array"]
 
 
-def as_finite_array(value: Any, field: str, *, ndim: int | None = None,
-                    dtype: type = float) -> np.ndarray:
+def as_finite_array(
+    value: Any, field: str, *, ndim: int | None = None, dtype: type = float
+) -> np.ndarray:
     """Convert ``value`` to an array, rejecting ragged input, NaN and ±inf.
 
     Raises
@@ -75,9 +76,10 @@ class Workspace:
         # The kernel uses l⁴ with l of the order of the cell size: keep its
         # fourth power a normal float, whatever the unit.
         if not 1e-75 <= float(res) <= 1e75:
-            raise ValidationError("workspace.resolution",
-                                  f"must lie in [1e-75, 1e75] to be computed with, got "
-                                  f"{float(res)}")
+            raise ValidationError(
+                "workspace.resolution",
+                f"must lie in [1e-75, 1e75] to be computed with, got {float(res)}",
+            )
         try:
             rows, cols = (int(s) for s in self.size)
         except (TypeError, ValueError):
@@ -107,8 +109,12 @@ class Workspace:
     def extent(self) -> tuple[float, float, float, float]:
         """``(xmin, xmax, ymin, ymax)`` of the cell centres, metres."""
         x0, y0 = self.origin
-        return (x0, x0 + (self.cols - 1) * self.resolution,
-                y0, y0 + (self.rows - 1) * self.resolution)
+        return (
+            x0,
+            x0 + (self.cols - 1) * self.resolution,
+            y0,
+            y0 + (self.rows - 1) * self.resolution,
+        )
 
     @property
     def diagonal(self) -> float:
@@ -117,8 +123,11 @@ class Workspace:
         return float(np.hypot(xmax - xmin, ymax - ymin))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"origin": self.origin.tolist(), "resolution": self.resolution,
-                "size": list(self.size)}
+        return {
+            "origin": self.origin.tolist(),
+            "resolution": self.resolution,
+            "size": list(self.size),
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Workspace:
@@ -159,8 +168,9 @@ class GridObservations:
     noise: np.ndarray
 
     @classmethod
-    def create(cls, sdf: Any, origin: Any, resolution: Any, observed: Any = None,
-               noise: Any = 0.0) -> GridObservations:
+    def create(
+        cls, sdf: Any, origin: Any, resolution: Any, observed: Any = None, noise: Any = 0.0
+    ) -> GridObservations:
         """Validate raw arrays into grid observations (SPEC §1)."""
         sdf_arr = as_finite_array(sdf, "observations.sdf", ndim=2)
         shape = sdf_arr.shape
@@ -171,18 +181,22 @@ class GridObservations:
             try:
                 obs_raw = np.asarray(observed)
             except (ValueError, TypeError):
-                raise ValidationError("observations.observed",
-                                      "must be a rectangular boolean array") from None
+                raise ValidationError(
+                    "observations.observed", "must be a rectangular boolean array"
+                ) from None
             if obs_raw.shape != shape:
-                raise ValidationError("observations.observed",
-                                      f"must have the shape of sdf {shape}, got {obs_raw.shape}")
+                raise ValidationError(
+                    "observations.observed",
+                    f"must have the shape of sdf {shape}, got {obs_raw.shape}",
+                )
             if obs_raw.dtype != bool and not np.isin(obs_raw, (0, 1)).all():
                 raise ValidationError("observations.observed", "must hold booleans (or 0/1)")
             obs = obs_raw.astype(bool)
         noise_arr = _noise_array(noise, shape, "observations.noise")
         if not obs.any():
-            raise ValidationError("observations.observed",
-                                  "no cell is observed: the training set is empty")
+            raise ValidationError(
+                "observations.observed", "no cell is observed: the training set is empty"
+            )
         return cls(sdf=sdf_arr, workspace=workspace, observed=obs, noise=noise_arr)
 
     def training_set(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -192,9 +206,14 @@ class GridObservations:
         return X, self.sdf.ravel()[mask], self.noise.ravel()[mask]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": "grid", "sdf": self.sdf.tolist(), "origin": self.workspace.origin.tolist(),
-                "resolution": self.workspace.resolution, "observed": self.observed.tolist(),
-                "noise": self.noise.tolist()}
+        return {
+            "kind": "grid",
+            "sdf": self.sdf.tolist(),
+            "origin": self.workspace.origin.tolist(),
+            "resolution": self.workspace.resolution,
+            "observed": self.observed.tolist(),
+            "noise": self.noise.tolist(),
+        }
 
 
 @dataclass(frozen=True)
@@ -218,8 +237,9 @@ class PointObservations:
     workspace: Workspace
 
     @classmethod
-    def create(cls, points: Any, values: Any, workspace: Workspace | dict[str, Any],
-               noise: Any = 0.0) -> PointObservations:
+    def create(
+        cls, points: Any, values: Any, workspace: Workspace | dict[str, Any], noise: Any = 0.0
+    ) -> PointObservations:
         """Validate raw arrays into point observations (SPEC §1)."""
         pts = as_finite_array(points, "observations.points", ndim=2)
         if pts.shape[1] != 2:
@@ -228,9 +248,10 @@ class PointObservations:
             raise ValidationError("observations.points", "is empty: the training set is empty")
         vals = as_finite_array(values, "observations.values", ndim=1)
         if vals.shape != (pts.shape[0],):
-            raise ValidationError("observations.values",
-                                  f"must have one value per point ({pts.shape[0]}), "
-                                  f"got {vals.shape}")
+            raise ValidationError(
+                "observations.values",
+                f"must have one value per point ({pts.shape[0]}), got {vals.shape}",
+            )
         noise_arr = _noise_array(noise, (pts.shape[0],), "observations.noise")
         if isinstance(workspace, dict):
             workspace = Workspace.from_dict(workspace)
@@ -241,8 +262,13 @@ class PointObservations:
         return self.points, self.values, self.noise
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": "points", "points": self.points.tolist(), "values": self.values.tolist(),
-                "noise": self.noise.tolist(), "workspace": self.workspace.to_dict()}
+        return {
+            "kind": "points",
+            "points": self.points.tolist(),
+            "values": self.values.tolist(),
+            "noise": self.noise.tolist(),
+            "workspace": self.workspace.to_dict(),
+        }
 
 
 Observations = GridObservations | PointObservations

@@ -82,8 +82,13 @@ def quality_upper_bound(friction: float) -> float:
     return float(np.sqrt(1.0 + mu * mu))
 
 
-def contact_wrenches(contacts: npt.ArrayLike, normals: npt.ArrayLike, center_of_mass: npt.ArrayLike,
-                     torque_scale: npt.ArrayLike, friction: npt.ArrayLike) -> np.ndarray:
+def contact_wrenches(
+    contacts: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    center_of_mass: npt.ArrayLike,
+    torque_scale: npt.ArrayLike,
+    friction: npt.ArrayLike,
+) -> np.ndarray:
     """Friction-cone edge wrenches of a batch of grasps.
 
     Parameters
@@ -117,8 +122,9 @@ def contact_wrenches(contacts: npt.ArrayLike, normals: npt.ArrayLike, center_of_
     return np.ascontiguousarray(np.moveaxis(w, -1, 0))
 
 
-def ferrari_canny_from_wrenches(wrenches: npt.ArrayLike, *, method: Method = "auto",
-                                rtol: float = DEFAULT_RTOL) -> np.ndarray:
+def ferrari_canny_from_wrenches(
+    wrenches: npt.ArrayLike, *, method: Method = "auto", rtol: float = DEFAULT_RTOL
+) -> np.ndarray:
     """Radius of the largest origin-centred ball inside the hull of each wrench set.
 
     Parameters
@@ -151,10 +157,17 @@ def ferrari_canny_from_wrenches(wrenches: npt.ArrayLike, *, method: Method = "au
     return _hull_quality(np.ascontiguousarray(np.moveaxis(w, 0, -1)), method, tol_rel)
 
 
-def ferrari_canny(contacts: npt.ArrayLike, normals: npt.ArrayLike, valid: npt.ArrayLike,
-                  center_of_mass: npt.ArrayLike, torque_scale: npt.ArrayLike,
-                  friction: npt.ArrayLike, *, method: Method = "auto",
-                  rtol: float = DEFAULT_RTOL) -> np.ndarray:
+def ferrari_canny(
+    contacts: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    valid: npt.ArrayLike,
+    center_of_mass: npt.ArrayLike,
+    torque_scale: npt.ArrayLike,
+    friction: npt.ArrayLike,
+    *,
+    method: Method = "auto",
+    rtol: float = DEFAULT_RTOL,
+) -> np.ndarray:
     """Ferrari–Canny L1 quality of a batch of grasps (SPEC §5).
 
     Parameters
@@ -212,8 +225,9 @@ def ferrari_canny(contacts: npt.ArrayLike, normals: npt.ArrayLike, valid: npt.Ar
     # Grasps with a missing contact are dropped before any arithmetic, so their
     # garbage can neither propagate NaN nor raise floating-point warnings.
     quality = np.zeros(batch)
-    quality[full] = _grasp_quality(*_validated_components(c[full], n[full]), z[full], rho[full],
-                                   mu[full], method, tol_rel)
+    quality[full] = _grasp_quality(
+        *_validated_components(c[full], n[full]), z[full], rho[full], mu[full], method, tol_rel
+    )
     return quality
 
 
@@ -232,8 +246,15 @@ def _hull_quality(p: np.ndarray, method: Method, rtol: float) -> np.ndarray:
     return quality
 
 
-def _grasp_quality(c: np.ndarray, n: np.ndarray, z: np.ndarray, rho: np.ndarray, mu: np.ndarray,
-                   method: Method, rtol: float) -> np.ndarray:
+def _grasp_quality(
+    c: np.ndarray,
+    n: np.ndarray,
+    z: np.ndarray,
+    rho: np.ndarray,
+    mu: np.ndarray,
+    method: Method,
+    rtol: float,
+) -> np.ndarray:
     """Quality of validated grasps: (2, m, B) c and n, (B, 2) z, (B,) ρ and mu → (B,)."""
     _, m, batch = c.shape
     kernel = _kernel(method, 2 * m)
@@ -281,12 +302,24 @@ def _quality_tetrahedron(p: np.ndarray, rtol: float) -> np.ndarray:
     numerators = np.stack([_dot(p1, c23), -_dot(p0, c23), _dot(p0, c13), -_dot(p0, c12)])  # (4, B)
     det = numerators.sum(axis=0)  # (B,)
     # Area vector of face i, e.g. (P2 - P1) x (P3 - P1) = c12 + c23 - c13 for face 0.
-    area2 = np.sqrt(np.stack([
-        _norm2(c12[0] + c23[0] - c13[0], c12[1] + c23[1] - c13[1], c12[2] + c23[2] - c13[2]),
-        _norm2(c02[0] + c23[0] - c03[0], c02[1] + c23[1] - c03[1], c02[2] + c23[2] - c03[2]),
-        _norm2(c01[0] + c13[0] - c03[0], c01[1] + c13[1] - c03[1], c01[2] + c13[2] - c03[2]),
-        _norm2(c01[0] + c12[0] - c02[0], c01[1] + c12[1] - c02[1], c01[2] + c12[2] - c02[2]),
-    ]))  # (4, B)
+    area2 = np.sqrt(
+        np.stack(
+            [
+                _norm2(
+                    c12[0] + c23[0] - c13[0], c12[1] + c23[1] - c13[1], c12[2] + c23[2] - c13[2]
+                ),
+                _norm2(
+                    c02[0] + c23[0] - c03[0], c02[1] + c23[1] - c03[1], c02[2] + c23[2] - c03[2]
+                ),
+                _norm2(
+                    c01[0] + c13[0] - c03[0], c01[1] + c13[1] - c03[1], c01[2] + c13[2] - c03[2]
+                ),
+                _norm2(
+                    c01[0] + c12[0] - c02[0], c01[1] + c12[1] - c02[1], c01[2] + c12[2] - c02[2]
+                ),
+            ]
+        )
+    )  # (4, B)
     scale = np.sqrt(_norm2(p[:, 0], p[:, 1], p[:, 2]).max(axis=0))  # (B,)
     solid = np.abs(det) > rtol * scale * area2.sum(axis=0)
     distance = np.sign(det) * numerators / np.where(solid, area2, 1.0)  # (4, B), inward-positive
@@ -347,8 +380,9 @@ def _norm2(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------ wrenches
 
 
-def _wrench_components(c: np.ndarray, n: np.ndarray, z: np.ndarray, rho: np.ndarray,
-                       mu: np.ndarray) -> np.ndarray:
+def _wrench_components(
+    c: np.ndarray, n: np.ndarray, z: np.ndarray, rho: np.ndarray, mu: np.ndarray
+) -> np.ndarray:
     """Wrenches of validated grasps, laid out as (2m, 3, B).
 
     Parameters
@@ -365,16 +399,18 @@ def _wrench_components(c: np.ndarray, n: np.ndarray, z: np.ndarray, rho: np.ndar
     wrenches = np.empty((m, 2, 3, batch))
     wrenches[:, 0, 0], wrenches[:, 0, 1] = n[0] - mu_ny, n[1] + mu_nx
     wrenches[:, 1, 0], wrenches[:, 1, 1] = n[0] + mu_ny, n[1] - mu_nx
-    wrenches[:, :, 2] = (arm_x[:, None] * wrenches[:, :, 1]
-                         - arm_y[:, None] * wrenches[:, :, 0]) / rho
+    wrenches[:, :, 2] = (
+        arm_x[:, None] * wrenches[:, :, 1] - arm_y[:, None] * wrenches[:, :, 0]
+    ) / rho
     return wrenches.reshape(2 * m, 3, batch)
 
 
 # ---------------------------------------------------------------------- validation
 
 
-def _contacts_and_normals(contacts: npt.ArrayLike,
-                          normals: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def _contacts_and_normals(
+    contacts: npt.ArrayLike, normals: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Shape-check contacts and normals, both (B, m, 2); values are not inspected."""
     arrays = []
     for value, field in ((contacts, "contacts"), (normals, "normals")):
@@ -391,8 +427,7 @@ def _contacts_and_normals(contacts: npt.ArrayLike,
     return c, n
 
 
-def _validated_components(c: np.ndarray,
-                          n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _validated_components(c: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(B, m, 2) contacts and normals → (2, m, B) copies, checked finite and unit.
 
     The batch goes last so that every later elementwise step runs over
@@ -405,14 +440,15 @@ def _validated_components(c: np.ndarray,
     return c_t, n_t
 
 
-def _grasp_parameters(center_of_mass: npt.ArrayLike, torque_scale: npt.ArrayLike,
-                      friction: npt.ArrayLike,
-                      batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _grasp_parameters(
+    center_of_mass: npt.ArrayLike, torque_scale: npt.ArrayLike, friction: npt.ArrayLike, batch: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Broadcast z to (B, 2) and ρ, mu to (B,), rejecting out-of-range values."""
     z = as_finite_array(center_of_mass, "center_of_mass")
     if z.shape not in ((2,), (batch, 2)):
-        raise ValidationError("center_of_mass", f"must have shape (2,) or ({batch}, 2), "
-                                                f"got {z.shape}")
+        raise ValidationError(
+            "center_of_mass", f"must have shape (2,) or ({batch}, 2), got {z.shape}"
+        )
     rho = _per_grasp(torque_scale, "torque_scale", batch)
     if np.any(rho <= 0):
         raise ValidationError("torque_scale", "must be positive")
@@ -432,8 +468,9 @@ def _per_grasp(value: npt.ArrayLike, field: str, batch: int) -> np.ndarray:
 def _check_method(method: str, rtol: float, k: int) -> float:
     """Validate ``method`` for ``k`` wrenches per grasp; returns ``rtol`` as a float."""
     if method not in ("auto", "closed_form", "general"):
-        raise ValidationError("method", "must be 'auto', 'closed_form' or 'general', "
-                                        f"got {method!r}")
+        raise ValidationError(
+            "method", f"must be 'auto', 'closed_form' or 'general', got {method!r}"
+        )
     if method == "closed_form" and k != 4:
         raise ValidationError("method", f"'closed_form' needs exactly 4 wrenches, got {k}")
     return _nonnegative_scalar(rtol, "rtol")

@@ -24,10 +24,17 @@ from graspbandit.workers.shape_sampling import field_distribution
 __all__ = ["draw_gpis", "render_png"]
 
 
-def draw_gpis(ax: plt.Axes, gpis: GPIS, *, center_of_mass: np.ndarray | None = None,
-              grasps: Sequence[np.ndarray] = (), labels: Sequence[str] | None = None,
-              shape_samples: int = 12, observed: np.ndarray | None = None,
-              rng: np.random.Generator | None = None) -> None:
+def draw_gpis(
+    ax: plt.Axes,
+    gpis: GPIS,
+    *,
+    center_of_mass: np.ndarray | None = None,
+    grasps: Sequence[np.ndarray] = (),
+    labels: Sequence[str] | None = None,
+    shape_samples: int = 12,
+    observed: np.ndarray | None = None,
+    rng: np.random.Generator | None = None,
+) -> None:
     """Draw the GPIS picture on ``ax``.
 
     Parameters
@@ -44,12 +51,26 @@ def draw_gpis(ax: plt.Axes, gpis: GPIS, *, center_of_mass: np.ndarray | None = N
     xs = np.linspace(xmin, xmax, ws.cols)
     ys = np.linspace(ymin, ymax, ws.rows)
     lim = float(np.max(np.abs(mu))) or 1.0
-    ax.imshow(mu, origin="lower", extent=(xmin, xmax, ymin, ymax), cmap="RdBu_r",
-              vmin=-lim, vmax=lim, alpha=0.55, interpolation="bilinear")
+    ax.imshow(
+        mu,
+        origin="lower",
+        extent=(xmin, xmax, ymin, ymax),
+        cmap="RdBu_r",
+        vmin=-lim,
+        vmax=lim,
+        alpha=0.55,
+        interpolation="bilinear",
+    )
     if observed is not None and not observed.all():
         with plt.rc_context({"hatch.color": "0.55", "hatch.linewidth": 0.5}):
-            ax.contourf(xs, ys, (~observed).astype(float), levels=[0.5, 1.5], colors="none",
-                        hatches=["////"])
+            ax.contourf(
+                xs,
+                ys,
+                (~observed).astype(float),
+                levels=[0.5, 1.5],
+                colors="none",
+                hatches=["////"],
+            )
     if shape_samples > 0:
         rng = rng or np.random.default_rng(0)
         fields = field_distribution(gpis).sample(shape_samples, rng)
@@ -62,8 +83,9 @@ def draw_gpis(ax: plt.Axes, gpis: GPIS, *, center_of_mass: np.ndarray | None = N
         color = "tab:green" if i == 0 else "tab:orange"
         lw = 2.2 if i == 0 else 1.0
         for j, (a, b) in enumerate(np.asarray(plan)):
-            ax.annotate("", xy=b, xytext=a,
-                        arrowprops={"arrowstyle": "->", "color": color, "lw": lw})
+            ax.annotate(
+                "", xy=b, xytext=a, arrowprops={"arrowstyle": "->", "color": color, "lw": lw}
+            )
             if j == 0 and labels is not None and i < len(labels):
                 ax.text(*a, labels[i], fontsize=7, color=color)
     ax.set_xlim(xmin, xmax)

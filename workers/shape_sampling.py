@@ -69,12 +69,12 @@ def _bilinear(fields: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     f01 = fields[:, r0, c0 + 1]
     f10 = fields[:, r0 + 1, c0]
     f11 = fields[:, r0 + 1, c0 + 1]
-    return ((1 - dv) * ((1 - du) * f00 + du * f01) + dv * ((1 - du) * f10 + du * f11))
+    return (1 - dv) * ((1 - du) * f00 + du * f01) + dv * ((1 - du) * f10 + du * f11)
 
 
-def march_lines(fields: np.ndarray, gpis: GPIS, lines: np.ndarray, *,
-                line_points: int = DEFAULT_LINE_POINTS
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def march_lines(
+    fields: np.ndarray, gpis: GPIS, lines: np.ndarray, *, line_points: int = DEFAULT_LINE_POINTS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contacts of each line of action in each sampled field.
 
     Parameters
@@ -133,14 +133,24 @@ def _bilinear_per_sample(fields: np.ndarray, u: np.ndarray, v: np.ndarray) -> np
     r0 = np.minimum(np.floor(v).astype(np.intp), rows - 2)
     du, dv = u - c0, v - r0
     s = np.arange(fields.shape[0])[:, None]
-    return ((1 - dv) * ((1 - du) * fields[s, r0, c0] + du * fields[s, r0, c0 + 1])
-            + dv * ((1 - du) * fields[s, r0 + 1, c0] + du * fields[s, r0 + 1, c0 + 1]))
+    return (1 - dv) * ((1 - du) * fields[s, r0, c0] + du * fields[s, r0, c0 + 1]) + dv * (
+        (1 - du) * fields[s, r0 + 1, c0] + du * fields[s, r0 + 1, c0 + 1]
+    )
 
 
-def shape_route_quality(gpis: GPIS, plans: np.ndarray, samples: int, rng: np.random.Generator,
-                        *, center_of_mass: np.ndarray, torque_scale: float, friction: float,
-                        line_points: int = DEFAULT_LINE_POINTS, chunk: int = 250,
-                        field: FieldDistribution | None = None) -> np.ndarray:
+def shape_route_quality(
+    gpis: GPIS,
+    plans: np.ndarray,
+    samples: int,
+    rng: np.random.Generator,
+    *,
+    center_of_mass: np.ndarray,
+    torque_scale: float,
+    friction: float,
+    line_points: int = DEFAULT_LINE_POINTS,
+    chunk: int = 250,
+    field: FieldDistribution | None = None,
+) -> np.ndarray:
     """Qualities of every plan in ``samples`` sampled shapes, shape (samples, G).
 
     Every sampled shape is shared by all plans, as a shape sampler would do.
@@ -157,7 +167,13 @@ def shape_route_quality(gpis: GPIS, plans: np.ndarray, samples: int, rng: np.ran
         S = min(chunk, samples - start)
         fields = field.sample(S, rng)
         c, n, v = march_lines(fields, gpis, plans.reshape(G * m, 2, 2), line_points=line_points)
-        q = ferrari_canny(c.reshape(S * G, m, 2), n.reshape(S * G, m, 2), v.reshape(S * G, m),
-                          center_of_mass, torque_scale, friction)
-        out[start:start + S] = q.reshape(S, G)
+        q = ferrari_canny(
+            c.reshape(S * G, m, 2),
+            n.reshape(S * G, m, 2),
+            v.reshape(S * G, m),
+            center_of_mass,
+            torque_scale,
+            friction,
+        )
+        out[start : start + S] = q.reshape(S, G)
     return out

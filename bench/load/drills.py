@@ -66,8 +66,9 @@ RAY = str(Path(sys.executable).with_name("ray"))
 
 
 # ---------------------------------------------------------------- helpers
-def _fleet_in_thread(url: str, shape_id: str, robots: int, duration_s: float,
-                     **kw: Any) -> tuple[threading.Thread, dict[str, FleetResult]]:
+def _fleet_in_thread(
+    url: str, shape_id: str, robots: int, duration_s: float, **kw: Any
+) -> tuple[threading.Thread, dict[str, FleetResult]]:
     box: dict[str, FleetResult] = {}
 
     def go() -> None:
@@ -86,8 +87,9 @@ def _affected(res: FleetResult, t_fault: float, settle_s: float = 30.0) -> dict[
     """
     spans = [(end - lat, end, lat) for end, lat in res.timeline]
     in_flight = [s for s in spans if s[0] <= t_fault <= s[1]]
-    slow_after = [s for s in spans if s[1] >= t_fault and s[0] <= t_fault + settle_s
-                  and s[2] > BOUND_S]
+    slow_after = [
+        s for s in spans if s[1] >= t_fault and s[0] <= t_fault + settle_s and s[2] > BOUND_S
+    ]
     affected = {(round(s[0], 4), round(s[1], 4)) for s in in_flight + slow_after}
     last_slow = max((s[1] for s in slow_after), default=t_fault)
     before = [s for s in spans if s[1] < t_fault]
@@ -99,21 +101,28 @@ def _affected(res: FleetResult, t_fault: float, settle_s: float = 30.0) -> dict[
     w_before = t_fault - min((s[0] for s in before), default=t_fault)
     w_after = max((s[1] for s in after), default=t_fault) - max(last_slow, t_fault)
     failures_after = [t for t, _ in res.fail_times if t >= t_fault - 1]
-    return {"in_flight_at_fault": len(in_flight), "slow_after_fault": len(slow_after),
-            "affected": len(affected) + res.retried,
-            "recover_s": last_slow - t_fault,
-            "plans_per_s_before": rate(before, w_before),
-            "plans_per_s_after": rate(after, w_after),
-            "p50_before": float(np.median([s[2] for s in before])) if before else None,
-            "p50_after": float(np.median([s[2] for s in after])) if after else None,
-            "client_failures_after_fault": len(failures_after)}
+    return {
+        "in_flight_at_fault": len(in_flight),
+        "slow_after_fault": len(slow_after),
+        "affected": len(affected) + res.retried,
+        "recover_s": last_slow - t_fault,
+        "plans_per_s_before": rate(before, w_before),
+        "plans_per_s_after": rate(after, w_after),
+        "p50_before": float(np.median([s[2] for s in before])) if before else None,
+        "p50_after": float(np.median([s[2] for s in after])) if after else None,
+        "client_failures_after_fault": len(failures_after),
+    }
 
 
 def _lost(url: str, res: FleetResult) -> dict[str, Any]:
     chk = check_jobs(url, dict(res.job_keys))
     done = chk["by_status"].get("done", 0)
-    return {"jobs_checked": chk["checked"], "jobs_done": done,
-            "jobs_lost": chk["checked"] - done + res.error_count, "check": chk}
+    return {
+        "jobs_checked": chk["checked"],
+        "jobs_done": done,
+        "jobs_lost": chk["checked"] - done + res.error_count,
+        "check": chk,
+    }
 
 
 def _ray_procs(pred: Any) -> list[psutil.Process]:
@@ -144,8 +153,12 @@ def _actor_pids(server_pid: int) -> list[int]:
 def _side_job(url: str, shape_id: str, deadline_s: float) -> tuple[str, str]:
     """One long job (``POST /v1/jobs``) that samples across the fault; (id, key)."""
     key = KEYS[-1]
-    r = httpx.post(f"{url}/v1/jobs", json=plan_body(shape_id, 0, 777, deadline_s=deadline_s),
-                   headers=auth(key), timeout=30)
+    r = httpx.post(
+        f"{url}/v1/jobs",
+        json=plan_body(shape_id, 0, 777, deadline_s=deadline_s),
+        headers=auth(key),
+        timeout=30,
+    )
     r.raise_for_status()
     return r.json()["id"], key
 
@@ -155,14 +168,16 @@ def _side_result(url: str, job: tuple[str, str], wait_s: float = 120.0) -> dict[
     while True:
         j = httpx.get(f"{url}/v1/jobs/{job[0]}", headers=auth(job[1]), timeout=30).json()
         if j["status"] not in ("queued", "running") or time.monotonic() > end:
-            return {k: j.get(k) for k in ("status", "samples", "elapsed_s", "stop_reason",
-                                          "error")} | {"best": j.get("best") is not None}
+            return {
+                k: j.get(k) for k in ("status", "samples", "elapsed_s", "stop_reason", "error")
+            } | {"best": j.get("best") is not None}
         time.sleep(0.2)
 
 
 # ---------------------------------------------------------------- drill 1
-def kill_actor(workdir: Path, robots: int = 2, before_s: float = 15.0,
-               after_s: float = 25.0, log: Any = print) -> dict[str, Any]:
+def kill_actor(
+    workdir: Path, robots: int = 2, before_s: float = 15.0, after_s: float = 25.0, log: Any = print
+) -> dict[str, Any]:
     """SIGKILL one SamplerActor process of the server's local Ray mid-load."""
     server = Server(workdir / "actor.db", workdir / "actor.log", sampler="ray")
     server.start()
@@ -189,10 +204,17 @@ def kill_actor(workdir: Path, robots: int = 2, before_s: float = 15.0,
         res = box["res"]
         side_out = _side_result(server.url, side)
         lost = _lost(server.url, res)
-        out = {"drill": "kill_actor", "robots": robots, "actors": len(actors),
-               "actor_restarted_s": back, "side_job": side_out, "fleet": res.summary(),
-               **_affected(res, t_kill), **lost,
-               "jobs_lost": lost["jobs_lost"] + (side_out["status"] != "done")}
+        out = {
+            "drill": "kill_actor",
+            "robots": robots,
+            "actors": len(actors),
+            "actor_restarted_s": back,
+            "side_job": side_out,
+            "fleet": res.summary(),
+            **_affected(res, t_kill),
+            **lost,
+            "jobs_lost": lost["jobs_lost"] + (side_out["status"] != "done"),
+        }
     finally:
         server.stop()
     return out
@@ -211,18 +233,41 @@ def ray_cluster(workdir: Path, log: Any = print) -> Iterator[dict[str, Any]]:
     temp = Path(tempfile.mkdtemp(prefix="gbray-", dir="/tmp"))
     # Token auth off: this machine's ~/.ray/auth_token belongs to other jobs, and
     # every process here talks over 127.0.0.1 only.
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OPENBLAS_NUM_THREADS": "1",
-           "RAY_AUTH_MODE": "disabled"}
+    env = {
+        **os.environ,
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "OPENBLAS_NUM_THREADS": "1",
+        "RAY_AUTH_MODE": "disabled",
+    }
     before = {p.pid for p in psutil.process_iter()}
     info: dict[str, Any] = {"address": f"127.0.0.1:{port}", "temp": str(temp)}
     common = ["--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
     try:
-        subprocess.run([RAY, "start", "--head", "--port", str(port), "--temp-dir", str(temp),
-                        "--include-dashboard=false", *common],
-                       check=True, env=env, capture_output=True, timeout=120)
+        subprocess.run(
+            [
+                RAY,
+                "start",
+                "--head",
+                "--port",
+                str(port),
+                "--temp-dir",
+                str(temp),
+                "--include-dashboard=false",
+                *common,
+            ],
+            check=True,
+            env=env,
+            capture_output=True,
+            timeout=120,
+        )
         head = {p.pid for p in psutil.process_iter()} - before
-        subprocess.run([RAY, "start", "--address", info["address"], *common],
-                       check=True, env=env, capture_output=True, timeout=120)
+        subprocess.run(
+            [RAY, "start", "--address", info["address"], *common],
+            check=True,
+            env=env,
+            capture_output=True,
+            timeout=120,
+        )
         worker = {p.pid for p in psutil.process_iter()} - before - head
         info["head_pids"], info["worker_pids"] = sorted(head), sorted(worker)
         info["worker_raylet"] = [p for p in worker if _is(p, "raylet")]
@@ -244,13 +289,17 @@ def _is(pid: int, name: str) -> bool:
     return False
 
 
-def kill_node(workdir: Path, robots: int = 2, before_s: float = 15.0, after_s: float = 30.0,
-              log: Any = print) -> dict[str, Any]:
+def kill_node(
+    workdir: Path, robots: int = 2, before_s: float = 15.0, after_s: float = 30.0, log: Any = print
+) -> dict[str, Any]:
     """SIGKILL the worker node's raylet of a two-node cluster the server joined."""
     with ray_cluster(workdir, log) as cluster:
-        server = Server(workdir / "node.db", workdir / "node.log", sampler="ray",
-                        env={"GRASPBANDIT_RAY_ADDRESS": cluster["address"],
-                             "RAY_AUTH_MODE": "disabled"})
+        server = Server(
+            workdir / "node.db",
+            workdir / "node.log",
+            sampler="ray",
+            env={"GRASPBANDIT_RAY_ADDRESS": cluster["address"], "RAY_AUTH_MODE": "disabled"},
+        )
         server.start(300)
         try:
             shape_id = server.create_shapes()
@@ -267,18 +316,32 @@ def kill_node(workdir: Path, robots: int = 2, before_s: float = 15.0, after_s: f
             ready = httpx.get(f"{server.url}/readyz", timeout=10).json()
             side_out = _side_result(server.url, side)
             lost = _lost(server.url, res)
-            out = {"drill": "kill_node", "robots": robots, "cluster": cluster["address"],
-                   "readyz_after": ready, "side_job": side_out, "fleet": res.summary(),
-                   **_affected(res, t_kill), **lost,
-                   "jobs_lost": lost["jobs_lost"] + (side_out["status"] != "done")}
+            out = {
+                "drill": "kill_node",
+                "robots": robots,
+                "cluster": cluster["address"],
+                "readyz_after": ready,
+                "side_job": side_out,
+                "fleet": res.summary(),
+                **_affected(res, t_kill),
+                **lost,
+                "jobs_lost": lost["jobs_lost"] + (side_out["status"] != "done"),
+            }
         finally:
             server.stop()
     return out
 
 
 # ---------------------------------------------------------------- drill 3
-def kill_api(workdir: Path, robots: int = 3, before_s: float = 10.0, after_s: float = 15.0,
-             side_jobs: int = 2, sampler: str = "local", log: Any = print) -> dict[str, Any]:
+def kill_api(
+    workdir: Path,
+    robots: int = 3,
+    before_s: float = 10.0,
+    after_s: float = 15.0,
+    side_jobs: int = 2,
+    sampler: str = "local",
+    log: Any = print,
+) -> dict[str, Any]:
     """SIGKILL the API mid-load, restart it on the same store.
 
     The robots send every plan with an Idempotency-Key and re-send it after a
@@ -291,23 +354,28 @@ def kill_api(workdir: Path, robots: int = 3, before_s: float = 10.0, after_s: fl
     try:
         shape_id = server.create_shapes()
         asyncio.run(run_fleet(server.url, shape_id, 1, 0.1, max_plans=1))
-        t, box = _fleet_in_thread(server.url, shape_id, robots, before_s + after_s,
-                                  idempotent="kill", retry_s=120.0)
+        t, box = _fleet_in_thread(
+            server.url, shape_id, robots, before_s + after_s, idempotent="kill", retry_s=120.0
+        )
         time.sleep(before_s - 1.0)
         side: dict[str, str | None] = {}
         with httpx.Client(base_url=server.url, timeout=30) as c:
             for j in range(side_jobs):
                 key = KEYS[-1 - j % 4]
-                r = c.post("/v1/jobs", json=plan_body(shape_id, 0, 9000 + j, deadline_s=2.0),
-                           headers=auth(key))
+                r = c.post(
+                    "/v1/jobs",
+                    json=plan_body(shape_id, 0, 9000 + j, deadline_s=2.0),
+                    headers=auth(key),
+                )
                 r.raise_for_status()
                 side[r.json()["id"]] = key
         time.sleep(1.0)
         statuses_before = {}
         with httpx.Client(base_url=server.url, timeout=30) as c:
             for jid, key in side.items():
-                statuses_before[jid] = c.get(f"/v1/jobs/{jid}", headers=auth(key or "")
-                                             ).json()["status"]
+                statuses_before[jid] = c.get(f"/v1/jobs/{jid}", headers=auth(key or "")).json()[
+                    "status"
+                ]
         t_kill = time.time()
         server.kill()
         log(f"killed the API (side jobs {statuses_before})")
@@ -328,21 +396,32 @@ def kill_api(workdir: Path, robots: int = 3, before_s: float = 10.0, after_s: fl
                     if job["status"] not in ("queued", "running") or time.monotonic() > end:
                         break
                     time.sleep(0.2)
-                side_final[jid] = {"status": job["status"], "samples": job["samples"],
-                                   "elapsed_s": job["elapsed_s"],
-                                   "best": job.get("best") is not None,
-                                   "stop_reason": job["stop_reason"], "error": job["error"]}
+                side_final[jid] = {
+                    "status": job["status"],
+                    "samples": job["samples"],
+                    "elapsed_s": job["elapsed_s"],
+                    "best": job.get("best") is not None,
+                    "stop_reason": job["stop_reason"],
+                    "error": job["error"],
+                }
         lost = _lost(server.url, res)
-        side_lost = sum(1 for v in side_final.values()
-                        if v["status"] != "done" or not v["best"])
+        side_lost = sum(1 for v in side_final.values() if v["status"] != "done" or not v["best"])
         aff = _affected(res, t_kill)
-        out = {"drill": "kill_api", "robots": robots, "sampler": sampler,
-               "readyz_after_restart_s": ready_s, "kill_to_ready_s": t_ready - t_kill,
-               "side_jobs_at_kill": statuses_before, "side_jobs_after": side_final,
-               "fleet": res.summary(), **aff,
-               "affected": aff["affected"] + sum(1 for s in statuses_before.values()
-                                                 if s in ("queued", "running")),
-               **lost, "jobs_lost": lost["jobs_lost"] + side_lost}
+        out = {
+            "drill": "kill_api",
+            "robots": robots,
+            "sampler": sampler,
+            "readyz_after_restart_s": ready_s,
+            "kill_to_ready_s": t_ready - t_kill,
+            "side_jobs_at_kill": statuses_before,
+            "side_jobs_after": side_final,
+            "fleet": res.summary(),
+            **aff,
+            "affected": aff["affected"]
+            + sum(1 for s in statuses_before.values() if s in ("queued", "running")),
+            **lost,
+            "jobs_lost": lost["jobs_lost"] + side_lost,
+        }
     finally:
         server.stop()
     return out
@@ -353,8 +432,9 @@ def kill_api(workdir: Path, robots: int = 3, before_s: float = 10.0, after_s: fl
 def small_fs(size: str = "4m") -> Iterator[Path]:
     """A tmpfs of ``size`` (needs root); unmounted afterwards."""
     mnt = Path(tempfile.mkdtemp(prefix="gbfull-", dir="/tmp"))
-    subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)],
-                   check=True, timeout=30)
+    subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)], check=True, timeout=30
+    )
     try:
         yield mnt
     finally:
@@ -378,8 +458,9 @@ def fill(path: Path) -> int:
     return n
 
 
-def disk_full(workdir: Path, robots: int = 2, during_s: float = 8.0, size: str = "16m",
-              log: Any = print) -> dict[str, Any]:
+def disk_full(
+    workdir: Path, robots: int = 2, during_s: float = 8.0, size: str = "16m", log: Any = print
+) -> dict[str, Any]:
     """Fill the store's filesystem under load; expect clear errors, no corruption, recovery."""
     with small_fs(size) as mnt:
         db = mnt / "store.db"
@@ -392,13 +473,17 @@ def disk_full(workdir: Path, robots: int = 2, during_s: float = 8.0, size: str =
             filled = fill(junk)
             t_full = time.time()
             log(f"filled {filled} bytes; df: {shutil.disk_usage(mnt)}")
-            during = asyncio.run(run_fleet(server.url, shape_id, robots, during_s,
-                                           stop_on_errors=10_000))
+            during = asyncio.run(
+                run_fleet(server.url, shape_id, robots, during_s, stop_on_errors=10_000)
+            )
             with httpx.Client(base_url=server.url, timeout=30) as c:
                 health = c.get("/healthz").status_code
                 r = c.post("/v1/jobs", json=plan_body(shape_id, 0, 1), headers=auth(KEYS[0]))
-                sample_error = {"status": r.status_code, "body": r.text[:400],
-                                "retry_after": r.headers.get("Retry-After")}
+                sample_error = {
+                    "status": r.status_code,
+                    "body": r.text[:400],
+                    "retry_after": r.headers.get("Retry-After"),
+                }
             junk.unlink()
             t_free = time.time()
             # Recovery: the first plan answered 200 after space is freed.
@@ -425,23 +510,42 @@ def disk_full(workdir: Path, robots: int = 2, during_s: float = 8.0, size: str =
         finally:
             con.close()
         d = during.summary()
-        return {"drill": "disk_full", "fs_size": size, "filled_bytes": filled, "t_full": t_full,
-                "during": {k: d[k] for k in ("plans", "errors", "errors_by_status",
-                                             "error_examples", "rejected_503",
-                                             "retry_after_missing", "timeouts",
-                                             "transport_errors")},
-                "during_jobs_done": during_ok["jobs_done"],
-                "sample_error": sample_error, "healthz_while_full": health,
-                "recover_s_after_free": rec, "server_alive": alive,
-                "pre_jobs_lost": pre_check["jobs_lost"], "pre_jobs": pre_check["jobs_checked"],
-                "post_jobs_lost": post_check["jobs_lost"],
-                "post_plans": post.summary()["plans"], "integrity_check": integrity,
-                "jobs_by_status": dict(rows)}
+        return {
+            "drill": "disk_full",
+            "fs_size": size,
+            "filled_bytes": filled,
+            "t_full": t_full,
+            "during": {
+                k: d[k]
+                for k in (
+                    "plans",
+                    "errors",
+                    "errors_by_status",
+                    "error_examples",
+                    "rejected_503",
+                    "retry_after_missing",
+                    "timeouts",
+                    "transport_errors",
+                )
+            },
+            "during_jobs_done": during_ok["jobs_done"],
+            "sample_error": sample_error,
+            "healthz_while_full": health,
+            "recover_s_after_free": rec,
+            "server_alive": alive,
+            "pre_jobs_lost": pre_check["jobs_lost"],
+            "pre_jobs": pre_check["jobs_checked"],
+            "post_jobs_lost": post_check["jobs_lost"],
+            "post_plans": post.summary()["plans"],
+            "integrity_check": integrity,
+            "jobs_by_status": dict(rows),
+        }
 
 
 # ---------------------------------------------------------------- drill 5
-def fuzz(workdir: Path, robots: int = 2, duration_s: float = 30.0,
-         log: Any = print) -> dict[str, Any]:
+def fuzz(
+    workdir: Path, robots: int = 2, duration_s: float = 30.0, log: Any = print
+) -> dict[str, Any]:
     """Robots at about half capacity while a second client sends malformed requests."""
     server = Server(workdir / "fuzz.db", workdir / "fuzz.log", sampler="local")
     server.start()
@@ -449,21 +553,34 @@ def fuzz(workdir: Path, robots: int = 2, duration_s: float = 30.0,
         shape_id = server.create_shapes()
         asyncio.run(run_fleet(server.url, shape_id, 1, 0.1, max_plans=1))
         t, box = _fleet_in_thread(server.url, shape_id, robots, duration_s)
-        fz = asyncio.run(fuzzing.run_fuzz(server.url, shape_id, KEYS[-1], duration_s - 1,
-                                          max_requests=20_000, concurrency=2))
+        fz = asyncio.run(
+            fuzzing.run_fuzz(
+                server.url, shape_id, KEYS[-1], duration_s - 1, max_requests=20_000, concurrency=2
+            )
+        )
         raw_status, _ = fuzzing.bad_content_length(server.port, KEYS[-1])
         t.join(duration_s + 200)
         res = box["res"]
-        out = {"drill": "fuzz", "robots": robots, "fuzz": fz.summary(),
-               "bad_content_length_status": raw_status, "fleet": res.summary(),
-               **_lost(server.url, res)}
+        out = {
+            "drill": "fuzz",
+            "robots": robots,
+            "fuzz": fz.summary(),
+            "bad_content_length_status": raw_status,
+            "fleet": res.summary(),
+            **_lost(server.url, res),
+        }
     finally:
         server.stop()
     return out
 
 
-DRILLS = {"kill_actor": kill_actor, "kill_node": kill_node, "kill_api": kill_api,
-          "disk_full": disk_full, "fuzz": fuzz}
+DRILLS = {
+    "kill_actor": kill_actor,
+    "kill_node": kill_node,
+    "kill_api": kill_api,
+    "disk_full": disk_full,
+    "fuzz": fuzz,
+}
 
 
 def main() -> int:
@@ -491,8 +608,13 @@ def main() -> int:
             r["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
             results[name] = r
             path.write_text(json.dumps(results, indent=1, default=str))
-            print(json.dumps({k: v for k, v in r.items() if k not in ("fleet", "check")},
-                             indent=1, default=str))
+            print(
+                json.dumps(
+                    {k: v for k, v in r.items() if k not in ("fleet", "check")},
+                    indent=1,
+                    default=str,
+                )
+            )
     return 0
 
 

@@ -63,8 +63,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_quiet(threshold: float = 1.0, poll_s: float = 30.0, max_s: float = 1200.0,
-               log: Any = print) -> dict[str, Any]:
+def wait_quiet(
+    threshold: float = 1.0, poll_s: float = 30.0, max_s: float = 1200.0, log: Any = print
+) -> dict[str, Any]:
     """Wait (bounded) for the 1-minute load average to drop below ``threshold``."""
     t0 = time.monotonic()
     while True:
@@ -84,10 +85,15 @@ def shape_body() -> dict[str, Any]:
     return {"observations": make_object(OBJECT, GRID).observations.to_dict()}
 
 
-def plan_body(shape_id: str, grasp_seed: int, job_seed: int,
-              deadline_s: float = DEADLINE_S) -> dict[str, Any]:
-    return {"shape": {"id": shape_id}, "generate": {"count": 100, "seed": grasp_seed},
-            "budget": {"deadline_s": deadline_s}, "seed": job_seed}
+def plan_body(
+    shape_id: str, grasp_seed: int, job_seed: int, deadline_s: float = DEADLINE_S
+) -> dict[str, Any]:
+    return {
+        "shape": {"id": shape_id},
+        "generate": {"count": 100, "seed": grasp_seed},
+        "budget": {"deadline_s": deadline_s},
+        "seed": job_seed,
+    }
 
 
 def auth(key: str) -> dict[str, str]:
@@ -98,16 +104,26 @@ def auth(key: str) -> dict[str, str]:
 class Server:
     """``graspbandit serve`` in a subprocess on 127.0.0.1 (bounded start-up waits)."""
 
-    def __init__(self, db: Path, log: Path, sampler: str = "local",
-                 env: dict[str, str] | None = None, port: int | None = None,
-                 keys: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        db: Path,
+        log: Path,
+        sampler: str = "local",
+        env: dict[str, str] | None = None,
+        port: int | None = None,
+        keys: list[str] | None = None,
+    ) -> None:
         self.db, self.log, self.sampler = Path(db), Path(log), sampler
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.keys = KEYS if keys is None else keys
-        self.env = {**os.environ, "OPENBLAS_NUM_THREADS": "1",
-                    "GRASPBANDIT_API_KEYS": ",".join(self.keys),
-                    "GRASPBANDIT_METRICS_PUBLIC": "true", **(env or {})}
+        self.env = {
+            **os.environ,
+            "OPENBLAS_NUM_THREADS": "1",
+            "GRASPBANDIT_API_KEYS": ",".join(self.keys),
+            "GRASPBANDIT_METRICS_PUBLIC": "true",
+            **(env or {}),
+        }
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -117,14 +133,30 @@ class Server:
 
     def start(self, timeout_s: float = 180.0) -> float:
         """Start and wait until ``/readyz`` is 200; returns the seconds that took."""
-        cmd = [GRASPBANDIT, "serve", "--host", "127.0.0.1", "--port", str(self.port),
-               "--db", str(self.db), "--sampler", self.sampler]
+        cmd = [
+            GRASPBANDIT,
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            "--db",
+            str(self.db),
+            "--sampler",
+            self.sampler,
+        ]
         t0 = time.monotonic()
         with self.log.open("ab") as out:
             # Own session: a SIGKILL drill must not take this process with it.
-            self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                                         env=self.env, start_new_session=True,
-                                         preexec_fn=_die_with_parent)
+            self.proc = subprocess.Popen(
+                cmd,
+                cwd=REPO,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                env=self.env,
+                start_new_session=True,
+                preexec_fn=_die_with_parent,
+            )
         self.wait_ready(timeout_s)
         return time.monotonic() - t0
 
@@ -132,8 +164,9 @@ class Server:
         t0 = time.monotonic()
         while True:
             if self.proc is not None and self.proc.poll() is not None:
-                raise RuntimeError(f"server exited {self.proc.returncode}: "
-                                   f"{self.log.read_text()[-3000:]}")
+                raise RuntimeError(
+                    f"server exited {self.proc.returncode}: {self.log.read_text()[-3000:]}"
+                )
             with contextlib.suppress(httpx.TransportError):
                 if httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200:
                     return time.monotonic() - t0
@@ -212,8 +245,15 @@ def _role(p: psutil.Process, server_pid: int | None) -> str:
         name = p.name()
     except psutil.Error:
         return "gone"
-    for key in ("gcs_server", "raylet", "dashboard", "log_monitor", "monitor.py",
-                "runtime_env", "ray_client_server"):
+    for key in (
+        "gcs_server",
+        "raylet",
+        "dashboard",
+        "log_monitor",
+        "monitor.py",
+        "runtime_env",
+        "ray_client_server",
+    ):
         if key in cmd:
             return key.removesuffix(".py")
     if "SamplerActor" in name or "SamplerActor" in cmd or "ray::" in name:
@@ -230,8 +270,7 @@ class ProcMeter:
     Runs on a thread every ``interval_s`` until :meth:`stop`.
     """
 
-    def __init__(self, server_pid: int | None, interval_s: float = 1.0,
-                 extra: Any = None) -> None:
+    def __init__(self, server_pid: int | None, interval_s: float = 1.0, extra: Any = None) -> None:
         self.server_pid, self.interval_s = server_pid, interval_s
         self.extra = extra  # callable -> list[int]
         self.samples: list[dict[str, Any]] = []
@@ -264,9 +303,14 @@ class ProcMeter:
         for p in self._tree():
             try:
                 with p.oneshot():
-                    rows.append({"pid": p.pid, "role": _role(p, self.server_pid),
-                                 "cpu": p.cpu_percent(None),
-                                 "rss_mb": p.memory_info().rss / 2**20})
+                    rows.append(
+                        {
+                            "pid": p.pid,
+                            "role": _role(p, self.server_pid),
+                            "cpu": p.cpu_percent(None),
+                            "rss_mb": p.memory_info().rss / 2**20,
+                        }
+                    )
             except psutil.Error:
                 self._procs.pop(p.pid, None)
         snap = {"t": time.time(), "loadavg": os.getloadavg()[0], "procs": rows}
@@ -305,9 +349,13 @@ class ProcMeter:
         out = {}
         for role, vals in by.items():
             a = np.asarray(vals)
-            out[role] = {"procs": counts[role], "cpu_mean": float(a[:, 0].mean()),
-                         "cpu_max": float(a[:, 0].max()), "rss_mean_mb": float(a[:, 1].mean()),
-                         "rss_max_mb": float(a[:, 1].max())}
+            out[role] = {
+                "procs": counts[role],
+                "cpu_mean": float(a[:, 0].mean()),
+                "cpu_max": float(a[:, 0].max()),
+                "rss_mean_mb": float(a[:, 1].mean()),
+                "rss_max_mb": float(a[:, 1].max()),
+            }
         return out
 
 
@@ -351,18 +399,25 @@ class FleetResult:
         lat = np.asarray(self.latencies) if self.latencies else np.asarray([np.nan])
         attempts = self.served + self.error_count + self.rejected_503 + self.rejected_429
         return {
-            "robots": self.robots, "duration_s": round(self.duration_s, 2),
-            "plans": self.served, "plans_per_s": self.served / self.duration_s,
-            "p50_s": float(np.percentile(lat, 50)), "p99_s": float(np.percentile(lat, 99)),
+            "robots": self.robots,
+            "duration_s": round(self.duration_s, 2),
+            "plans": self.served,
+            "plans_per_s": self.served / self.duration_s,
+            "p50_s": float(np.percentile(lat, 50)),
+            "p99_s": float(np.percentile(lat, 99)),
             "max_s": float(np.max(lat)),
             "deadline_misses": self.misses,
             "miss_rate": self.misses / max(self.served, 1),
-            "errors": self.error_count, "error_rate": self.error_count / max(attempts, 1),
+            "errors": self.error_count,
+            "error_rate": self.error_count / max(attempts, 1),
             "errors_by_status": dict(Counter(e.split(":")[0] for e in self.errors)),
             "error_examples": self.errors[:5],
-            "rejected_503": self.rejected_503, "retry_after_missing": self.retry_after_missing,
-            "rejected_429": self.rejected_429, "timeouts": self.timeouts,
-            "transport_errors": self.transport_errors, "poll_errors": self.poll_errors,
+            "rejected_503": self.rejected_503,
+            "retry_after_missing": self.retry_after_missing,
+            "rejected_429": self.rejected_429,
+            "timeouts": self.timeouts,
+            "transport_errors": self.transport_errors,
+            "poll_errors": self.poll_errors,
             "retried": self.retried,
             "samples_per_s": float(np.sum(self.samples)) / self.duration_s,
             "samples_per_plan_p50": float(np.median(self.samples)) if self.samples else 0.0,
@@ -370,10 +425,21 @@ class FleetResult:
         }
 
 
-async def _robot(i: int, client: httpx.AsyncClient, shape_id: str, end: float,
-                 res: FleetResult, *, grasp_seed: int | None, max_plans: int,
-                 stop_on_errors: int, keys: list[str], poll: bool,
-                 idempotent: str | None, retry_s: float) -> None:
+async def _robot(
+    i: int,
+    client: httpx.AsyncClient,
+    shape_id: str,
+    end: float,
+    res: FleetResult,
+    *,
+    grasp_seed: int | None,
+    max_plans: int,
+    stop_on_errors: int,
+    keys: list[str],
+    poll: bool,
+    idempotent: str | None,
+    retry_s: float,
+) -> None:
     """One robot. With ``idempotent`` (a tag), every plan carries an Idempotency-Key
     and a connection failure is retried with the same key (for at most ``retry_s``),
     as a robot riding out a server restart does; the answer is then the job the
@@ -449,11 +515,21 @@ async def _robot(i: int, client: httpx.AsyncClient, shape_id: str, end: float,
             res.fail_times.append((time.time(), str(r.status_code)))
 
 
-async def run_fleet(url: str, shape_id: str, robots: int, duration_s: float, *,
-                    grasp_seed: int | None = 0, max_plans: int = 100_000,
-                    stop_on_errors: int = 50, keys: list[str] | None = None,
-                    poll: bool = True, ramp_s: float = 0.0, idempotent: str | None = None,
-                    retry_s: float = 90.0) -> FleetResult:
+async def run_fleet(
+    url: str,
+    shape_id: str,
+    robots: int,
+    duration_s: float,
+    *,
+    grasp_seed: int | None = 0,
+    max_plans: int = 100_000,
+    stop_on_errors: int = 50,
+    keys: list[str] | None = None,
+    poll: bool = True,
+    ramp_s: float = 0.0,
+    idempotent: str | None = None,
+    retry_s: float = 90.0,
+) -> FleetResult:
     """``robots`` robots for ``duration_s`` seconds (each stops by itself at the end).
 
     ``grasp_seed``: the ``generate.seed`` of every robot (one grasp set, as a fleet
@@ -466,21 +542,40 @@ async def run_fleet(url: str, shape_id: str, robots: int, duration_s: float, *,
     t0 = time.monotonic()
     end = t0 + duration_s
     async with httpx.AsyncClient(base_url=url, limits=limits, timeout=timeout) as client:
+
         async def staggered(i: int) -> None:
             if ramp_s:
                 await asyncio.sleep(ramp_s * i / robots)
-            await _robot(i, client, shape_id, end, res, grasp_seed=grasp_seed,
-                         max_plans=max_plans, stop_on_errors=stop_on_errors, keys=keys,
-                         poll=poll, idempotent=idempotent, retry_s=retry_s)
+            await _robot(
+                i,
+                client,
+                shape_id,
+                end,
+                res,
+                grasp_seed=grasp_seed,
+                max_plans=max_plans,
+                stop_on_errors=stop_on_errors,
+                keys=keys,
+                poll=poll,
+                idempotent=idempotent,
+                retry_s=retry_s,
+            )
+
         # Bounded: every robot stops at `end`; in-flight calls end within the client timeout.
-        await asyncio.wait_for(asyncio.gather(*(staggered(i) for i in range(robots))),
-                               timeout=duration_s + CLIENT_TIMEOUT_S + retry_s + 30)
+        await asyncio.wait_for(
+            asyncio.gather(*(staggered(i) for i in range(robots))),
+            timeout=duration_s + CLIENT_TIMEOUT_S + retry_s + 30,
+        )
     res.duration_s = time.monotonic() - t0
     return res
 
 
-def check_jobs(url: str, job_keys: dict[str, str | None], keys: list[str] | None = None,
-               deadline_s: float = 600.0) -> dict[str, Any]:
+def check_jobs(
+    url: str,
+    job_keys: dict[str, str | None],
+    keys: list[str] | None = None,
+    deadline_s: float = 600.0,
+) -> dict[str, Any]:
     """GET every job (with the key that owns it, else every key); counts by status."""
     keys = KEYS if keys is None else keys
     job_ids = list(job_keys)
@@ -501,8 +596,11 @@ def check_jobs(url: str, job_keys: dict[str, str | None], keys: list[str] | None
                     ok = job["status"] == "done" and job.get("best") is not None
                     out[job["status"] if ok else f"{job['status']}_no_result"] += 1
                     if not ok and len(bad) < 10:
-                        bad.append(json.dumps({k: job.get(k) for k in
-                                               ("id", "status", "stop_reason", "error")}))
+                        bad.append(
+                            json.dumps(
+                                {k: job.get(k) for k in ("id", "status", "stop_reason", "error")}
+                            )
+                        )
                     found = True
                     break
             if not found:
@@ -513,8 +611,9 @@ def check_jobs(url: str, job_keys: dict[str, str | None], keys: list[str] | None
 
 
 @contextlib.contextmanager
-def metering(server_pid: int | None, interval_s: float = 1.0,
-             extra: Any = None) -> Iterator[ProcMeter]:
+def metering(
+    server_pid: int | None, interval_s: float = 1.0, extra: Any = None
+) -> Iterator[ProcMeter]:
     m = ProcMeter(server_pid, interval_s, extra).start()
     try:
         yield m

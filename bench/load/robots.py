@@ -45,16 +45,29 @@ from loadlib import BOUND_S, RESULTS, Server, metering, run_fleet, wait_quiet
 
 
 def capacity(steps: list[dict[str, Any]]) -> dict[str, Any] | None:
-    ok = [s for s in steps if s["errors"] == 0 and s["rejected_503"] == 0
-          and s["rejected_429"] == 0 and s["miss_rate"] < 0.01]
+    ok = [
+        s
+        for s in steps
+        if s["errors"] == 0
+        and s["rejected_503"] == 0
+        and s["rejected_429"] == 0
+        and s["miss_rate"] < 0.01
+    ]
     return max(ok, key=lambda s: s["plans_per_s"]) if ok else None
 
 
-def run_ramp(sampler: str, steps: list[int], step_s: float, workdir: Path,
-             env: dict[str, str] | None = None, grasp_seed: int | None = 0,
-             log: Any = print) -> dict[str, Any]:
-    server = Server(workdir / f"load-{sampler}.db", workdir / f"load-{sampler}.log",
-                    sampler=sampler, env=env)
+def run_ramp(
+    sampler: str,
+    steps: list[int],
+    step_s: float,
+    workdir: Path,
+    env: dict[str, str] | None = None,
+    grasp_seed: int | None = 0,
+    log: Any = print,
+) -> dict[str, Any]:
+    server = Server(
+        workdir / f"load-{sampler}.db", workdir / f"load-{sampler}.log", sampler=sampler, env=env
+    )
     out: dict[str, Any] = {"sampler": sampler, "steps": []}
     start_s = server.start()
     try:
@@ -64,24 +77,24 @@ def run_ramp(sampler: str, steps: list[int], step_s: float, workdir: Path,
         out["shape_fit_and_register_s"] = time.monotonic() - t
         # One warm-up plan so the evaluator cache holds the grasp set (a robot
         # re-planning the same candidates), then the ramp.
-        asyncio.run(run_fleet(server.url, shape_id, 1, 0.1, grasp_seed=grasp_seed,
-                              max_plans=1))
+        asyncio.run(run_fleet(server.url, shape_id, 1, 0.1, grasp_seed=grasp_seed, max_plans=1))
         for n in steps:
             m0 = server.samples_total()
             with metering(server.pid, 1.0) as meter:
-                res = asyncio.run(run_fleet(server.url, shape_id, n, step_s,
-                                            grasp_seed=grasp_seed))
+                res = asyncio.run(run_fleet(server.url, shape_id, n, step_s, grasp_seed=grasp_seed))
             m1 = server.samples_total()
             s = res.summary()
             s["server_samples_per_s"] = (m1 - m0) / res.duration_s
             s["procs"] = loadlib.ProcMeter.summary(meter.samples)
             s["loadavg_end"] = os.getloadavg()[0]
             out["steps"].append(s)
-            log(f"[{sampler}] N={n:3d} plans/s {s['plans_per_s']:6.2f} p50 {s['p50_s']:.3f} "
+            log(
+                f"[{sampler}] N={n:3d} plans/s {s['plans_per_s']:6.2f} p50 {s['p50_s']:.3f} "
                 f"p99 {s['p99_s']:.3f} miss {s['deadline_misses']}/{s['plans']} "
                 f"503 {s['rejected_503']} 429 {s['rejected_429']} err {s['errors']} "
                 f"timeouts {s['timeouts']} samples/s {s['samples_per_s']:,.0f} "
-                f"load {s['loadavg_end']:.2f}")
+                f"load {s['loadavg_end']:.2f}"
+            )
             if s["errors"]:
                 log(f"  errors: {s['error_examples']}; stopping the ramp")
                 break
@@ -103,27 +116,39 @@ def fmt_procs(procs: dict[str, dict[str, float]]) -> str:
 
 
 def write_md(results: dict[str, Any], path: Path) -> None:
-    lines = [f"# Load test on two cores — {results['date']}", "",
-             f"Machine: {results['machine']}. Load average before: "
-             f"{results['quiet']['loadavg'][0]:.2f} "
-             f"({'quiet' if results['quiet']['quiet'] else 'NOT quiet: measured under load'}; "
-             f"waited {results['quiet']['waited_s']:.0f} s). Step length {results['step_s']} s. "
-             f"Deadline 0.5 s, bound {BOUND_S:.2f} s (a miss is a call slower than that). "
-             "Each robot: `POST /v1/plan` (100 generated grasps, one grasp set for the fleet) "
-             "then `GET /v1/jobs/{id}`; on 503 it sleeps `Retry-After`. "
-             "`GRASPBANDIT_*` limits at their defaults.", ""]
+    lines = [
+        f"# Load test on two cores — {results['date']}",
+        "",
+        f"Machine: {results['machine']}. Load average before: "
+        f"{results['quiet']['loadavg'][0]:.2f} "
+        f"({'quiet' if results['quiet']['quiet'] else 'NOT quiet: measured under load'}; "
+        f"waited {results['quiet']['waited_s']:.0f} s). Step length {results['step_s']} s. "
+        f"Deadline 0.5 s, bound {BOUND_S:.2f} s (a miss is a call slower than that). "
+        "Each robot: `POST /v1/plan` (100 generated grasps, one grasp set for the fleet) "
+        "then `GET /v1/jobs/{id}`; on 503 it sleeps `Retry-After`. "
+        "`GRASPBANDIT_*` limits at their defaults.",
+        "",
+    ]
     for run in results["runs"]:
         cap = run["capacity"]
-        lines += [f"## sampler = {run['sampler']}", "",
-                  f"Start-up to `/readyz` 200: {run['startup_s']:.1f} s. Capacity: "
-                  + (f"**{cap['robots']} robots, {cap['plans_per_s']:.2f} plans/s** "
-                     f"(p50 {cap['p50_s']:.3f} s, p99 {cap['p99_s']:.3f} s, "
-                     f"{cap['deadline_misses']}/{cap['plans']} misses, 0 errors)"
-                     if cap else "none of the steps met the criteria") + ".", "",
-                  "| robots | plans | plans/s | p50 (s) | p99 (s) | max (s) | misses | 503 "
-                  "(all with Retry-After) | 429 | errors | timeouts | samples/s | "
-                  "load avg | CPU % of one core / max RSS per process role |",
-                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+        lines += [
+            f"## sampler = {run['sampler']}",
+            "",
+            f"Start-up to `/readyz` 200: {run['startup_s']:.1f} s. Capacity: "
+            + (
+                f"**{cap['robots']} robots, {cap['plans_per_s']:.2f} plans/s** "
+                f"(p50 {cap['p50_s']:.3f} s, p99 {cap['p99_s']:.3f} s, "
+                f"{cap['deadline_misses']}/{cap['plans']} misses, 0 errors)"
+                if cap
+                else "none of the steps met the criteria"
+            )
+            + ".",
+            "",
+            "| robots | plans | plans/s | p50 (s) | p99 (s) | max (s) | misses | 503 "
+            "(all with Retry-After) | 429 | errors | timeouts | samples/s | "
+            "load avg | CPU % of one core / max RSS per process role |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        ]
         for s in run["steps"]:
             ra = "yes" if s["retry_after_missing"] == 0 else f"{s['retry_after_missing']} without"
             lines.append(
@@ -132,7 +157,8 @@ def write_md(results: dict[str, Any], path: Path) -> None:
                 f"({100 * s['miss_rate']:.1f} %) | {s['rejected_503']} ({ra}) | "
                 f"{s['rejected_429']} | {s['errors']} | {s['timeouts']} | "
                 f"{s['samples_per_s']:,.0f} | {s['loadavg_end']:.2f} | "
-                f"{fmt_procs(s['procs'])} |")
+                f"{fmt_procs(s['procs'])} |"
+            )
         lines.append("")
     path.write_text("\n".join(lines))
 
@@ -172,26 +198,45 @@ def main() -> int:
     ap.add_argument("--step-s", type=float, default=30.0)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--no-wait", action="store_true", help="do not wait for a quiet machine")
-    ap.add_argument("--max-wait-s", type=float, default=1200.0,
-                    help="longest wait for a quiet machine (load average < 1)")
-    ap.add_argument("--grasp-set-per-robot", action="store_true",
-                    help="each robot its own grasp set (evaluator cache misses)")
+    ap.add_argument(
+        "--max-wait-s",
+        type=float,
+        default=1200.0,
+        help="longest wait for a quiet machine (load average < 1)",
+    )
+    ap.add_argument(
+        "--grasp-set-per-robot",
+        action="store_true",
+        help="each robot its own grasp set (evaluator cache misses)",
+    )
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     steps = [int(s) for s in args.steps.split(",")]
-    quiet = ({"quiet": False, "loadavg": os.getloadavg(), "waited_s": 0.0} if args.no_wait
-             else wait_quiet(max_s=args.max_wait_s))
+    quiet = (
+        {"quiet": False, "loadavg": os.getloadavg(), "waited_s": 0.0}
+        if args.no_wait
+        else wait_quiet(max_s=args.max_wait_s)
+    )
     results: dict[str, Any] = {
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-                   f"Python {platform.python_version()}",
-        "quiet": quiet, "step_s": args.step_s, "runs": []}
+        f"Python {platform.python_version()}",
+        "quiet": quiet,
+        "step_s": args.step_s,
+        "runs": [],
+    }
     with tempfile.TemporaryDirectory(prefix="gbload-") as tmp:
         for sampler in args.sampler.split(","):
-            results["runs"].append(run_ramp(sampler, steps, args.step_s, Path(tmp),
-                                            grasp_seed=None if args.grasp_set_per_robot
-                                            else 0))
+            results["runs"].append(
+                run_ramp(
+                    sampler,
+                    steps,
+                    args.step_s,
+                    Path(tmp),
+                    grasp_seed=None if args.grasp_set_per_robot else 0,
+                )
+            )
             (out / "load.json").write_text(json.dumps(results, indent=1))
     results["loadavg_after"] = os.getloadavg()
     (out / "load.json").write_text(json.dumps(results, indent=1))

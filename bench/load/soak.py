@@ -50,8 +50,15 @@ def server_rss(snap: dict[str, Any]) -> float:
     return sum(v for k, v in rss_by_role(snap).items() if k != "loadgen")
 
 
-def soak(robots: int, minutes: float, sampler: str, workdir: Path, sample_s: float = 30.0,
-         chunk_s: float = 60.0, log: Any = print) -> dict[str, Any]:
+def soak(
+    robots: int,
+    minutes: float,
+    sampler: str,
+    workdir: Path,
+    sample_s: float = 30.0,
+    chunk_s: float = 60.0,
+    log: Any = print,
+) -> dict[str, Any]:
     server = Server(workdir / "soak.db", workdir / "soak.log", sampler=sampler)
     server.start()
     t_start = time.time()
@@ -70,9 +77,11 @@ def soak(robots: int, minutes: float, sampler: str, workdir: Path, sample_s: flo
             s["t"] = time.time() - t_start
             s["rss_service_mb"] = server_rss(meter.sample())
             chunks.append(s)
-            log(f"t={s['t']:6.0f}s plans {s['plans']} p50 {s['p50_s']:.3f} p99 {s['p99_s']:.3f} "
+            log(
+                f"t={s['t']:6.0f}s plans {s['plans']} p50 {s['p50_s']:.3f} p99 {s['p99_s']:.3f} "
                 f"miss {s['deadline_misses']} err {s['errors']} 503 {s['rejected_503']} "
-                f"rss {s['rss_service_mb']:.0f} MiB load {os.getloadavg()[0]:.2f}")
+                f"rss {s['rss_service_mb']:.0f} MiB load {os.getloadavg()[0]:.2f}"
+            )
         meter.stop()
         t = time.monotonic()
         check = check_jobs(server.url, job_keys)
@@ -81,8 +90,15 @@ def soak(robots: int, minutes: float, sampler: str, workdir: Path, sample_s: flo
         meter.stop()
         server.stop()
     samples = meter.samples
-    return {"robots": robots, "minutes": minutes, "sampler": sampler, "chunks": chunks,
-            "memory": samples, "check": check, "jobs": len(job_keys)}
+    return {
+        "robots": robots,
+        "minutes": minutes,
+        "sampler": sampler,
+        "chunks": chunks,
+        "memory": samples,
+        "check": check,
+        "jobs": len(job_keys),
+    }
 
 
 def analyse(out: dict[str, Any]) -> dict[str, Any]:
@@ -97,17 +113,27 @@ def analyse(out: dict[str, Any]) -> dict[str, Any]:
     per_role = {}
     for role in roles:
         series = [rss_by_role(m).get(role, 0.0) for m in mem[base_i:]]
-        per_role[role] = {"start_mb": series[0], "end_mb": series[-1], "max_mb": max(series),
-                          "growth": (series[-1] - series[0]) / max(series[0], 1e-9)}
+        per_role[role] = {
+            "start_mb": series[0],
+            "end_mb": series[-1],
+            "max_mb": max(series),
+            "growth": (series[-1] - series[0]) / max(series[0], 1e-9),
+        }
     lat = [c for c in chunks if c["plans"]]
     plans = sum(c["plans"] for c in chunks)
     misses = sum(c["deadline_misses"] for c in chunks)
     return {
-        "rss_idle_mb": server_rss(mem[0]), "rss_start_mb": base, "rss_end_mb": last,
-        "rss_peak_mb": peak, "growth_end": (last - base) / base,
-        "growth_peak": (peak - base) / base, "per_role": per_role,
-        "plans": plans, "plans_per_s": plans / sum(c["duration_s"] for c in chunks),
-        "misses": misses, "miss_rate": misses / max(plans, 1),
+        "rss_idle_mb": server_rss(mem[0]),
+        "rss_start_mb": base,
+        "rss_end_mb": last,
+        "rss_peak_mb": peak,
+        "growth_end": (last - base) / base,
+        "growth_peak": (peak - base) / base,
+        "per_role": per_role,
+        "plans": plans,
+        "plans_per_s": plans / sum(c["duration_s"] for c in chunks),
+        "misses": misses,
+        "miss_rate": misses / max(plans, 1),
         "errors": sum(c["errors"] for c in chunks),
         "timeouts": sum(c["timeouts"] for c in chunks),
         "rejected_503": sum(c["rejected_503"] for c in chunks),
@@ -119,30 +145,37 @@ def analyse(out: dict[str, Any]) -> dict[str, Any]:
 def write(out: dict[str, Any], dest: Path) -> None:
     a = out["analysis"]
     chk = out["check"]
-    lines = [f"# Soak — {out['date']}", "",
-             f"{out['robots']} robots for {out['minutes']} min, sampler {out['sampler']}, "
-             f"defaults. Load average at start {out['loadavg_start']:.2f}, at end "
-             f"{out['loadavg_end']:.2f} ({out['quiet_note']}).", "",
-             "| figure | value |", "|---|---:|",
-             f"| plans served | {a['plans']:,} ({a['plans_per_s']:.2f}/s) |",
-             f"| errors / client timeouts / 503 | {a['errors']} / {a['timeouts']} / "
-             f"{a['rejected_503']} |",
-             f"| deadline misses (> {BOUND_S:.2f} s) | {a['misses']} "
-             f"({100 * a['miss_rate']:.2f} %) |",
-             f"| worst one-minute p50 / p99 (s) | {a['p50_worst_chunk']:.3f} / "
-             f"{a['p99_worst_chunk']:.3f} |",
-             f"| service RSS idle / after 1 min / end / peak (MiB) | {a['rss_idle_mb']:.0f} / "
-             f"{a['rss_start_mb']:.0f} / {a['rss_end_mb']:.0f} / {a['rss_peak_mb']:.0f} |",
-             f"| growth end vs 1 min / peak vs 1 min | {100 * a['growth_end']:+.1f} % / "
-             f"{100 * a['growth_peak']:+.1f} % |",
-             f"| jobs recorded / checked afterwards | {out['jobs']:,} / {chk['checked']:,} |",
-             f"| jobs by status afterwards | {chk['by_status']} |",
-             f"| check time (s) | {chk['seconds']:.1f} |", "",
-             "| process role | RSS after 1 min (MiB) | end | max | growth |",
-             "|---|---:|---:|---:|---:|"]
+    lines = [
+        f"# Soak — {out['date']}",
+        "",
+        f"{out['robots']} robots for {out['minutes']} min, sampler {out['sampler']}, "
+        f"defaults. Load average at start {out['loadavg_start']:.2f}, at end "
+        f"{out['loadavg_end']:.2f} ({out['quiet_note']}).",
+        "",
+        "| figure | value |",
+        "|---|---:|",
+        f"| plans served | {a['plans']:,} ({a['plans_per_s']:.2f}/s) |",
+        f"| errors / client timeouts / 503 | {a['errors']} / {a['timeouts']} / "
+        f"{a['rejected_503']} |",
+        f"| deadline misses (> {BOUND_S:.2f} s) | {a['misses']} ({100 * a['miss_rate']:.2f} %) |",
+        f"| worst one-minute p50 / p99 (s) | {a['p50_worst_chunk']:.3f} / "
+        f"{a['p99_worst_chunk']:.3f} |",
+        f"| service RSS idle / after 1 min / end / peak (MiB) | {a['rss_idle_mb']:.0f} / "
+        f"{a['rss_start_mb']:.0f} / {a['rss_end_mb']:.0f} / {a['rss_peak_mb']:.0f} |",
+        f"| growth end vs 1 min / peak vs 1 min | {100 * a['growth_end']:+.1f} % / "
+        f"{100 * a['growth_peak']:+.1f} % |",
+        f"| jobs recorded / checked afterwards | {out['jobs']:,} / {chk['checked']:,} |",
+        f"| jobs by status afterwards | {chk['by_status']} |",
+        f"| check time (s) | {chk['seconds']:.1f} |",
+        "",
+        "| process role | RSS after 1 min (MiB) | end | max | growth |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for role, r in a["per_role"].items():
-        lines.append(f"| {role} | {r['start_mb']:.0f} | {r['end_mb']:.0f} | {r['max_mb']:.0f} | "
-                     f"{100 * r['growth']:+.1f} % |")
+        lines.append(
+            f"| {role} | {r['start_mb']:.0f} | {r['end_mb']:.0f} | {r['max_mb']:.0f} | "
+            f"{100 * r['growth']:+.1f} % |"
+        )
     dest.write_text("\n".join(lines) + "\n")
 
 
@@ -190,8 +223,14 @@ def main() -> int:
     dest.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="gbsoak-") as tmp:
-        out = soak(args.robots, args.minutes, args.sampler, Path(tmp), args.sample_s,
-                   chunk_s=min(60.0, 60 * args.minutes))
+        out = soak(
+            args.robots,
+            args.minutes,
+            args.sampler,
+            Path(tmp),
+            args.sample_s,
+            chunk_s=min(60.0, 60 * args.minutes),
+        )
     out["date"] = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     out["loadavg_start"], out["loadavg_end"] = load0, os.getloadavg()[0]
     out["quiet_note"] = "quiet" if load0 < 1.0 else "started under load from other jobs"
@@ -201,8 +240,12 @@ def main() -> int:
     plot(out, dest / "soak.png")
     print((dest / "soak.md").read_text())
     a, chk = out["analysis"], out["check"]
-    bad = a["errors"] or a["timeouts"] or a["growth_end"] > 0.10 or \
-        chk["by_status"].get("done", 0) != chk["checked"]
+    bad = (
+        a["errors"]
+        or a["timeouts"]
+        or a["growth_end"] > 0.10
+        or chk["by_status"].get("done", 0) != chk["checked"]
+    )
     return 1 if bad else 0
 
 

@@ -89,8 +89,9 @@ def get_policy_class(name: str) -> type[Policy]:
     try:
         return _REGISTRY[name]
     except KeyError:
-        raise ValidationError("policy", f"unknown policy {name!r}; choose one of "
-                                        f"{', '.join(policy_names())}") from None
+        raise ValidationError(
+            "policy", f"unknown policy {name!r}; choose one of {', '.join(policy_names())}"
+        ) from None
 
 
 def make_policy(name: str, num_arms: int, reward_bound: float, **params: Any) -> Policy:
@@ -110,8 +111,15 @@ def check_int(value: Any, field: str, minimum: int) -> int:
     return int(value)
 
 
-def check_float(value: Any, field: str, low: float, high: float, *, low_open: bool = False,
-                high_open: bool = False) -> float:
+def check_float(
+    value: Any,
+    field: str,
+    low: float,
+    high: float,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
     """``value`` as a finite float in the given interval, or :class:`ValidationError`."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
         raise ValidationError(field, f"must be a finite number, got {value!r}")
@@ -154,30 +162,49 @@ class Policy(ABC):
     """Whether :attr:`lower_`/:attr:`upper_` hold for all arms and times w.p. ≥ 1 - delta."""
     default_recommend: ClassVar[str] = "mean"
 
-    def __init__(self, num_arms: int, reward_bound: float, *, seed: Any = None,
-                 delta: float = 0.05, epsilon: float | None = None,
-                 epsilon_rel: float | None = None, recommend: str | None = None,
-                 exponent: float = DEFAULT_EXPONENT) -> None:
+    def __init__(
+        self,
+        num_arms: int,
+        reward_bound: float,
+        *,
+        seed: Any = None,
+        delta: float = 0.05,
+        epsilon: float | None = None,
+        epsilon_rel: float | None = None,
+        recommend: str | None = None,
+        exponent: float = DEFAULT_EXPONENT,
+    ) -> None:
         self.num_arms = check_int(num_arms, "policy.num_arms", 1)
-        self.reward_bound = check_float(reward_bound, "policy.reward_bound", 0.0, math.inf,
-                                        low_open=True)
+        self.reward_bound = check_float(
+            reward_bound, "policy.reward_bound", 0.0, math.inf, low_open=True
+        )
         self.delta = check_float(delta, "policy.delta", 0.0, 1.0, low_open=True, high_open=True)
-        self.epsilon = None if epsilon is None else check_float(epsilon, "policy.epsilon",
-                                                                0.0, math.inf)
-        self.epsilon_rel = None if epsilon_rel is None else check_float(
-            epsilon_rel, "policy.epsilon_rel", 0.0, 1.0, high_open=True)
+        self.epsilon = (
+            None if epsilon is None else check_float(epsilon, "policy.epsilon", 0.0, math.inf)
+        )
+        self.epsilon_rel = (
+            None
+            if epsilon_rel is None
+            else check_float(epsilon_rel, "policy.epsilon_rel", 0.0, 1.0, high_open=True)
+        )
         recommend = self.default_recommend if recommend is None else recommend
         if recommend not in RECOMMENDATION_RULES:
-            raise ValidationError("policy.recommend", f"must be one of "
-                                                      f"{', '.join(RECOMMENDATION_RULES)}, "
-                                                      f"got {recommend!r}")
+            raise ValidationError(
+                "policy.recommend",
+                f"must be one of {', '.join(RECOMMENDATION_RULES)}, got {recommend!r}",
+            )
         self.recommend = recommend
         self.exponent = check_float(exponent, "policy.exponent", 1.0, math.inf, low_open=True)
-        self._params: dict[str, Any] = {"delta": self.delta, "epsilon": self.epsilon,
-                                        "epsilon_rel": self.epsilon_rel,
-                                        "recommend": self.recommend, "exponent": self.exponent}
-        self.bernstein = EmpiricalBernstein(self.num_arms, self.reward_bound, self.delta,
-                                            self.exponent)
+        self._params: dict[str, Any] = {
+            "delta": self.delta,
+            "epsilon": self.epsilon,
+            "epsilon_rel": self.epsilon_rel,
+            "recommend": self.recommend,
+            "exponent": self.exponent,
+        }
+        self.bernstein = EmpiricalBernstein(
+            self.num_arms, self.reward_bound, self.delta, self.exponent
+        )
         K = self.num_arms
         self.rng_ = np.random.default_rng(seed)
         self.counts_: IntArray = np.zeros(K, dtype=np.int64)
@@ -287,8 +314,9 @@ class Policy(ABC):
         """
         arms = np.asarray(arms, dtype=np.int64).ravel()
         if len(rewards) != arms.size:
-            raise ValidationError("rewards", f"got {len(rewards)} reward arrays for "
-                                             f"{arms.size} arms")
+            raise ValidationError(
+                "rewards", f"got {len(rewards)} reward arrays for {arms.size} arms"
+            )
         if arms.size == 0:
             return
         if arms.min() < 0 or arms.max() >= self.num_arms:
@@ -476,8 +504,14 @@ class Policy(ABC):
             "rng": self.rng_.bit_generator.state,
         }
         state.update(self._extra_state())
-        return {"policy": self.name, "version": SNAPSHOT_VERSION, "num_arms": self.num_arms,
-                "reward_bound": self.reward_bound, "params": self.params(), "state": state}
+        return {
+            "policy": self.name,
+            "version": SNAPSHOT_VERSION,
+            "num_arms": self.num_arms,
+            "reward_bound": self.reward_bound,
+            "params": self.params(),
+            "state": state,
+        }
 
     @classmethod
     def restore(cls, snapshot: dict[str, Any]) -> Policy:
@@ -485,11 +519,13 @@ class Policy(ABC):
         try:
             target = get_policy_class(snapshot["policy"])
             if snapshot.get("version") != SNAPSHOT_VERSION:
-                raise ValidationError("snapshot.version",
-                                      f"unsupported version {snapshot.get('version')!r}")
+                raise ValidationError(
+                    "snapshot.version", f"unsupported version {snapshot.get('version')!r}"
+                )
             if not issubclass(target, cls):
-                raise ValidationError("snapshot.policy",
-                                      f"{snapshot['policy']!r} is not a {cls.__name__}")
+                raise ValidationError(
+                    "snapshot.policy", f"{snapshot['policy']!r} is not a {cls.__name__}"
+                )
             obj = target(snapshot["num_arms"], snapshot["reward_bound"], **snapshot["params"])
             st = snapshot["state"]
             K = obj.num_arms
@@ -513,10 +549,14 @@ class Policy(ABC):
 
     # ---------------------------------------------------------------- helpers
     def _check_arm(self, arm: Any) -> int:
-        if isinstance(arm, bool) or not isinstance(arm, numbers.Integral) \
-                or not 0 <= arm < self.num_arms:
-            raise ValidationError("arm", f"must be an arm index in [0, {self.num_arms}), "
-                                         f"got {arm!r}")
+        if (
+            isinstance(arm, bool)
+            or not isinstance(arm, numbers.Integral)
+            or not 0 <= arm < self.num_arms
+        ):
+            raise ValidationError(
+                "arm", f"must be an arm index in [0, {self.num_arms}), got {arm!r}"
+            )
         return int(arm)
 
     def _check_rewards(self, rewards: ArrayLike) -> FloatArray:
@@ -525,10 +565,15 @@ class Policy(ABC):
             return r
         lo, hi = float(r.min()), float(r.max())
         slack = _REWARD_SLACK * self.reward_bound
-        if not (math.isfinite(lo) and math.isfinite(hi)) or lo < -slack \
-                or hi > self.reward_bound + slack:
-            raise ValidationError("rewards", f"must be finite and lie in "
-                                             f"[0, {self.reward_bound}], got range [{lo}, {hi}]")
+        if (
+            not (math.isfinite(lo) and math.isfinite(hi))
+            or lo < -slack
+            or hi > self.reward_bound + slack
+        ):
+            raise ValidationError(
+                "rewards",
+                f"must be finite and lie in [0, {self.reward_bound}], got range [{lo}, {hi}]",
+            )
         if lo < 0.0 or hi > self.reward_bound:
             r = np.clip(r, 0.0, self.reward_bound)
         return r
@@ -549,7 +594,7 @@ class Policy(ABC):
         if total == 1:
             low = np.flatnonzero(v == v.min())
             pick = int(low[0]) if low.size == 1 else int(low[self.rng_.integers(low.size)])
-            return arms[pick:pick + 1], np.ones(1, np.int64)
+            return arms[pick : pick + 1], np.ones(1, np.int64)
         order = np.lexsort((self.rng_.random(E), v))
         vs = v[order]
         level = (total + np.cumsum(vs)) // np.arange(1, E + 1)

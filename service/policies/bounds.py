@@ -55,8 +55,9 @@ def sample_variance(counts: ArrayLike, m2: ArrayLike) -> NDArray[np.float64]:
     return np.where(n >= 2, m2 / np.maximum(n - 1.0, 1.0), 0.0)
 
 
-def normal_intervals(counts: ArrayLike, means: ArrayLike, m2: ArrayLike, reward_bound: float,
-                     z: float = DEFAULT_Z) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def normal_intervals(
+    counts: ArrayLike, means: ArrayLike, m2: ArrayLike, reward_bound: float, z: float = DEFAULT_Z
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The paper's intervals ``mean ± z·σ̂/√n`` (σ̂ with ddof = 1), clipped to ``[0, b]``.
 
     Arms with fewer than two samples get ``[0, b]``.
@@ -74,8 +75,9 @@ def normal_intervals(counts: ArrayLike, means: ArrayLike, m2: ArrayLike, reward_
     return lower, upper
 
 
-def anytime_log_term(counts: ArrayLike, num_arms: int, delta: float,
-                     exponent: float = DEFAULT_EXPONENT) -> NDArray[np.float64]:
+def anytime_log_term(
+    counts: ArrayLike, num_arms: int, delta: float, exponent: float = DEFAULT_EXPONENT
+) -> NDArray[np.float64]:
     """``L = log(4 K ζ(s) (n-1)^s / delta)`` for ``n ≥ 2`` (``n < 2`` is treated as 2)."""
     if not 0.0 < delta < 1.0:
         raise ValueError(f"delta must lie in (0, 1), got {delta}")
@@ -86,8 +88,9 @@ def anytime_log_term(counts: ArrayLike, num_arms: int, delta: float,
     return const + exponent * np.log(n - 1.0)
 
 
-def empirical_bernstein_radius(counts: ArrayLike, variance: ArrayLike, reward_bound: float,
-                               log_term: ArrayLike) -> NDArray[np.float64]:
+def empirical_bernstein_radius(
+    counts: ArrayLike, variance: ArrayLike, reward_bound: float, log_term: ArrayLike
+) -> NDArray[np.float64]:
     """Maurer–Pontil radius ``sqrt(2 V L / n) + 7 b L / (3 (n-1))``; ``inf`` where ``n < 2``."""
     n = np.asarray(counts, dtype=np.float64)
     L = np.asarray(log_term, dtype=np.float64)
@@ -97,9 +100,15 @@ def empirical_bernstein_radius(counts: ArrayLike, variance: ArrayLike, reward_bo
     return np.where(n >= 2, radius, np.inf)
 
 
-def anytime_intervals(counts: ArrayLike, means: ArrayLike, m2: ArrayLike, reward_bound: float,
-                      num_arms: int, delta: float, exponent: float = DEFAULT_EXPONENT
-                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def anytime_intervals(
+    counts: ArrayLike,
+    means: ArrayLike,
+    m2: ArrayLike,
+    reward_bound: float,
+    num_arms: int,
+    delta: float,
+    exponent: float = DEFAULT_EXPONENT,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Empirical-Bernstein intervals valid simultaneously over ``num_arms`` arms and all times.
 
     Parameters
@@ -122,8 +131,9 @@ def anytime_intervals(counts: ArrayLike, means: ArrayLike, m2: ArrayLike, reward
     """
     n = np.asarray(counts, dtype=np.float64)
     mu = np.asarray(means, dtype=np.float64)
-    radius = empirical_bernstein_radius(n, sample_variance(n, m2), reward_bound,
-                                        anytime_log_term(n, num_arms, delta, exponent))
+    radius = empirical_bernstein_radius(
+        n, sample_variance(n, m2), reward_bound, anytime_log_term(n, num_arms, delta, exponent)
+    )
     lower = np.clip(mu - radius, 0.0, reward_bound)
     upper = np.clip(mu + radius, 0.0, reward_bound)
     return lower, upper
@@ -143,8 +153,9 @@ class EmpiricalBernstein:
     exponent : float
     """
 
-    def __init__(self, num_arms: int, reward_bound: float, delta: float,
-                 exponent: float = DEFAULT_EXPONENT) -> None:
+    def __init__(
+        self, num_arms: int, reward_bound: float, delta: float, exponent: float = DEFAULT_EXPONENT
+    ) -> None:
         if not 0.0 < delta < 1.0:
             raise ValueError(f"delta must lie in (0, 1), got {delta}")
         if not exponent > 1.0:
@@ -173,5 +184,6 @@ class EmpiricalBernstein:
         if count < 2:
             return math.inf
         L = self.const + self.exponent * math.log(count - 1.0)
-        return (math.sqrt(2.0 * variance * L / count)
-                + 7.0 * self.reward_bound * L / (3.0 * (count - 1.0)))
+        return math.sqrt(2.0 * variance * L / count) + 7.0 * self.reward_bound * L / (
+            3.0 * (count - 1.0)
+        )

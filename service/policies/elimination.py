@@ -50,8 +50,15 @@ class SuccessiveElimination(Policy):
     name = "successive_elimination"
     valid_bounds = False
 
-    def __init__(self, num_arms: int, reward_bound: float, *, n_init: int = 2,
-                 z: float = DEFAULT_Z, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_arms: int,
+        reward_bound: float,
+        *,
+        n_init: int = 2,
+        z: float = DEFAULT_Z,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.n_init = check_int(n_init, "policy.n_init", 2)
         self.z = check_float(z, "policy.z", 0.0, float("inf"), low_open=True)
@@ -59,8 +66,9 @@ class SuccessiveElimination(Policy):
         self.initialised_ = False
 
     def _fresh_intervals(self, arms: IntArray) -> tuple[FloatArray, FloatArray]:
-        return normal_intervals(self.counts_[arms], self.means_[arms], self.m2_[arms],
-                                self.reward_bound, self.z)
+        return normal_intervals(
+            self.counts_[arms], self.means_[arms], self.m2_[arms], self.reward_bound, self.z
+        )
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
         return self._spread(np.flatnonzero(self.active_), max_pulls)

@@ -45,14 +45,24 @@ class SequentialHalving(Policy):
 
     name = "sequential_halving"
 
-    def __init__(self, num_arms: int, reward_bound: float, *, budget: int | None = None,
-                 initial_budget: int | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_arms: int,
+        reward_bound: float,
+        *,
+        budget: int | None = None,
+        initial_budget: int | None = None,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         K = self.num_arms
         self.rounds = max(1, math.ceil(math.log2(K))) if K > 1 else 1
         self.budget = None if budget is None else check_int(budget, "policy.budget", 1)
-        self.initial_budget = (2 * K * self.rounds if initial_budget is None
-                               else check_int(initial_budget, "policy.initial_budget", 1))
+        self.initial_budget = (
+            2 * K * self.rounds
+            if initial_budget is None
+            else check_int(initial_budget, "policy.initial_budget", 1)
+        )
         self._params.update(budget=self.budget, initial_budget=self.initial_budget)
         self.phase_ = 0
         self.round_ = 0
@@ -63,7 +73,7 @@ class SequentialHalving(Policy):
         """Budget T of the current phase."""
         if self.budget is not None:
             return self.budget
-        return self.initial_budget * 2 ** self.phase_
+        return self.initial_budget * 2**self.phase_
 
     def _increment(self, size: int) -> int:
         return max(1, self.phase_budget // (size * self.rounds))

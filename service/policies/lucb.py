@@ -39,8 +39,9 @@ class LUCB(Policy):
 
     name = "lucb"
 
-    def __init__(self, num_arms: int, reward_bound: float, *, n_init: int = 2,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, num_arms: int, reward_bound: float, *, n_init: int = 2, **kwargs: Any
+    ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.n_init = check_int(n_init, "policy.n_init", 1)
         self._params.update(n_init=self.n_init)
@@ -76,7 +77,7 @@ class LUCB(Policy):
             upper[h] = -math.inf
             c = int(np.argmax(upper))
             pick = h if width_h >= upper[c] - self.lower_[act[c]] else c
-            return act[pick:pick + 1]
+            return act[pick : pick + 1]
         extra = np.zeros(self.num_arms, dtype=np.int64)
         for p in earlier:
             np.add.at(extra, p, 1)

@@ -81,22 +81,37 @@ class TopTwoThompson(Policy):
 
     name = "top_two_thompson"
 
-    def __init__(self, num_arms: int, reward_bound: float, *, beta: float = 0.5,
-                 n_init: int = 1, prior: str = "max_reward", prior_weight: float = 0.25,
-                 candidate_refresh: int = 16, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_arms: int,
+        reward_bound: float,
+        *,
+        beta: float = 0.5,
+        n_init: int = 1,
+        prior: str = "max_reward",
+        prior_weight: float = 0.25,
+        candidate_refresh: int = 16,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.beta = check_float(beta, "policy.beta", 0.0, 1.0, low_open=True, high_open=True)
         self.n_init = check_int(n_init, "policy.n_init", 1)
         if prior not in PRIORS:
-            raise ValidationError("policy.prior", f"must be one of {', '.join(PRIORS)}, "
-                                                  f"got {prior!r}")
+            raise ValidationError(
+                "policy.prior", f"must be one of {', '.join(PRIORS)}, got {prior!r}"
+            )
         self.prior = prior
-        self.prior_weight = check_float(prior_weight, "policy.prior_weight", 0.0, 1e6,
-                                        low_open=True)
+        self.prior_weight = check_float(
+            prior_weight, "policy.prior_weight", 0.0, 1e6, low_open=True
+        )
         self.candidate_refresh = check_int(candidate_refresh, "policy.candidate_refresh", 0)
-        self._params.update(beta=self.beta, n_init=self.n_init, prior=self.prior,
-                            prior_weight=self.prior_weight,
-                            candidate_refresh=self.candidate_refresh)
+        self._params.update(
+            beta=self.beta,
+            n_init=self.n_init,
+            prior=self.prior,
+            prior_weight=self.prior_weight,
+            candidate_refresh=self.candidate_refresh,
+        )
         self.candidates_: IntArray | None = None
         self.candidate_age_ = 0
         self._candidate_set: set[int] = set()
@@ -109,8 +124,9 @@ class TopTwoThompson(Policy):
     def _after_update(self, arms: IntArray) -> None:
         self._eliminate_dominated(arms)
         if self.candidates_ is not None and (
-                not self._candidate_set.issuperset(arms.tolist())
-                or not self.active_[self.candidates_].all()):
+            not self._candidate_set.issuperset(arms.tolist())
+            or not self.active_[self.candidates_].all()
+        ):
             self.candidates_ = None  # an outsider moved, or a candidate left the active set
 
     def update(self, arm: int, rewards: Any) -> None:
@@ -118,8 +134,14 @@ class TopTwoThompson(Policy):
         u = self._u()
         self._track_max([rewards])
         if self._cache_u == u == self._u():  # patch one arm; same ops as the full rebuild
-            m, a, den, sd0 = _terms(float(self.counts_[arm]), float(self.means_[arm]),
-                                    float(self.m2_[arm]), u, self.prior_weight, math.sqrt)
+            m, a, den, sd0 = _terms(
+                float(self.counts_[arm]),
+                float(self.means_[arm]),
+                float(self.m2_[arm]),
+                u,
+                self.prior_weight,
+                math.sqrt,
+            )
             self._post_m[arm], self._post_a[arm] = m, a
             self._post_den[arm], self._post_sd0[arm] = den, sd0
         else:
@@ -144,8 +166,13 @@ class TopTwoThompson(Policy):
         u = self._u()
         if self._cache_u != u:
             self._post_m, self._post_a, self._post_den, self._post_sd0 = _terms(
-                self.counts_.astype(np.float64), self.means_, self.m2_, u, self.prior_weight,
-                np.sqrt)
+                self.counts_.astype(np.float64),
+                self.means_,
+                self.m2_,
+                u,
+                self.prior_weight,
+                np.sqrt,
+            )
             self._cache_u = u
             self.candidates_ = None
 
@@ -164,8 +191,9 @@ class TopTwoThompson(Policy):
         self.candidate_age_ += 1
         return self.candidates_
 
-    def posterior(self, arms: IntArray, pending: IntArray | None = None
-                  ) -> tuple[FloatArray, FloatArray]:
+    def posterior(
+        self, arms: IntArray, pending: IntArray | None = None
+    ) -> tuple[FloatArray, FloatArray]:
         """Posterior mean and standard deviation of ``arms``, shapes (A,), (A,).
 
         ``pending`` (A,) adds pulls not yet recorded as in flight.
@@ -195,7 +223,7 @@ class TopTwoThompson(Policy):
                 theta2 = m + sd * self.rng_.standard_normal(act.size)
                 theta2[lead] = -np.inf
                 pick = int(np.argmax(theta2))
-            return act[pick:pick + 1], np.ones(1, dtype=np.int64)
+            return act[pick : pick + 1], np.ones(1, dtype=np.int64)
         act = np.flatnonzero(self.active_)
         picks: list[IntArray] = []
         short = act[:0]
@@ -231,25 +259,34 @@ class TopTwoThompson(Policy):
         return aggregate(np.concatenate(picks))
 
     def _extra_state(self) -> dict[str, Any]:
-        return {"max_reward": self.max_reward_, "initialised": self.initialised_,
-                "candidates": None if self.candidates_ is None else self.candidates_.tolist(),
-                "candidate_age": self.candidate_age_}
+        return {
+            "max_reward": self.max_reward_,
+            "initialised": self.initialised_,
+            "candidates": None if self.candidates_ is None else self.candidates_.tolist(),
+            "candidate_age": self.candidate_age_,
+        }
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         self.max_reward_ = float(state["max_reward"])
         self.initialised_ = bool(state["initialised"])
         self._cache_u = self._u()  # rebuild the terms without dropping the candidates
         self._post_m, self._post_a, self._post_den, self._post_sd0 = _terms(
-            self.counts_.astype(np.float64), self.means_, self.m2_, self._cache_u,
-            self.prior_weight, np.sqrt)
+            self.counts_.astype(np.float64),
+            self.means_,
+            self.m2_,
+            self._cache_u,
+            self.prior_weight,
+            np.sqrt,
+        )
         cand = state.get("candidates")  # absent in snapshots from before the candidate set
         self.candidates_ = None if cand is None else np.asarray(cand, dtype=np.int64)
         self._candidate_set = set() if cand is None else {int(a) for a in cand}
         self.candidate_age_ = int(state.get("candidate_age", 0))
 
 
-def _terms(n: Any, mu: Any, m2: Any, u: float, w: float, sqrt: Callable[[Any], Any]
-           ) -> tuple[Any, Any, Any, Any]:
+def _terms(
+    n: Any, mu: Any, m2: Any, u: float, w: float, sqrt: Callable[[Any], Any]
+) -> tuple[Any, Any, Any, Any]:
     """Posterior terms ``(m, a, den, sd0)`` with ``sd = sqrt(a / (den + f))``.
 
     Works on float arrays (``np.sqrt``) and on Python floats (``math.sqrt``)

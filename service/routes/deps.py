@@ -27,16 +27,25 @@ def get_shapes(request: Request) -> ShapeService:
     return request.app.state.shapes
 
 
-def idempotency_key(key: Annotated[str | None, Header(
-        alias="Idempotency-Key",
-        description="makes a retried submit return the job the first one made")] = None
-                    ) -> str | None:
+def idempotency_key(
+    key: Annotated[
+        str | None,
+        Header(
+            alias="Idempotency-Key",
+            description="makes a retried submit return the job the first one made",
+        ),
+    ] = None,
+) -> str | None:
     if key is None:
         return None
     key = key.strip()
     if not 1 <= len(key) <= 255 or not key.isprintable():
-        raise ApiError(422, "invalid_request", "Idempotency-Key: 1 to 255 printable characters",
-                       [("header.Idempotency-Key", "1 to 255 printable characters")])
+        raise ApiError(
+            422,
+            "invalid_request",
+            "Idempotency-Key: 1 to 255 printable characters",
+            [("header.Idempotency-Key", "1 to 255 printable characters")],
+        )
     return key
 
 

@@ -20,32 +20,54 @@ async def healthz() -> HealthOut:
     return HealthOut()
 
 
-@router.get("/readyz", response_model=ReadyOut, summary="The sampler takes jobs",
-            responses={503: {"model": ReadyOut, "description": "not ready yet"}})
+@router.get(
+    "/readyz",
+    response_model=ReadyOut,
+    summary="The sampler takes jobs",
+    responses={503: {"model": ReadyOut, "description": "not ready yet"}},
+)
 async def readyz(request: Request) -> Response:
     backend = getattr(request.app.state, "backend", None)
     error = getattr(request.app.state, "backend_error", None)
     ready = backend is not None and backend.ready and error is None
-    out = ReadyOut(ready=ready, sampler=request.app.state.settings.sampler,
-                   pool_size=backend.size if backend is not None and ready else 0,
-                   detail=error if error else (None if ready else "sampler starting"))
+    out = ReadyOut(
+        ready=ready,
+        sampler=request.app.state.settings.sampler,
+        pool_size=backend.size if backend is not None and ready else 0,
+        detail=error if error else (None if ready else "sampler starting"),
+    )
     return JSONResponse(out.model_dump(mode="json"), status_code=200 if ready else 503)
 
 
-@router.get("/metrics", response_class=Response, dependencies=[Depends(require_metrics_access)],
-            responses={200: {"content": {CONTENT_TYPE_LATEST: {}},
-                             "description": "Prometheus exposition"}, **ERROR_RESPONSES},
-            summary="Prometheus metrics")
+@router.get(
+    "/metrics",
+    response_class=Response,
+    dependencies=[Depends(require_metrics_access)],
+    responses={
+        200: {"content": {CONTENT_TYPE_LATEST: {}}, "description": "Prometheus exposition"},
+        **ERROR_RESPONSES,
+    },
+    summary="Prometheus metrics",
+)
 async def metrics(request: Request) -> Response:
     return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
 
-@router.get("/v1/info", response_model=ServerInfo, responses=ERROR_RESPONSES,
-            summary="Policies, defaults and limits of this server")
+@router.get(
+    "/v1/info",
+    response_model=ServerInfo,
+    responses=ERROR_RESPONSES,
+    summary="Policies, defaults and limits of this server",
+)
 async def info(_: CallerDep, settings: SettingsDep) -> ServerInfo:
     from graspbandit.service.app import VERSION
 
-    return ServerInfo(version=VERSION, policies=policy_names(),
-                      default_policy=settings.default_policy or DEFAULT_POLICY,
-                      confidence_policy=settings.confidence_policy, sampler=settings.sampler,
-                      auth=settings.auth_enabled, limits=settings.limits())
+    return ServerInfo(
+        version=VERSION,
+        policies=policy_names(),
+        default_policy=settings.default_policy or DEFAULT_POLICY,
+        confidence_policy=settings.confidence_policy,
+        sampler=settings.sampler,
+        auth=settings.auth_enabled,
+        limits=settings.limits(),
+    )

@@ -28,13 +28,24 @@ def _own_job(job_id: JobId, caller: CallerDep, jobs: JobsDep) -> str:
     return job_id
 
 
-@router.post("", status_code=202, response_model=JobOut, summary="Submit a job",
-             responses={409: {"model": ErrorBody, "description": "Idempotency-Key reused with "
-                                                                 "another body"},
-                        429: {"model": ErrorBody, "description": "too many jobs for this key"},
-                        503: {"model": ErrorBody, "description": "server saturated"}})
-async def submit_job(body: JobCreate, response: Response, caller: CallerDep, jobs: JobsDep,
-                     idempotency_key: IdempotencyKey) -> JobOut:
+@router.post(
+    "",
+    status_code=202,
+    response_model=JobOut,
+    summary="Submit a job",
+    responses={
+        409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
+        429: {"model": ErrorBody, "description": "too many jobs for this key"},
+        503: {"model": ErrorBody, "description": "server saturated"},
+    },
+)
+async def submit_job(
+    body: JobCreate,
+    response: Response,
+    caller: CallerDep,
+    jobs: JobsDep,
+    idempotency_key: IdempotencyKey,
+) -> JobOut:
     """Returns the job (``queued``) at once; poll it, stream its events or wait
     with ``POST /v1/plan``. With an ``Idempotency-Key`` a retried submit returns
     the job the first one made."""
@@ -44,12 +55,16 @@ async def submit_job(body: JobCreate, response: Response, caller: CallerDep, job
 
 
 @router.get("", response_model=JobList, summary="The caller's jobs, newest first")
-async def list_jobs(caller: CallerDep, jobs: JobsDep, settings: SettingsDep,
-                    limit: Annotated[int, Query(ge=1, le=1000)] = 20,
-                    cursor: Annotated[str | None, Query(max_length=32,
-                                                        description="next_cursor of the "
-                                                                    "previous page")] = None,
-                    status: JobStatus | None = None) -> JobList:
+async def list_jobs(
+    caller: CallerDep,
+    jobs: JobsDep,
+    settings: SettingsDep,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 20,
+    cursor: Annotated[
+        str | None, Query(max_length=32, description="next_cursor of the previous page")
+    ] = None,
+    status: JobStatus | None = None,
+) -> JobList:
     if limit > settings.max_page_size:
         raise ApiError.limit(422, "query.limit", f"at most {settings.max_page_size} per page")
     items, nxt = jobs.list(caller.owner, limit=limit, cursor=cursor, status=status)
@@ -62,18 +77,29 @@ async def get_job(job_id: JobId, caller: CallerDep, jobs: JobsDep) -> JobOut:
 
 
 @router.get("/{job_id}/arms", response_model=ArmsOut, summary="Every arm's statistics")
-async def get_arms(job_id: JobId, caller: CallerDep, jobs: JobsDep,
-                   lines: Annotated[bool, Query(description="include each grasp plan's "
-                                                            "lines")] = False) -> ArmsOut:
+async def get_arms(
+    job_id: JobId,
+    caller: CallerDep,
+    jobs: JobsDep,
+    lines: Annotated[bool, Query(description="include each grasp plan's lines")] = False,
+) -> ArmsOut:
     return jobs.arms(job_id, caller.owner, include_lines=lines)
 
 
-@router.get("/{job_id}/events", response_class=EventSourceResponse,
-            summary="Server-sent anytime snapshots until the job ends",
-            responses={200: {"description": "`event: snapshot` with a JobOut while the job "
-                                            "runs, then one `event: end` with the final one"}})
-async def job_events(job_id: Annotated[str, Depends(_own_job)], caller: CallerDep,
-                     jobs: JobsDep) -> AsyncIterator[ServerSentEvent]:
+@router.get(
+    "/{job_id}/events",
+    response_class=EventSourceResponse,
+    summary="Server-sent anytime snapshots until the job ends",
+    responses={
+        200: {
+            "description": "`event: snapshot` with a JobOut while the job "
+            "runs, then one `event: end` with the final one"
+        }
+    },
+)
+async def job_events(
+    job_id: Annotated[str, Depends(_own_job)], caller: CallerDep, jobs: JobsDep
+) -> AsyncIterator[ServerSentEvent]:
     async for kind, out in jobs.events(job_id, caller.owner):
         yield ServerSentEvent(data=out, event=kind, id=str(out.samples))
 

@@ -11,13 +11,19 @@ from graspbandit.service.routes.deps import CallerDep, IdempotencyKey, JobsDep
 router = APIRouter(prefix="/v1", tags=["plan"], responses=ERROR_RESPONSES)
 
 
-@router.post("/plan", response_model=JobOut, summary="Plan a grasp: submit and wait",
-             responses={409: {"model": ErrorBody, "description": "Idempotency-Key reused with "
-                                                                 "another body"},
-                        429: {"model": ErrorBody, "description": "too many jobs for this key"},
-                        503: {"model": ErrorBody, "description": "server saturated"}})
-async def plan(body: JobCreate, caller: CallerDep, jobs: JobsDep,
-               idempotency_key: IdempotencyKey) -> JobOut:
+@router.post(
+    "/plan",
+    response_model=JobOut,
+    summary="Plan a grasp: submit and wait",
+    responses={
+        409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
+        429: {"model": ErrorBody, "description": "too many jobs for this key"},
+        503: {"model": ErrorBody, "description": "server saturated"},
+    },
+)
+async def plan(
+    body: JobCreate, caller: CallerDep, jobs: JobsDep, idempotency_key: IdempotencyKey
+) -> JobOut:
     """The same body as ``POST /v1/jobs``; blocks until the job stops (its
     deadline, budget or confidence target) and returns the final result."""
     row = await jobs.submit(caller.owner, body, idempotency_key)

@@ -20,12 +20,21 @@ _GRASPS = TypeAdapter(list[GraspIn])
 MAX_DRAWN_GRASPS = 50
 
 
-@router.post("", status_code=201, response_model=ShapeOut,
-             responses={200: {"model": ShapeOut, "description": "identical observations were "
-                                                               "fitted before: the cached fit"}},
-             summary="Fit observations (or find the identical fit)")
-async def create_shape(body: ShapeCreate, response: Response, caller: CallerDep,
-                       shapes: ShapesDep) -> ShapeOut:
+@router.post(
+    "",
+    status_code=201,
+    response_model=ShapeOut,
+    responses={
+        200: {
+            "model": ShapeOut,
+            "description": "identical observations were fitted before: the cached fit",
+        }
+    },
+    summary="Fit observations (or find the identical fit)",
+)
+async def create_shape(
+    body: ShapeCreate, response: Response, caller: CallerDep, shapes: ShapesDep
+) -> ShapeOut:
     """Fit the GPIS to ``observations``; ``gp`` parameters left out are fitted.
 
     Returns the full fitted ``gp`` (it rebuilds the same posterior), the
@@ -44,20 +53,31 @@ async def get_shape(shape_id: ShapeId, caller: CallerDep, shapes: ShapesDep) -> 
     return shapes.to_out(shapes.get(shape_id, caller.owner), cached=True)
 
 
-@router.get("/{shape_id}/image.png", response_class=Response,
-            responses={200: {"content": {"image/png": {}}, "description": "the GPIS picture"}},
-            summary="The GPIS picture (paper Figs. 5 and 7)")
+@router.get(
+    "/{shape_id}/image.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}, "description": "the GPIS picture"}},
+    summary="The GPIS picture (paper Figs. 5 and 7)",
+)
 async def shape_image(
-        shape_id: ShapeId, caller: CallerDep, shapes: ShapesDep, jobs: JobsDep,
-        settings: SettingsDep,
-        job: Annotated[str | None, Query(max_length=128,
-                                         description="draw this job's top grasps")] = None,
-        top: Annotated[int, Query(ge=1, le=20, description="how many of the job's top")] = 5,
-        grasps: Annotated[str | None, Query(
-            max_length=65536, description="JSON list of grasp plans to draw, "
-                                          "e.g. [{\"lines\": [[[ax, ay], [bx, by]], ...]}]")
-                          ] = None,
-        samples: Annotated[int, Query(ge=0, le=32, description="sampled outlines")] = 12,
+    shape_id: ShapeId,
+    caller: CallerDep,
+    shapes: ShapesDep,
+    jobs: JobsDep,
+    settings: SettingsDep,
+    job: Annotated[
+        str | None, Query(max_length=128, description="draw this job's top grasps")
+    ] = None,
+    top: Annotated[int, Query(ge=1, le=20, description="how many of the job's top")] = 5,
+    grasps: Annotated[
+        str | None,
+        Query(
+            max_length=65536,
+            description="JSON list of grasp plans to draw, "
+            'e.g. [{"lines": [[[ax, ay], [bx, by]], ...]}]',
+        ),
+    ] = None,
+    samples: Annotated[int, Query(ge=0, le=32, description="sampled outlines")] = 12,
 ) -> Response:
     """The posterior mean surface and its zero level set, a spread of sampled
     outlines, the unobserved cells, the centre of mass and optional grasps
@@ -68,8 +88,12 @@ async def shape_image(
     if job is not None:
         out = jobs.job_out(job, caller.owner)
         if out.shape_id != shape_id:
-            raise ApiError(422, "invalid_request", f"job {job} is not on shape {shape_id}",
-                           [("query.job", "belongs to another shape")])
+            raise ApiError(
+                422,
+                "invalid_request",
+                f"job {job} is not on shape {shape_id}",
+                [("query.job", "belongs to another shape")],
+            )
         for arm in out.top[:top]:
             if arm.lines is not None:
                 plans.append(np.asarray(arm.lines, dtype=float))
@@ -80,14 +104,19 @@ async def shape_image(
         except PydanticValidationError as exc:
             err = exc.errors()[0]
             loc = format_loc(("query", "grasps", *err["loc"]))
-            raise ApiError(422, "invalid_request", f"{loc}: {err['msg']}",
-                           [(loc, err["msg"])]) from None
+            raise ApiError(
+                422, "invalid_request", f"{loc}: {err['msg']}", [(loc, err["msg"])]
+            ) from None
         if len(extra) > MAX_DRAWN_GRASPS:
-            raise ApiError.limit(422, "query.grasps", f"at most {MAX_DRAWN_GRASPS} grasps "
-                                                      "are drawn")
+            raise ApiError.limit(
+                422, "query.grasps", f"at most {MAX_DRAWN_GRASPS} grasps are drawn"
+            )
         for i, g in enumerate(extra):
             plans.append(np.asarray(g.lines, dtype=float))
             labels.append(str(i))
     png, drawn = await shapes.render(shape_id, plans, labels, samples)
-    return Response(png, media_type="image/png",
-                    headers={"X-Shape-Samples": str(drawn), "Cache-Control": "private, max-age=60"})
+    return Response(
+        png,
+        media_type="image/png",
+        headers={"X-Shape-Samples": str(drawn), "Cache-Control": "private, max-age=60"},
+    )

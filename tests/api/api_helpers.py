@@ -31,9 +31,14 @@ REPO = Path(__file__).resolve().parents[2]
 def grid_observations(n: int = 12, seed: int = 0) -> dict[str, Any]:
     """The half-occluded ellipse of ``builders`` as wire grid observations."""
     o = ellipse_observations(n, seed=seed)
-    return {"kind": "grid", "sdf": o.sdf.tolist(), "origin": [0.0, 0.0],
-            "resolution": o.workspace.resolution, "observed": o.observed.tolist(),
-            "noise": 0.003**2}
+    return {
+        "kind": "grid",
+        "sdf": o.sdf.tolist(),
+        "origin": [0.0, 0.0],
+        "resolution": o.workspace.resolution,
+        "observed": o.observed.tolist(),
+        "noise": 0.003**2,
+    }
 
 
 _GP: dict[int, dict[str, Any]] = {}
@@ -64,23 +69,35 @@ def two_finger_grasps(count: int, seed: int = 0) -> list[dict[str, Any]]:
         d = np.array([np.cos(t), np.sin(t)])
         p = np.array([-d[1], d[0]]) * rng.uniform(-0.02, 0.02)
         c = np.array([0.15, 0.15])
-        out.append({"lines": [[(c + 0.13 * d + p).tolist(), (c + p).tolist()],
-                              [(c - 0.13 * d + p).tolist(), (c + p).tolist()]]})
+        out.append(
+            {
+                "lines": [
+                    [(c + 0.13 * d + p).tolist(), (c + p).tolist()],
+                    [(c - 0.13 * d + p).tolist(), (c + p).tolist()],
+                ]
+            }
+        )
     return out
 
 
 def job_body(shape: dict[str, Any], **fields: Any) -> dict[str, Any]:
     """A job on ``shape``; its six arms are copies of one grasp, so none is ever eliminated
     and a job with a deadline runs until it."""
-    body: dict[str, Any] = {"shape": shape, "grasps": two_finger_grasps(1) * 6,
-                            "budget": {"deadline_s": 0.5}}
+    body: dict[str, Any] = {
+        "shape": shape,
+        "grasps": two_finger_grasps(1) * 6,
+        "budget": {"deadline_s": 0.5},
+    }
     body.update(fields)
     return body
 
 
 def settings(tmp_path: Path, **overrides: Any) -> Settings:
-    base: dict[str, Any] = {"db": str(tmp_path / "graspbandit.db"),
-                            "checkpoint_interval_s": 0.2, "snapshot_interval_s": 0.05}
+    base: dict[str, Any] = {
+        "db": str(tmp_path / "graspbandit.db"),
+        "checkpoint_interval_s": 0.2,
+        "snapshot_interval_s": 0.05,
+    }
     base.update(overrides)
     return Settings(**base)
 
@@ -92,14 +109,20 @@ async def serve(s: Settings, api_key: str | None = None) -> AsyncIterator[httpx.
     headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
     async with app.router.lifespan_context(app):
         transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://testserver",
-                                     headers=headers, timeout=60.0) as client:
+        async with httpx.AsyncClient(
+            transport=transport, base_url="http://testserver", headers=headers, timeout=60.0
+        ) as client:
             client.app = app  # type: ignore[attr-defined]
             yield client
 
 
-async def wait_for(client: httpx.AsyncClient, job_id: str, *, statuses: tuple[str, ...] = (
-        "done", "failed", "cancelled"), timeout: float = 30.0) -> dict[str, Any]:
+async def wait_for(
+    client: httpx.AsyncClient,
+    job_id: str,
+    *,
+    statuses: tuple[str, ...] = ("done", "failed", "cancelled"),
+    timeout: float = 30.0,
+) -> dict[str, Any]:
     """Poll a job until its status is one of ``statuses``."""
     end = time.monotonic() + timeout
     while True:
@@ -131,11 +154,18 @@ class UvicornProcess:
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self, timeout: float = 60.0) -> UvicornProcess:
-        code = ("from graspbandit.service.app import run_server; "
-                f"run_server(host='127.0.0.1', port={self.port}, log_level='warning')")
+        code = (
+            "from graspbandit.service.app import run_server; "
+            f"run_server(host='127.0.0.1', port={self.port}, log_level='warning')"
+        )
         out = self.log.open("ab")
-        self.proc = subprocess.Popen([sys.executable, "-c", code], env=self.env, cwd=REPO,
-                                     stdout=out, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", code],
+            env=self.env,
+            cwd=REPO,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if self.proc.poll() is not None:
@@ -192,10 +222,10 @@ class GatedBackend:
     def size(self) -> int:
         return self.inner.size
 
-    def sampler(self, evaluator: Any, *, job_id: str, shared: bool = False,
-                deadline_s: float | None = None) -> Any:
-        return self.inner.sampler(evaluator, job_id=job_id, shared=shared,
-                                  deadline_s=deadline_s)
+    def sampler(
+        self, evaluator: Any, *, job_id: str, shared: bool = False, deadline_s: float | None = None
+    ) -> Any:
+        return self.inner.sampler(evaluator, job_id=job_id, shared=shared, deadline_s=deadline_s)
 
     def release(self, sampler: Any) -> None:
         self.inner.release(sampler)

@@ -16,8 +16,14 @@ from graspbandit.service.settings import Settings
 
 async def test_calls_need_a_key(api: httpx.AsyncClient) -> None:
     bare = {"Authorization": ""}
-    for method, path in (("GET", "/v1/jobs"), ("POST", "/v1/shapes"), ("GET", "/v1/info"),
-                         ("GET", "/v1/jobs/job_x"), ("POST", "/v1/plan"), ("GET", "/metrics")):
+    for method, path in (
+        ("GET", "/v1/jobs"),
+        ("POST", "/v1/shapes"),
+        ("GET", "/v1/info"),
+        ("GET", "/v1/jobs/job_x"),
+        ("POST", "/v1/plan"),
+        ("GET", "/metrics"),
+    ):
         r = await api.request(method, path, headers=bare)
         assert r.status_code == 401, (method, path)
         assert r.headers["www-authenticate"] == "Bearer"
@@ -37,12 +43,17 @@ async def test_probes_and_docs_are_open(api: httpx.AsyncClient) -> None:
 
 
 async def test_jobs_belong_to_their_key(api: httpx.AsyncClient, shape: dict) -> None:
-    job = (await api.post("/v1/jobs", json=job_body({"id": shape["id"]},
-                                                    budget={"samples": 50}))).json()
+    job = (
+        await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"samples": 50}))
+    ).json()
     await wait_for(api, job["id"])
     bob = {"Authorization": f"Bearer {OTHER_KEY}"}
-    for path in (f"/v1/jobs/{job['id']}", f"/v1/jobs/{job['id']}/arms",
-                 f"/v1/jobs/{job['id']}/events", f"/v1/shapes/{shape['id']}"):
+    for path in (
+        f"/v1/jobs/{job['id']}",
+        f"/v1/jobs/{job['id']}/arms",
+        f"/v1/jobs/{job['id']}/events",
+        f"/v1/shapes/{shape['id']}",
+    ):
         assert (await api.get(path, headers=bob)).status_code == 404, path
     assert (await api.delete(f"/v1/jobs/{job['id']}", headers=bob)).status_code == 404
     assert (await api.get("/v1/jobs", headers=bob)).json()["items"] == []
@@ -61,7 +72,8 @@ async def test_keys_are_stored_hashed(tmp_path) -> None:
         assert (await api.get("/v1/jobs")).status_code == 200
     db = sqlite3.connect(s.db)
     assert [r[0] for r in db.execute("SELECT hash FROM api_keys")] == [
-        hashlib.sha256(KEY.encode()).hexdigest()]
+        hashlib.sha256(KEY.encode()).hexdigest()
+    ]
     db.close()
     raw = b"".join(p.read_bytes() for p in tmp_path.iterdir() if p.is_file())
     assert KEY.encode() not in raw
@@ -71,8 +83,9 @@ async def test_hashed_keys_in_settings(tmp_path) -> None:
     digest = hashlib.sha256(OTHER_KEY.encode()).hexdigest()
     async with serve(settings(tmp_path, api_key_hashes=[digest]), OTHER_KEY) as api:
         assert (await api.get("/v1/jobs")).status_code == 200
-        assert (await api.get("/v1/jobs", headers={"Authorization": f"Bearer {KEY}"})
-                ).status_code == 401
+        assert (
+            await api.get("/v1/jobs", headers={"Authorization": f"Bearer {KEY}"})
+        ).status_code == 401
 
 
 async def test_public_metrics(tmp_path) -> None:

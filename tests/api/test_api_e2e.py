@@ -25,8 +25,12 @@ AUTH = {"Authorization": f"Bearer {KEY}"}
 
 
 def server_env(tmp_path: Path, **extra: str) -> dict[str, str]:
-    return {"GRASPBANDIT_DB": str(tmp_path / "graspbandit.db"), "GRASPBANDIT_API_KEYS": KEY,
-            "GRASPBANDIT_CHECKPOINT_INTERVAL_S": "0.2", **extra}
+    return {
+        "GRASPBANDIT_DB": str(tmp_path / "graspbandit.db"),
+        "GRASPBANDIT_API_KEYS": KEY,
+        "GRASPBANDIT_CHECKPOINT_INTERVAL_S": "0.2",
+        **extra,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +53,9 @@ def test_events_stream_live_over_http(server: UvicornProcess) -> None:
                 if line.startswith("event:"):
                     kind = line.split(":", 1)[1].strip()
                 elif line.startswith("data:"):
-                    arrivals.append((time.monotonic() - t0, kind,
-                                     json.loads(line.split(":", 1)[1])))
+                    arrivals.append(
+                        (time.monotonic() - t0, kind, json.loads(line.split(":", 1)[1]))
+                    )
     assert arrivals[-1][1] == "end" and arrivals[-1][2]["status"] == "done"
     running = [t for t, k, e in arrivals if k == "snapshot" and e["samples"] > 0]
     assert running and running[0] < 1.0  # snapshots arrive while the job runs
@@ -63,8 +68,9 @@ def test_client_against_server(server: UvicornProcess) -> None:
     with Client(server.url, api_key=KEY) as client:
         assert client.ready()
         shape = client.create_shape(shape_body()["observations"], gp=shape_body()["gp"])
-        job = client.submit(shape=shape.id, grasps=job_body({})["grasps"],
-                            budget={"deadline_s": 0.6})
+        job = client.submit(
+            shape=shape.id, grasps=job_body({})["grasps"], budget={"deadline_s": 0.6}
+        )
         final = job.wait(timeout=30, stream=True)
         assert final.status == "done" and final.best is not None
         assert len(client.get_arms(final.id).arms) == 6
@@ -87,19 +93,18 @@ def test_restart_resumes_from_the_checkpoint(tmp_path: Path) -> None:
     try:
         with httpx.Client(base_url=first.url, headers=AUTH, timeout=30) as c:
             sid = c.post("/v1/shapes", json=shape_body()).json()["id"]
-            quick = c.post("/v1/plan", json=job_body({"id": sid},
-                                                     budget={"samples": 300})).json()
+            quick = c.post("/v1/plan", json=job_body({"id": sid}, budget={"samples": 300})).json()
             assert quick["status"] == "done"
-            long = c.post("/v1/jobs", json=job_body({"id": sid}, budget={
-                "deadline_s": 4.0})).json()
+            long = c.post("/v1/jobs", json=job_body({"id": sid}, budget={"deadline_s": 4.0})).json()
             while c.get(f"/v1/jobs/{long['id']}").json()["elapsed_s"] < 1.0:
                 time.sleep(0.05)
         first.kill()  # mid-job, no shutdown hook: only the periodic checkpoints remain
     finally:
         first.kill()
     db = sqlite3.connect(env["GRASPBANDIT_DB"])
-    status, ckpt = db.execute("SELECT status, checkpoint FROM jobs WHERE id = ?",
-                              (long["id"],)).fetchone()
+    status, ckpt = db.execute(
+        "SELECT status, checkpoint FROM jobs WHERE id = ?", (long["id"],)
+    ).fetchone()
     db.close()
     assert status == "running" and ckpt is not None
     saved = json.loads(ckpt)
@@ -143,21 +148,22 @@ def test_ray_pool_backend(tmp_path: Path) -> None:
                 assert ready.status_code == 503 and ready.json()["ready"] is False
                 assert time.monotonic() < end, ready.json()
                 time.sleep(0.2)
-            assert ready.json() == {"ready": True, "sampler": "ray", "pool_size": 2,
-                                    "detail": None}
+            assert ready.json() == {"ready": True, "sampler": "ray", "pool_size": 2, "detail": None}
             sid = c.post("/v1/shapes", json=shape_body()).json()["id"]
             t0 = time.monotonic()
-            out = c.post("/v1/plan", json=job_body({"id": sid},
-                                                   budget={"deadline_s": 0.5})).json()
+            out = c.post("/v1/plan", json=job_body({"id": sid}, budget={"deadline_s": 0.5})).json()
             assert time.monotonic() - t0 < 0.5 * 1.1 + 0.05 + 0.5  # + the first job's set-up
             assert out["status"] == "done" and out["samples"] > 0
             assert out["settings"]["sampler"] == "ray"
             # A plan keeps fixed batches; a job with the default (60-s) deadline
             # sizes them from the pool's measured cost: far fewer than 1,024-pull ones.
             assert (out["settings"]["batch_size"], out["settings"]["max_batch_size"]) == (
-                1024, None)
-            budget = c.post("/v1/plan", json=job_body({"id": sid},
-                                                      budget={"samples": 200_000})).json()
+                1024,
+                None,
+            )
+            budget = c.post(
+                "/v1/plan", json=job_body({"id": sid}, budget={"samples": 200_000})
+            ).json()
             assert budget["samples"] == 200_000 and budget["stop_reason"] == "budget"
             assert budget["settings"]["max_batch_size"] == 65_536
             assert budget["batches"] <= 50, budget["batches"]  # 196 at 1,024 pulls
@@ -171,16 +177,18 @@ def test_an_oversized_body_gets_its_413_not_a_reset(server: UvicornProcess) -> N
 
     async def send() -> list[httpx.Response]:
         async with httpx.AsyncClient(base_url=server.url, headers=AUTH, timeout=30) as c:
-            fixed = [await c.post("/v1/plan", content=body,
-                                  headers={"Content-Type": "application/json"})
-                     for _ in range(2)]
+            fixed = [
+                await c.post("/v1/plan", content=body, headers={"Content-Type": "application/json"})
+                for _ in range(2)
+            ]
 
             async def chunks():  # no Content-Length: the limit trips while streaming
                 for i in range(0, len(body), 2**20):
-                    yield body[i:i + 2**20]
+                    yield body[i : i + 2**20]
 
-            streamed = await c.post("/v1/plan", content=chunks(),
-                                    headers={"Content-Type": "application/json"})
+            streamed = await c.post(
+                "/v1/plan", content=chunks(), headers={"Content-Type": "application/json"}
+            )
             return [*fixed, streamed]
 
     for r in asyncio.run(send()):

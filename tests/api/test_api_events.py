@@ -23,8 +23,9 @@ async def read_events(api: httpx.AsyncClient, job_id: str) -> list[tuple[str, di
 
 
 async def test_stream_until_the_job_ends(api: httpx.AsyncClient, shape: dict) -> None:
-    job = (await api.post("/v1/jobs", json=job_body({"id": shape["id"]},
-                                                    budget={"deadline_s": 0.8}))).json()
+    job = (
+        await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"deadline_s": 0.8}))
+    ).json()
     events = await read_events(api, job["id"])
     kinds = [k for k, _ in events]
     assert kinds[-1] == "end" and kinds.count("end") == 1
@@ -37,8 +38,9 @@ async def test_stream_until_the_job_ends(api: httpx.AsyncClient, shape: dict) ->
 
 
 async def test_a_finished_job_streams_its_result(api: httpx.AsyncClient, shape: dict) -> None:
-    job = (await api.post("/v1/jobs", json=job_body({"id": shape["id"]},
-                                                    budget={"samples": 64}))).json()
+    job = (
+        await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"samples": 64}))
+    ).json()
     await wait_for(api, job["id"])
     events = await read_events(api, job["id"])
     assert [k for k, _ in events] == ["end"] and events[0][1]["samples"] == 64

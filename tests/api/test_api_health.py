@@ -29,8 +29,12 @@ async def test_ready_once_the_sampler_is_up(tmp_path, gated) -> None:
         assert (await api.get("/healthz")).status_code == 200
         r = await api.get("/readyz")
         assert r.status_code == 503
-        assert r.json() == {"ready": False, "sampler": "local", "pool_size": 0,
-                            "detail": "sampler starting"}
+        assert r.json() == {
+            "ready": False,
+            "sampler": "local",
+            "pool_size": 0,
+            "detail": "sampler starting",
+        }
         sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
         r = await api.post("/v1/plan", json=job_body({"id": sid}))
         assert r.status_code == 503 and r.json()["code"] == "not_ready"
@@ -64,23 +68,32 @@ def test_backends_load_on_demand() -> None:
 
 
 def test_the_app_does_not_import_ray() -> None:
-    code = ("import sys; from graspbandit.service.app import create_app; create_app(); "
-            "assert 'ray' not in sys.modules, 'ray imported'")
-    subprocess.run([sys.executable, "-c", code], check=True, env={
-        **os.environ, "GRASPBANDIT_DB": ":memory:"})
+    code = (
+        "import sys; from graspbandit.service.app import create_app; create_app(); "
+        "assert 'ray' not in sys.modules, 'ray imported'"
+    )
+    subprocess.run(
+        [sys.executable, "-c", code], check=True, env={**os.environ, "GRASPBANDIT_DB": ":memory:"}
+    )
 
 
 async def test_metrics_after_a_job(api: httpx.AsyncClient, shape: dict) -> None:
     await api.post("/v1/plan", json=job_body({"id": shape["id"]}, budget={"samples": 512}))
     text = (await api.get("/metrics")).text
-    for line in ('graspbandit_jobs{status="done"} 1.0', "graspbandit_samples_total 512.0",
-                 "graspbandit_jobs_submitted_total 1.0",
-                 'graspbandit_jobs_finished_total{status="done",stop_reason="budget"} 1.0',
-                 "graspbandit_pool_ready 1.0", "graspbandit_jobs_running 0.0"):
+    for line in (
+        'graspbandit_jobs{status="done"} 1.0',
+        "graspbandit_samples_total 512.0",
+        "graspbandit_jobs_submitted_total 1.0",
+        'graspbandit_jobs_finished_total{status="done",stop_reason="budget"} 1.0',
+        "graspbandit_pool_ready 1.0",
+        "graspbandit_jobs_running 0.0",
+    ):
         assert line in text, line
     assert "graspbandit_samples_per_second" in text
-    assert 'graspbandit_request_duration_seconds_count{method="POST",route="/v1/plan",' \
-           'status="200"} 1.0' in text
+    assert (
+        'graspbandit_request_duration_seconds_count{method="POST",route="/v1/plan",'
+        'status="200"} 1.0' in text
+    )
     latency = [ln for ln in text.splitlines() if ln.startswith("graspbandit_request_")]
     assert not any("shp_" in ln or "job_" in ln for ln in latency)  # templates, not ids
 
@@ -94,9 +107,19 @@ async def test_info(api: httpx.AsyncClient) -> None:
 
 async def test_openapi_lists_the_fixed_names(api: httpx.AsyncClient) -> None:
     paths = (await api.get("/openapi.json")).json()["paths"]
-    for path in ("/v1/shapes", "/v1/shapes/{shape_id}", "/v1/shapes/{shape_id}/image.png",
-                 "/v1/jobs", "/v1/jobs/{job_id}", "/v1/jobs/{job_id}/arms",
-                 "/v1/jobs/{job_id}/events", "/v1/plan", "/healthz", "/readyz", "/metrics"):
+    for path in (
+        "/v1/shapes",
+        "/v1/shapes/{shape_id}",
+        "/v1/shapes/{shape_id}/image.png",
+        "/v1/jobs",
+        "/v1/jobs/{job_id}",
+        "/v1/jobs/{job_id}/arms",
+        "/v1/jobs/{job_id}/events",
+        "/v1/plan",
+        "/healthz",
+        "/readyz",
+        "/metrics",
+    ):
         assert path in paths, path
     assert set(paths["/v1/jobs/{job_id}"]) == {"get", "delete"}
     assert (await api.get("/docs")).status_code == 200
@@ -112,7 +135,8 @@ async def test_local_backend_rewards_equal_the_local_sampler(ellipse_gpis) -> No
     plans = [np.asarray(g["lines"]) for g in two_finger_grasps(5, seed=2)]
     arms, counts = np.array([0, 3, 4]), np.array([7, 2, 5])
     reference = await LocalSampler(GraspEvaluator(ellipse_gpis, plans)).sample(
-        arms, counts, batch_seed(3, 1))
+        arms, counts, batch_seed(3, 1)
+    )
     backend = load_backend(Settings(db=":memory:"))
     await backend.start()
     try:

@@ -35,8 +35,7 @@ async def test_submit_returns_at_once_then_finishes(api: httpx.AsyncClient, shap
 
 
 async def test_inline_shape_and_generated_grasps(api: httpx.AsyncClient) -> None:
-    body = {"shape": shape_body(), "generate": {"count": 5, "seed": 3},
-            "budget": {"samples": 400}}
+    body = {"shape": shape_body(), "generate": {"count": 5, "seed": 3}, "budget": {"samples": 400}}
     job = (await api.post("/v1/jobs", json=body)).json()
     done = await wait_for(api, job["id"])
     assert done["status"] == "done" and done["stop_reason"] == "budget"
@@ -47,8 +46,9 @@ async def test_inline_shape_and_generated_grasps(api: httpx.AsyncClient) -> None
 
 
 async def test_arms_list_every_arm(api: httpx.AsyncClient, shape: dict) -> None:
-    job = (await api.post("/v1/jobs", json=job_body({"id": shape["id"]},
-                                                    budget={"samples": 300}))).json()
+    job = (
+        await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"samples": 300}))
+    ).json()
     done = await wait_for(api, job["id"])
     r = await api.get(f"/v1/jobs/{job['id']}/arms")
     assert r.status_code == 200
@@ -72,8 +72,7 @@ async def test_seeded_jobs_are_reproducible(api: httpx.AsyncClient, shape: dict)
 async def test_list_is_paginated_and_filtered(api: httpx.AsyncClient, shape: dict) -> None:
     ids = []
     for _ in range(3):
-        r = await api.post("/v1/jobs", json=job_body({"id": shape["id"]},
-                                                     budget={"samples": 50}))
+        r = await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"samples": 50}))
         ids.append(r.json()["id"])
     for i in ids:
         await wait_for(api, i)
@@ -90,8 +89,9 @@ async def test_list_is_paginated_and_filtered(api: httpx.AsyncClient, shape: dic
 
 
 async def test_cancel_keeps_the_anytime_answer(api: httpx.AsyncClient, shape: dict) -> None:
-    job = (await api.post("/v1/jobs", json=job_body({"id": shape["id"]},
-                                                    budget={"deadline_s": 30}))).json()
+    job = (
+        await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"deadline_s": 30}))
+    ).json()
     await wait_for(api, job["id"], statuses=("running",))
     while (await api.get(f"/v1/jobs/{job['id']}")).json()["samples"] == 0:
         await asyncio.sleep(0.05)
@@ -131,39 +131,57 @@ async def test_unknown_ids(api: httpx.AsyncClient) -> None:
     assert r.status_code == 404 and r.json()["details"][0]["field"] == "body.shape.id"
 
 
-@pytest.mark.parametrize(("fields", "field"), [
-    ({"policy": "nope"}, "body.policy"),
-    ({"policy_params": {"beta": 2.0}}, "body.policy_params.beta"),
-    ({"policy_params": {"bogus": 1}}, "body.policy_params"),
-    ({"policy": "successive_elimination", "confidence": {"epsilon": 0.1}}, "body.policy"),
-    ({"confidence": {"epsilon": 0.1}, "policy_params": {"delta": 0.1}},
-     "body.policy_params.delta"),
-    ({"friction": -1}, "body.friction"),
-    ({"generate": {"count": 3}}, "body"),
-    ({"grasps": [{"lines": [[[0, 0], [0, 0]], [[1, 1], [0, 0]]]}]}, "body.grasps[0]"),
-    ({"grasps": [{"lines": [[[0, 0], [1, 1]]]}]}, "body.grasps[0].lines"),
-    ({"budget": {"deadline_s": 0}}, "body.budget.deadline_s"),
-    ({"confidence": {"delta": 1.5}}, "body.confidence.delta"),
-])
-async def test_bad_jobs_name_the_field(api: httpx.AsyncClient, shape: dict, fields: dict,
-                                       field: str) -> None:
+@pytest.mark.parametrize(
+    ("fields", "field"),
+    [
+        ({"policy": "nope"}, "body.policy"),
+        ({"policy_params": {"beta": 2.0}}, "body.policy_params.beta"),
+        ({"policy_params": {"bogus": 1}}, "body.policy_params"),
+        ({"policy": "successive_elimination", "confidence": {"epsilon": 0.1}}, "body.policy"),
+        (
+            {"confidence": {"epsilon": 0.1}, "policy_params": {"delta": 0.1}},
+            "body.policy_params.delta",
+        ),
+        ({"friction": -1}, "body.friction"),
+        ({"generate": {"count": 3}}, "body"),
+        ({"grasps": [{"lines": [[[0, 0], [0, 0]], [[1, 1], [0, 0]]]}]}, "body.grasps[0]"),
+        ({"grasps": [{"lines": [[[0, 0], [1, 1]]]}]}, "body.grasps[0].lines"),
+        ({"budget": {"deadline_s": 0}}, "body.budget.deadline_s"),
+        ({"confidence": {"delta": 1.5}}, "body.confidence.delta"),
+    ],
+)
+async def test_bad_jobs_name_the_field(
+    api: httpx.AsyncClient, shape: dict, fields: dict, field: str
+) -> None:
     r = await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, **fields))
     assert r.status_code == 422, r.text
     assert r.json()["details"][0]["field"] == field, r.json()
 
 
-@pytest.mark.parametrize(("fields", "status", "field"), [
-    ({"grasps": two_finger_grasps(9)}, 413, "body.grasps"),
-    ({"grasps": None, "generate": {"count": 9}}, 413, "body.generate.count"),
-    ({"grasps": [{"lines": [[[0.0, 0.1 * i], [0.15, 0.15]] for i in range(4)]}]}, 422,
-     "body.grasps[0].lines"),
-    ({"line_points": 61}, 422, "body.line_points"),
-    ({"budget": {"samples": 10_001}}, 422, "body.budget.samples"),
-    ({"budget": {"deadline_s": 5.5}}, 422, "body.budget.deadline_s"),
-])
+@pytest.mark.parametrize(
+    ("fields", "status", "field"),
+    [
+        ({"grasps": two_finger_grasps(9)}, 413, "body.grasps"),
+        ({"grasps": None, "generate": {"count": 9}}, 413, "body.generate.count"),
+        (
+            {"grasps": [{"lines": [[[0.0, 0.1 * i], [0.15, 0.15]] for i in range(4)]}]},
+            422,
+            "body.grasps[0].lines",
+        ),
+        ({"line_points": 61}, 422, "body.line_points"),
+        ({"budget": {"samples": 10_001}}, 422, "body.budget.samples"),
+        ({"budget": {"deadline_s": 5.5}}, 422, "body.budget.deadline_s"),
+    ],
+)
 async def test_limits(tmp_path, fields: dict, status: int, field: str) -> None:
-    s = settings(tmp_path, max_grasps=8, max_lines_per_grasp=3, max_line_points=60,
-                 max_budget_samples=10_000, max_deadline_s=5.0)
+    s = settings(
+        tmp_path,
+        max_grasps=8,
+        max_lines_per_grasp=3,
+        max_line_points=60,
+        max_budget_samples=10_000,
+        max_deadline_s=5.0,
+    )
     async with serve(s) as api:
         sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
         r = await api.post("/v1/jobs", json=job_body({"id": sid}, **fields))
@@ -182,8 +200,9 @@ async def test_total_lines_limit(tmp_path) -> None:
 async def test_concurrent_jobs_per_key(tmp_path) -> None:
     async with serve(settings(tmp_path, max_jobs_per_key=1, retry_after_s=3)) as api:
         sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
-        first = (await api.post("/v1/jobs", json=job_body({"id": sid}, budget={
-            "deadline_s": 30}))).json()
+        first = (
+            await api.post("/v1/jobs", json=job_body({"id": sid}, budget={"deadline_s": 30}))
+        ).json()
         r = await api.post("/v1/jobs", json=job_body({"id": sid}))
         assert r.status_code == 429 and r.headers["retry-after"] == "3"
         assert r.json()["code"] == "too_many_jobs"
@@ -215,8 +234,9 @@ async def test_queueing_and_saturation(tmp_path) -> None:
 async def test_cancel_a_queued_job(tmp_path) -> None:
     async with serve(settings(tmp_path, max_running_jobs=1, admission_max_wait=0)) as api:
         sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
-        a = (await api.post("/v1/jobs", json=job_body({"id": sid}, budget={
-            "deadline_s": 30}))).json()
+        a = (
+            await api.post("/v1/jobs", json=job_body({"id": sid}, budget={"deadline_s": 30}))
+        ).json()
         b = (await api.post("/v1/jobs", json=job_body({"id": sid}))).json()
         r = await api.delete(f"/v1/jobs/{b['id']}")
         assert r.json()["status"] == "cancelled" and r.json()["samples"] == 0
@@ -226,8 +246,12 @@ async def test_cancel_a_queued_job(tmp_path) -> None:
 async def test_confidence_target(api: httpx.AsyncClient, shape: dict) -> None:
     good = {"lines": [[[0.15, 0.02], [0.15, 0.15]], [[0.15, 0.28], [0.15, 0.15]]]}
     miss = {"lines": [[[0.0, 0.0], [0.0, 0.01]], [[0.3, 0.3], [0.3, 0.29]]]}  # no contact
-    body = {"shape": {"id": shape["id"]}, "grasps": [good, miss],
-            "confidence": {"epsilon": 0.05, "delta": 0.05}, "budget": {"deadline_s": 20}}
+    body = {
+        "shape": {"id": shape["id"]},
+        "grasps": [good, miss],
+        "confidence": {"epsilon": 0.05, "delta": 0.05},
+        "budget": {"deadline_s": 20},
+    }
     job = (await api.post("/v1/jobs", json=body)).json()
     assert job["settings"]["policy"] == "lucb"
     assert job["settings"]["policy_params"]["epsilon"] == 0.05
@@ -249,8 +273,11 @@ async def test_concurrent_submits_respect_the_key_limit(tmp_path) -> None:
 
 
 async def test_cancelling_one_job_does_not_cancel_a_shared_fit(api: httpx.AsyncClient) -> None:
-    body = {"shape": shape_body(n=20, fit=True), "grasps": two_finger_grasps(1) * 2,
-            "budget": {"samples": 100}}
+    body = {
+        "shape": shape_body(n=20, fit=True),
+        "grasps": two_finger_grasps(1) * 2,
+        "budget": {"samples": 100},
+    }
     a = (await api.post("/v1/jobs", json=body)).json()
     b = (await api.post("/v1/jobs", json=dict(body, seed=1))).json()
     inflight = api.app.state.shapes._inflight  # type: ignore[attr-defined]
@@ -266,8 +293,9 @@ async def test_a_job_that_would_wait_past_its_deadline_gets_503_at_once(tmp_path
     s = settings(tmp_path, max_running_jobs=1, retry_after_s=5)
     async with serve(s) as api:
         sid = (await api.post("/v1/shapes", json=shape_body())).json()["id"]
-        a = (await api.post("/v1/jobs", json=job_body({"id": sid}, budget={
-            "deadline_s": 3}))).json()
+        a = (
+            await api.post("/v1/jobs", json=job_body({"id": sid}, budget={"deadline_s": 3}))
+        ).json()
         await wait_for(api, a["id"], statuses=("running",))
         # ~3 s until the slot frees: a 0.5-s plan would be answered after ~3.5 s.
         t0 = time.perf_counter()

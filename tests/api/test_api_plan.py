@@ -26,10 +26,10 @@ async def test_plan_honours_the_deadline(api: httpx.AsyncClient, shape: dict) ->
     assert worst <= 0.5 * 1.10 + 0.05, worst
 
 
-async def test_plan_with_a_budget_returns_the_final_answer(api: httpx.AsyncClient,
-                                                           shape: dict) -> None:
-    r = await api.post("/v1/plan", json=job_body({"id": shape["id"]},
-                                                 budget={"samples": 240}))
+async def test_plan_with_a_budget_returns_the_final_answer(
+    api: httpx.AsyncClient, shape: dict
+) -> None:
+    r = await api.post("/v1/plan", json=job_body({"id": shape["id"]}, budget={"samples": 240}))
     out = r.json()
     assert out["status"] == "done" and out["stop_reason"] == "budget"
     assert out["samples"] == 240 and out["finished_at"] >= out["started_at"]
@@ -40,6 +40,7 @@ async def test_plan_validation_errors(api: httpx.AsyncClient, shape: dict) -> No
     r = await api.post("/v1/plan", json={"shape": {"id": shape["id"]}})
     assert r.status_code == 422
     assert "exactly one of 'grasps' or 'generate'" in r.json()["details"][0]["reason"]
-    r = await api.post("/v1/plan", content=b"{not json", headers={
-        "content-type": "application/json"})
+    r = await api.post(
+        "/v1/plan", content=b"{not json", headers={"content-type": "application/json"}
+    )
     assert r.status_code == 422 and r.json()["code"] == "invalid_request"

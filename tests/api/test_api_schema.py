@@ -30,13 +30,26 @@ SEEN: collections.Counter[int] = collections.Counter()
 
 
 def _serve(tmp: Path) -> Iterator[str]:
-    s = settings(tmp, api_keys=[KEY], max_grid_cells=64, max_training_points=64,
-                 max_grasps=8, max_line_points=60, max_budget_samples=2000,
-                 max_deadline_s=0.3, default_deadline_s=0.3, max_running_jobs=2,
-                 max_queued_jobs=4, max_image_cells=16)
+    s = settings(
+        tmp,
+        api_keys=[KEY],
+        max_grid_cells=64,
+        max_training_points=64,
+        max_grasps=8,
+        max_line_points=60,
+        max_budget_samples=2000,
+        max_deadline_s=0.3,
+        default_deadline_s=0.3,
+        max_running_jobs=2,
+        max_queued_jobs=4,
+        max_image_cells=16,
+    )
     port = free_port()
-    server = uvicorn.Server(uvicorn.Config(create_app(s), host="127.0.0.1", port=port,
-                                           log_level="warning", lifespan="on"))
+    server = uvicorn.Server(
+        uvicorn.Config(
+            create_app(s), host="127.0.0.1", port=port, log_level="warning", lifespan="on"
+        )
+    )
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     url = f"http://127.0.0.1:{port}"
@@ -68,13 +81,20 @@ def api_schema(base_url: str):
 
 
 @schema.parametrize()
-@hsettings(max_examples=12, deadline=None,
-           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                  HealthCheck.function_scoped_fixture])
+@hsettings(
+    max_examples=12,
+    deadline=None,
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.filter_too_much,
+        HealthCheck.function_scoped_fixture,
+    ],
+)
 def test_no_server_errors(case, base_url: str) -> None:
     headers = {"Authorization": f"Bearer {KEY}"}
-    response = case.call_and_validate(base_url=base_url, headers=headers,
-                                      checks=[not_a_server_error], timeout=30)
+    response = case.call_and_validate(
+        base_url=base_url, headers=headers, checks=[not_a_server_error], timeout=30
+    )
     SEEN[response.status_code] += 1
 
 

@@ -54,11 +54,16 @@ async def test_point_observations(api: httpx.AsyncClient) -> None:
         for r, v in ((0.06, 0.0), (0.09, 0.03), (0.03, -0.03)):
             pts.append([0.15 + r * math.cos(t), 0.15 + r * math.sin(t)])
             vals.append(v)
-    body = {"observations": {"kind": "points", "points": pts, "values": vals, "noise": 1e-6,
-                             "workspace": {"origin": [0, 0], "resolution": 0.025,
-                                           "size": [13, 13]}},
-            "gp": {"mean": {"kind": "zero"}, "variance": 0.01, "lengthscale": 0.05,
-                   "noise_floor": 0.0}}
+    body = {
+        "observations": {
+            "kind": "points",
+            "points": pts,
+            "values": vals,
+            "noise": 1e-6,
+            "workspace": {"origin": [0, 0], "resolution": 0.025, "size": [13, 13]},
+        },
+        "gp": {"mean": {"kind": "zero"}, "variance": 0.01, "lengthscale": 0.05, "noise_floor": 0.0},
+    }
     r = await api.post("/v1/shapes", json=body)
     assert r.status_code == 201, r.text
     com = r.json()["center_of_mass"]
@@ -75,8 +80,9 @@ async def test_get_shape_and_unknown_id(api: httpx.AsyncClient, shape: dict) -> 
 
 async def test_picture_with_grasps(api: httpx.AsyncClient, shape: dict) -> None:
     grasps = [{"lines": [[[0.02, 0.15], [0.15, 0.15]], [[0.28, 0.15], [0.15, 0.15]]]}]
-    r = await api.get(f"/v1/shapes/{shape['id']}/image.png",
-                      params={"grasps": json.dumps(grasps), "samples": 4})
+    r = await api.get(
+        f"/v1/shapes/{shape['id']}/image.png", params={"grasps": json.dumps(grasps), "samples": 4}
+    )
     assert r.status_code == 200, r.text
     assert r.headers["content-type"] == "image/png"
     assert r.content[:8] == b"\x89PNG\r\n\x1a\n"
@@ -85,19 +91,27 @@ async def test_picture_with_grasps(api: httpx.AsyncClient, shape: dict) -> None:
     assert r.status_code == 422 and r.json()["details"][0]["field"].startswith("query.grasps")
 
 
-@pytest.mark.parametrize(("mutate", "field"), [
-    (lambda o: o["sdf"][3].pop(), "body.observations"),
-    (lambda o: o["sdf"][0].__setitem__(1, float("nan")), "body.observations.sdf[0][1]"),
-    (lambda o: o.__setitem__("noise", -1.0), "body.observations"),
-    (lambda o: o.__setitem__("resolution", 0.0), "body.observations.resolution"),
-    (lambda o: o.__setitem__("observed", [[False] * 12 for _ in range(12)]),
-     "body.observations.observed"),
-])
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda o: o["sdf"][3].pop(), "body.observations"),
+        (lambda o: o["sdf"][0].__setitem__(1, float("nan")), "body.observations.sdf[0][1]"),
+        (lambda o: o.__setitem__("noise", -1.0), "body.observations"),
+        (lambda o: o.__setitem__("resolution", 0.0), "body.observations.resolution"),
+        (
+            lambda o: o.__setitem__("observed", [[False] * 12 for _ in range(12)]),
+            "body.observations.observed",
+        ),
+    ],
+)
 async def test_bad_observations_name_the_field(api: httpx.AsyncClient, mutate, field) -> None:
     obs = grid_observations()
     mutate(obs)
-    r = await api.post("/v1/shapes", content=json.dumps({"observations": obs}),
-                       headers={"content-type": "application/json"})
+    r = await api.post(
+        "/v1/shapes",
+        content=json.dumps({"observations": obs}),
+        headers={"content-type": "application/json"},
+    )
     assert r.status_code == 422, r.text
     body = r.json()
     assert body["details"], body
@@ -137,9 +151,10 @@ async def test_body_size_limit(tmp_path) -> None:
         async def chunks():  # no Content-Length: counted while streaming
             data = json.dumps(shape_body(n=12)).encode()
             for i in range(0, len(data), 1024):
-                yield data[i:i + 1024]
+                yield data[i : i + 1024]
 
-        r = await api.post("/v1/shapes", content=chunks(),
-                           headers={"content-type": "application/json"})
+        r = await api.post(
+            "/v1/shapes", content=chunks(), headers={"content-type": "application/json"}
+        )
         assert r.status_code == 413
         assert r.json()["details"][0]["field"] == "body"

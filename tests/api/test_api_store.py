@@ -21,22 +21,30 @@ def _fill(store: SQLiteStore) -> None:
 def test_a_full_store_raises_the_disk_full_error(tmp_path) -> None:
     store = SQLiteStore(tmp_path / "s.db")
     _fill(store)
-    row = JobRow(id=f"job_{secrets.token_hex(4)}", owner="o", status="queued",
-                 request={"pad": "x" * 50_000}, settings={})
+    row = JobRow(
+        id=f"job_{secrets.token_hex(4)}",
+        owner="o",
+        status="queued",
+        request={"pad": "x" * 50_000},
+        settings={},
+    )
     with pytest.raises(sqlite3.OperationalError, match="full"):
         store.create_job(row, ("key", "hash"))
     assert store._db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     store.close()
 
 
-async def test_a_full_store_answers_507_and_recovers(api: httpx.AsyncClient, shape: dict
-                                                     ) -> None:
-    done = (await api.post("/v1/plan", json=job_body({"id": shape["id"]},
-                                                     budget={"samples": 64}))).json()
+async def test_a_full_store_answers_507_and_recovers(api: httpx.AsyncClient, shape: dict) -> None:
+    done = (
+        await api.post("/v1/plan", json=job_body({"id": shape["id"]}, budget={"samples": 64}))
+    ).json()
     store: SQLiteStore = api.app.state.store  # type: ignore[attr-defined]
     _fill(store)
-    big = job_body({"id": shape["id"]}, policy_params={"recommend": "mean"},
-                   grasps=job_body({})["grasps"] * 200)
+    big = job_body(
+        {"id": shape["id"]},
+        policy_params={"recommend": "mean"},
+        grasps=job_body({})["grasps"] * 200,
+    )
     r = await api.post("/v1/jobs", json=big)
     assert r.status_code == 507, r.text
     assert r.json()["code"] == "store_unavailable" and "full" in r.json()["message"]

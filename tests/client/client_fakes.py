@@ -15,11 +15,20 @@ BASE = "http://graspbandit.test"
 Handler = Callable[[httpx.Request], httpx.Response]
 
 
-def job_json(job_id: str = "job-1", status: str = "running", samples: int = 0,
-             **extra: Any) -> dict[str, Any]:
+def job_json(
+    job_id: str = "job-1", status: str = "running", samples: int = 0, **extra: Any
+) -> dict[str, Any]:
     best = {"index": 3, "mean": 0.2 + samples * 1e-4, "ci": [0.1, 0.3], "pulls": samples}
-    return {"id": job_id, "status": status, "samples": samples, "elapsed_s": samples / 100,
-            "best": best, "active": 5, "top": [best], **extra}
+    return {
+        "id": job_id,
+        "status": status,
+        "samples": samples,
+        "elapsed_s": samples / 100,
+        "best": best,
+        "active": 5,
+        "top": [best],
+        **extra,
+    }
 
 
 def sse(*events: dict[str, Any] | str, event: str | None = None) -> bytes:
@@ -81,8 +90,6 @@ class AsyncFakeSleep(FakeSleep):
 NO_JITTER = Retry(retries=3, backoff_factor=0.5, backoff_max=30.0, jitter=0.0)
 
 
-
-
 class SyncASGITransport(httpx.BaseTransport):
     """A blocking transport onto an ASGI app that runs in an anyio blocking portal.
 
@@ -98,8 +105,13 @@ class SyncASGITransport(httpx.BaseTransport):
         content = request.read()
 
         async def send() -> tuple[int, list[tuple[bytes, bytes]], bytes]:
-            inner = httpx.Request(request.method, request.url, headers=request.headers,
-                                  content=content, extensions=request.extensions)
+            inner = httpx.Request(
+                request.method,
+                request.url,
+                headers=request.headers,
+                content=content,
+                extensions=request.extensions,
+            )
             response = await self._inner.handle_async_request(inner)
             body = await response.aread()
             return response.status_code, response.headers.raw, body

@@ -23,8 +23,7 @@ def sleep() -> FakeSleep:
 
 @pytest.fixture
 def client(script: Script, sleep: FakeSleep) -> Iterator[Client]:
-    c = Client(BASE, api_key="secret-key", retries=NO_JITTER,
-               transport=httpx.MockTransport(script))
+    c = Client(BASE, api_key="secret-key", retries=NO_JITTER, transport=httpx.MockTransport(script))
     c._sleep, c._clock = sleep, sleep.clock
     yield c
     c.close()
@@ -37,8 +36,9 @@ def asleep() -> AsyncFakeSleep:
 
 @pytest.fixture
 async def aclient(script: Script, asleep: AsyncFakeSleep) -> AsyncIterator[AsyncClient]:
-    c = AsyncClient(BASE, api_key="secret-key", retries=NO_JITTER,
-                    transport=httpx.MockTransport(script))
+    c = AsyncClient(
+        BASE, api_key="secret-key", retries=NO_JITTER, transport=httpx.MockTransport(script)
+    )
     c._sleep, c._clock = asleep, asleep.clock
     yield c
     await c.aclose()

@@ -24,15 +24,30 @@ from graspbandit.client import (
 )
 
 
-@pytest.mark.parametrize(("status", "cls"), [
-    (400, BadRequest), (401, Unauthorized), (403, Forbidden), (404, NotFound), (409, Conflict),
-    (413, PayloadTooLarge), (422, ValidationFailed), (429, RateLimited), (500, ServerError),
-    (503, ServiceUnavailable), (418, APIError), (599, ServerError),
-])
+@pytest.mark.parametrize(
+    ("status", "cls"),
+    [
+        (400, BadRequest),
+        (401, Unauthorized),
+        (403, Forbidden),
+        (404, NotFound),
+        (409, Conflict),
+        (413, PayloadTooLarge),
+        (422, ValidationFailed),
+        (429, RateLimited),
+        (500, ServerError),
+        (503, ServiceUnavailable),
+        (418, APIError),
+        (599, ServerError),
+    ],
+)
 def test_status_maps_to_its_exception(status: int, cls: type[APIError]) -> None:
     body = {"code": "c", "message": "m", "details": [{"field": "body.budget", "reason": "r"}]}
-    c = Client("http://x.test", retries=0,
-               transport=httpx.MockTransport(lambda r: httpx.Response(status, json=body)))
+    c = Client(
+        "http://x.test",
+        retries=0,
+        transport=httpx.MockTransport(lambda r: httpx.Response(status, json=body)),
+    )
     with pytest.raises(cls) as info:
         c.get_job("j")
     err = info.value
@@ -49,16 +64,29 @@ def test_validation_failed_is_a_bad_request() -> None:
 
 
 def test_rate_limited_carries_retry_after(script: Script, client: Client) -> None:
-    script.add(httpx.Response(429, headers={"Retry-After": "2"},
-                              json={"code": "too_many_requests", "message": "8 jobs running"}))
+    script.add(
+        httpx.Response(
+            429,
+            headers={"Retry-After": "2"},
+            json={"code": "too_many_requests", "message": "8 jobs running"},
+        )
+    )
     with pytest.raises(RateLimited) as info:
         client.submit(shape="s", generate=3)
     assert info.value.retry_after == 2.0
 
 
 def test_fastapi_default_validation_body_is_understood(script: Script, client: Client) -> None:
-    script.add(httpx.Response(422, json={"detail": [
-        {"loc": ["body", "grasps", 0, "lines"], "msg": "too short", "type": "too_short"}]}))
+    script.add(
+        httpx.Response(
+            422,
+            json={
+                "detail": [
+                    {"loc": ["body", "grasps", 0, "lines"], "msg": "too short", "type": "too_short"}
+                ]
+            },
+        )
+    )
     with pytest.raises(ValidationFailed) as info:
         client.get_job("j")
     assert info.value.fields == ["body.grasps.0.lines"]
@@ -71,8 +99,7 @@ def test_non_json_error_body(script: Script, client: Client) -> None:
     assert info.value.code == "http_404" and info.value.message == "Not Found"
 
 
-def test_a_2xx_body_of_the_wrong_shape_is_a_protocol_error(script: Script,
-                                                          client: Client) -> None:
+def test_a_2xx_body_of_the_wrong_shape_is_a_protocol_error(script: Script, client: Client) -> None:
     script.add(httpx.Response(200, json={"hello": "world"}))
     with pytest.raises(ProtocolError, match="JobOut"):
         client.get_job("j")

@@ -42,10 +42,12 @@ def test_sdf_matches_scipy_edt_exactly(shape: tuple[int, int]) -> None:
     for density in (0.05, 0.5, 0.95):
         mask = rng.random(shape) < density
         mask.flat[0], mask.flat[-1] = True, False  # both phases present
-        ref = np.where(mask, -(distance_transform_edt(mask) - 0.5),
-                       distance_transform_edt(~mask) - 0.5)
-        np.testing.assert_allclose(signed_distance_from_mask(mask, 2.0), 2.0 * ref,
-                                   rtol=0, atol=1e-12)
+        ref = np.where(
+            mask, -(distance_transform_edt(mask) - 0.5), distance_transform_edt(~mask) - 0.5
+        )
+        np.testing.assert_allclose(
+            signed_distance_from_mask(mask, 2.0), 2.0 * ref, rtol=0, atol=1e-12
+        )
 
 
 def test_surface_runs_half_a_cell_from_boundary_pixel_centres() -> None:
@@ -60,8 +62,13 @@ def test_observations_from_mask_builds_the_wire_model() -> None:
     mask, _ = disk(12, 4.0, np.array([5.5, 6.0]))
     observed = np.ones_like(mask)
     observed[:, 9:] = False
-    obs = observations_from_mask(mask.astype(np.uint8), 0.01, origin=(0.1, -0.2),
-                                 noise=np.full(mask.shape, 1e-6), observed=observed)
+    obs = observations_from_mask(
+        mask.astype(np.uint8),
+        0.01,
+        origin=(0.1, -0.2),
+        noise=np.full(mask.shape, 1e-6),
+        observed=observed,
+    )
     assert isinstance(obs, GridObservationsIn)
     assert obs.origin == (0.1, -0.2) and obs.resolution == 0.01
     assert np.array(obs.observed).sum() == observed.sum()
@@ -69,12 +76,15 @@ def test_observations_from_mask_builds_the_wire_model() -> None:
     assert observations_from_mask(mask, 0.01).noise == 0.0
 
 
-@pytest.mark.parametrize(("mask", "match"), [
-    (np.ones((4, 4)), "both occupied and free"),
-    (np.zeros((4, 4)), "both occupied and free"),
-    (np.ones(4), "2-D"),
-    (np.ones((1, 4)), "2x2"),
-])
+@pytest.mark.parametrize(
+    ("mask", "match"),
+    [
+        (np.ones((4, 4)), "both occupied and free"),
+        (np.zeros((4, 4)), "both occupied and free"),
+        (np.ones(4), "2-D"),
+        (np.ones((1, 4)), "2x2"),
+    ],
+)
 def test_bad_masks_are_rejected(mask: np.ndarray, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         observations_from_mask(mask, 0.01)
@@ -90,8 +100,7 @@ def test_bad_mask_arguments_are_rejected() -> None:
         observations_from_mask(mask, 0.01, noise=np.ones(3))
 
 
-def circle_cloud(n: int = 60, r: float = 0.05, c: tuple[float, float] = (0.2, 0.1)
-                 ) -> np.ndarray:
+def circle_cloud(n: int = 60, r: float = 0.05, c: tuple[float, float] = (0.2, 0.1)) -> np.ndarray:
     t = np.linspace(0, 2 * np.pi, n, endpoint=False)
     return np.c_[c[0] + r * np.cos(t), c[1] + r * np.sin(t)]
 
@@ -112,7 +121,7 @@ def test_point_observations_of_a_circle_agree_with_its_sdf() -> None:
     exact = np.hypot(*(p - [0.2, 0.1]).T) - 0.05
     np.testing.assert_allclose(v, exact, atol=2e-3 * 0.05)  # chord vs arc of the PCA fit
     assert (v > 0).sum() == (v < 0).sum() == len(pts)
-    assert obs.noise[:len(pts)] == [1e-6] * len(pts) and obs.noise[-1] == 1e-5
+    assert obs.noise[: len(pts)] == [1e-6] * len(pts) and obs.noise[-1] == 1e-5
     ws = obs.workspace
     lo = np.array(ws.origin)
     hi = lo + ws.resolution * (np.array(ws.size[::-1]) - 1)
@@ -129,7 +138,7 @@ def test_off_surface_points_never_overstate_the_distance_to_the_cloud() -> None:
     normals = np.r_[np.tile([0.0, -1.0], (41, 1)), np.tile([0.0, 1.0], (41, 1))]
     obs = observations_from_points(pts, normals, offset=0.02)
     p, v = np.array(obs.points), np.array(obs.values)
-    off = p[len(pts):], v[len(pts):]
+    off = p[len(pts) :], v[len(pts) :]
     nearest = np.sqrt(((off[0][:, None] - pts[None]) ** 2).sum(-1)).min(1)
     np.testing.assert_allclose(nearest, np.abs(off[1]), rtol=1e-9)
     inside = off[1][off[1] < 0]
@@ -152,8 +161,9 @@ def test_random_grasps_equal_the_core_generator() -> None:
 
     for seed in (0, 7):
         mine = random_grasps([0.15, 0.12], 0.08, 25, seed)
-        core = random_grasp_plans(np.array([0.15, 0.12]), 0.08, 25,
-                                  np.random.default_rng(np.random.SeedSequence(seed)))
+        core = random_grasp_plans(
+            np.array([0.15, 0.12]), 0.08, 25, np.random.default_rng(np.random.SeedSequence(seed))
+        )
         assert all(isinstance(g, GraspIn) for g in mine)
         np.testing.assert_allclose(grasp_array(mine), core, rtol=0, atol=1e-15)
 

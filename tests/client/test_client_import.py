@@ -33,8 +33,9 @@ print("ok", len(points.points), job.num_grasps)
 
 
 def test_client_imports_and_works_without_the_server_stack() -> None:
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("ok 60 5")
 
@@ -44,8 +45,14 @@ def test_no_client_module_imports_the_core_or_the_service() -> None:
     for path in folder.glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
             for name in names:
-                assert not name.startswith(("graspbandit.workers", "graspbandit.service")), \
+                assert not name.startswith(("graspbandit.workers", "graspbandit.service")), (
                     f"{path.name} imports {name}"
+                )

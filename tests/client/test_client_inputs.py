@@ -33,9 +33,14 @@ def test_build_shape_from_numpy_dict_model_and_duck_typed_core_object() -> None:
 
     class CoreObservations:  # what graspbandit.workers' GridObservations offers
         def to_dict(self) -> dict:
-            return {"kind": "grid", "sdf": SDF.tolist(), "origin": [0.0, 0.0],
-                    "resolution": 0.1, "observed": np.ones((3, 3), bool).tolist(),
-                    "noise": np.zeros((3, 3)).tolist()}
+            return {
+                "kind": "grid",
+                "sdf": SDF.tolist(),
+                "origin": [0.0, 0.0],
+                "resolution": 0.1,
+                "observed": np.ones((3, 3), bool).tolist(),
+                "noise": np.zeros((3, 3)).tolist(),
+            }
 
     assert build_shape(CoreObservations()).observations.sdf == SDF.tolist()
     with_gp = build_shape(model, gp={"lengthscale": 0.2})
@@ -44,14 +49,19 @@ def test_build_shape_from_numpy_dict_model_and_duck_typed_core_object() -> None:
 
 def test_build_shape_rejects_bad_input_naming_the_field() -> None:
     with pytest.raises(pydantic.ValidationError, match="sdf"):
-        build_shape({"sdf": [[1.0, float("nan")], [1.0, 1.0]], "origin": [0, 0],
-                     "resolution": 0.1})
+        build_shape({"sdf": [[1.0, float("nan")], [1.0, 1.0]], "origin": [0, 0], "resolution": 0.1})
 
 
 def test_build_job_shapes_grasps_and_generate() -> None:
-    shape_out = ShapeOut(id="s1", gp={}, center_of_mass=(0, 0), torque_scale=1.0,
-                         workspace={"origin": (0, 0), "resolution": 0.1, "size": (3, 3)},
-                         training_points=9, created_at=0.0)
+    shape_out = ShapeOut(
+        id="s1",
+        gp={},
+        center_of_mass=(0, 0),
+        torque_scale=1.0,
+        workspace={"origin": (0, 0), "resolution": 0.1, "size": (3, 3)},
+        training_points=9,
+        created_at=0.0,
+    )
     plans = np.array([[[[0, 1], [0, 0.1]], [[0, -1], [0, -0.1]]]] * 3)  # (3, 2, 2, 2)
     for shape in ("s1", {"id": "s1"}, ShapeRef(id="s1"), shape_out):
         job = build_job(shape=shape, grasps=plans, budget={"samples": 100})
@@ -60,8 +70,9 @@ def test_build_job_shapes_grasps_and_generate() -> None:
         assert job.budget.samples == 100
     inline = build_job(shape={"sdf": SDF, "origin": [0, 0], "resolution": 0.1}, generate=5)
     assert isinstance(inline.shape, ShapeCreate) and inline.generate == GenerateSpec(count=5)
-    listed = build_job(shape="s1", grasps=[plans[0], {"lines": plans[1]}, GraspIn(
-        lines=plans[2].tolist())])
+    listed = build_job(
+        shape="s1", grasps=[plans[0], {"lines": plans[1]}, GraspIn(lines=plans[2].tolist())]
+    )
     assert listed.num_grasps == 3
 
 
@@ -90,10 +101,12 @@ def test_base_url_must_be_absolute() -> None:
         Client("localhost:8000")
 
 
-def test_shape_image_query_carries_the_job_and_grasps_as_json(client: Client,
-                                                              script: Script) -> None:
-    script.add(*[httpx.Response(200, content=b"\x89PNG...",
-                                headers={"Content-Type": "image/png"})] * 2)
+def test_shape_image_query_carries_the_job_and_grasps_as_json(
+    client: Client, script: Script
+) -> None:
+    script.add(
+        *[httpx.Response(200, content=b"\x89PNG...", headers={"Content-Type": "image/png"})] * 2
+    )
     plans = np.array([[[[0, 1], [0, 0.1]], [[0, -1], [0, -0.1]]]])
     assert client.shape_image("s1", job=client.job("job-7"), top=3, grasps=plans) == b"\x89PNG..."
     params = script.requests[0].url.params

@@ -48,8 +48,12 @@ def disk_observations() -> GridObservationsIn:
 
 
 def make_settings(tmp_path: Path, **overrides: Any) -> Settings:
-    base = {"db": str(tmp_path / "jobs.db"), "sampler": "local", "api_keys": [KEY],
-            "snapshot_interval_s": 0.02}
+    base = {
+        "db": str(tmp_path / "jobs.db"),
+        "sampler": "local",
+        "api_keys": [KEY],
+        "snapshot_interval_s": 0.02,
+    }
     return Settings(**{**base, **overrides})
 
 
@@ -58,8 +62,9 @@ async def running_app(settings: Settings) -> AsyncIterator[tuple[FastAPI, AsyncC
     app = create_app(settings)
     async with app.router.lifespan_context(app):
         transport = httpx.ASGITransport(app=app)
-        async with AsyncClient("http://graspbandit.test", api_key=KEY,
-                               transport=transport) as client:
+        async with AsyncClient(
+            "http://graspbandit.test", api_key=KEY, transport=transport
+        ) as client:
             for _ in range(200):
                 if (await client.ready()).ready:
                     break
@@ -75,10 +80,13 @@ async def aclient(tmp_path: Path) -> AsyncIterator[AsyncClient]:
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[Client]:
     app = create_app(make_settings(tmp_path))
-    with start_blocking_portal() as portal, \
-            portal.wrap_async_context_manager(app.router.lifespan_context(app)), \
-            Client("http://graspbandit.test", api_key=KEY,
-                   transport=SyncASGITransport(app, portal)) as c:
+    with (
+        start_blocking_portal() as portal,
+        portal.wrap_async_context_manager(app.router.lifespan_context(app)),
+        Client(
+            "http://graspbandit.test", api_key=KEY, transport=SyncASGITransport(app, portal)
+        ) as c,
+    ):
         for _ in range(200):
             if c.ready().ready:
                 break
@@ -95,8 +103,7 @@ async def test_async_shape_job_stream_arms_and_picture(aclient: AsyncClient) -> 
     job = await aclient.submit(shape=shape, grasps=grasps, budget={"samples": 600}, top_k=3)
     snaps = [s async for s in job.stream(timeout=60)]
     final = snaps[-1]
-    assert final.status == "done" and final.stop_reason in ("budget", "single_arm",
-                                                            "confidence")
+    assert final.status == "done" and final.stop_reason in ("budget", "single_arm", "confidence")
     assert all(not s.done for s in snaps[:-1])
     assert final.best is not None and final.best.ci[0] <= final.best.mean <= final.best.ci[1]
     assert len(final.top) <= 3 and final.samples <= 600
@@ -109,8 +116,9 @@ async def test_async_shape_job_stream_arms_and_picture(aclient: AsyncClient) -> 
 
 async def test_async_generate_matches_the_client_helper(aclient: AsyncClient) -> None:
     shape = await aclient.create_shape(disk_observations(), gp=GP)
-    job = await aclient.submit(shape=shape.id, generate={"count": 5, "seed": 3},
-                               budget={"samples": 100})
+    job = await aclient.submit(
+        shape=shape.id, generate={"count": 5, "seed": 3}, budget={"samples": 100}
+    )
     await job.wait(timeout=60)
     arms = await aclient.get_arms(job.id, lines=True)
     lines = [a.lines for a in arms.arms]
@@ -153,8 +161,9 @@ async def test_async_errors_name_the_field(aclient: AsyncClient) -> None:
 
 
 async def test_async_unauthorized_without_the_key(aclient: AsyncClient) -> None:
-    async with AsyncClient(aclient.base_url, api_key="wrong-key-123",
-                           transport=aclient._http._transport) as anonymous:
+    async with AsyncClient(
+        aclient.base_url, api_key="wrong-key-123", transport=aclient._http._transport
+    ) as anonymous:
         with pytest.raises(Unauthorized):
             await anonymous.get_job("anything")
         assert (await anonymous.health()).status == "ok"

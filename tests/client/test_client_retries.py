@@ -14,17 +14,23 @@ from graspbandit.client._base import parse_retry_after
 JOB = {"shape": {"id": "shape-1"}, "generate": {"count": 10}}
 
 
-def test_backoff_doubles_per_retry_without_jitter(client: Client, script: Script,
-                                                  sleep: FakeSleep) -> None:
-    script.add(httpx.Response(503), httpx.Response(502), httpx.Response(504),
-               httpx.Response(200, json=job_json()))
+def test_backoff_doubles_per_retry_without_jitter(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
+    script.add(
+        httpx.Response(503),
+        httpx.Response(502),
+        httpx.Response(504),
+        httpx.Response(200, json=job_json()),
+    )
     assert client.get_job("job-1").id == "job-1"
     assert len(script.requests) == 4
     assert sleep.calls == [0.5, 1.0, 2.0]
 
 
-def test_gives_up_after_retries_with_the_typed_error(client: Client, script: Script,
-                                                     sleep: FakeSleep) -> None:
+def test_gives_up_after_retries_with_the_typed_error(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
     script.add(*[httpx.Response(503, json={"code": "unavailable", "message": "busy"})] * 4)
     with pytest.raises(ServiceUnavailable) as info:
         client.get_job("job-1")
@@ -32,10 +38,10 @@ def test_gives_up_after_retries_with_the_typed_error(client: Client, script: Scr
     assert len(script.requests) == 4 and len(sleep.calls) == 3
 
 
-def test_retry_after_seconds_is_honoured(client: Client, script: Script,
-                                         sleep: FakeSleep) -> None:
-    script.add(httpx.Response(503, headers={"Retry-After": "7"}),
-               httpx.Response(200, json=job_json()))
+def test_retry_after_seconds_is_honoured(client: Client, script: Script, sleep: FakeSleep) -> None:
+    script.add(
+        httpx.Response(503, headers={"Retry-After": "7"}), httpx.Response(200, json=job_json())
+    )
     client.get_job("job-1")
     assert sleep.calls == [7.0]
 
@@ -64,21 +70,33 @@ def test_jitter_stays_within_its_band() -> None:
     assert max(waits) - min(waits) > 1.0
 
 
-def test_connection_errors_are_retried_for_any_request(client: Client, script: Script,
-                                                       sleep: FakeSleep) -> None:
-    script.add(httpx.ConnectError("refused"), httpx.ConnectTimeout("slow"),
-               httpx.Response(200, json={"id": "shape-1", "gp": {}, "center_of_mass": [0, 0],
-                                         "torque_scale": 1.0, "workspace": {
-                                             "origin": [0, 0], "resolution": 0.1,
-                                             "size": [2, 2]},
-                                         "training_points": 4, "created_at": 0.0}))
+def test_connection_errors_are_retried_for_any_request(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
+    script.add(
+        httpx.ConnectError("refused"),
+        httpx.ConnectTimeout("slow"),
+        httpx.Response(
+            200,
+            json={
+                "id": "shape-1",
+                "gp": {},
+                "center_of_mass": [0, 0],
+                "torque_scale": 1.0,
+                "workspace": {"origin": [0, 0], "resolution": 0.1, "size": [2, 2]},
+                "training_points": 4,
+                "created_at": 0.0,
+            },
+        ),
+    )
     obs = {"sdf": [[1.0, 1.0], [-1.0, 1.0]], "origin": [0, 0], "resolution": 0.1}
     assert client.create_shape(obs).id == "shape-1"
     assert len(sleep.calls) == 2
 
 
-def test_read_errors_are_not_retried_for_a_non_replayable_post(client: Client,
-                                                               script: Script) -> None:
+def test_read_errors_are_not_retried_for_a_non_replayable_post(
+    client: Client, script: Script
+) -> None:
     script.add(httpx.ReadTimeout("no answer"))
     obs = {"sdf": [[1.0, 1.0], [-1.0, 1.0]], "origin": [0, 0], "resolution": 0.1}
     with pytest.raises(TransportError, match="ReadTimeout") as info:
@@ -92,8 +110,9 @@ def test_read_errors_are_retried_for_get(client: Client, script: Script) -> None
     assert client.get_job("job-1").status == "running"
 
 
-def test_transport_error_after_exhausting_retries(client: Client, script: Script,
-                                                  sleep: FakeSleep) -> None:
+def test_transport_error_after_exhausting_retries(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
     script.add(*[httpx.ConnectError("refused")] * 4)
     with pytest.raises(TransportError, match="after 4 attempts"):
         client.get_job("job-1")
@@ -116,10 +135,14 @@ def test_retries_zero_sends_once(script: Script) -> None:
     assert len(script.requests) == 1
 
 
-def test_submit_reuses_one_idempotency_key_across_retries(client: Client, script: Script,
-                                                          sleep: FakeSleep) -> None:
-    script.add(httpx.Response(503), httpx.ReadTimeout("lost answer"),
-               httpx.Response(202, json=job_json(status="queued")))
+def test_submit_reuses_one_idempotency_key_across_retries(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
+    script.add(
+        httpx.Response(503),
+        httpx.ReadTimeout("lost answer"),
+        httpx.Response(202, json=job_json(status="queued")),
+    )
     job = client.submit(JOB)
     keys = {r.headers["Idempotency-Key"] for r in script.requests}
     assert len(script.requests) == 3 and len(keys) == 1
@@ -136,8 +159,9 @@ def test_each_submit_gets_a_fresh_key_unless_given(client: Client, script: Scrip
     assert keys[0] != keys[1] and keys[2] == "mine"
 
 
-def test_plan_sends_a_key_and_a_read_timeout_past_the_deadline(client: Client,
-                                                               script: Script) -> None:
+def test_plan_sends_a_key_and_a_read_timeout_past_the_deadline(
+    client: Client, script: Script
+) -> None:
     script.add(httpx.Response(200, json=job_json(status="done")))
     out = client.plan(JOB, budget={"deadline_s": 100})
     request = script.requests[0]

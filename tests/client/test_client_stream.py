@@ -18,8 +18,20 @@ def decode_all(lines: list[str]) -> list[ServerSentEvent]:
 
 
 def test_decoder_joins_data_lines_and_keeps_fields() -> None:
-    events = decode_all(["event: snapshot", "id: 7", "retry: 500", "data: {\"a\":", "data:  1}",
-                         "", ": keep-alive comment", "", "data:x", ""])
+    events = decode_all(
+        [
+            "event: snapshot",
+            "id: 7",
+            "retry: 500",
+            'data: {"a":',
+            "data:  1}",
+            "",
+            ": keep-alive comment",
+            "",
+            "data:x",
+            "",
+        ]
+    )
     assert events[0] == ServerSentEvent(event="snapshot", data='{"a":\n 1}', id="7", retry=500)
     assert events[1] == ServerSentEvent(event="message", data="x", id="7")  # id persists
 
@@ -34,8 +46,9 @@ def test_snapshot_from_event_kinds() -> None:
     snap = snapshot_from_event(ServerSentEvent(data='{"job": {"id": "j", "status": "done"}}'))
     assert isinstance(snap, JobOut) and snap.done
     with pytest.raises(ServerError, match="worker lost"):
-        snapshot_from_event(ServerSentEvent(event="error",
-                                            data='{"code": "failed", "message": "worker lost"}'))
+        snapshot_from_event(
+            ServerSentEvent(event="error", data='{"code": "failed", "message": "worker lost"}')
+        )
     with pytest.raises(ProtocolError):
         snapshot_from_event(ServerSentEvent(data="not json"))
     with pytest.raises(ProtocolError):
@@ -47,9 +60,16 @@ def stream_response(body: bytes) -> httpx.Response:
 
 
 def test_stream_yields_snapshots_until_the_job_ends(client: Client, script: Script) -> None:
-    script.add(stream_response(
-        sse(job_json(samples=10), "event: ping\ndata: {}\n\n", job_json(samples=20),
-            job_json(status="done", samples=30, stop_reason="budget"))))
+    script.add(
+        stream_response(
+            sse(
+                job_json(samples=10),
+                "event: ping\ndata: {}\n\n",
+                job_json(samples=20),
+                job_json(status="done", samples=30, stop_reason="budget"),
+            )
+        )
+    )
     snaps = list(client.job("job-1").stream())
     assert [s.samples for s in snaps] == [10, 20, 30]
     assert snaps[-1].done and snaps[-1].stop_reason == "budget"
@@ -69,22 +89,31 @@ class BrokenStream(httpx.SyncByteStream):
         raise httpx.ReadError("connection reset")
 
 
-def test_a_dropped_stream_is_reopened_with_last_event_id(client: Client, script: Script,
-                                                         sleep: FakeSleep) -> None:
-    script.add(httpx.Response(200, stream=BrokenStream(sse(job_json(samples=10))),
-                              headers={"Content-Type": "text/event-stream"}),
-               httpx.Response(200, json=job_json(samples=15)),  # GET status: still running
-               stream_response(sse(job_json(status="done", samples=40))))
+def test_a_dropped_stream_is_reopened_with_last_event_id(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
+    script.add(
+        httpx.Response(
+            200,
+            stream=BrokenStream(sse(job_json(samples=10))),
+            headers={"Content-Type": "text/event-stream"},
+        ),
+        httpx.Response(200, json=job_json(samples=15)),  # GET status: still running
+        stream_response(sse(job_json(status="done", samples=40))),
+    )
     snaps = list(client.job("job-1").stream())
     assert [s.samples for s in snaps] == [10, 40]
     assert script.requests[2].headers["Last-Event-ID"] == "0"
     assert len(sleep.calls) == 1
 
 
-def test_a_stream_that_closes_early_is_completed_from_the_status(client: Client,
-                                                                 script: Script) -> None:
-    script.add(stream_response(sse(job_json(samples=10))),
-               httpx.Response(200, json=job_json(status="cancelled", samples=12)))
+def test_a_stream_that_closes_early_is_completed_from_the_status(
+    client: Client, script: Script
+) -> None:
+    script.add(
+        stream_response(sse(job_json(samples=10))),
+        httpx.Response(200, json=job_json(status="cancelled", samples=12)),
+    )
     snaps = list(client.job("job-1").stream())
     assert [s.status for s in snaps] == ["running", "cancelled"]
 
@@ -96,17 +125,21 @@ def test_a_stream_that_keeps_closing_gives_up(client: Client, script: Script) ->
         list(client.job("job-1").stream())
 
 
-def test_wait_polls_with_growing_intervals(client: Client, script: Script,
-                                           sleep: FakeSleep) -> None:
-    script.add(*[httpx.Response(200, json=job_json(samples=i)) for i in range(4)],
-               httpx.Response(200, json=job_json(status="done", samples=99)))
+def test_wait_polls_with_growing_intervals(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
+    script.add(
+        *[httpx.Response(200, json=job_json(samples=i)) for i in range(4)],
+        httpx.Response(200, json=job_json(status="done", samples=99)),
+    )
     out = client.job("job-1").wait(timeout=60)
     assert out.samples == 99
     assert sleep.calls == pytest.approx([0.1, 0.15, 0.225, 0.3375])
 
 
-def test_wait_times_out_with_the_last_result(client: Client, script: Script,
-                                             sleep: FakeSleep) -> None:
+def test_wait_times_out_with_the_last_result(
+    client: Client, script: Script, sleep: FakeSleep
+) -> None:
     script.add(*[httpx.Response(200, json=job_json(samples=i)) for i in range(50)])
     with pytest.raises(JobTimeout) as info:
         client.job("job-1").wait(timeout=3.0)
@@ -115,17 +148,27 @@ def test_wait_times_out_with_the_last_result(client: Client, script: Script,
 
 
 def test_wait_on_the_stream(client: Client, script: Script) -> None:
-    script.add(stream_response(sse(job_json(samples=5), job_json(status="failed", samples=6,
-                                                                 error="boom"))))
+    script.add(
+        stream_response(
+            sse(job_json(samples=5), job_json(status="failed", samples=6, error="boom"))
+        )
+    )
     out = client.job("job-1").wait(stream=True)
     assert out.status == "failed" and out.error == "boom"
 
 
 def test_job_handle_methods(client: Client, script: Script) -> None:
-    script.add(httpx.Response(202, json=job_json(status="queued")),
-               httpx.Response(200, json={"job_id": "job-1", "arms": [
-                   {"index": 0, "mean": 0.1, "ci": [0.0, 0.2], "pulls": 4}]}),
-               httpx.Response(200, json=job_json(status="cancelled")))
+    script.add(
+        httpx.Response(202, json=job_json(status="queued")),
+        httpx.Response(
+            200,
+            json={
+                "job_id": "job-1",
+                "arms": [{"index": 0, "mean": 0.1, "ci": [0.0, 0.2], "pulls": 4}],
+            },
+        ),
+        httpx.Response(200, json=job_json(status="cancelled")),
+    )
     job = client.submit(shape="shape-1", generate=3)
     assert job.last is not None and job.last.status == "queued"
     assert job.arms().arms[0].pulls == 4

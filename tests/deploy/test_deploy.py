@@ -36,7 +36,7 @@ def _dockerfile_json(instruction: str) -> list[str]:
     text = re.sub(r"\\\n", " ", text)  # join continued lines
     lines = [ln for ln in text.splitlines() if ln.startswith(instruction + " ")]
     assert lines, f"Dockerfile has no {instruction}"
-    raw = lines[-1][len(instruction) + 1:].strip()
+    raw = lines[-1][len(instruction) + 1 :].strip()
     if instruction == "HEALTHCHECK":
         raw = raw.split(" CMD ", 1)[1].strip()
     return json.loads(raw)
@@ -71,11 +71,21 @@ def test_raycluster_matches_its_schema_and_its_pod_templates_are_valid() -> None
         templates.append(group["template"])
     for template in templates:
         # A PodTemplate object wraps a PodTemplateSpec: validate it with the real schema.
-        kubernetes_validate.validate({"apiVersion": "v1", "kind": "PodTemplate",
-                                      "metadata": {"name": "check"}, "template": template},
-                                     K8S_VERSION, strict=True)
-        mounts = {m["mountPath"] for c in template["spec"]["containers"]
-                  for m in c.get("volumeMounts", [])}
+        kubernetes_validate.validate(
+            {
+                "apiVersion": "v1",
+                "kind": "PodTemplate",
+                "metadata": {"name": "check"},
+                "template": template,
+            },
+            K8S_VERSION,
+            strict=True,
+        )
+        mounts = {
+            m["mountPath"]
+            for c in template["spec"]["containers"]
+            for m in c.get("volumeMounts", [])
+        }
         assert "/dev/shm" in mounts  # Ray's object store needs shared memory
 
 
@@ -151,11 +161,18 @@ def test_image_entrypoint_serves_and_its_health_check_passes(tmp_path: Path) -> 
     args = [a if a != "0.0.0.0" else "127.0.0.1" for a in cmd]
     args[args.index("--port") + 1] = str(port)
     env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPBANDIT_")}
-    env |= {"GRASPBANDIT_DB": str(tmp_path / "db.sqlite"), "GRASPBANDIT_SAMPLER": "local",
-            "GRASPBANDIT_API_KEYS": "deploy-test-key-123"}
+    env |= {
+        "GRASPBANDIT_DB": str(tmp_path / "db.sqlite"),
+        "GRASPBANDIT_SAMPLER": "local",
+        "GRASPBANDIT_API_KEYS": "deploy-test-key-123",
+    }
     exe = str(Path(sys.executable).with_name(entry[0]))
-    server = subprocess.Popen([exe, *args, "--sampler", "local"], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    server = subprocess.Popen(
+        [exe, *args, "--sampler", "local"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         check = _dockerfile_json("HEALTHCHECK")
         assert check[0] == "python"

@@ -46,9 +46,14 @@ def ray_cluster() -> Iterator[object]:
     ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
 
-    cluster = Cluster(initialize_head=True, head_node_args={
-        "num_cpus": HEAD_CPUS, "include_dashboard": False,
-        "object_store_memory": 200 * MIB})
+    cluster = Cluster(
+        initialize_head=True,
+        head_node_args={
+            "num_cpus": HEAD_CPUS,
+            "include_dashboard": False,
+            "object_store_memory": 200 * MIB,
+        },
+    )
     ray.init(address=cluster.address, logging_level=logging.WARNING, log_to_driver=False)
     yield cluster
     ray.shutdown()
@@ -67,10 +72,10 @@ def pool(ray_cluster: object) -> Iterator[SamplerPool]:
 def evaluator(ellipse_gpis: GPIS) -> GraspEvaluator:
     """48 random two-finger grasp plans on the half-occluded ellipse."""
     mp = mass_properties(ellipse_gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 48,
-                               np.random.default_rng(11))
-    return GraspEvaluator(ellipse_gpis, list(plans), center_of_mass=mp.center_of_mass,
-                          torque_scale=mp.torque_scale)
+    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 48, np.random.default_rng(11))
+    return GraspEvaluator(
+        ellipse_gpis, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
+    )
 
 
 @pytest.fixture(scope="session")

@@ -37,12 +37,12 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_pool_joins_the_cluster_named_in_the_environment(ray_cluster: object) -> None:
-    env = dict(os.environ, GRASPBANDIT_RAY_ADDRESS=ray_cluster.address,
-               OPENBLAS_NUM_THREADS="1")
+    env = dict(os.environ, GRASPBANDIT_RAY_ADDRESS=ray_cluster.address, OPENBLAS_NUM_THREADS="1")
     tests_dir = os.path.dirname(os.path.dirname(__file__))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [tests_dir, env.get("PYTHONPATH")]))
-    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
-                         text=True, timeout=100)
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=100
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["size"] == 500
@@ -77,8 +77,9 @@ def test_the_embedded_ray_starts_no_idle_workers() -> None:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     env.pop("GRASPBANDIT_RAY_ADDRESS", None)
     env.pop("RAY_ADDRESS", None)
-    out = subprocess.run([sys.executable, "-c", LOCAL_SCRIPT], env=env, capture_output=True,
-                         text=True, timeout=100)
+    out = subprocess.run(
+        [sys.executable, "-c", LOCAL_SCRIPT], env=env, capture_output=True, text=True, timeout=100
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["size"] == 1

@@ -17,8 +17,9 @@ from graspbandit.workers.pool import JobSpec, PieceSampler, SamplerPool
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 # One batch in flight, so the adaptive policy's path depends only on the rewards.
-CONFIG = JobConfig(seed=9, budget=360_000, batch_size=30_000, max_in_flight=1,
-                   stop_on_single_arm=False)
+CONFIG = JobConfig(
+    seed=9, budget=360_000, batch_size=30_000, max_in_flight=1, stop_on_single_arm=False
+)
 
 
 async def _run(sampler: object) -> Coordinator:
@@ -29,14 +30,16 @@ async def _run(sampler: object) -> Coordinator:
 @pytest.fixture(scope="module")
 def reference(spec: JobSpec) -> Snapshot:
     """The fault-free answer, computed in-process with the same pieces and seeds."""
+
     async def go() -> Snapshot:
         return await (await _run(PieceSampler(spec))).run()
 
     return asyncio.run(go())
 
 
-async def _wait_busy(pool: SamplerPool, aid: int, job: Coordinator, samples: int,
-                     task: asyncio.Future[Snapshot]) -> None:
+async def _wait_busy(
+    pool: SamplerPool, aid: int, job: Coordinator, samples: int, task: asyncio.Future[Snapshot]
+) -> None:
     """Until the job has ``samples`` and actor ``aid`` has a call out."""
     while job.samples < samples or pool.scheduler.actors[aid].in_flight == 0:
         assert not task.done(), "the job ended before the actor could be killed mid-call"
@@ -59,7 +62,8 @@ def _same_answer(got: Snapshot, want: Snapshot) -> None:
 
 
 async def test_sigkill_of_an_actor_mid_job_changes_nothing_but_time(
-        pool: SamplerPool, spec: JobSpec, reference: Snapshot) -> None:
+    pool: SamplerPool, spec: JobSpec, reference: Snapshot
+) -> None:
     before = pool.stats()
     victim = before.actors[0]
     with pool.open_job(spec) as sampler:
@@ -81,8 +85,9 @@ async def test_sigkill_of_an_actor_mid_job_changes_nothing_but_time(
     assert restarted.restarts == victim.restarts + 1
 
 
-async def test_an_actor_dead_for_good_is_replaced(pool: SamplerPool, spec: JobSpec,
-                                                  reference: Snapshot) -> None:
+async def test_an_actor_dead_for_good_is_replaced(
+    pool: SamplerPool, spec: JobSpec, reference: Snapshot
+) -> None:
     victim = pool.stats().actors[1]
     with pool.open_job(spec) as sampler:
         job = await _run(sampler)
@@ -97,6 +102,7 @@ async def test_an_actor_dead_for_good_is_replaced(pool: SamplerPool, spec: JobSp
     assert pool.stats().actors[1].pid != victim.pid
     # The replacement works.
     with pool.open_job(spec) as sampler:
-        got = await sampler.sample(np.arange(48), np.full(48, 200),
-                                   np.random.SeedSequence(1, spawn_key=(1, 0)))
+        got = await sampler.sample(
+            np.arange(48), np.full(48, 200), np.random.SeedSequence(1, spawn_key=(1, 0))
+        )
         assert sum(g.size for g in got) == 48 * 200

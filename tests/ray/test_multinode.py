@@ -17,8 +17,9 @@ from graspbandit.workers.pool import JobSpec, PieceSampler, PoolSettings, Sample
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 NODE_RESOURCE = "graspbandit_test_node"
-CONFIG = JobConfig(seed=4, budget=360_000, batch_size=30_000, max_in_flight=1,
-                   stop_on_single_arm=False)
+CONFIG = JobConfig(
+    seed=4, budget=360_000, batch_size=30_000, max_in_flight=1, stop_on_single_arm=False
+)
 
 
 async def _job(sampler: object) -> Coordinator:
@@ -27,12 +28,18 @@ async def _job(sampler: object) -> Coordinator:
 
 
 async def test_pulls_spread_over_nodes_and_a_lost_node_costs_only_time(
-        ray_cluster: object, spec: JobSpec) -> None:
-    nodes = [ray_cluster.add_node(num_cpus=1, resources={NODE_RESOURCE: 1},
-                                  object_store_memory=80 * 2**20) for _ in range(2)]
+    ray_cluster: object, spec: JobSpec
+) -> None:
+    nodes = [
+        ray_cluster.add_node(
+            num_cpus=1, resources={NODE_RESOURCE: 1}, object_store_memory=80 * 2**20
+        )
+        for _ in range(2)
+    ]
     ray_cluster.wait_for_nodes()
-    pool = SamplerPool(PoolSettings(num_actors=2, actor_resources={NODE_RESOURCE: 1},
-                                    call_timeout_s=20.0))
+    pool = SamplerPool(
+        PoolSettings(num_actors=2, actor_resources={NODE_RESOURCE: 1}, call_timeout_s=20.0)
+    )
     try:
         infos = await pool.actor_info()
         assert {i.node_id for i in infos} == {n.node_id for n in nodes}

@@ -76,15 +76,21 @@ def test_piece_seeds_are_distinct_children_of_the_batch_seed() -> None:
     assert not np.array_equal(a.generate_state(4), b.generate_state(4))
 
 
-@pytest.mark.parametrize("seed", [SEED, np.random.SeedSequence(2**100 + 5),
-                                  np.random.SeedSequence([3, 1, 4], spawn_key=(9,),
-                                                         pool_size=8)])
+@pytest.mark.parametrize(
+    "seed",
+    [
+        SEED,
+        np.random.SeedSequence(2**100 + 5),
+        np.random.SeedSequence([3, 1, 4], spawn_key=(9,), pool_size=8),
+    ],
+)
 def test_the_shipped_seed_key_rebuilds_the_piece_seed(seed: np.random.SeedSequence) -> None:
     # The driver ships plain keys; the actor's generator must be the one the
     # module docstring defines: SeedSequence(entropy, spawn_key=(*key, b, j)).
     key = piece_seed_key(seed, 2, 5)
-    want = np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, 2, 5),
-                                  pool_size=seed.pool_size)
+    want = np.random.SeedSequence(
+        seed.entropy, spawn_key=(*seed.spawn_key, 2, 5), pool_size=seed.pool_size
+    )
     for got in (seed_from_key(key), piece_seed(seed, 2, 5)):
         np.testing.assert_array_equal(got.generate_state(8), want.generate_state(8))
         assert got.spawn_key == want.spawn_key

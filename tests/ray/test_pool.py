@@ -16,8 +16,9 @@ pytestmark = pytest.mark.timeout(120)
 SEED = np.random.SeedSequence(21, spawn_key=(1, 0))
 
 
-async def test_batch_rewards_equal_the_in_process_reference(pool: SamplerPool,
-                                                            spec: JobSpec) -> None:
+async def test_batch_rewards_equal_the_in_process_reference(
+    pool: SamplerPool, spec: JobSpec
+) -> None:
     arms = np.arange(spec.num_arms)
     counts = np.arange(spec.num_arms) * 37 + 1
     with pool.open_job(spec) as sampler:
@@ -31,8 +32,9 @@ async def test_batch_rewards_equal_the_in_process_reference(pool: SamplerPool,
 @pytest.mark.slow
 async def test_job_result_equals_the_in_process_job(pool: SamplerPool, spec: JobSpec) -> None:
     # One batch in flight: the policy sees the same rewards in the same order.
-    config = JobConfig(seed=5, budget=240_000, batch_size=30_000, max_in_flight=1,
-                       stop_on_single_arm=False)
+    config = JobConfig(
+        seed=5, budget=240_000, batch_size=30_000, max_in_flight=1, stop_on_single_arm=False
+    )
 
     async def run(sampler: object) -> object:
         policy = make_job_policy("successive_elimination", sampler, config)
@@ -49,11 +51,13 @@ async def test_job_result_equals_the_in_process_job(pool: SamplerPool, spec: Job
 
 
 @pytest.mark.slow
-async def test_calls_are_sized_by_measured_cost_and_load_is_spread(pool: SamplerPool,
-                                                                   spec: JobSpec) -> None:
+async def test_calls_are_sized_by_measured_cost_and_load_is_spread(
+    pool: SamplerPool, spec: JobSpec
+) -> None:
     before = pool.stats()
-    config = JobConfig(seed=1, budget=800_000, batch_size=50_000, max_in_flight=4,
-                       stop_on_single_arm=False)
+    config = JobConfig(
+        seed=1, budget=800_000, batch_size=50_000, max_in_flight=4, stop_on_single_arm=False
+    )
     with pool.open_job(spec) as sampler:
         policy = make_job_policy("uniform", sampler, config)
         final = await Coordinator(policy, sampler, config).run()
@@ -76,8 +80,7 @@ async def test_calls_are_sized_by_measured_cost_and_load_is_spread(pool: Sampler
     assert 0 < stats.utilisation(pool.num_actors) <= 1.0
 
 
-async def test_ending_a_job_drops_its_state_in_the_actors(pool: SamplerPool,
-                                                          spec: JobSpec) -> None:
+async def test_ending_a_job_drops_its_state_in_the_actors(pool: SamplerPool, spec: JobSpec) -> None:
     sampler = pool.open_job(spec, job_id="to-drop")
     await sampler.sample(np.arange(8), np.full(8, 100), SEED)
     key = sampler.stats().state_key
@@ -91,8 +94,9 @@ async def test_ending_a_job_drops_its_state_in_the_actors(pool: SamplerPool,
         await sampler.sample(np.arange(2), np.ones(2), SEED)
 
 
-async def test_jobs_with_the_same_spec_share_the_actors_state(pool: SamplerPool,
-                                                              spec: JobSpec) -> None:
+async def test_jobs_with_the_same_spec_share_the_actors_state(
+    pool: SamplerPool, spec: JobSpec
+) -> None:
     arms, counts = np.arange(spec.num_arms), np.full(spec.num_arms, 200)
     with pool.open_job(spec, retain_s=30.0) as first:
         await first.sample(arms, counts, SEED)
@@ -111,8 +115,7 @@ async def test_jobs_with_the_same_spec_share_the_actors_state(pool: SamplerPool,
     assert pool.release_idle(older_than_s=0.0) == 0
 
 
-async def test_an_abandoned_batch_leaves_nothing_behind(pool: SamplerPool,
-                                                        spec: JobSpec) -> None:
+async def test_an_abandoned_batch_leaves_nothing_behind(pool: SamplerPool, spec: JobSpec) -> None:
     with pool.open_job(spec) as sampler:
         task = asyncio.ensure_future(sampler.sample(np.arange(48), np.full(48, 5000), SEED))
         await asyncio.sleep(0.05)
@@ -136,19 +139,21 @@ async def test_bad_batches_are_rejected(pool: SamplerPool, spec: JobSpec) -> Non
 
 
 @pytest.mark.slow
-async def test_a_small_job_behind_a_large_one_finishes_first(pool: SamplerPool,
-                                                             spec: JobSpec) -> None:
-    big_cfg = JobConfig(seed=2, budget=1_500_000, batch_size=50_000, max_in_flight=4,
-                        stop_on_single_arm=False)
-    small_cfg = JobConfig(seed=3, budget=100_000, batch_size=50_000, max_in_flight=2,
-                          stop_on_single_arm=False)
+async def test_a_small_job_behind_a_large_one_finishes_first(
+    pool: SamplerPool, spec: JobSpec
+) -> None:
+    big_cfg = JobConfig(
+        seed=2, budget=1_500_000, batch_size=50_000, max_in_flight=4, stop_on_single_arm=False
+    )
+    small_cfg = JobConfig(
+        seed=3, budget=100_000, batch_size=50_000, max_in_flight=2, stop_on_single_arm=False
+    )
     with pool.open_job(spec) as big, pool.open_job(spec) as small:
         big_job = Coordinator(make_job_policy("uniform", big, big_cfg), big, big_cfg)
         big_task = asyncio.ensure_future(big_job.run())
         while big_job.samples < 200_000:
             await asyncio.sleep(0.01)
-        small_job = Coordinator(make_job_policy("uniform", small, small_cfg), small,
-                                small_cfg)
+        small_job = Coordinator(make_job_policy("uniform", small, small_cfg), small, small_cfg)
         small_final = await small_job.run()
         assert not big_task.done()
         big_final = await big_task
@@ -160,8 +165,9 @@ async def test_a_small_job_behind_a_large_one_finishes_first(pool: SamplerPool,
 
 
 def test_a_pool_that_cannot_be_placed_fails_fast(ray_cluster: object) -> None:
-    settings = PoolSettings(num_actors=1, actor_resources={"no_such_node": 1.0},
-                            start_timeout_s=1.5)
+    settings = PoolSettings(
+        num_actors=1, actor_resources={"no_such_node": 1.0}, start_timeout_s=1.5
+    )
     with pytest.raises(PoolError, match="did not start"):
         SamplerPool(settings)
 
@@ -174,7 +180,8 @@ def test_sample_calls_are_not_recorded_as_task_events(pool: SamplerPool) -> None
 
 
 async def test_warm_actors_reuse_their_buffers_instead_of_faulting_them_in(
-        pool: SamplerPool, spec: JobSpec) -> None:
+    pool: SamplerPool, spec: JobSpec
+) -> None:
     # With glibc's adaptive heap thresholds one of two actors handed every piece's
     # temporaries back to the kernel and faulted them in again: 150,000-320,000 page
     # faults per million samples and 45 % of its rate (bench/bench_pool.py). The
@@ -183,8 +190,14 @@ async def test_warm_actors_reuse_their_buffers_instead_of_faulting_them_in(
     assert all(i.heap_kept for i in infos)
 
     def config(seed: int, budget: int) -> JobConfig:
-        return JobConfig(seed=seed, budget=budget, batch_size=20_000, max_in_flight=4,
-                         stop_on_single_arm=False, stop_on_confidence=False)
+        return JobConfig(
+            seed=seed,
+            budget=budget,
+            batch_size=20_000,
+            max_in_flight=4,
+            stop_on_single_arm=False,
+            stop_on_confidence=False,
+        )
 
     with pool.open_job(spec) as sampler:
         warm = config(1, 100_000)  # builds every arm's lines (new memory, faulted in once)

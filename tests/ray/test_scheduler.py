@@ -13,10 +13,11 @@ from graspbandit.workers.pool.scheduler import PieceTask
 SEED = np.random.SeedSequence(0)
 
 
-def _tasks(job: str, blocks: list[int], samples: int = 1000, request: int = 0
-           ) -> list[PieceTask]:
-    return [PieceTask(job, request, i, b, np.array([4 * b]), np.array([samples]), SEED)
-            for i, b in enumerate(blocks)]
+def _tasks(job: str, blocks: list[int], samples: int = 1000, request: int = 0) -> list[PieceTask]:
+    return [
+        PieceTask(job, request, i, b, np.array([4 * b]), np.array([samples]), SEED)
+        for i, b in enumerate(blocks)
+    ]
 
 
 def _sched(actors: int = 2, **kw: float) -> Scheduler:
@@ -53,11 +54,25 @@ def test_call_carries_the_target_cost_and_adapts_to_measured_cost() -> None:
     first = s.next_call(0)
     # prior 2 us/sample: 40 ms is 20 pieces of 1000 samples
     assert 18 <= len(first) <= 21
-    s.record(0, "j", samples=20_000, sample_s=0.2, built_arms=np.empty(0, np.int64),
-             build_s=0.0, served_arms=np.array([0]))
+    s.record(
+        0,
+        "j",
+        samples=20_000,
+        sample_s=0.2,
+        built_arms=np.empty(0, np.int64),
+        build_s=0.0,
+        served_arms=np.array([0]),
+    )
     for _ in range(5):
-        s.record(0, "j", samples=20_000, sample_s=0.2, built_arms=np.empty(0, np.int64),
-                 build_s=0.0, served_arms=np.array([0]))
+        s.record(
+            0,
+            "j",
+            samples=20_000,
+            sample_s=0.2,
+            built_arms=np.empty(0, np.int64),
+            build_s=0.0,
+            served_arms=np.array([0]),
+        )
     assert s.sec_per_sample("j") == pytest.approx(1e-5)
     second = s.next_call(0)
     assert len(second) in (4, 5, 6)  # 10 us/sample: 4 pieces, one more within the overshoot
@@ -190,8 +205,15 @@ def test_jobs_with_one_spec_share_homes_owners_and_built_arms() -> None:
     assert [s.home("a", b) for b in range(16)] == [s.home("b", b) for b in range(16)]
     s.add_owner("a", 3, 2)
     assert 2 in s.owners("b", 3)
-    s.record(1, "a", samples=10, sample_s=0.0, built_arms=np.array([7]), build_s=0.01,
-             served_arms=np.array([7]))
+    s.record(
+        1,
+        "a",
+        samples=10,
+        sample_s=0.0,
+        built_arms=np.array([7]),
+        build_s=0.01,
+        served_arms=np.array([7]),
+    )
     assert s.actors[1].built["spec"] == {7}
     s.remove_job("a")
     assert 2 in s.owners("b", 3)  # b still uses the shared state

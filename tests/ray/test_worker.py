@@ -12,25 +12,32 @@ from graspbandit.workers.pool.worker import JobWork
 SEED = np.random.SeedSequence(3, spawn_key=(1, 0))
 
 
-def _work(spec: JobSpec, arms: np.ndarray, counts: np.ndarray, job_id: str = "j"
-          ) -> tuple[JobWork, list]:
+def _work(
+    spec: JobSpec, arms: np.ndarray, counts: np.ndarray, job_id: str = "j"
+) -> tuple[JobWork, list]:
     pieces = plan_pieces(arms, counts, spec.block_arms, spec.piece_samples)
-    work = JobWork.pack(job_id, spec, [((0, i), arms[p.entries], p.counts,
-                                        piece_seed(SEED, p.block, p.part))
-                                       for i, p in enumerate(pieces)])
+    work = JobWork.pack(
+        job_id,
+        spec,
+        [
+            ((0, i), arms[p.entries], p.counts, piece_seed(SEED, p.block, p.part))
+            for i, p in enumerate(pieces)
+        ],
+    )
     return work, pieces
 
 
-def _rewards_by_entry(n: int, work: JobWork, pieces: list, values: np.ndarray
-                      ) -> list[np.ndarray]:
+def _rewards_by_entry(n: int, work: JobWork, pieces: list, values: np.ndarray) -> list[np.ndarray]:
     return assemble(n, pieces, work.split(values))
 
 
 @pytest.mark.parametrize("counts", [[3, 0, 5, 2, 0, 7], [0, 0], []])
 def test_split_cuts_a_reply_by_piece_and_entry(counts: list[int]) -> None:
     c = np.array(counts, dtype=np.int64)
-    pieces = [((0, 0), np.arange(c.size // 2), c[:c.size // 2], SEED),
-              ((0, 1), np.arange(c.size - c.size // 2), c[c.size // 2:], SEED)]
+    pieces = [
+        ((0, 0), np.arange(c.size // 2), c[: c.size // 2], SEED),
+        ((0, 1), np.arange(c.size - c.size // 2), c[c.size // 2 :], SEED),
+    ]
     work = JobWork.pack("j", None, pieces)
     values = np.arange(float(c.sum()))
     want = np.split(values, np.cumsum(c)[:-1]) if c.size else []  # the reference cut
@@ -50,8 +57,14 @@ def test_worker_returns_the_reference_rewards(spec: JobSpec) -> None:
     assert jr.samples == counts.sum()
     np.testing.assert_array_equal(np.sort(jr.built_arms), arms)
     got = _rewards_by_entry(arms.size, work, pieces, jr.values)
-    want = sample_batch(spec.evaluator(), arms, counts, SEED, block_arms=spec.block_arms,
-                        piece_samples=spec.piece_samples)
+    want = sample_batch(
+        spec.evaluator(),
+        arms,
+        counts,
+        SEED,
+        block_arms=spec.block_arms,
+        piece_samples=spec.piece_samples,
+    )
     for x, y in zip(got, want, strict=True):
         np.testing.assert_array_equal(x, y)
 
@@ -72,7 +85,7 @@ def test_cache_stays_within_its_bound_and_rewards_do_not_change(spec: JobSpec) -
     counts = np.full(arms.size, 50)
     evicted = 0
     for lo in range(0, 24, 4):
-        work, _ = _work(spec, arms[lo:lo + 4], counts[lo:lo + 4])
+        work, _ = _work(spec, arms[lo : lo + 4], counts[lo : lo + 4])
         jr = worker.run([work]).jobs[0]
         evicted += jr.evicted_arms
     mem = worker.memory()
@@ -81,8 +94,14 @@ def test_cache_stays_within_its_bound_and_rewards_do_not_change(spec: JobSpec) -
     assert mem.cached_arms["j"] < 24
     work, pieces = _work(spec, arms, counts)
     got = _rewards_by_entry(arms.size, work, pieces, worker.run([work]).jobs[0].values)
-    want = sample_batch(spec.evaluator(), arms, counts, SEED, block_arms=spec.block_arms,
-                        piece_samples=spec.piece_samples)
+    want = sample_batch(
+        spec.evaluator(),
+        arms,
+        counts,
+        SEED,
+        block_arms=spec.block_arms,
+        piece_samples=spec.piece_samples,
+    )
     for x, y in zip(got, want, strict=True):
         np.testing.assert_array_equal(x, y)
 
@@ -104,8 +123,9 @@ def test_least_recently_used_job_is_dropped_beyond_max_jobs(spec: JobSpec) -> No
     assert worker.info().jobs == 2
 
 
-def test_dropping_a_job_state_hands_its_memory_back(spec: JobSpec,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_dropping_a_job_state_hands_its_memory_back(
+    spec: JobSpec, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from graspbandit.workers.pool import worker as worker_module
 
     released: list[int] = []

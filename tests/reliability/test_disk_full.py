@@ -10,16 +10,19 @@ import drills
 import pytest
 
 pytestmark = [
-    pytest.mark.slow, pytest.mark.timeout(180),
-    pytest.mark.skipif(os.geteuid() != 0 or shutil.which("mount") is None,
-                       reason="mounting a tmpfs needs root"),
+    pytest.mark.slow,
+    pytest.mark.timeout(180),
+    pytest.mark.skipif(
+        os.geteuid() != 0 or shutil.which("mount") is None, reason="mounting a tmpfs needs root"
+    ),
 ]
 
 
 @pytest.fixture(scope="module")
 def drill(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return drills.disk_full(tmp_path_factory.mktemp("full"), robots=2, during_s=4.0,
-                            log=lambda *a: None)
+    return drills.disk_full(
+        tmp_path_factory.mktemp("full"), robots=2, during_s=4.0, log=lambda *a: None
+    )
 
 
 def test_a_full_disk_corrupts_nothing_and_the_service_recovers(drill: dict[str, Any]) -> None:

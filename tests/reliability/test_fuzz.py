@@ -16,13 +16,17 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 def test_fuzz_at_load_gets_only_error_bodies(local_server: Server) -> None:
     shape_id = local_server.create_shapes()
     box = {}
-    t = threading.Thread(target=lambda: box.setdefault(
-        "res", asyncio.run(run_fleet(local_server.url, shape_id, 1, 6.0))))
+    t = threading.Thread(
+        target=lambda: box.setdefault(
+            "res", asyncio.run(run_fleet(local_server.url, shape_id, 1, 6.0))
+        )
+    )
     t.start()
     # Every case once.
     n = len(fuzz.cases(shape_id, KEYS[-1]))
-    res = asyncio.run(fuzz.run_fuzz(local_server.url, shape_id, KEYS[-1], 30.0,
-                                    max_requests=n, concurrency=1))
+    res = asyncio.run(
+        fuzz.run_fuzz(local_server.url, shape_id, KEYS[-1], 30.0, max_requests=n, concurrency=1)
+    )
     t.join(120)
     unexpected = list(res.unexpected)
     resets = list(res.resets)
@@ -43,9 +47,14 @@ def test_oversized_body_gets_its_413(local_server: Server) -> None:
 
     async def send() -> list[httpx.Response]:
         async with httpx.AsyncClient(base_url=local_server.url, timeout=30) as c:
-            return [await c.post("/v1/plan", content=body,
-                                 headers={**auth(KEYS[0]), "Content-Type": "application/json"})
-                    for _ in range(3)]
+            return [
+                await c.post(
+                    "/v1/plan",
+                    content=body,
+                    headers={**auth(KEYS[0]), "Content-Type": "application/json"},
+                )
+                for _ in range(3)
+            ]
 
     for r in asyncio.run(send()):
         assert r.status_code == 413

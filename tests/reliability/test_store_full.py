@@ -16,8 +16,15 @@ from graspbandit.service.store import JobRow, SQLiteStore
 
 
 def _row() -> JobRow:
-    return JobRow(id=f"job_{secrets.token_hex(10)}", owner="o", status="queued",
-                  request={"pad": "x" * 20_000}, settings={}, shape_id="shp_x", plans=None)
+    return JobRow(
+        id=f"job_{secrets.token_hex(10)}",
+        owner="o",
+        status="queued",
+        request={"pad": "x" * 20_000},
+        settings={},
+        shape_id="shp_x",
+        plans=None,
+    )
 
 
 def _full_store(tmp_path: Path) -> tuple[SQLiteStore, JobRow]:

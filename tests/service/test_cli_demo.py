@@ -14,14 +14,29 @@ import pytest
 from graspbandit.service import cli
 from graspbandit.service.cli import main
 
-needs_server = pytest.mark.skipif(importlib.util.find_spec("graspbandit.service.app") is None,
-                                  reason="the server (graspbandit.service.app) has not landed")
+needs_server = pytest.mark.skipif(
+    importlib.util.find_spec("graspbandit.service.app") is None,
+    reason="the server (graspbandit.service.app) has not landed",
+)
 
 
 @needs_server
 def test_demo_runs_the_service_end_to_end(tmp_path: Path, capsys) -> None:
-    rc = main(["demo", "--n", "12", "--grasps", "10", "--budget", "1500", "--deadline", "5",
-               "--out", str(tmp_path)])
+    rc = main(
+        [
+            "demo",
+            "--n",
+            "12",
+            "--grasps",
+            "10",
+            "--budget",
+            "1500",
+            "--deadline",
+            "5",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert "in-process" in captured.out and "best grasp #" in captured.out
@@ -38,8 +53,22 @@ def test_demo_runs_the_service_end_to_end(tmp_path: Path, capsys) -> None:
 
 
 def test_demo_offline_uses_the_core_alone(tmp_path: Path, capsys) -> None:
-    rc = main(["demo", "--offline", "--object", "loofa", "--n", "16", "--grasps", "20",
-               "--samples", "60", "--out", str(tmp_path)])
+    rc = main(
+        [
+            "demo",
+            "--offline",
+            "--object",
+            "loofa",
+            "--n",
+            "16",
+            "--grasps",
+            "20",
+            "--samples",
+            "60",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
     assert "best grasp #" in out and "in-process" not in out
@@ -66,10 +95,20 @@ def server_url(tmp_path_factory: pytest.TempPathFactory) -> Any:
 def job_file(tmp_path: Path, **changes: Any) -> Path:
     yy, xx = np.mgrid[0:12, 0:12]
     sdf = (np.hypot(xx - 5.5, yy - 5.5) - 3.5) * 0.01
-    body = {"shape": {"observations": {"sdf": sdf.tolist(), "origin": [0, 0],
-                                       "resolution": 0.01, "noise": 1e-6},
-                      "gp": {"variance": 5e-6, "lengthscale": 0.04, "noise_floor": 1e-6}},
-            "generate": {"count": 4}, "budget": {"samples": 120}, **changes}
+    body = {
+        "shape": {
+            "observations": {
+                "sdf": sdf.tolist(),
+                "origin": [0, 0],
+                "resolution": 0.01,
+                "noise": 1e-6,
+            },
+            "gp": {"variance": 5e-6, "lengthscale": 0.04, "noise_floor": 1e-6},
+        },
+        "generate": {"count": 4},
+        "budget": {"samples": 120},
+        **changes,
+    }
     path = tmp_path / "job.json"
     path.write_text(json.dumps(body))
     return path
@@ -85,8 +124,7 @@ def test_plan_prints_the_final_result(tmp_path: Path, server_url: str, capsys) -
 
 
 @needs_server
-def test_plan_reports_server_errors_with_the_field(tmp_path: Path, server_url: str,
-                                                   capsys) -> None:
+def test_plan_reports_server_errors_with_the_field(tmp_path: Path, server_url: str, capsys) -> None:
     rc = main(["plan", str(job_file(tmp_path, budget={"deadline_s": 1e6})), "--url", server_url])
     assert rc == 2
     assert "body.budget.deadline_s" in capsys.readouterr().err
@@ -117,17 +155,35 @@ def run_server_calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Any, str, in
 
 @needs_server
 def test_serve_joins_a_ray_cluster(run_server_calls: list) -> None:
-    assert main(["serve", "--host", "127.0.0.1", "--port", "8123", "--ray-address",
-                 "ray://head:10001", "--db", ":memory:"]) == 0
+    assert (
+        main(
+            [
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "8123",
+                "--ray-address",
+                "ray://head:10001",
+                "--db",
+                ":memory:",
+            ]
+        )
+        == 0
+    )
     settings, host, port = run_server_calls[0]
     assert (host, port) == ("127.0.0.1", 8123)
-    assert (settings.sampler, settings.ray_address, settings.db) == ("ray", "ray://head:10001",
-                                                                     ":memory:")
+    assert (settings.sampler, settings.ray_address, settings.db) == (
+        "ray",
+        "ray://head:10001",
+        ":memory:",
+    )
 
 
 @needs_server
 def test_serve_defaults_to_a_local_ray_unless_told_otherwise(
-        run_server_calls: list, monkeypatch: pytest.MonkeyPatch) -> None:
+    run_server_calls: list, monkeypatch: pytest.MonkeyPatch
+) -> None:
     main(["serve"])
     assert (run_server_calls[-1][0].sampler, run_server_calls[-1][0].ray_address) == ("ray", None)
     main(["serve", "--sampler", "local"])

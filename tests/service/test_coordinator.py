@@ -68,7 +68,8 @@ class SizingSampler(SlowSampler):
 
 
 async def test_batches_follow_the_samplers_preferred_size_within_bounds(
-        arms20: ZeroInflatedArms) -> None:
+    arms20: ZeroInflatedArms,
+) -> None:
     cfg = JobConfig(seed=1, budget=4000, batch_size=50, max_batch_size=400, max_in_flight=1)
     sampler = SizingSampler(LocalSampler(arms20), preferred=1000)
     final = await run_job(make_job_policy("uniform", sampler, cfg), sampler, cfg)
@@ -123,7 +124,8 @@ async def test_confidence_target_stops_with_a_right_answer(easy5: ZeroInflatedAr
     assert final.stop_reason is StopReason.CONFIDENCE
     assert easy5.means[final.recommendation.arm] >= 0.5 * easy5.means.max()
     assert final.recommendation.lower >= 0.5 * max(
-        s.upper for s in final.top_k if s.arm != final.recommendation.arm)
+        s.upper for s in final.top_k if s.arm != final.recommendation.arm
+    )
 
 
 async def test_single_arm_left_stops() -> None:
@@ -188,21 +190,26 @@ async def test_failing_batches_are_retried_then_fail_the_job(arms20, flaky_sampl
 
 def _one_bad(value: float):
     """Good rewards but for one entry (the batch's third) holding ``value``."""
+
     def result(arms, counts):
         out = [np.zeros(c) for c in counts]
         out[2] = np.full(counts[2], value)
         return out
+
     return result
 
 
-@pytest.mark.parametrize(("result", "message"), [
-    (lambda arms, counts: [np.full(c, np.nan) for c in counts], r"arm \d+: rewards outside"),
-    (lambda arms, counts: [np.full(c, 5.0) for c in counts], r"arm \d+: rewards outside"),
-    (_one_bad(np.inf), r"arm \d+: rewards outside"),
-    (_one_bad(-1.0), r"arm \d+: rewards outside"),
-    (lambda arms, counts: [np.zeros(c + 1) for c in counts], r"arm \d+: \d+ rewards for \d+"),
-    (lambda arms, counts: [np.zeros(1)], r"1 reward arrays for \d+ arms"),
-])
+@pytest.mark.parametrize(
+    ("result", "message"),
+    [
+        (lambda arms, counts: [np.full(c, np.nan) for c in counts], r"arm \d+: rewards outside"),
+        (lambda arms, counts: [np.full(c, 5.0) for c in counts], r"arm \d+: rewards outside"),
+        (_one_bad(np.inf), r"arm \d+: rewards outside"),
+        (_one_bad(-1.0), r"arm \d+: rewards outside"),
+        (lambda arms, counts: [np.zeros(c + 1) for c in counts], r"arm \d+: \d+ rewards for \d+"),
+        (lambda arms, counts: [np.zeros(1)], r"1 reward arrays for \d+ arms"),
+    ],
+)
 async def test_malformed_rewards_fail_the_job(arms20, result, message) -> None:
     sampler = BrokenSampler(LocalSampler(arms20), result)
     cfg = JobConfig(seed=0, budget=100, max_retries=0, batch_size=8)
@@ -249,8 +256,7 @@ async def test_same_seed_same_job_different_seed_different_job(arms20) -> None:
 
 async def test_subscribers_get_latest_snapshots_and_never_block(arms20) -> None:
     sampler = LocalSampler(arms20)
-    cfg = JobConfig(seed=6, budget=3000, batch_size=4, max_in_flight=2,
-                    snapshot_interval_s=0.0)
+    cfg = JobConfig(seed=6, budget=3000, batch_size=4, max_in_flight=2, snapshot_interval_s=0.0)
     coord = Coordinator(make_job_policy("top_two_thompson", sampler, cfg), sampler, cfg)
     fast, slow = coord.subscribe(), coord.subscribe()
     seen: list[Snapshot] = []
@@ -309,8 +315,7 @@ async def test_resume_with_a_larger_budget(arms20) -> None:
     cfg = JobConfig(seed=8, budget=300)
     coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
     await coord.run()
-    more = Coordinator.from_checkpoint(coord.checkpoint(), sampler,
-                                       JobConfig(seed=8, budget=900))
+    more = Coordinator.from_checkpoint(coord.checkpoint(), sampler, JobConfig(seed=8, budget=900))
     final = await more.run()
     assert final.samples == 900 and final.elapsed_s >= coord.final.elapsed_s
     with pytest.raises(ValidationError):
@@ -320,9 +325,15 @@ async def test_resume_with_a_larger_budget(arms20) -> None:
 
 
 def test_job_config_is_validated() -> None:
-    for kwargs in ({"budget": 0}, {"deadline_s": -1.0}, {"batch_size": 0},
-                   {"max_in_flight": 0}, {"seed": -1}, {"max_retries": -1},
-                   {"deadline_s": float("nan")}):
+    for kwargs in (
+        {"budget": 0},
+        {"deadline_s": -1.0},
+        {"batch_size": 0},
+        {"max_in_flight": 0},
+        {"seed": -1},
+        {"max_retries": -1},
+        {"deadline_s": float("nan")},
+    ):
         with pytest.raises(ValidationError):
             JobConfig(**kwargs)
 
@@ -332,8 +343,11 @@ def test_a_job_needs_a_stop_rule_and_matching_arms(arms20) -> None:
     with pytest.raises(ValidationError, match="budget, a deadline or a confidence"):
         Coordinator(make_policy("uniform", arms20.num_arms, B), sampler, JobConfig())
     with pytest.raises(ValidationError):
-        Coordinator(make_policy("successive_elimination", arms20.num_arms, B, epsilon=0.1),
-                    sampler, JobConfig())
+        Coordinator(
+            make_policy("successive_elimination", arms20.num_arms, B, epsilon=0.1),
+            sampler,
+            JobConfig(),
+        )
     Coordinator(make_policy("lucb", arms20.num_arms, B, epsilon=0.1), sampler, JobConfig())
     with pytest.raises(ValidationError):
         Coordinator(make_policy("uniform", 3, B), sampler, JobConfig(budget=10))

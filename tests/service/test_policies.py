@@ -18,12 +18,24 @@ from graspbandit.service.rewards import ZeroInflatedArms
 from graspbandit.workers.errors import ValidationError
 
 B = float(np.sqrt(1.25))
-ALL = ["uniform", "successive_elimination", "anytime_elimination", "lucb",
-       "top_two_thompson", "sequential_halving"]
+ALL = [
+    "uniform",
+    "successive_elimination",
+    "anytime_elimination",
+    "lucb",
+    "top_two_thompson",
+    "sequential_halving",
+]
 
 
-def _drive(policy: Policy, arms: ZeroInflatedArms, pulls: int, rng: np.random.Generator,
-           batch: int = 8, shuffle: bool = True) -> list[np.ndarray]:
+def _drive(
+    policy: Policy,
+    arms: ZeroInflatedArms,
+    pulls: int,
+    rng: np.random.Generator,
+    batch: int = 8,
+    shuffle: bool = True,
+) -> list[np.ndarray]:
     """Ask for batches, keep a few outstanding, deliver results in random order."""
     outstanding: list[tuple[int, np.ndarray]] = []
     asked: list[np.ndarray] = []
@@ -55,9 +67,17 @@ def test_registry_has_the_api_names() -> None:
     assert err.value.field == "policy"
 
 
-@pytest.mark.parametrize("kwargs", [{"delta": 0.0}, {"delta": 1.0}, {"epsilon": -1.0},
-                                    {"epsilon_rel": 1.0}, {"recommend": "best"},
-                                    {"exponent": 1.0}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"delta": 0.0},
+        {"delta": 1.0},
+        {"epsilon": -1.0},
+        {"epsilon_rel": 1.0},
+        {"recommend": "best"},
+        {"exponent": 1.0},
+    ],
+)
 def test_bad_parameters_name_their_field(kwargs: dict) -> None:
     with pytest.raises(ValidationError) as err:
         make_policy("lucb", 3, B, **kwargs)
@@ -122,8 +142,7 @@ def test_results_nobody_asked_for_are_accepted() -> None:
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_out_of_order_delayed_results_are_all_recorded(name: str,
-                                                       arms20: ZeroInflatedArms) -> None:
+def test_out_of_order_delayed_results_are_all_recorded(name: str, arms20: ZeroInflatedArms) -> None:
     p = make_policy(name, arms20.num_arms, B, seed=3)
     asked = _drive(p, arms20, 600, np.random.default_rng(4))
     handed_out = int(sum(a[:, 1].sum() for a in asked))
@@ -241,9 +260,9 @@ def test_paper_elimination_has_no_confidence_target() -> None:
 
 def test_recommendation_rules() -> None:
     p = make_policy("uniform", 3, 1.0, seed=0)
-    p.update(0, [1.0])                   # one lucky pull
-    p.update(1, np.full(400, 0.6))       # well measured
-    p.update(2, np.full(800, 0.5))       # most pulled
+    p.update(0, [1.0])  # one lucky pull
+    p.update(1, np.full(400, 0.6))  # well measured
+    p.update(2, np.full(800, 0.5))  # most pulled
     assert p.recommendation("mean") == 0
     assert p.recommendation("lcb") == 1
     assert p.recommendation("most_pulled") == 2

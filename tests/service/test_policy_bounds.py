@@ -66,8 +66,12 @@ def test_anytime_bounds_cover_all_arms_at_all_times_normal_bounds_do_not() -> No
     """Over 200 runs × 8 zero-inflated arms × 400 samples, the anytime intervals never miss
     (at most delta of runs may); the paper's normal intervals miss in most runs."""
     rng = np.random.default_rng(0)
-    arms = ZeroInflatedArms(np.array([0.3, 0.5, 0.1, 0.9, 0.05, 0.6, 0.2, 0.4]),
-                            np.array([0.3, 0.2, 0.5, 0.1, 0.4, 0.25, 0.15, 0.35]), B, 6.0)
+    arms = ZeroInflatedArms(
+        np.array([0.3, 0.5, 0.1, 0.9, 0.05, 0.6, 0.2, 0.4]),
+        np.array([0.3, 0.2, 0.5, 0.1, 0.4, 0.25, 0.15, 0.35]),
+        B,
+        6.0,
+    )
     runs, T, delta = 200, 400, 0.1
     K = arms.num_arms
     x = np.stack([np.stack(arms.pull(np.arange(K), np.full(K, T), rng)) for _ in range(runs)])

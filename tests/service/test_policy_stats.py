@@ -11,8 +11,7 @@ from graspbandit.workers.errors import ValidationError
 B = float(np.sqrt(1.25))
 
 
-def _feed_in_batches(policy, arm: int, x: np.ndarray, rng: np.random.Generator,
-                     many: bool) -> None:
+def _feed_in_batches(policy, arm: int, x: np.ndarray, rng: np.random.Generator, many: bool) -> None:
     cuts = np.sort(rng.choice(np.arange(1, x.size), size=min(20, x.size - 1), replace=False))
     for part in np.split(x, cuts):
         if many:

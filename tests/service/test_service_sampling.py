@@ -25,12 +25,13 @@ def test_batch_seeds_are_the_spawned_children_of_the_job_seed() -> None:
     children = np.random.SeedSequence(42).spawn(2)
     grandchildren = children[1].spawn(5)
     for i in range(5):
-        np.testing.assert_array_equal(batch_seed(42, i).generate_state(4),
-                                      grandchildren[i].generate_state(4))
-    np.testing.assert_array_equal(policy_seed(42).generate_state(4),
-                                  children[0].generate_state(4))
-    assert not np.array_equal(batch_seed(42, 0).generate_state(4),
-                              batch_seed(43, 0).generate_state(4))
+        np.testing.assert_array_equal(
+            batch_seed(42, i).generate_state(4), grandchildren[i].generate_state(4)
+        )
+    np.testing.assert_array_equal(policy_seed(42).generate_state(4), children[0].generate_state(4))
+    assert not np.array_equal(
+        batch_seed(42, 0).generate_state(4), batch_seed(43, 0).generate_state(4)
+    )
 
 
 async def test_local_sampler_is_deterministic_in_the_seed(arms20: ZeroInflatedArms) -> None:
@@ -92,8 +93,7 @@ def test_zero_inflated_is_validated() -> None:
     with pytest.raises(ValidationError):
         ZeroInflatedArms(np.array([0.5]), np.array([2.0]))
     with pytest.raises(ValidationError):
-        ZeroInflatedArms(np.array([0.5]), np.array([0.3])).pull([1], [1],
-                                                                 np.random.default_rng())
+        ZeroInflatedArms(np.array([0.5]), np.array([0.3])).pull([1], [1], np.random.default_rng())
 
 
 def test_reward_table_replays_stored_samples(tmp_path) -> None:

@@ -49,8 +49,10 @@ def test_matches_a_simulated_fifo_queue(seed: int) -> None:
     w = WaitEstimator(slots=slots)
     for _ in range(int(rng.integers(0, 6))):
         w.observe(float(rng.uniform(0, 1.5)), 1.0)
-    running = [(float(rng.uniform(0, 1)), float(rng.choice([0.5, 1.0, 2.0])))
-               for _ in range(int(rng.integers(0, slots + 1)))]
+    running = [
+        (float(rng.uniform(0, 1)), float(rng.choice([0.5, 1.0, 2.0])))
+        for _ in range(int(rng.integers(0, slots + 1)))
+    ]
     queued = [float(rng.choice([0.5, 1.0, 2.0])) for _ in range(int(rng.integers(0, 8)))]
     remaining = [max(0.0, w.ratio * d - e) for e, d in running]
     expect = simulate(slots, remaining, [w.ratio * d for d in queued])

@@ -37,17 +37,27 @@ def evaluator(ellipse_gpis: GPIS) -> GraspEvaluator:
 
 
 def test_expected_quality_matches_brute_force_monte_carlo(evaluator: GraspEvaluator) -> None:
-    arms = np.argsort(evaluator.expected_quality(np.arange(40), 200,
-                                                 np.random.default_rng(0)))[-3:]
+    arms = np.argsort(evaluator.expected_quality(np.arange(40), 200, np.random.default_rng(0)))[-3:]
     n = 1500
     fast = evaluator.pull(arms, np.full(3, n), np.random.default_rng(1))
     rng = np.random.default_rng(2)
     for arm, q_fast in zip(arms.tolist(), fast, strict=True):
         lines = evaluator.plans[arm]
         c, nn, v = sample_contacts_joint(evaluator.gpis, lines, n, rng)
-        q_ref = np.array([
-            _qhull_quality(c[:, s], nn[:, s], evaluator.center_of_mass, evaluator.torque_scale,
-                           evaluator.friction) if v[:, s].all() else 0.0 for s in range(n)])
+        q_ref = np.array(
+            [
+                _qhull_quality(
+                    c[:, s],
+                    nn[:, s],
+                    evaluator.center_of_mass,
+                    evaluator.torque_scale,
+                    evaluator.friction,
+                )
+                if v[:, s].all()
+                else 0.0
+                for s in range(n)
+            ]
+        )
         se = np.sqrt(q_fast.var() / n + q_ref.var() / n)
         assert abs(q_fast.mean() - q_ref.mean()) < 4 * se + 1e-9
         assert q_ref.mean() > 0.02  # arms that actually grasp, so the check has teeth
@@ -65,9 +75,12 @@ def test_pull_shapes_bounds_and_reproducibility(evaluator: GraspEvaluator) -> No
 
 
 def test_prepare_builds_each_line_once(evaluator: GraspEvaluator) -> None:
-    fresh = GraspEvaluator(evaluator.gpis, evaluator.plans[:20],
-                           center_of_mass=evaluator.center_of_mass,
-                           torque_scale=evaluator.torque_scale)
+    fresh = GraspEvaluator(
+        evaluator.gpis,
+        evaluator.plans[:20],
+        center_of_mass=evaluator.center_of_mass,
+        torque_scale=evaluator.torque_scale,
+    )
     assert fresh.prepare(np.array([11, 12])) == 4
     assert fresh.prepare(np.array([11, 12, 11])) == 0
     assert fresh.prepare(np.array([13])) == 2
@@ -76,24 +89,33 @@ def test_prepare_builds_each_line_once(evaluator: GraspEvaluator) -> None:
 
 def test_overrides_and_mixed_line_counts() -> None:
     obs = ellipse_observations(n=15, occlude=False)
-    three = [[[0.15, 0.29], [0.15, 0.15]], [[0.02, 0.05], [0.15, 0.15]],
-             [[0.28, 0.05], [0.15, 0.15]]]
+    three = [
+        [[0.15, 0.29], [0.15, 0.15]],
+        [[0.02, 0.05], [0.15, 0.15]],
+        [[0.28, 0.05], [0.15, 0.15]],
+    ]
     two = [[[0.0, 0.15], [0.15, 0.15]], [[0.3, 0.15], [0.15, 0.15]]]
-    ev = build_evaluator(obs, [three, two], center_of_mass=[0.15, 0.15], torque_scale=0.1,
-                         gp={"lengthscale": 0.08})
+    ev = build_evaluator(
+        obs, [three, two], center_of_mass=[0.15, 0.15], torque_scale=0.1, gp={"lengthscale": 0.08}
+    )
     assert ev.torque_scale == 0.1 and ev.gpis.params_.lengthscale == 0.08
     q = ev.pull([0, 1], [50, 50], np.random.default_rng(0))
     assert q[0].mean() > 0 and q[1].mean() > 0
 
 
-@pytest.mark.parametrize(("plans", "field"), [
-    ([], "grasps"),
-    ([[[[0, 0], [1, 1]]]], "grasps[0].lines"),
-    ([[[[0, 0], [1, 1]], [[0, 0], [np.nan, 1]]]], "grasps[0].lines"),
-    ([[[[0, 0], [1, 1]], [[0, 0], [1]]]], "grasps[0].lines"),
-    ([[[[0, 0], [1, 1]], [[2, 2], [1, 1]]], [[[0, 0], [0, 0]], [[1, 0], [0, 1]]]],
-     "grasps[1].lines"),
-])
+@pytest.mark.parametrize(
+    ("plans", "field"),
+    [
+        ([], "grasps"),
+        ([[[[0, 0], [1, 1]]]], "grasps[0].lines"),
+        ([[[[0, 0], [1, 1]], [[0, 0], [np.nan, 1]]]], "grasps[0].lines"),
+        ([[[[0, 0], [1, 1]], [[0, 0], [1]]]], "grasps[0].lines"),
+        (
+            [[[[0, 0], [1, 1]], [[2, 2], [1, 1]]], [[[0, 0], [0, 0]], [[1, 0], [0, 1]]]],
+            "grasps[1].lines",
+        ),
+    ],
+)
 def test_bad_grasp_plans_name_the_field(plans: list, field: str) -> None:
     with pytest.raises(ValidationError) as err:
         validate_plans(plans)

@@ -26,20 +26,28 @@ def _disk_grid(n: int = 15, noise: float | np.ndarray = 1e-4, seed: int = 0) -> 
     rng = np.random.default_rng(seed)
     observed = np.ones((n, n), bool)
     observed[: n // 3, : n // 3] = False  # an occluded corner
-    return GridObservations.create(sdf + rng.normal(0, 0.005, sdf.shape), [0.0, 0.0], h,
-                                   observed=observed, noise=noise)
+    return GridObservations.create(
+        sdf + rng.normal(0, 0.005, sdf.shape), [0.0, 0.0], h, observed=observed, noise=noise
+    )
 
 
 def _sklearn(obs: GridObservations, mean: PriorMean, noise_floor: float):
     X, y, noise = obs.training_set()
     kernel = ConstantKernel(S2, "fixed") * RBF(ELL, "fixed")
-    gpr = GaussianProcessRegressor(kernel, alpha=noise + noise_floor, optimizer=None,
-                                   normalize_y=False)
+    gpr = GaussianProcessRegressor(
+        kernel, alpha=noise + noise_floor, optimizer=None, normalize_y=False
+    )
     return gpr.fit(X, y - mean(X))
 
 
-@pytest.mark.parametrize("mean", [PriorMean("zero"), PriorMean("constant", value=0.03),
-                                  PriorMean("radial", center=[0.15, 0.15], radius=0.07)])
+@pytest.mark.parametrize(
+    "mean",
+    [
+        PriorMean("zero"),
+        PriorMean("constant", value=0.03),
+        PriorMean("radial", center=[0.15, 0.15], radius=0.07),
+    ],
+)
 def test_posterior_matches_sklearn(mean: PriorMean) -> None:
     rng = np.random.default_rng(1)
     obs = _disk_grid(noise=rng.uniform(1e-5, 1e-3, (15, 15)))
@@ -51,7 +59,8 @@ def test_posterior_matches_sklearn(mean: PriorMean) -> None:
     np.testing.assert_allclose(mu, mu_ref + mean(P), rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(cov, cov_ref, rtol=1e-8, atol=1e-8 * S2)
     assert gp.log_marginal_likelihood_value_ == pytest.approx(
-        ref.log_marginal_likelihood_value_, rel=1e-8)
+        ref.log_marginal_likelihood_value_, rel=1e-8
+    )
 
 
 def test_std_is_the_diagonal_of_the_covariance() -> None:
@@ -72,20 +81,29 @@ def test_gradient_posterior_matches_finite_differences() -> None:
 
     def value_cov(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         _, C = gp.predict(np.vstack([A, B]), return_cov=True)
-        return C[: len(A), len(A):]
+        return C[: len(A), len(A) :]
 
     for a in range(2):
         fd_mean = (gp.predict(P + E[a]) - gp.predict(P - E[a])) / (2 * eps)
-        np.testing.assert_allclose(mu[(a + 1) * L:(a + 2) * L], fd_mean, rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(mu[(a + 1) * L : (a + 2) * L], fd_mean, rtol=1e-5, atol=1e-8)
         # cov(∂_a f(p), f(p')) = ∂/∂p_a cov(f(p), f(p'))
         fd_gf = (value_cov(P + E[a], P) - value_cov(P - E[a], P)) / (2 * eps)
-        np.testing.assert_allclose(cov[(a + 1) * L:(a + 2) * L, :L], fd_gf, rtol=1e-4,
-                                   atol=1e-6 * S2 / ELL)
+        np.testing.assert_allclose(
+            cov[(a + 1) * L : (a + 2) * L, :L], fd_gf, rtol=1e-4, atol=1e-6 * S2 / ELL
+        )
         for b in range(2):
-            fd_gg = (value_cov(P + E[a], P + E[b]) - value_cov(P + E[a], P - E[b])
-                     - value_cov(P - E[a], P + E[b]) + value_cov(P - E[a], P - E[b])) / (4 * eps**2)
-            np.testing.assert_allclose(cov[(a + 1) * L:(a + 2) * L, (b + 1) * L:(b + 2) * L],
-                                       fd_gg, rtol=1e-3, atol=1e-4 * S2 / ELL**2)
+            fd_gg = (
+                value_cov(P + E[a], P + E[b])
+                - value_cov(P + E[a], P - E[b])
+                - value_cov(P - E[a], P + E[b])
+                + value_cov(P - E[a], P - E[b])
+            ) / (4 * eps**2)
+            np.testing.assert_allclose(
+                cov[(a + 1) * L : (a + 2) * L, (b + 1) * L : (b + 2) * L],
+                fd_gg,
+                rtol=1e-3,
+                atol=1e-4 * S2 / ELL**2,
+            )
     np.testing.assert_allclose(mu[:L], gp.predict(P), rtol=1e-12)
 
 
@@ -130,8 +148,10 @@ def test_fit_increases_likelihood_and_its_gradient_is_analytic() -> None:
         h = 1e-6
         up = dict(vals, **{name: vals[name] * np.exp(h)})
         dn = dict(vals, **{name: vals[name] * np.exp(-h)})
-        fd = (_lml_and_grad(D2, resid, noise, up, [], False)[0]
-              - _lml_and_grad(D2, resid, noise, dn, [], False)[0]) / (2 * h)
+        fd = (
+            _lml_and_grad(D2, resid, noise, up, [], False)[0]
+            - _lml_and_grad(D2, resid, noise, dn, [], False)[0]
+        ) / (2 * h)
         assert grad[i] == pytest.approx(fd, rel=1e-4, abs=1e-6)
 
 
@@ -199,19 +219,22 @@ def test_psd_factor_eigen_fallback_on_rank_deficient_matrix() -> None:
     np.testing.assert_allclose(K @ F.solve(b), b, atol=1e-8)
 
 
-@pytest.mark.parametrize(("kwargs", "field"), [
-    ({"sdf": [[0, 1], [1]]}, "observations.sdf"),
-    ({"sdf": [[0, np.nan], [1, 1]]}, "observations.sdf"),
-    ({"sdf": [[0, np.inf], [1, 1]]}, "observations.sdf"),
-    ({"noise": -1.0}, "observations.noise"),
-    ({"noise": [[1.0, 1.0]]}, "observations.noise"),
-    ({"observed": [[True, False]]}, "observations.observed"),
-    ({"observed": [[False, False], [False, False]]}, "observations.observed"),
-    ({"resolution": 0.0}, "workspace.resolution"),
-    ({"resolution": -0.1}, "workspace.resolution"),
-    ({"resolution": 5e-324}, "workspace.resolution"),
-    ({"origin": [0.0]}, "workspace.origin"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"sdf": [[0, 1], [1]]}, "observations.sdf"),
+        ({"sdf": [[0, np.nan], [1, 1]]}, "observations.sdf"),
+        ({"sdf": [[0, np.inf], [1, 1]]}, "observations.sdf"),
+        ({"noise": -1.0}, "observations.noise"),
+        ({"noise": [[1.0, 1.0]]}, "observations.noise"),
+        ({"observed": [[True, False]]}, "observations.observed"),
+        ({"observed": [[False, False], [False, False]]}, "observations.observed"),
+        ({"resolution": 0.0}, "workspace.resolution"),
+        ({"resolution": -0.1}, "workspace.resolution"),
+        ({"resolution": 5e-324}, "workspace.resolution"),
+        ({"origin": [0.0]}, "workspace.origin"),
+    ],
+)
 def test_bad_grid_observations_name_the_field(kwargs: dict, field: str) -> None:
     args = {"sdf": [[0.1, 0.2], [-0.1, 0.3]], "origin": [0, 0], "resolution": 0.1} | kwargs
     with pytest.raises(ValidationError) as err:
@@ -219,26 +242,37 @@ def test_bad_grid_observations_name_the_field(kwargs: dict, field: str) -> None:
     assert err.value.field == field
 
 
-@pytest.mark.parametrize(("kwargs", "field"), [
-    ({"points": []}, "observations.points"),
-    ({"points": [[0, 0, 0]]}, "observations.points"),
-    ({"values": [0.1, 0.2]}, "observations.values"),
-    ({"noise": [0.1, -0.1, 0.0]}, "observations.noise"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"points": []}, "observations.points"),
+        ({"points": [[0, 0, 0]]}, "observations.points"),
+        ({"values": [0.1, 0.2]}, "observations.values"),
+        ({"noise": [0.1, -0.1, 0.0]}, "observations.noise"),
+    ],
+)
 def test_bad_point_observations_name_the_field(kwargs: dict, field: str) -> None:
     ws = {"origin": [0, 0], "resolution": 0.1, "size": [5, 5]}
-    args = {"points": [[0, 0], [0.1, 0], [0, 0.1]], "values": [0.1, 0.0, -0.1],
-            "workspace": ws} | kwargs
+    args = {
+        "points": [[0, 0], [0.1, 0], [0, 0.1]],
+        "values": [0.1, 0.0, -0.1],
+        "workspace": ws,
+    } | kwargs
     with pytest.raises(ValidationError) as err:
         PointObservations.create(**args)
     assert err.value.field == field
 
 
-@pytest.mark.parametrize(("kwargs", "field"), [
-    ({"variance": -1.0}, "gp.variance"), ({"lengthscale": 0.0}, "gp.lengthscale"),
-    ({"noise_floor": -1e-9}, "gp.noise_floor"), ({"mean": {"kind": "cubic"}}, "gp.mean.kind"),
-    ({"mean": {"kind": "radial", "center": [0, np.nan]}}, "gp.mean.center"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"variance": -1.0}, "gp.variance"),
+        ({"lengthscale": 0.0}, "gp.lengthscale"),
+        ({"noise_floor": -1e-9}, "gp.noise_floor"),
+        ({"mean": {"kind": "cubic"}}, "gp.mean.kind"),
+        ({"mean": {"kind": "radial", "center": [0, np.nan]}}, "gp.mean.center"),
+    ],
+)
 def test_bad_gp_parameters_name_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(ValidationError) as err:
         GPIS(**kwargs)

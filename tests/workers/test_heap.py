@@ -45,8 +45,13 @@ _PIECES = textwrap.dedent("""
 
 
 def _faults_per_piece(mode: str) -> float:
-    out = subprocess.run([sys.executable, "-c", _PIECES, mode], capture_output=True,
-                         text=True, check=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", _PIECES, mode],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    )
     return float(out.stdout.strip())
 
 
@@ -91,8 +96,9 @@ _RELEASE = textwrap.dedent("""
 
 @needs_glibc
 def test_released_memory_goes_back_to_the_kernel() -> None:
-    out = subprocess.run([sys.executable, "-c", _RELEASE], capture_output=True, text=True,
-                         check=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", _RELEASE], capture_output=True, text=True, check=True, timeout=60
+    )
     held, kept, released = map(float, out.stdout.split())
     assert kept > held - 8  # freed, but kept for reuse
     assert released < kept - 40  # handed back by malloc_trim

@@ -26,10 +26,14 @@ def test_discretisation_is_evenly_spaced_and_includes_both_ends() -> None:
 
 def test_contact_rule_first_crossing_and_interpolation() -> None:
     pts = discretise_lines(np.array([[[0.0, 0.0], [4.0, 0.0]]]), 5)[0]
-    f = np.array([[2.0, 1.0, -1.0, 1.0, -3.0],   # crosses between 1 and 2 at s = 0.5
-                  [-0.1, 1.0, -1.0, 1.0, 1.0],   # starts inside: no contact
-                  [1.0, 1.0, 0.5, 0.1, 0.2],     # never crosses
-                  [1.0, 0.0, -1.0, -1.0, -1.0]])  # touches zero exactly at k = 1
+    f = np.array(
+        [
+            [2.0, 1.0, -1.0, 1.0, -3.0],  # crosses between 1 and 2 at s = 0.5
+            [-0.1, 1.0, -1.0, 1.0, 1.0],  # starts inside: no contact
+            [1.0, 1.0, 0.5, 0.1, 0.2],  # never crosses
+            [1.0, 0.0, -1.0, -1.0, -1.0],
+        ]
+    )  # touches zero exactly at k = 1
     hit, k, s, c = apply_contact_rule(pts[None], f)
     np.testing.assert_array_equal(hit, [True, False, False, True])
     assert k[0] == 2 and s[0] == pytest.approx(0.5)
@@ -40,13 +44,14 @@ def test_contact_rule_first_crossing_and_interpolation() -> None:
 @pytest.fixture(scope="module")
 def uncertain_lines() -> np.ndarray:
     # Lines into the occluded top of the ellipse (uncertain), the seen bottom and sideways.
-    return np.array([[[0.15, 0.29], [0.15, 0.12]],
-                     [[0.15, 0.01], [0.15, 0.2]],
-                     [[0.02, 0.22], [0.2, 0.15]]])
+    return np.array(
+        [[[0.15, 0.29], [0.15, 0.12]], [[0.15, 0.01], [0.15, 0.2]], [[0.02, 0.22], [0.2, 0.15]]]
+    )
 
 
-def test_fast_route_matches_full_joint_distribution(ellipse_gpis: GPIS,
-                                                    uncertain_lines: np.ndarray) -> None:
+def test_fast_route_matches_full_joint_distribution(
+    ellipse_gpis: GPIS, uncertain_lines: np.ndarray
+) -> None:
     n = 4000
     dist = build_line_distributions(ellipse_gpis, uncertain_lines)
     c1, n1, v1 = sample_contacts(dist, n, np.random.default_rng(1))
@@ -70,8 +75,9 @@ def test_fast_route_matches_full_joint_distribution(ellipse_gpis: GPIS,
     assert t_top.std() > 3e-3
 
 
-def test_contacts_lie_on_their_lines_and_normals_are_unit(ellipse_gpis: GPIS,
-                                                          uncertain_lines: np.ndarray) -> None:
+def test_contacts_lie_on_their_lines_and_normals_are_unit(
+    ellipse_gpis: GPIS, uncertain_lines: np.ndarray
+) -> None:
     dist = build_line_distributions(ellipse_gpis, uncertain_lines, line_points=20)
     c, n, v = sample_contacts(dist, 500, np.random.default_rng(0))
     for j, (a, b) in enumerate(uncertain_lines):
@@ -92,8 +98,9 @@ def test_line_starting_inside_never_makes_contact(ellipse_gpis: GPIS) -> None:
     assert not v.any()
 
 
-def test_row_subset_equals_building_that_subset(ellipse_gpis: GPIS,
-                                                uncertain_lines: np.ndarray) -> None:
+def test_row_subset_equals_building_that_subset(
+    ellipse_gpis: GPIS, uncertain_lines: np.ndarray
+) -> None:
     dist = build_line_distributions(ellipse_gpis, uncertain_lines)
     sub = build_line_distributions(ellipse_gpis, uncertain_lines[[2, 0]])
     a = sample_contacts(dist, 50, np.random.default_rng(5), rows=np.array([2, 0]))
@@ -122,8 +129,9 @@ def test_measuring_cup_handle_gives_two_contact_modes() -> None:
     assert gap / 0.015 < 0.5 * body / 0.05
 
 
-def test_skipping_impossible_segments_changes_no_draw(ellipse_gpis: GPIS,
-                                                      uncertain_lines: np.ndarray) -> None:
+def test_skipping_impossible_segments_changes_no_draw(
+    ellipse_gpis: GPIS, uncertain_lines: np.ndarray
+) -> None:
     """Gradient tables only where a crossing is possible give the very same samples."""
     lean = build_line_distributions(ellipse_gpis, uncertain_lines)
     full = build_line_distributions(ellipse_gpis, uncertain_lines, crossing_sigmas=np.inf)
@@ -140,11 +148,15 @@ def test_tables_do_not_depend_on_which_lines_share_a_build(ellipse_gpis: GPIS) -
     from graspbandit.workers.candidates import random_grasp_plans
     from graspbandit.workers.lines import LineDistributions
 
-    lines = random_grasp_plans(np.array([0.15, 0.15]), 0.09, 12,
-                               np.random.default_rng(0)).reshape(-1, 2, 2)
+    lines = random_grasp_plans(np.array([0.15, 0.15]), 0.09, 12, np.random.default_rng(0)).reshape(
+        -1, 2, 2
+    )
     together = build_line_distributions(ellipse_gpis, lines)
     apart = LineDistributions.concatenate(
-        [build_line_distributions(ellipse_gpis, lines[i:i + k])
-         for i, k in ((0, 1), (1, 5), (6, 18))])
+        [
+            build_line_distributions(ellipse_gpis, lines[i : i + k])
+            for i, k in ((0, 1), (1, 5), (6, 18))
+        ]
+    )
     for name in ("mean_f", "factor", "seg_mean", "seg_gain", "seg_cov", "seg_ok", "rank"):
         np.testing.assert_array_equal(getattr(together, name), getattr(apart, name), name)

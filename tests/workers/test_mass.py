@@ -17,9 +17,11 @@ def test_center_of_mass_and_torque_scale_match_independent_reference() -> None:
     gp = GPIS(seed=0).fit(obs)
     p = gp.params_
     X, y, noise = obs.training_set()
-    ref = GaussianProcessRegressor(ConstantKernel(p.variance, "fixed") * RBF(p.lengthscale,
-                                                                            "fixed"),
-                                   alpha=noise + p.noise_floor, optimizer=None)
+    ref = GaussianProcessRegressor(
+        ConstantKernel(p.variance, "fixed") * RBF(p.lengthscale, "fixed"),
+        alpha=noise + p.noise_floor,
+        optimizer=None,
+    )
     ref.fit(X, y - p.mean(X))
     cells = obs.workspace.cell_centers()
     mu, sd = ref.predict(cells, return_std=True)

@@ -62,8 +62,11 @@ def test_sdf_matches_a_fine_distance_transform(name: str) -> None:
     ax = np.arange(k * (n - 1) + 1) * hf
     gx, gy = np.meshgrid(ax, ax)
     occ = obj.inside(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(gx.shape)
-    ref = np.where(occ, -(distance_transform_edt(occ) * hf - hf / 2),
-                   distance_transform_edt(~occ) * hf - hf / 2)[::k, ::k]
+    ref = np.where(
+        occ,
+        -(distance_transform_edt(occ) * hf - hf / 2),
+        distance_transform_edt(~occ) * hf - hf / 2,
+    )[::k, ::k]
     np.testing.assert_allclose(obj.sdf, ref, atol=1.5 * hf)
 
 
@@ -75,9 +78,13 @@ def test_sdf_is_a_distance(name: str) -> None:
         assert np.abs(np.diff(obj.sdf, axis=axis)).max() <= h * (1 + 1e-9)
     # Brute force against the outline sampled every `step` metres.
     step = 2e-4
-    boundary = np.concatenate([
-        a + np.linspace(0, 1, int(np.ceil(np.hypot(*(b - a)) / step)) + 1)[:, None] * (b - a)
-        for loop in obj.outline for a, b in itertools.pairwise(loop)])
+    boundary = np.concatenate(
+        [
+            a + np.linspace(0, 1, int(np.ceil(np.hypot(*(b - a)) / step)) + 1)[:, None] * (b - a)
+            for loop in obj.outline
+            for a, b in itertools.pairwise(loop)
+        ]
+    )
     pts = np.random.default_rng(1).uniform(0, DEFAULT_EXTENT, size=(50, 2))
     brute = np.min(np.hypot(*(pts[:, None, :] - boundary[None]).transpose(2, 0, 1)), axis=1)
     d = np.abs(obj.signed_distance(pts))
@@ -126,9 +133,13 @@ def test_area_is_similar_across_grid_sizes(name: str) -> None:
 def test_observations_validate_and_leave_the_far_side_unobserved(name: str) -> None:
     obj = make_object(name, 25)
     obs = obj.observations
-    again = GridObservations.create(sdf=obs.sdf, origin=obs.workspace.origin,
-                                    resolution=obs.workspace.resolution,
-                                    observed=obs.observed, noise=obs.noise)
+    again = GridObservations.create(
+        sdf=obs.sdf,
+        origin=obs.workspace.origin,
+        resolution=obs.workspace.resolution,
+        observed=obs.observed,
+        noise=obs.noise,
+    )
     X, y, noise = again.training_set()
     assert X.shape == (int(obs.observed.sum()), 2) and y.shape == noise.shape
     assert 0.5 <= obs.observed.mean() <= 0.9
@@ -229,12 +240,21 @@ def test_bad_names_raise_validation_error_naming_the_field(name: object) -> None
     assert info.value.reason
 
 
-@pytest.mark.parametrize(("kwargs", "field"), [
-    ({"n": 11}, "object.n"), ({"n": 129}, "object.n"), ({"n": 25.0}, "object.n"),
-    ({"n": True}, "object.n"), ({"seed": -1}, "object.seed"), ({"extent": 0.0}, "object.extent"),
-    ({"extent": float("nan")}, "object.extent"), ({"noise": -0.1}, "object.noise"),
-    ({"camera": (0.0, 0.0)}, "object.camera"), ({"camera": (1.0,)}, "object.camera"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"n": 11}, "object.n"),
+        ({"n": 129}, "object.n"),
+        ({"n": 25.0}, "object.n"),
+        ({"n": True}, "object.n"),
+        ({"seed": -1}, "object.seed"),
+        ({"extent": 0.0}, "object.extent"),
+        ({"extent": float("nan")}, "object.extent"),
+        ({"noise": -0.1}, "object.noise"),
+        ({"camera": (0.0, 0.0)}, "object.camera"),
+        ({"camera": (1.0,)}, "object.camera"),
+    ],
+)
 def test_bad_parameters_raise_validation_error_naming_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(ValidationError) as info:
         make_object("loofa", **kwargs)

@@ -71,8 +71,13 @@ def random_grasps(rng: np.random.Generator, batch: int, m: int) -> dict[str, np.
 
 
 def reference(grasps: dict[str, np.ndarray]) -> np.ndarray:
-    wrenches = contact_wrenches(grasps["contacts"], grasps["normals"], grasps["center_of_mass"],
-                                grasps["torque_scale"], grasps["friction"])
+    wrenches = contact_wrenches(
+        grasps["contacts"],
+        grasps["normals"],
+        grasps["center_of_mass"],
+        grasps["torque_scale"],
+        grasps["friction"],
+    )
     return qhull_quality(wrenches)
 
 
@@ -97,8 +102,7 @@ def two_finger() -> tuple[dict[str, np.ndarray], np.ndarray]:
 @pytest.mark.parametrize("method", METHODS)
 def test_two_finger_quality_matches_qhull(two_finger, method):
     grasps, expected = two_finger
-    np.testing.assert_allclose(ferrari_canny(**grasps, method=method), expected,
-                               rtol=0, atol=ATOL)
+    np.testing.assert_allclose(ferrari_canny(**grasps, method=method), expected, rtol=0, atol=ATOL)
 
 
 def test_random_two_finger_grasps_cover_both_outcomes(two_finger):
@@ -121,15 +125,19 @@ def test_general_path_matches_qhull_on_arbitrary_point_sets(k):
     wrenches = rng.normal(0.0, 1.0, (1000, k, 3)) + rng.normal(0.0, 0.3, (1000, 1, 3))
     expected = qhull_quality(wrenches)
     assert 0.05 < np.mean(expected > 0) < 0.95
-    np.testing.assert_allclose(ferrari_canny_from_wrenches(wrenches, method="general"), expected,
-                               rtol=0, atol=ATOL)
+    np.testing.assert_allclose(
+        ferrari_canny_from_wrenches(wrenches, method="general"), expected, rtol=0, atol=ATOL
+    )
 
 
 def test_closed_form_matches_general_path_on_arbitrary_tetrahedra():
     wrenches = np.random.default_rng(7).normal(0.0, 1.0, (5000, 4, 3))
-    np.testing.assert_allclose(ferrari_canny_from_wrenches(wrenches, method="closed_form"),
-                               ferrari_canny_from_wrenches(wrenches, method="general"),
-                               rtol=0, atol=ATOL)
+    np.testing.assert_allclose(
+        ferrari_canny_from_wrenches(wrenches, method="closed_form"),
+        ferrari_canny_from_wrenches(wrenches, method="general"),
+        rtol=0,
+        atol=ATOL,
+    )
 
 
 # ------------------------------------------------------------------ degenerate cases
@@ -140,35 +148,43 @@ def grasp(contacts, normals, *, friction=0.5, center_of_mass=(0.0, 0.0), torque_
     c = np.asarray(contacts, dtype=float)[None]
     n = np.asarray(normals, dtype=float)
     n = (n / np.linalg.norm(n, axis=-1, keepdims=True))[None]
-    return {"contacts": c, "normals": n, "valid": np.ones(c.shape[:2], dtype=bool),
-            "center_of_mass": np.asarray(center_of_mass, dtype=float),
-            "torque_scale": torque_scale, "friction": friction}
+    return {
+        "contacts": c,
+        "normals": n,
+        "valid": np.ones(c.shape[:2], dtype=bool),
+        "center_of_mass": np.asarray(center_of_mass, dtype=float),
+        "torque_scale": torque_scale,
+        "friction": friction,
+    }
 
 
 DEGENERATE = {
     # mu = 0: each cone collapses to its normal, so 2m wrenches are m points.
     "frictionless antipodal": grasp([[1, 0], [-1, 0]], [[-1, 0], [1, 0]], friction=0.0),
-    "frictionless three fingers": grasp([[1, 0], [-0.5, 0.8], [-0.5, -0.8]],
-                                        [[-1, 0], [0.5, -0.8], [0.5, 0.8]], friction=0.0),
+    "frictionless three fingers": grasp(
+        [[1, 0], [-0.5, 0.8], [-0.5, -0.8]], [[-1, 0], [0.5, -0.8], [0.5, 0.8]], friction=0.0
+    ),
     # Contacts at the centre of mass: every torque is 0, the hull is flat.
     "zero torques": grasp([[0, 0], [0, 0]], [[-1, 0], [1, 0]]),
-    "zero torques, three fingers": grasp([[0.2, 0.1]] * 3, [[-1, 0], [0.5, -0.8], [0.5, 0.8]],
-                                         center_of_mass=(0.2, 0.1)),
+    "zero torques, three fingers": grasp(
+        [[0.2, 0.1]] * 3, [[-1, 0], [0.5, -0.8], [0.5, 0.8]], center_of_mass=(0.2, 0.1)
+    ),
     # Both fingers push the same way: every force has a positive x component.
     "parallel normals": grasp([[1, 0], [-1, 0]], [[1, 0], [1, 0]]),
     "parallel normals, offset": grasp([[1, 0.3], [-1, -0.2]], [[1, 0.1], [1, 0.1]]),
     # Not parallel, but both pushing the same half-plane: a solid hull beside the origin.
     "same-side normals": grasp([[1, 0.3], [-1, -0.2]], [[1, 0.3], [1, -0.4]], friction=0.2),
     # Frictionless, collinear through the COM: all wrenches on one line.
-    "antipodal collinear through COM, frictionless": grasp([[1, 0], [-1, 0]], [[-1, 0], [1, 0]],
-                                                          friction=0.0),
+    "antipodal collinear through COM, frictionless": grasp(
+        [[1, 0], [-1, 0]], [[-1, 0], [1, 0]], friction=0.0
+    ),
     # A pure couple on two parallel lines of action.
     "antiparallel offset lines": grasp([[-1, 0.4], [1, -0.4]], [[1, 0], [-1, 0]], friction=0.2),
     "duplicate contacts": grasp([[1, 0], [1, 0]], [[-1, 0], [-1, 0]]),
-    "duplicate contact among three": grasp([[1, 0], [-1, 0], [-1, 0]],
-                                           [[-1, 0], [1, 0], [1, 0]]),
-    "two duplicates among four": grasp([[1, 0], [1, 0], [-1, 0.1], [-1, 0.1]],
-                                       [[-1, 0], [-1, 0], [1, 0.1], [1, 0.1]]),
+    "duplicate contact among three": grasp([[1, 0], [-1, 0], [-1, 0]], [[-1, 0], [1, 0], [1, 0]]),
+    "two duplicates among four": grasp(
+        [[1, 0], [1, 0], [-1, 0.1], [-1, 0.1]], [[-1, 0], [-1, 0], [1, 0.1], [1, 0.1]]
+    ),
 }
 
 
@@ -177,12 +193,16 @@ def test_degenerate_grasp_matches_qhull(case):
     expected = reference(case)
     methods = METHODS if case["contacts"].shape[1] == 2 else ("general",)
     for method in methods:
-        np.testing.assert_allclose(ferrari_canny(**case, method=method), expected,
-                                   rtol=0, atol=ATOL)
+        np.testing.assert_allclose(
+            ferrari_canny(**case, method=method), expected, rtol=0, atol=ATOL
+        )
 
 
-@pytest.mark.parametrize("case", [c for name, c in DEGENERATE.items() if "duplicate" not in name],
-                         ids=[name for name in DEGENERATE if "duplicate" not in name])
+@pytest.mark.parametrize(
+    "case",
+    [c for name, c in DEGENERATE.items() if "duplicate" not in name],
+    ids=[name for name in DEGENERATE if "duplicate" not in name],
+)
 def test_grasp_without_force_closure_scores_zero(case):
     assert ferrari_canny(**case).tolist() == [0.0]
 
@@ -208,10 +228,12 @@ def test_flat_wrench_set_scores_zero(method, plane):
         shift = 0.0 if plane == "through the origin" else rng.normal(size=(500, 1, 3))
         w = shift + a * u + b * v
     expected = qhull_quality(w)
-    np.testing.assert_allclose(ferrari_canny_from_wrenches(w, method=method), expected,
-                               rtol=0, atol=ATOL)
-    np.testing.assert_allclose(ferrari_canny_from_wrenches(w, method=method), 0.0,
-                               rtol=0, atol=ATOL)
+    np.testing.assert_allclose(
+        ferrari_canny_from_wrenches(w, method=method), expected, rtol=0, atol=ATOL
+    )
+    np.testing.assert_allclose(
+        ferrari_canny_from_wrenches(w, method=method), 0.0, rtol=0, atol=ATOL
+    )
 
 
 @pytest.mark.parametrize("thickness", [1e-15, 1e-13, 1e-11, 1e-9])
@@ -221,8 +243,9 @@ def test_nearly_flat_wrench_set_matches_qhull(k, thickness):
     w[..., 2] *= thickness
     expected = qhull_quality(w)
     for method in METHODS if k == 4 else ("general",):
-        np.testing.assert_allclose(ferrari_canny_from_wrenches(w, method=method), expected,
-                                   rtol=0, atol=ATOL)
+        np.testing.assert_allclose(
+            ferrari_canny_from_wrenches(w, method=method), expected, rtol=0, atol=ATOL
+        )
 
 
 def test_collinear_wrenches_score_zero():
@@ -246,8 +269,9 @@ def test_missing_contacts_score_zero_despite_garbage():
     full = valid.all(axis=1)
     expected = np.where(full, ferrari_canny(**grasps), 0.0)
     for method in METHODS:
-        q = ferrari_canny(**{**grasps, "contacts": contacts, "normals": normals, "valid": valid},
-                          method=method)
+        q = ferrari_canny(
+            **{**grasps, "contacts": contacts, "normals": normals, "valid": valid}, method=method
+        )
         np.testing.assert_allclose(q, expected, rtol=0, atol=ATOL)
         assert np.all(q[~full] == 0.0)
 
@@ -270,8 +294,12 @@ def test_empty_batch():
 
 def disk_antipodal(radius: float, friction: float) -> dict[str, np.ndarray]:
     """Antipodal grasp of a disk across its centre, torque scale = radius."""
-    return grasp([[radius, 0.0], [-radius, 0.0]], [[-1.0, 0.0], [1.0, 0.0]],
-                 friction=friction, torque_scale=radius)
+    return grasp(
+        [[radius, 0.0], [-radius, 0.0]],
+        [[-1.0, 0.0], [1.0, 0.0]],
+        friction=friction,
+        torque_scale=radius,
+    )
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -288,14 +316,17 @@ def test_antipodal_disk_grasp_has_the_analytic_quality(method, radius, mu):
     np.testing.assert_allclose(q, mu / np.sqrt(2.0 + mu * mu), rtol=0, atol=1e-12)
 
 
-def rigid_motion(grasps: dict[str, np.ndarray], angle: float,
-                 shift: np.ndarray) -> dict[str, np.ndarray]:
+def rigid_motion(
+    grasps: dict[str, np.ndarray], angle: float, shift: np.ndarray
+) -> dict[str, np.ndarray]:
     """The same grasps rotated by ``angle`` and translated by ``shift``, COM included."""
     rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
-    return {**grasps,
-            "contacts": grasps["contacts"] @ rot.T + shift,
-            "normals": grasps["normals"] @ rot.T,
-            "center_of_mass": np.asarray(grasps["center_of_mass"]) @ rot.T + shift}
+    return {
+        **grasps,
+        "contacts": grasps["contacts"] @ rot.T + shift,
+        "normals": grasps["normals"] @ rot.T,
+        "center_of_mass": np.asarray(grasps["center_of_mass"]) @ rot.T + shift,
+    }
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -354,8 +385,7 @@ def test_contact_wrenches_follow_the_spec_formula_and_order():
     # Contact 0: t = (1, 0); f± = (±0.5, -1); arm (1, 1); τ± = (1·-1 - 1·±0.5)/2.
     # Contact 1: t = (-0.8, 0.6); f± = (0.6 ∓ 0.4, 0.8 ± 0.3); arm (-1, -1);
     #            τ± = (-1·f_y + 1·f_x)/2.
-    expected = [[0.5, -1.0, -0.75], [-0.5, -1.0, -0.25],
-                [0.2, 1.1, -0.45], [1.0, 0.5, 0.25]]
+    expected = [[0.5, -1.0, -0.75], [-0.5, -1.0, -0.25], [0.2, 1.1, -0.45], [1.0, 0.5, 0.25]]
     assert w.shape == (1, 4, 3)
     np.testing.assert_allclose(w[0], expected, rtol=0, atol=1e-15)
 
@@ -364,10 +394,15 @@ def test_per_grasp_parameters_equal_separate_calls():
     grasps = random_grasps(np.random.default_rng(5), 6, 2)
     q = ferrari_canny(**grasps)
     for b in range(6):
-        one = ferrari_canny(grasps["contacts"][b:b + 1], grasps["normals"][b:b + 1],
-                            grasps["valid"][b:b + 1], grasps["center_of_mass"][b],
-                            grasps["torque_scale"][b], grasps["friction"][b])
-        np.testing.assert_allclose(one, q[b:b + 1], rtol=0, atol=1e-15)
+        one = ferrari_canny(
+            grasps["contacts"][b : b + 1],
+            grasps["normals"][b : b + 1],
+            grasps["valid"][b : b + 1],
+            grasps["center_of_mass"][b],
+            grasps["torque_scale"][b],
+            grasps["friction"][b],
+        )
+        np.testing.assert_allclose(one, q[b : b + 1], rtol=0, atol=1e-15)
 
 
 # ----------------------------------------------------------------------- validation
@@ -384,12 +419,17 @@ BAD_ARGUMENTS = {
     "negative torque scale": (_bad(torque_scale=-1.0), "torque_scale"),
     "contacts in 3-D": (_bad(contacts=np.zeros((1, 2, 3))), "contacts"),
     "contacts not batched": (_bad(contacts=np.zeros((2, 2))), "contacts"),
-    "one contact": (_bad(contacts=np.zeros((1, 1, 2)), normals=np.array([[[1.0, 0.0]]]),
-                         valid=np.ones((1, 1), dtype=bool)), "contacts"),
+    "one contact": (
+        _bad(
+            contacts=np.zeros((1, 1, 2)),
+            normals=np.array([[[1.0, 0.0]]]),
+            valid=np.ones((1, 1), dtype=bool),
+        ),
+        "contacts",
+    ),
     "normals mismatch": (_bad(normals=np.ones((1, 3, 2))), "normals"),
     "non-unit normal": (_bad(normals=np.array([[[-2.0, 0.0], [1.0, 0.0]]])), "normals"),
-    "NaN in a valid contact": (_bad(contacts=np.array([[[np.nan, 0.0], [-1.0, 0.0]]])),
-                               "contacts"),
+    "NaN in a valid contact": (_bad(contacts=np.array([[[np.nan, 0.0], [-1.0, 0.0]]])), "contacts"),
     "valid wrong shape": (_bad(valid=np.ones((1, 3), dtype=bool)), "valid"),
     "valid not boolean": (_bad(valid=np.ones((1, 2))), "valid"),
     "center of mass wrong shape": (_bad(center_of_mass=np.zeros(3)), "center_of_mass"),
@@ -413,8 +453,9 @@ def test_closed_form_refuses_more_than_two_contacts():
     assert info.value.field == "method"
 
 
-@pytest.mark.parametrize("wrenches", [np.zeros((4, 3)), np.zeros((2, 4, 2)),
-                                      np.full((1, 4, 3), np.inf)])
+@pytest.mark.parametrize(
+    "wrenches", [np.zeros((4, 3)), np.zeros((2, 4, 2)), np.full((1, 4, 3), np.inf)]
+)
 def test_bad_wrenches_raise_validation_error(wrenches):
     with pytest.raises(ValidationError) as info:
         ferrari_canny_from_wrenches(wrenches)
@@ -423,8 +464,9 @@ def test_bad_wrenches_raise_validation_error(wrenches):
 
 def test_contact_wrenches_validate_their_arguments():
     with pytest.raises(ValidationError) as info:
-        contact_wrenches(np.zeros((1, 2, 2)), np.array([[[1.0, 0.0], [0.0, 1.0]]]),
-                         [0.0, 0.0], 1.0, -0.5)
+        contact_wrenches(
+            np.zeros((1, 2, 2)), np.array([[[1.0, 0.0], [0.0, 1.0]]]), [0.0, 0.0], 1.0, -0.5
+        )
     assert info.value.field == "friction"
 
 

@@ -17,13 +17,20 @@ def test_expected_quality_agrees_with_grasp_sampling_on_a_bundled_object() -> No
     mp = mass_properties(gp)
     rng = np.random.default_rng(0)
     plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 60, rng)
-    ev = GraspEvaluator(gp, list(plans), center_of_mass=mp.center_of_mass,
-                        torque_scale=mp.torque_scale)
+    ev = GraspEvaluator(
+        gp, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
+    )
     samples = 1000
     grasp_route = ev.expected_quality(np.arange(60), samples, rng)
-    shape_route = shape_route_quality(gp, plans, samples, rng,
-                                      center_of_mass=mp.center_of_mass,
-                                      torque_scale=mp.torque_scale, friction=ev.friction).mean(0)
+    shape_route = shape_route_quality(
+        gp,
+        plans,
+        samples,
+        rng,
+        center_of_mass=mp.center_of_mass,
+        torque_scale=mp.torque_scale,
+        friction=ev.friction,
+    ).mean(0)
     assert np.mean(grasp_route > 0) > 0.3  # enough grasps that hold for the check to bite
     rms = float(np.sqrt(np.mean((grasp_route - shape_route) ** 2)))
     assert rms <= 0.01, rms

@@ -79,8 +79,12 @@ def _stapler(p: np.ndarray) -> np.ndarray:
 
 
 def _loofa(p: np.ndarray) -> np.ndarray:
-    return sh.polar_blob(p, (0.5, 0.5), 0.215, ((2, 0.06, 0.4), (3, 0.07, 0.7), (5, 0.05, 2.1),
-                                                  (8, 0.035, 4.0), (13, 0.025, 1.3)))
+    return sh.polar_blob(
+        p,
+        (0.5, 0.5),
+        0.215,
+        ((2, 0.06, 0.4), (3, 0.07, 0.7), (5, 0.05, 2.1), (8, 0.035, 4.0), (13, 0.025, 1.3)),
+    )
 
 
 _MARKER_ANGLE = math.radians(30.0)
@@ -128,79 +132,106 @@ def _implicit(func: Callable[[np.ndarray], np.ndarray]) -> Callable[[], sh.Shape
 _CATALOGUE: dict[str, _Spec] = {
     "tape_roll": _Spec(
         description="roll of tape seen from above: a ring 15 cm across with a 9 cm hole; "
-                    "the hole is seen from above, its edge is specular",
+        "the hole is seen from above, its edge is specular",
         camera=(0.0, 1.0),
         build=_implicit(_tape_roll),
         patches=(
-            Patch(lambda p: sh.circle(p, (0.5, 0.5), 0.15 + 0.035) < 0, std_factor=1.0,
-                  visible=True, label="hole seen from above"),
-            Patch(lambda p: np.abs(sh.circle(p, (0.5, 0.5), 0.15)) < 0.04, std_factor=4.0,
-                  label="specular inner edge"),
+            Patch(
+                lambda p: sh.circle(p, (0.5, 0.5), 0.15 + 0.035) < 0,
+                std_factor=1.0,
+                visible=True,
+                label="hole seen from above",
+            ),
+            Patch(
+                lambda p: np.abs(sh.circle(p, (0.5, 0.5), 0.15)) < 0.04,
+                std_factor=4.0,
+                label="specular inner edge",
+            ),
         ),
     ),
     "squirt_bottle": _Spec(
         description="squirt bottle from the side: rounded body, shoulder, narrow neck and "
-                    "pointed nozzle; a specular highlight on the body, a noisy nozzle tip",
+        "pointed nozzle; a specular highlight on the body, a noisy nozzle tip",
         camera=(1.0, 0.0),
         build=_implicit(_squirt_bottle),
         patches=(
-            Patch(lambda p: sh.rounded_box(p, (0.39, 0.37), (0.05, 0.08), 0.03) < 0,
-                  std_factor=4.0, dropout=0.3, label="specular highlight"),
-            Patch(lambda p: sh.circle(p, (0.5, 0.76), 0.06) < 0, std_factor=3.0,
-                  label="thin nozzle"),
+            Patch(
+                lambda p: sh.rounded_box(p, (0.39, 0.37), (0.05, 0.08), 0.03) < 0,
+                std_factor=4.0,
+                dropout=0.3,
+                label="specular highlight",
+            ),
+            Patch(
+                lambda p: sh.circle(p, (0.5, 0.76), 0.06) < 0, std_factor=3.0, label="thin nozzle"
+            ),
         ),
     ),
     "stapler": _Spec(
         description="stapler from the side: a long rounded bar (base and arm) with the "
-                    "hinge bump at the back; the metal hinge is specular",
+        "hinge bump at the back; the metal hinge is specular",
         camera=(0.0, -1.0),
         build=_implicit(_stapler),
         patches=(
-            Patch(lambda p: sh.circle(p, (0.28, 0.52), 0.12) < 0, std_factor=3.0,
-                  dropout=0.2, label="metal hinge"),
+            Patch(
+                lambda p: sh.circle(p, (0.28, 0.52), 0.12) < 0,
+                std_factor=3.0,
+                dropout=0.2,
+                label="metal hinge",
+            ),
         ),
     ),
     "loofa": _Spec(
         description="bath loofa: an irregular round blob with a wavy outline; its fuzzy, "
-                    "porous surface is noisy and loses returns",
+        "porous surface is noisy and loses returns",
         camera=(-1.0, 0.0),
         build=_implicit(_loofa),
         patches=(
-            Patch(lambda p: np.abs(_loofa(p)) < 0.04, std_factor=2.5, dropout=0.15,
-                  label="fuzzy surface"),
+            Patch(
+                lambda p: np.abs(_loofa(p)) < 0.04,
+                std_factor=2.5,
+                dropout=0.15,
+                label="fuzzy surface",
+            ),
         ),
     ),
     "marker": _Spec(
         description="marker pen lying at 30°: a thin capsule barrel (2.7 cm), a wider "
-                    "cap and a nib; the cap is glossy",
+        "cap and a nib; the cap is glossy",
         camera=(0.0, 1.0),
         build=_implicit(_marker),
         patches=(
-            Patch(lambda p: sh.rounded_box(p, _along(0.2), (0.11, 0.08), 0.03,
-                                           angle=_MARKER_ANGLE) < 0,
-                  std_factor=3.0, label="glossy cap"),
+            Patch(
+                lambda p: (
+                    sh.rounded_box(p, _along(0.2), (0.11, 0.08), 0.03, angle=_MARKER_ANGLE) < 0
+                ),
+                std_factor=3.0,
+                label="glossy cap",
+            ),
         ),
     ),
     "water_bottle": _Spec(
         description="water bottle from the side: capsule body, shoulder and an opaque cap; "
-                    "the camera sees into the transparent body, with very noisy, patchy "
-                    "returns",
+        "the camera sees into the transparent body, with very noisy, patchy "
+        "returns",
         camera=(-1.0, 0.0),
         build=_implicit(_water_bottle),
         patches=(
-            Patch(lambda p: sh.rounded_box(p, (0.5, 0.45), (0.175, 0.245), 0.12) < 0,
-                  std_factor=6.0, dropout=0.35, visible=True, label="transparent body"),
+            Patch(
+                lambda p: sh.rounded_box(p, (0.5, 0.45), (0.175, 0.245), 0.12) < 0,
+                std_factor=6.0,
+                dropout=0.35,
+                visible=True,
+                label="transparent body",
+            ),
         ),
     ),
     "measuring_cup": _Spec(
         description="measuring cup from above: round body with a spout and a loop handle "
-                    "with a hole between handle and body (paper Fig. 6); the handle is "
-                    "noisy and partly unobserved",
+        "with a hole between handle and body (paper Fig. 6); the handle is "
+        "noisy and partly unobserved",
         camera=(0.0, 1.0),
         build=_implicit(_measuring_cup),
-        patches=(
-            Patch(_cup_handle_zone, std_factor=5.0, dropout=0.4, label="handle"),
-        ),
+        patches=(Patch(_cup_handle_zone, std_factor=5.0, dropout=0.4, label="handle"),),
     ),
 }
 
@@ -219,17 +250,25 @@ def _spec(name: str) -> _Spec:
     if name in _CATALOGUE:
         return _CATALOGUE[name]
     if name.startswith(GLYPH_PREFIX):
-        char = name[len(GLYPH_PREFIX):]
+        char = name[len(GLYPH_PREFIX) :]
         if len(char) != 1:
-            raise ValidationError("object", f"{name!r}: write exactly one character after "
-                                            f"{GLYPH_PREFIX!r}, e.g. 'glyph:G'")
+            raise ValidationError(
+                "object",
+                f"{name!r}: write exactly one character after {GLYPH_PREFIX!r}, e.g. 'glyph:G'",
+            )
         if not has_glyph(char) or char.isspace():
-            raise ValidationError("object", f"{name!r}: DejaVu Sans has no outline for "
-                                            f"{char!r}; try a letter, digit or '&'")
-        return _Spec(description=f"the glyph {char!r} of DejaVu Sans (font outline)",
-                     camera=(0.0, 1.0), build=lambda: glyph_shape(char))
-    raise ValidationError("object", f"unknown object {name!r}; known: "
-                                    f"{', '.join(OBJECT_NAMES)}, or 'glyph:<char>'")
+            raise ValidationError(
+                "object",
+                f"{name!r}: DejaVu Sans has no outline for {char!r}; try a letter, digit or '&'",
+            )
+        return _Spec(
+            description=f"the glyph {char!r} of DejaVu Sans (font outline)",
+            camera=(0.0, 1.0),
+            build=lambda: glyph_shape(char),
+        )
+    raise ValidationError(
+        "object", f"unknown object {name!r}; known: {', '.join(OBJECT_NAMES)}, or 'glyph:<char>'"
+    )
 
 
 @lru_cache(maxsize=32)
@@ -320,15 +359,25 @@ class BundledObject:
 
 
 def _check_number(value: object, field_name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-            or not math.isfinite(float(value)):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Real)
+        or not math.isfinite(float(value))
+    ):
         raise ValidationError(field_name, f"must be a finite number, got {value!r}")
     return float(value)
 
 
-def make_object(name: str, n: int = 25, *, seed: int = 0, extent: float = DEFAULT_EXTENT,
-                noise: float | None = None, occlusion: bool = True,
-                camera: Sequence[float] | None = None) -> BundledObject:
+def make_object(
+    name: str,
+    n: int = 25,
+    *,
+    seed: int = 0,
+    extent: float = DEFAULT_EXTENT,
+    noise: float | None = None,
+    occlusion: bool = True,
+    camera: Sequence[float] | None = None,
+) -> BundledObject:
     """Build a bundled object and its simulated depth-camera observations.
 
     Parameters
@@ -358,8 +407,7 @@ def make_object(name: str, n: int = 25, *, seed: int = 0, extent: float = DEFAUL
     """
     spec = _spec(name)
     if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not MIN_N <= n <= MAX_N:
-        raise ValidationError("object.n", f"must be an integer from {MIN_N} to {MAX_N}, "
-                                          f"got {n!r}")
+        raise ValidationError("object.n", f"must be an integer from {MIN_N} to {MAX_N}, got {n!r}")
     n = int(n)
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
         raise ValidationError("object.seed", f"must be a non-negative integer, got {seed!r}")
@@ -371,8 +419,9 @@ def make_object(name: str, n: int = 25, *, seed: int = 0, extent: float = DEFAUL
     else:
         noise_std = _check_number(noise, "object.noise")
         if noise_std < 0:
-            raise ValidationError("object.noise", f"is a standard deviation, must be >= 0, "
-                                                  f"got {noise_std}")
+            raise ValidationError(
+                "object.noise", f"is a standard deviation, must be >= 0, got {noise_std}"
+            )
     if camera is None:
         cam = spec.camera
     else:
@@ -382,19 +431,35 @@ def make_object(name: str, n: int = 25, *, seed: int = 0, extent: float = DEFAUL
             raise ValidationError("object.camera", "must be a direction [dx, dy]") from None
         norm = float(np.hypot(*arr)) if arr.shape == (2,) and np.all(np.isfinite(arr)) else 0.0
         if norm == 0.0:
-            raise ValidationError("object.camera",
-                                  f"must be a finite non-zero direction [dx, dy], got {camera!r}")
+            raise ValidationError(
+                "object.camera", f"must be a finite non-zero direction [dx, dy], got {camera!r}"
+            )
         cam = (float(arr[0] / norm), float(arr[1] / norm))
 
     shape = _shape(name)
     sdf_unit, occ = _geometry(name, n)
     observations = observe(
-        sdf_unit, occ, shape.raster(), extent=extent, camera=np.array(cam),
-        patches=spec.patches, base_std=noise_std, occlusion=occlusion,
+        sdf_unit,
+        occ,
+        shape.raster(),
+        extent=extent,
+        camera=np.array(cam),
+        patches=spec.patches,
+        base_std=noise_std,
+        occlusion=occlusion,
         rng=np.random.default_rng(int(seed)),
-        visible=_visible(name, n, cam) if occlusion else None)
+        visible=_visible(name, n, cam) if occlusion else None,
+    )
     return BundledObject(
-        name=name, sdf=sdf_unit * extent, occupancy=occ.copy(), observations=observations,
-        camera=np.array(cam), description=spec.description,
-        outline=tuple(loop * extent for loop in shape.outline()), extent=extent,
-        noise_std=noise_std, seed=int(seed), _shape=shape)
+        name=name,
+        sdf=sdf_unit * extent,
+        occupancy=occ.copy(),
+        observations=observations,
+        camera=np.array(cam),
+        description=spec.description,
+        outline=tuple(loop * extent for loop in shape.outline()),
+        extent=extent,
+        noise_std=noise_std,
+        seed=int(seed),
+        _shape=shape,
+    )

@@ -89,8 +89,9 @@ def unit_cell_centers(n: int) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def occlusion_mask(raster: OccupancyRaster, occupancy: np.ndarray, camera: np.ndarray,
-                   skin: float = SKIN) -> np.ndarray:
+def occlusion_mask(
+    raster: OccupancyRaster, occupancy: np.ndarray, camera: np.ndarray, skin: float = SKIN
+) -> np.ndarray:
     """Cells seen by a camera looking along ``camera`` (unit 2-vector).
 
     Parameters
@@ -117,20 +118,19 @@ def occlusion_mask(raster: OccupancyRaster, occupancy: np.ndarray, camera: np.nd
     observed = np.empty(n * n, dtype=bool)
     chunk = max(1, 2_000_000 // t.size)
     for lo in range(0, n * n, chunk):
-        p = cells[lo:lo + chunk]
+        p = cells[lo : lo + chunk]
         rays = p[:, None, :] - t[None, :, None] * camera  # (C, K, 2), towards the camera
         hit = raster.lookup(rays.reshape(-1, 2)).reshape(p.shape[0], t.size)
-        hit[:, 0] = occ0[lo:lo + chunk]
+        hit[:, 0] = occ0[lo : lo + chunk]
         first_out = np.argmin(hit, axis=1)  # the ray always ends outside
         last_in = t.size - 1 - np.argmax(hit[:, ::-1], axis=1)
         clear = ~hit.any(axis=1)
         skin_seen = hit[:, 0] & (last_in < first_out) & (t[first_out] <= skin)
-        observed[lo:lo + chunk] = clear | skin_seen
+        observed[lo : lo + chunk] = clear | skin_seen
     return observed.reshape(n, n)
 
 
-def noise_factor(sdf_unit: np.ndarray, camera: np.ndarray,
-                 patches: Sequence[Patch]) -> np.ndarray:
+def noise_factor(sdf_unit: np.ndarray, camera: np.ndarray, patches: Sequence[Patch]) -> np.ndarray:
     """Multiplier (n, n) of the base noise standard deviation (range, grazing, patches)."""
     n = sdf_unit.shape[0]
     h = 1.0 / (n - 1)
@@ -149,10 +149,19 @@ def noise_factor(sdf_unit: np.ndarray, camera: np.ndarray,
     return factor * patch.reshape(n, n)
 
 
-def observe(sdf_unit: np.ndarray, occupancy: np.ndarray, raster: OccupancyRaster, *,
-            extent: float, camera: np.ndarray, patches: Sequence[Patch], base_std: float,
-            occlusion: bool, rng: np.random.Generator,
-            visible: np.ndarray | None = None) -> GridObservations:
+def observe(
+    sdf_unit: np.ndarray,
+    occupancy: np.ndarray,
+    raster: OccupancyRaster,
+    *,
+    extent: float,
+    camera: np.ndarray,
+    patches: Sequence[Patch],
+    base_std: float,
+    occlusion: bool,
+    rng: np.random.Generator,
+    visible: np.ndarray | None = None,
+) -> GridObservations:
     """Simulate one depth-camera view of an object as grid observations (SPEC §1).
 
     Parameters
@@ -179,8 +188,7 @@ def observe(sdf_unit: np.ndarray, occupancy: np.ndarray, raster: OccupancyRaster
     uniform = rng.random((n, n))
     normal = rng.standard_normal((n, n))
     if occlusion:
-        observed = (occlusion_mask(raster, occupancy, camera) if visible is None
-                    else visible.copy())
+        observed = occlusion_mask(raster, occupancy, camera) if visible is None else visible.copy()
         for p in patches:
             if p.visible:
                 observed |= p.region(cells).reshape(n, n)
@@ -191,6 +199,10 @@ def observe(sdf_unit: np.ndarray, occupancy: np.ndarray, raster: OccupancyRaster
         observed = np.ones((n, n), dtype=bool)
     std = base_std * noise_factor(sdf_unit, camera, patches)
     sdf = sdf_unit * extent
-    return GridObservations.create(sdf=sdf + std * normal, origin=(0.0, 0.0),
-                                   resolution=extent / (n - 1), observed=observed,
-                                   noise=std**2)
+    return GridObservations.create(
+        sdf=sdf + std * normal,
+        origin=(0.0, 0.0),
+        resolution=extent / (n - 1),
+        observed=observed,
+        noise=std**2,
+    )

@@ -93,8 +93,13 @@ def capsule(p: np.ndarray, a: Sequence[float], b: Sequence[float], radius: float
     return np.hypot(d[:, 0], d[:, 1]) - radius
 
 
-def rounded_box(p: np.ndarray, center: Sequence[float], half: Sequence[float],
-                radius: float = 0.0, angle: float = 0.0) -> np.ndarray:
+def rounded_box(
+    p: np.ndarray,
+    center: Sequence[float],
+    half: Sequence[float],
+    radius: float = 0.0,
+    angle: float = 0.0,
+) -> np.ndarray:
     """Exact signed distance to a box of half sizes ``half`` with corners rounded by ``radius``.
 
     ``half`` is the outer half size (the rounding stays inside it); ``angle`` in radians.
@@ -104,8 +109,14 @@ def rounded_box(p: np.ndarray, center: Sequence[float], half: Sequence[float],
     return outside + np.minimum(np.maximum(q[:, 0], q[:, 1]), 0.0) - radius
 
 
-def trapezoid(p: np.ndarray, center: Sequence[float], bottom: float, top: float,
-              half_height: float, angle: float = 0.0) -> np.ndarray:
+def trapezoid(
+    p: np.ndarray,
+    center: Sequence[float],
+    bottom: float,
+    top: float,
+    half_height: float,
+    angle: float = 0.0,
+) -> np.ndarray:
     """Exact signed distance to an isosceles trapezoid.
 
     Half widths ``bottom`` at local y = -half_height and ``top`` at +half_height
@@ -115,8 +126,9 @@ def trapezoid(p: np.ndarray, center: Sequence[float], bottom: float, top: float,
     x, y = np.abs(q[:, 0]), q[:, 1]
     k1 = np.array([top, half_height])
     k2 = np.array([top - bottom, 2.0 * half_height])
-    ca = np.stack([x - np.minimum(x, np.where(y < 0.0, bottom, top)),
-                   np.abs(y) - half_height], axis=1)
+    ca = np.stack(
+        [x - np.minimum(x, np.where(y < 0.0, bottom, top)), np.abs(y) - half_height], axis=1
+    )
     pk = np.stack([x, y], axis=1)
     h = np.clip((k1 - pk) @ k2 / (k2 @ k2), 0.0, 1.0)
     cb = pk - k1 + h[:, None] * k2
@@ -124,8 +136,12 @@ def trapezoid(p: np.ndarray, center: Sequence[float], bottom: float, top: float,
     return sign * np.sqrt(np.minimum(np.sum(ca**2, axis=1), np.sum(cb**2, axis=1)))
 
 
-def polar_blob(p: np.ndarray, center: Sequence[float], radius: float,
-               harmonics: Sequence[tuple[int, float, float]]) -> np.ndarray:
+def polar_blob(
+    p: np.ndarray,
+    center: Sequence[float],
+    radius: float,
+    harmonics: Sequence[tuple[int, float, float]],
+) -> np.ndarray:
     """Star-shaped blob ``|p - c| - r(θ)``, ``r(θ) = radius (1 + Σ a_k cos(k θ + φ_k))``.
 
     ``harmonics`` holds ``(k, a_k, φ_k)``. Sign-correct, not a distance.
@@ -232,11 +248,16 @@ class ImplicitShape(Shape):
         if self._loops is None:
             ax = _trace_axis()
             values = self.func(_trace_points()).reshape(TRACE_SAMPLES, TRACE_SAMPLES)
-            if np.any(values[0] <= 0) or np.any(values[-1] <= 0) or \
-                    np.any(values[:, 0] <= 0) or np.any(values[:, -1] <= 0):
+            if (
+                np.any(values[0] <= 0)
+                or np.any(values[-1] <= 0)
+                or np.any(values[:, 0] <= 0)
+                or np.any(values[:, -1] <= 0)
+            ):
                 raise ValueError("implicit shape reaches the border of the tracing grid")
-            gen = contourpy.contour_generator(x=ax, y=ax, z=values,
-                                              line_type=contourpy.LineType.Separate)
+            gen = contourpy.contour_generator(
+                x=ax, y=ax, z=values, line_type=contourpy.LineType.Separate
+            )
             loops = []
             for line in gen.lines(0.0):
                 line = np.asarray(line, dtype=float)
@@ -275,21 +296,22 @@ class PolygonShape(Shape):
 
 
 # ----------------------------------------------------------------- distances
-def distance_to_polylines(points: np.ndarray, loops: Sequence[np.ndarray],
-                          chunk: int = 2048) -> np.ndarray:
+def distance_to_polylines(
+    points: np.ndarray, loops: Sequence[np.ndarray], chunk: int = 2048
+) -> np.ndarray:
     """Exact Euclidean distance from points (N, 2) to the union of polylines -> (N,)."""
     a = np.concatenate([loop[:-1] for loop in loops])  # (M, 2) segment starts
     ab = np.concatenate([loop[1:] - loop[:-1] for loop in loops])  # (M, 2)
     ab2 = np.maximum(np.sum(ab**2, axis=1), 1e-300)
     out = np.empty(points.shape[0])
     for lo in range(0, points.shape[0], chunk):
-        p = points[lo:lo + chunk]
+        p = points[lo : lo + chunk]
         ap_x = p[:, 0, None] - a[None, :, 0]  # (C, M)
         ap_y = p[:, 1, None] - a[None, :, 1]
         t = np.clip((ap_x * ab[:, 0] + ap_y * ab[:, 1]) / ab2, 0.0, 1.0)
         dx = ap_x - t * ab[:, 0]
         dy = ap_y - t * ab[:, 1]
-        out[lo:lo + chunk] = np.sqrt(np.min(dx * dx + dy * dy, axis=1))
+        out[lo : lo + chunk] = np.sqrt(np.min(dx * dx + dy * dy, axis=1))
     return out
 
 
@@ -306,7 +328,10 @@ def loop_areas(loops: Sequence[np.ndarray]) -> float:
     for i, loop in enumerate(loops):
         x, y = loop[:, 0], loop[:, 1]
         area = 0.5 * abs(float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1])))
-        depth = sum(Path(other, closed=True).contains_point(loop[0])
-                    for j, other in enumerate(loops) if j != i)
+        depth = sum(
+            Path(other, closed=True).contains_point(loop[0])
+            for j, other in enumerate(loops)
+            if j != i
+        )
         total += -area if depth % 2 else area
     return total

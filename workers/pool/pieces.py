@@ -99,21 +99,31 @@ class JobSpec:
         if self.block_arms < 1:
             raise ValidationError("pool.block_arms", f"must be >= 1, got {self.block_arms}")
         if self.piece_samples < 1:
-            raise ValidationError("pool.piece_samples",
-                                  f"must be >= 1, got {self.piece_samples}")
+            raise ValidationError("pool.piece_samples", f"must be >= 1, got {self.piece_samples}")
 
     @classmethod
-    def from_evaluator(cls, evaluator: GraspEvaluator, *, block_arms: int | None = None,
-                       piece_samples: int = DEFAULT_PIECE_SAMPLES) -> JobSpec:
+    def from_evaluator(
+        cls,
+        evaluator: GraspEvaluator,
+        *,
+        block_arms: int | None = None,
+        piece_samples: int = DEFAULT_PIECE_SAMPLES,
+    ) -> JobSpec:
         """The spec of ``evaluator``'s job (its cache is not shipped)."""
         n = evaluator.num_arms
         if block_arms is None:
             block_arms = max(1, math.ceil(n / DEFAULT_ARM_BLOCKS))
-        return cls(gpis=evaluator.gpis, plans=tuple(evaluator.plans),
-                   friction=evaluator.friction, line_points=evaluator.line_points,
-                   center_of_mass=np.asarray(evaluator.center_of_mass, dtype=float),
-                   torque_scale=evaluator.torque_scale, rank_rtol=evaluator.rank_rtol,
-                   block_arms=int(block_arms), piece_samples=int(piece_samples))
+        return cls(
+            gpis=evaluator.gpis,
+            plans=tuple(evaluator.plans),
+            friction=evaluator.friction,
+            line_points=evaluator.line_points,
+            center_of_mass=np.asarray(evaluator.center_of_mass, dtype=float),
+            torque_scale=evaluator.torque_scale,
+            rank_rtol=evaluator.rank_rtol,
+            block_arms=int(block_arms),
+            piece_samples=int(piece_samples),
+        )
 
     @property
     def num_arms(self) -> int:
@@ -139,10 +149,19 @@ class JobSpec:
         """
         g = self.gpis
         h = hashlib.blake2b(digest_size=16)
-        h.update(json.dumps({"gp": g.params_.to_dict(), "friction": self.friction,
-                             "line_points": self.line_points, "rank_rtol": self.rank_rtol,
-                             "torque_scale": self.torque_scale},
-                            sort_keys=True, default=float).encode())
+        h.update(
+            json.dumps(
+                {
+                    "gp": g.params_.to_dict(),
+                    "friction": self.friction,
+                    "line_points": self.line_points,
+                    "rank_rtol": self.rank_rtol,
+                    "torque_scale": self.torque_scale,
+                },
+                sort_keys=True,
+                default=float,
+            ).encode()
+        )
         for arr in (g.X_train_, g.y_train_, g.noise_, self.center_of_mass, *self.plans):
             a = np.ascontiguousarray(arr, dtype=np.float64)
             h.update(str(a.shape).encode())
@@ -151,10 +170,15 @@ class JobSpec:
 
     def evaluator(self) -> GraspEvaluator:
         """A fresh evaluator of this job, with an empty line cache."""
-        return GraspEvaluator(self.gpis, list(self.plans), friction=self.friction,
-                              line_points=self.line_points,
-                              center_of_mass=self.center_of_mass,
-                              torque_scale=self.torque_scale, rank_rtol=self.rank_rtol)
+        return GraspEvaluator(
+            self.gpis,
+            list(self.plans),
+            friction=self.friction,
+            line_points=self.line_points,
+            center_of_mass=self.center_of_mass,
+            torque_scale=self.torque_scale,
+            rank_rtol=self.rank_rtol,
+        )
 
 
 @dataclass(frozen=True)
@@ -180,8 +204,7 @@ class Piece:
         return int(self.counts.sum())
 
 
-def _check_batch(arms: ArrayLike, counts: ArrayLike) -> tuple[NDArray[np.int64],
-                                                               NDArray[np.int64]]:
+def _check_batch(arms: ArrayLike, counts: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     a = np.asarray(arms, dtype=np.int64).ravel()
     c = np.asarray(counts, dtype=np.int64).ravel()
     if a.shape != c.shape:
@@ -193,8 +216,9 @@ def _check_batch(arms: ArrayLike, counts: ArrayLike) -> tuple[NDArray[np.int64],
     return a, c
 
 
-def plan_pieces(arms: ArrayLike, counts: ArrayLike, block_arms: int,
-                piece_samples: int) -> list[Piece]:
+def plan_pieces(
+    arms: ArrayLike, counts: ArrayLike, block_arms: int, piece_samples: int
+) -> list[Piece]:
     """Cut a batch into pieces (module docstring, steps 1–2), ordered by (block, part).
 
     Parameters
@@ -229,8 +253,9 @@ def plan_pieces(arms: ArrayLike, counts: ArrayLike, block_arms: int,
         for part in range(n):
             keep = split[part] > 0
             if keep.any():
-                pieces.append(Piece(b, part, idx[keep].astype(np.intp),
-                                    split[part][keep].astype(np.int64)))
+                pieces.append(
+                    Piece(b, part, idx[keep].astype(np.intp), split[part][keep].astype(np.int64))
+                )
     return pieces
 
 
@@ -267,15 +292,17 @@ def piece_seed(seed: np.random.SeedSequence, block: int, part: int) -> np.random
     return seed_from_key(piece_seed_key(seed, block, part))
 
 
-def pull_piece(evaluator: GraspEvaluator, arms: ArrayLike, counts: ArrayLike,
-               seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+def pull_piece(
+    evaluator: GraspEvaluator, arms: ArrayLike, counts: ArrayLike, seed: np.random.SeedSequence
+) -> list[NDArray[np.float64]]:
     """Rewards of one piece: ``evaluator.pull`` with the piece's own ``Generator``."""
     rewards = evaluator.pull(arms, counts, np.random.default_rng(seed))
     return [np.asarray(r, dtype=np.float64) for r in rewards]
 
 
-def assemble(num_entries: int, pieces: list[Piece],
-             rewards: list[list[NDArray[np.float64]]]) -> list[NDArray[np.float64]]:
+def assemble(
+    num_entries: int, pieces: list[Piece], rewards: list[list[NDArray[np.float64]]]
+) -> list[NDArray[np.float64]]:
     """Each entry's rewards: its pieces' rewards concatenated in (block, part) order.
 
     Parameters
@@ -294,9 +321,15 @@ def assemble(num_entries: int, pieces: list[Piece],
     return [np.concatenate(p) if p else np.empty(0) for p in parts]
 
 
-def sample_batch(evaluator: GraspEvaluator, arms: ArrayLike, counts: ArrayLike,
-                 seed: np.random.SeedSequence, *, block_arms: int,
-                 piece_samples: int) -> list[NDArray[np.float64]]:
+def sample_batch(
+    evaluator: GraspEvaluator,
+    arms: ArrayLike,
+    counts: ArrayLike,
+    seed: np.random.SeedSequence,
+    *,
+    block_arms: int,
+    piece_samples: int,
+) -> list[NDArray[np.float64]]:
     """The rewards the pool returns for this batch, computed in-process.
 
     Returns
@@ -305,8 +338,10 @@ def sample_batch(evaluator: GraspEvaluator, arms: ArrayLike, counts: ArrayLike,
     """
     a, c = _check_batch(arms, counts)
     pieces = plan_pieces(a, c, block_arms, piece_samples)
-    got = [pull_piece(evaluator, a[p.entries], p.counts, piece_seed(seed, p.block, p.part))
-           for p in pieces]
+    got = [
+        pull_piece(evaluator, a[p.entries], p.counts, piece_seed(seed, p.block, p.part))
+        for p in pieces
+    ]
     return assemble(a.size, pieces, got)
 
 
@@ -335,14 +370,21 @@ class PieceSampler:
     def reward_bound(self) -> float:
         return self.spec.reward_bound
 
-    async def sample(self, arms: NDArray[np.int64], counts: NDArray[np.int64],
-                     seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+    async def sample(
+        self, arms: NDArray[np.int64], counts: NDArray[np.int64], seed: np.random.SeedSequence
+    ) -> list[NDArray[np.float64]]:
         return await asyncio.to_thread(self.pull_now, arms, counts, seed)
 
-    def pull_now(self, arms: ArrayLike, counts: ArrayLike,
-                 seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+    def pull_now(
+        self, arms: ArrayLike, counts: ArrayLike, seed: np.random.SeedSequence
+    ) -> list[NDArray[np.float64]]:
         """The synchronous work of :meth:`sample` (one caller at a time)."""
         with self._lock:
-            return sample_batch(self.evaluator, arms, counts, seed,
-                                block_arms=self.spec.block_arms,
-                                piece_samples=self.spec.piece_samples)
+            return sample_batch(
+                self.evaluator,
+                arms,
+                counts,
+                seed,
+                block_arms=self.spec.block_arms,
+                piece_samples=self.spec.piece_samples,
+            )

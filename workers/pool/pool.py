@@ -63,8 +63,15 @@ from graspbandit.workers.pool.worker import (
     WorkerInfo,
 )
 
-__all__ = ["ActorStats", "JobStats", "PoolError", "PoolStats", "RaySampler", "SamplerPool",
-           "suggested_batch"]
+__all__ = [
+    "ActorStats",
+    "JobStats",
+    "PoolError",
+    "PoolStats",
+    "RaySampler",
+    "SamplerPool",
+    "suggested_batch",
+]
 
 log = logging.getLogger(__name__)
 
@@ -159,8 +166,9 @@ class PoolStats:
         """Busy share of each actor since ``since`` (default: since the pool started)."""
         wall = self.wall_s - (since.wall_s if since is not None else 0.0)
         before = {a.aid: a.busy_s for a in since.actors} if since is not None else {}
-        return [(a.busy_s - before.get(a.aid, 0.0)) / wall if wall > 0 else 0.0
-                for a in self.actors]
+        return [
+            (a.busy_s - before.get(a.aid, 0.0)) / wall if wall > 0 else 0.0 for a in self.actors
+        ]
 
 
 @dataclass
@@ -316,32 +324,38 @@ class SamplerPool:
     blocks until every actor answered (a few seconds on a cold cluster).
     """
 
-    def __init__(self, settings: PoolSettings | None = None, *,
-                 num_actors: int | None = None) -> None:
+    def __init__(
+        self, settings: PoolSettings | None = None, *, num_actors: int | None = None
+    ) -> None:
         self.settings = PoolSettings() if settings is None else settings
         connect(self.settings)
         n = num_actors or self.settings.num_actors or self._default_size()
-        self.scheduler = Scheduler(self.settings.target_call_s,
-                                   self.settings.max_calls_per_actor)
+        self.scheduler = Scheduler(self.settings.target_call_s, self.settings.max_calls_per_actor)
         self._slots = [_Slot(aid, self._spawn()) for aid in range(n)]
         try:
-            infos: list[WorkerInfo] = ray.get([s.handle.info.remote() for s in self._slots],
-                                              timeout=self.settings.start_timeout_s)
+            infos: list[WorkerInfo] = ray.get(
+                [s.handle.info.remote() for s in self._slots], timeout=self.settings.start_timeout_s
+            )
         except ray.exceptions.GetTimeoutError:
             for slot in self._slots:
                 with contextlib.suppress(Exception):
                     ray.kill(slot.handle, no_restart=True)
-            raise PoolError(f"{n} sampler actors did not start within "
-                            f"{self.settings.start_timeout_s} s; the cluster has "
-                            f"{ray.available_resources()} free") from None
+            raise PoolError(
+                f"{n} sampler actors did not start within "
+                f"{self.settings.start_timeout_s} s; the cluster has "
+                f"{ray.available_resources()} free"
+            ) from None
         for slot, info in zip(self._slots, infos, strict=True):
             slot.pid, slot.node_id = info.pid, info.node_id
             self.scheduler.add_actor(slot.aid)
         unkept = sum(not i.heap_kept for i in infos)
         if self.settings.heap_thresholds_mb is not None and unkept:
-            log.warning("%d of %d sampler actors could not fix their heap thresholds "
-                        "(not glibc?): they may re-fault their buffers on every piece",
-                        unkept, n)
+            log.warning(
+                "%d of %d sampler actors could not fix their heap thresholds "
+                "(not glibc?): they may re-fault their buffers on every piece",
+                unkept,
+                n,
+            )
         self._jobs: dict[str, _PoolJob] = {}
         self._states: dict[str, _State] = {}
         self._requests: dict[int, _Request] = {}
@@ -352,8 +366,9 @@ class SamplerPool:
         self._resent = 0
         self._discarded = 0
         self._closed = False
-        log.info("sampler pool up: %d actors on %d node(s)", n,
-                 len({s.node_id for s in self._slots}))
+        log.info(
+            "sampler pool up: %d actors on %d node(s)", n, len({s.node_id for s in self._slots})
+        )
 
     # ----------------------------------------------------------- lifecycle
     def _default_size(self) -> int:
@@ -364,10 +379,13 @@ class SamplerPool:
     def _spawn(self) -> Any:
         s = self.settings
         return _RemoteActor.options(
-            num_cpus=s.actor_cpus, resources=dict(s.actor_resources) or None,
-            max_restarts=-1, max_task_retries=s.task_retries,
+            num_cpus=s.actor_cpus,
+            resources=dict(s.actor_resources) or None,
+            max_restarts=-1,
+            max_task_retries=s.task_retries,
             scheduling_strategy="SPREAD" if s.spread else "DEFAULT",
-            runtime_env={"env_vars": s.actor_env()}, enable_task_events=s.task_events,
+            runtime_env={"env_vars": s.actor_env()},
+            enable_task_events=s.task_events,
         ).remote(s.cache_bytes, s.max_jobs_per_actor, heap_mb=s.heap_thresholds_mb)
 
     @property
@@ -400,11 +418,16 @@ class SamplerPool:
         self.close()
 
     # ---------------------------------------------------------------- jobs
-    def open_job(self, job: GraspEvaluator | JobSpec, *, job_id: str | None = None,
-                 block_arms: int | None = None,
-                 piece_samples: int = DEFAULT_PIECE_SAMPLES,
-                 retain_s: float | None = None,
-                 deadline_s: float | None = None) -> RaySampler:
+    def open_job(
+        self,
+        job: GraspEvaluator | JobSpec,
+        *,
+        job_id: str | None = None,
+        block_arms: int | None = None,
+        piece_samples: int = DEFAULT_PIECE_SAMPLES,
+        retain_s: float | None = None,
+        deadline_s: float | None = None,
+    ) -> RaySampler:
         """Register a job and put its spec into the object store (once per distinct spec).
 
         Parameters
@@ -427,8 +450,11 @@ class SamplerPool:
         """
         if self._closed:
             raise PoolError("the pool is closed")
-        spec = job if isinstance(job, JobSpec) else JobSpec.from_evaluator(
-            job, block_arms=block_arms, piece_samples=piece_samples)
+        spec = (
+            job
+            if isinstance(job, JobSpec)
+            else JobSpec.from_evaluator(job, block_arms=block_arms, piece_samples=piece_samples)
+        )
         job_id = uuid.uuid4().hex[:12] if job_id is None else str(job_id)
         if job_id in self._jobs:
             raise ValidationError("job_id", f"job {job_id} is already open")
@@ -441,14 +467,25 @@ class SamplerPool:
         state.jobs.add(job_id)
         state.idle_since = None
         # Kept as long as the most patient of the jobs that used it asked.
-        state.retain_s = max(state.retain_s,
-                             self.settings.retain_s if retain_s is None else float(retain_s))
+        state.retain_s = max(
+            state.retain_s, self.settings.retain_s if retain_s is None else float(retain_s)
+        )
         self._jobs[job_id] = _PoolJob(job_id, spec, state)
-        self.scheduler.add_job(job_id, spec.num_blocks, state=key,
-                               affinity=f"{key}/{spec.block_arms}",
-                               call_s=self.settings.call_s_for(deadline_s))
-        log.info("job %s opened: %d arms in %d blocks (state %s, %d job(s))", job_id,
-                 spec.num_arms, spec.num_blocks, key[:8], len(state.jobs))
+        self.scheduler.add_job(
+            job_id,
+            spec.num_blocks,
+            state=key,
+            affinity=f"{key}/{spec.block_arms}",
+            call_s=self.settings.call_s_for(deadline_s),
+        )
+        log.info(
+            "job %s opened: %d arms in %d blocks (state %s, %d job(s))",
+            job_id,
+            spec.num_arms,
+            spec.num_blocks,
+            key[:8],
+            len(state.jobs),
+        )
         return RaySampler(self, job_id, spec)
 
     def end_job(self, job_id: str) -> JobStats | None:
@@ -513,30 +550,62 @@ class SamplerPool:
     def _job_stats(job: _PoolJob) -> JobStats:
         c = job.counters
         builds = sum(c.builds.values())
-        first = None if c.first_result is None or c.first_submit is None else (
-            c.first_result - c.first_submit)
-        wall = None if c.last_result is None or c.first_submit is None else (
-            c.last_result - c.first_submit)
+        first = (
+            None
+            if c.first_result is None or c.first_submit is None
+            else (c.first_result - c.first_submit)
+        )
+        wall = (
+            None
+            if c.last_result is None or c.first_submit is None
+            else (c.last_result - c.first_submit)
+        )
         return JobStats(
-            job_id=job.job_id, samples=c.samples, batches=c.batches, pieces=c.pieces,
-            calls=c.calls, resent_pieces=c.resent, duplicate_pieces=c.duplicates,
-            arms_built=len(c.builds), builds=builds,
+            job_id=job.job_id,
+            samples=c.samples,
+            batches=c.batches,
+            pieces=c.pieces,
+            calls=c.calls,
+            resent_pieces=c.resent,
+            duplicate_pieces=c.duplicates,
+            arms_built=len(c.builds),
+            builds=builds,
             duplicate_build_ratio=builds / len(c.builds) if c.builds else 1.0,
-            sample_s=c.sample_s, build_s=c.build_s, busy_by_actor=dict(c.busy_by_actor),
-            samples_by_node=dict(c.samples_by_node), first_result_s=first, wall_s=wall,
-            spec_bytes=job.state.spec_bytes, state_key=job.state.key)
+            sample_s=c.sample_s,
+            build_s=c.build_s,
+            busy_by_actor=dict(c.busy_by_actor),
+            samples_by_node=dict(c.samples_by_node),
+            first_result_s=first,
+            wall_s=wall,
+            spec_bytes=job.state.spec_bytes,
+            state_key=job.state.key,
+        )
 
     def stats(self) -> PoolStats:
         sched = self.scheduler.actors
         return PoolStats(
-            actors=tuple(ActorStats(
-                aid=s.aid, pid=s.pid, node_id=s.node_id, healthy=sched[s.aid].healthy,
-                calls=s.calls, pieces=s.pieces, samples=s.samples, busy_s=s.busy_s,
-                cpu_s=s.cpu_s, restarts=s.restarts, max_in_flight=sched[s.aid].max_in_flight,
-                minor_faults=s.minor_faults)
-                for s in self._slots),
-            wall_s=time.monotonic() - self._started, lost_calls=self._lost_calls,
-            resent_pieces=self._resent, discarded_pieces=self._discarded)
+            actors=tuple(
+                ActorStats(
+                    aid=s.aid,
+                    pid=s.pid,
+                    node_id=s.node_id,
+                    healthy=sched[s.aid].healthy,
+                    calls=s.calls,
+                    pieces=s.pieces,
+                    samples=s.samples,
+                    busy_s=s.busy_s,
+                    cpu_s=s.cpu_s,
+                    restarts=s.restarts,
+                    max_in_flight=sched[s.aid].max_in_flight,
+                    minor_faults=s.minor_faults,
+                )
+                for s in self._slots
+            ),
+            wall_s=time.monotonic() - self._started,
+            lost_calls=self._lost_calls,
+            resent_pieces=self._resent,
+            discarded_pieces=self._discarded,
+        )
 
     async def actor_info(self) -> list[WorkerInfo]:
         """Process and node of every actor (waits for restarting ones)."""
@@ -557,8 +626,9 @@ class SamplerPool:
         return max(1, int(n * call_s / sps))
 
     # ------------------------------------------------------------ sampling
-    async def sample(self, job_id: str, arms: ArrayLike, counts: ArrayLike,
-                     seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+    async def sample(
+        self, job_id: str, arms: ArrayLike, counts: ArrayLike, seed: np.random.SeedSequence
+    ) -> list[NDArray[np.float64]]:
         """Rewards of one batch of job ``job_id`` (what :meth:`RaySampler.sample` calls)."""
         job = self._jobs.get(job_id)
         if job is None or self._closed:
@@ -571,12 +641,29 @@ class SamplerPool:
         if not pieces:
             return [np.empty(0) for _ in range(a.size)]
         rid = next(self._rids)
-        tasks = [PieceTask(job_id, rid, i, p.block, a[p.entries], p.counts,
-                           piece_seed_key(seed, p.block, p.part))
-                 for i, p in enumerate(pieces)]
+        tasks = [
+            PieceTask(
+                job_id,
+                rid,
+                i,
+                p.block,
+                a[p.entries],
+                p.counts,
+                piece_seed_key(seed, p.block, p.part),
+            )
+            for i, p in enumerate(pieces)
+        ]
         loop = asyncio.get_running_loop()
-        req = _Request(rid, job_id, a.size, pieces, tasks, loop.create_future(),
-                       [None] * len(pieces), len(pieces))
+        req = _Request(
+            rid,
+            job_id,
+            a.size,
+            pieces,
+            tasks,
+            loop.create_future(),
+            [None] * len(pieces),
+            len(pieces),
+        )
         self._requests[rid] = req
         job.requests.add(rid)
         if job.counters.first_submit is None:
@@ -615,10 +702,15 @@ class SamplerPool:
         by_job: dict[str, list[PieceTask]] = {}
         for t in tasks:
             by_job.setdefault(t.job, []).append(t)
-        work = [JobWork.pack(job_id, [self._jobs[job_id].ref],
-                             [(t.key, t.arms, t.counts, t.seed) for t in ts],
-                             state=self._jobs[job_id].state.key)
-                for job_id, ts in by_job.items()]
+        work = [
+            JobWork.pack(
+                job_id,
+                [self._jobs[job_id].ref],
+                [(t.key, t.arms, t.counts, t.seed) for t in ts],
+                state=self._jobs[job_id].state.key,
+            )
+            for job_id, ts in by_job.items()
+        ]
         ref = slot.handle.run.remote(work)
         self._spawn_task(self._await_call(aid, slot.generation, by_job, work, ref))
 
@@ -627,20 +719,31 @@ class SamplerPool:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _await_call(self, aid: int, generation: int,
-                          by_job: dict[str, list[PieceTask]], work: list[JobWork],
-                          ref: Any) -> None:
+    async def _await_call(
+        self,
+        aid: int,
+        generation: int,
+        by_job: dict[str, list[PieceTask]],
+        work: list[JobWork],
+        ref: Any,
+    ) -> None:
         tasks = [t for ts in by_job.values() for t in ts]
         try:
-            report: CallReport = await asyncio.wait_for(asyncio.wrap_future(ref.future()),
-                                                        self.settings.call_timeout_s)
+            report: CallReport = await asyncio.wait_for(
+                asyncio.wrap_future(ref.future()), self.settings.call_timeout_s
+            )
         except RayActorError as exc:
-            self._lost(aid, generation, tasks,
-                       f"{type(exc).__name__}: {str(exc).splitlines()[0]}",
-                       died=isinstance(exc, ActorDiedError))
+            self._lost(
+                aid,
+                generation,
+                tasks,
+                f"{type(exc).__name__}: {str(exc).splitlines()[0]}",
+                died=isinstance(exc, ActorDiedError),
+            )
         except TimeoutError:
-            self._lost(aid, generation, tasks,
-                       f"no answer in {self.settings.call_timeout_s} s", died=False)
+            self._lost(
+                aid, generation, tasks, f"no answer in {self.settings.call_timeout_s} s", died=False
+            )
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # the worker raised: the batch itself is bad
@@ -652,8 +755,9 @@ class SamplerPool:
                 self.scheduler.call_finished(aid)
                 self._dispatch()
 
-    def _lost(self, aid: int, generation: int, tasks: list[PieceTask], why: str, *,
-              died: bool) -> None:
+    def _lost(
+        self, aid: int, generation: int, tasks: list[PieceTask], why: str, *, died: bool
+    ) -> None:
         self._lost_calls += 1
         alive = [t for t in tasks if not t.done and t.request in self._requests]
         n = self.scheduler.requeue(alive)
@@ -714,8 +818,9 @@ class SamplerPool:
             if req is not None and not req.future.done():
                 req.future.set_exception(PoolError(f"a sampler actor failed: {exc}"))
 
-    def _deliver(self, aid: int, by_job: dict[str, list[PieceTask]], work: list[JobWork],
-                 report: CallReport) -> None:
+    def _deliver(
+        self, aid: int, by_job: dict[str, list[PieceTask]], work: list[JobWork], report: CallReport
+    ) -> None:
         slot = self._slots[aid]
         self._answered(slot, report.pid, report.node_id)
         slot.calls += 1
@@ -725,9 +830,15 @@ class SamplerPool:
         now = time.monotonic()
         for jw, jr in zip(work, report.jobs, strict=True):
             tasks = by_job[jw.job_id]
-            self.scheduler.record(aid, jw.job_id, samples=jr.samples, sample_s=jr.sample_s,
-                                  built_arms=jr.built_arms, build_s=jr.build_s,
-                                  served_arms=np.unique(jw.arms))
+            self.scheduler.record(
+                aid,
+                jw.job_id,
+                samples=jr.samples,
+                sample_s=jr.sample_s,
+                built_arms=jr.built_arms,
+                build_s=jr.build_s,
+                served_arms=np.unique(jw.arms),
+            )
             slot.pieces += len(tasks)
             slot.samples += jr.samples
             job = self._jobs.get(jw.job_id)
@@ -754,8 +865,9 @@ class SamplerPool:
                 req.remaining -= 1
                 task.done = True
                 c.pieces += 1
-                c.samples_by_node[report.node_id] = (c.samples_by_node.get(report.node_id, 0)
-                                                     + task.samples)
+                c.samples_by_node[report.node_id] = (
+                    c.samples_by_node.get(report.node_id, 0) + task.samples
+                )
                 if req.remaining == 0:
                     out = assemble(req.num_entries, req.pieces, req.results)
                     c.samples += req.samples
@@ -792,8 +904,9 @@ class RaySampler:
         """Pulls per batch that give every healthy actor one full call (measured cost)."""
         return self.pool.preferred_batch_size(self.job_id)
 
-    async def sample(self, arms: NDArray[np.int64], counts: NDArray[np.int64],
-                     seed: np.random.SeedSequence) -> list[NDArray[np.float64]]:
+    async def sample(
+        self, arms: NDArray[np.int64], counts: NDArray[np.int64], seed: np.random.SeedSequence
+    ) -> list[NDArray[np.float64]]:
         """Rewards of one batch: a list of A arrays, the i-th of shape (counts[i],)."""
         return await self.pool.sample(self.job_id, arms, counts, seed)
 

@@ -242,8 +242,15 @@ class Scheduler:
             actor.outstanding.popleft()
 
     # --------------------------------------------------------------- jobs
-    def add_job(self, job_id: str, num_blocks: int, *, state: str | None = None,
-                affinity: str | None = None, call_s: float | None = None) -> None:
+    def add_job(
+        self,
+        job_id: str,
+        num_blocks: int,
+        *,
+        state: str | None = None,
+        affinity: str | None = None,
+        call_s: float | None = None,
+    ) -> None:
         """Register a job.
 
         Parameters
@@ -265,9 +272,15 @@ class Scheduler:
             raise ValueError(f"job {job_id} is already registered")
         state = job_id if state is None else state
         affinity = state if affinity is None else affinity
-        self.jobs[job_id] = _Job(job_id, int(num_blocks), state, affinity,
-                                 _Cost(self.sample_cost.value), _Cost(DEFAULT_BUILD_S),
-                                 self.target_call_s if call_s is None else float(call_s))
+        self.jobs[job_id] = _Job(
+            job_id,
+            int(num_blocks),
+            state,
+            affinity,
+            _Cost(self.sample_cost.value),
+            _Cost(DEFAULT_BUILD_S),
+            self.target_call_s if call_s is None else float(call_s),
+        )
         self._affinity.setdefault(affinity, _Affinity(state, int(num_blocks)))
         self._rr.append(job_id)
 
@@ -387,14 +400,18 @@ class Scheduler:
                     continue
                 owners = self.owners(job_id, t.block)
                 mine = aid in owners
-                if not mine and not (steal and all(self.actors[o].in_flight >= self.max_calls
-                                                   for o in owners)):
+                if not mine and not (
+                    steal and all(self.actors[o].in_flight >= self.max_calls for o in owners)
+                ):
                     keep.append(t)
                     continue
                 trial = set(planned)
                 cost = self._cost(job, t, actor, trial)
-                if not mine and min((backlog.get(o, 0.0) for o in owners), default=math.inf
-                                    ) <= cost + budget:
+                if (
+                    not mine
+                    and min((backlog.get(o, 0.0) for o in owners), default=math.inf)
+                    <= cost + budget
+                ):
                     keep.append(t)  # its owner gets to it sooner than a steal would
                     continue
                 if out and spent + cost > budget * _OVERSHOOT:
@@ -427,8 +444,12 @@ class Scheduler:
     def _waiting_share(self) -> float:
         """Estimated seconds of waiting work per free call slot."""
         slots = sum(self.max_calls - a.in_flight for a in self.actors.values() if a.healthy)
-        waiting = sum(t.samples * j.sample_cost.value for j in self.jobs.values()
-                      for t in j.pending if not t.done)
+        waiting = sum(
+            t.samples * j.sample_cost.value
+            for j in self.jobs.values()
+            for t in j.pending
+            if not t.done
+        )
         return waiting / max(slots, 1)
 
     def _backlogs(self) -> dict[int, float]:
@@ -437,8 +458,11 @@ class Scheduler:
         Its calls out count in full but the running one, which counts half; a
         pending piece is shared evenly among its owners.
         """
-        out = {a.aid: sum(a.outstanding) - (a.outstanding[0] / 2 if a.outstanding else 0.0)
-               for a in self.actors.values() if a.healthy}
+        out = {
+            a.aid: sum(a.outstanding) - (a.outstanding[0] / 2 if a.outstanding else 0.0)
+            for a in self.actors.values()
+            if a.healthy
+        }
         for job in self.jobs.values():
             for t in job.pending:
                 if t.done:
@@ -451,9 +475,17 @@ class Scheduler:
                     out[o] += share
         return out
 
-    def record(self, aid: int, job_id: str, *, samples: int, sample_s: float,
-               built_arms: NDArray[np.int64], build_s: float,
-               served_arms: NDArray[np.int64]) -> None:
+    def record(
+        self,
+        aid: int,
+        job_id: str,
+        *,
+        samples: int,
+        sample_s: float,
+        built_arms: NDArray[np.int64],
+        build_s: float,
+        served_arms: NDArray[np.int64],
+    ) -> None:
         """Learn from a finished call: costs, and which arms the actor now holds."""
         job = self.jobs.get(job_id)
         if job is None:

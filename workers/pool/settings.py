@@ -110,8 +110,7 @@ class PoolSettings(BaseSettings):
         Ray namespace of the driver.
     """
 
-    model_config = SettingsConfigDict(env_prefix="GRASPBANDIT_RAY_", frozen=True,
-                                      extra="ignore")
+    model_config = SettingsConfigDict(env_prefix="GRASPBANDIT_RAY_", frozen=True, extra="ignore")
 
     address: str | None = None
     num_actors: int | None = Field(default=None, ge=1)
@@ -174,15 +173,19 @@ def connect(settings: PoolSettings | None = None) -> bool:
     settings = PoolSettings() if settings is None else settings
     if ray.is_initialized():
         return False
-    common = {"logging_level": logging.WARNING, "log_to_driver": settings.log_to_driver,
-              "namespace": settings.namespace}
+    common = {
+        "logging_level": logging.WARNING,
+        "log_to_driver": settings.log_to_driver,
+        "namespace": settings.namespace,
+    }
     if settings.address:
         log.info("joining the Ray cluster at %s", settings.address)
         ray.init(address=settings.address, **common)
     else:
         cpus = settings.local_cpus or os.cpu_count() or 1
-        log.info("starting a local Ray: %d CPUs, %d MiB object store", cpus,
-                 settings.object_store_mb)
+        log.info(
+            "starting a local Ray: %d CPUs, %d MiB object store", cpus, settings.object_store_mb
+        )
         system: dict[str, int | bool] = {}
         if settings.worker_niceness is not None:
             system["worker_niceness"] = settings.worker_niceness
@@ -200,7 +203,12 @@ def connect(settings: PoolSettings | None = None) -> bool:
         # /tmp/ray/ray_current_cluster), whoever started it: a server started
         # beside a test's or another user's cluster joined it, and its actors
         # waited for CPUs that cluster had given away.
-        ray.init(address="local", num_cpus=cpus, include_dashboard=False,
-                 object_store_memory=settings.object_store_mb * MIB,
-                 _system_config=system or None, **common)
+        ray.init(
+            address="local",
+            num_cpus=cpus,
+            include_dashboard=False,
+            object_store_memory=settings.object_store_mb * MIB,
+            _system_config=system or None,
+            **common,
+        )
     return True

@@ -32,8 +32,15 @@ from graspbandit.workers.pool.pieces import (
     seed_key,
 )
 
-__all__ = ["CallReport", "JobReport", "JobWork", "MemoryReport", "SamplerWorker",
-           "WorkerInfo", "rss_bytes"]
+__all__ = [
+    "CallReport",
+    "JobReport",
+    "JobWork",
+    "MemoryReport",
+    "SamplerWorker",
+    "WorkerInfo",
+    "rss_bytes",
+]
 
 log = logging.getLogger(__name__)
 
@@ -79,30 +86,49 @@ class JobWork:
     seeds: list[SeedKey]
 
     @classmethod
-    def pack(cls, job_id: str, spec: Any,
-             pieces: list[tuple[tuple[int, int], NDArray[np.int64], NDArray[np.int64],
-                                np.random.SeedSequence | SeedKey]], *,
-             state: str | None = None) -> JobWork:
+    def pack(
+        cls,
+        job_id: str,
+        spec: Any,
+        pieces: list[
+            tuple[
+                tuple[int, int],
+                NDArray[np.int64],
+                NDArray[np.int64],
+                np.random.SeedSequence | SeedKey,
+            ]
+        ],
+        *,
+        state: str | None = None,
+    ) -> JobWork:
         """Pack ``(key, arms, counts, seed)`` of each piece (``state`` defaults to the job).
 
         A seed is a ``SeedSequence`` or its :data:`~graspbandit.workers.pool.pieces.SeedKey`.
         """
         sizes = [len(p[1]) for p in pieces]
         return cls(
-            job_id=job_id, state=job_id if state is None else state, spec=spec,
+            job_id=job_id,
+            state=job_id if state is None else state,
+            spec=spec,
             keys=np.asarray([p[0] for p in pieces], dtype=np.int64).reshape(-1, 2),
             offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-            arms=(np.concatenate([p[1] for p in pieces]).astype(np.int64) if pieces
-                  else np.empty(0, np.int64)),
-            counts=(np.concatenate([p[2] for p in pieces]).astype(np.int64) if pieces
-                    else np.empty(0, np.int64)),
-            seeds=[_seed_tuple(p[3]) for p in pieces])
+            arms=(
+                np.concatenate([p[1] for p in pieces]).astype(np.int64)
+                if pieces
+                else np.empty(0, np.int64)
+            ),
+            counts=(
+                np.concatenate([p[2] for p in pieces]).astype(np.int64)
+                if pieces
+                else np.empty(0, np.int64)
+            ),
+            seeds=[_seed_tuple(p[3]) for p in pieces],
+        )
 
     def __len__(self) -> int:
         return len(self.seeds)
 
-    def piece(self, p: int) -> tuple[NDArray[np.int64], NDArray[np.int64],
-                                     np.random.SeedSequence]:
+    def piece(self, p: int) -> tuple[NDArray[np.int64], NDArray[np.int64], np.random.SeedSequence]:
         """Arms, counts and seed of piece ``p``."""
         lo, hi = int(self.offsets[p]), int(self.offsets[p + 1])
         return self.arms[lo:hi], self.counts[lo:hi], seed_from_key(self.seeds[p])
@@ -117,7 +143,7 @@ class JobWork:
         starts = [0, *ends[:-1]] if ends else []
         per_entry = [values[a:b] for a, b in zip(starts, ends, strict=True)]
         offsets = self.offsets.tolist()
-        return [per_entry[offsets[p]:offsets[p + 1]] for p in range(len(self))]
+        return [per_entry[offsets[p] : offsets[p + 1]] for p in range(len(self))]
 
 
 @dataclass(frozen=True)
@@ -226,8 +252,9 @@ class _JobCache:
         ev = self.evaluator
         if not arms:
             return np.empty(0, np.intp)
-        return np.concatenate([np.arange(ev.line_start[a], ev.line_start[a] + ev.arm_lines[a])
-                               for a in arms]).astype(np.intp)
+        return np.concatenate(
+            [np.arange(ev.line_start[a], ev.line_start[a] + ev.arm_lines[a]) for a in arms]
+        ).astype(np.intp)
 
     def prepare(self, arms: NDArray[np.int64]) -> NDArray[np.int64]:
         """Build the arms of ``arms`` not cached (one batched build); returns them."""
@@ -294,8 +321,9 @@ class SamplerWorker:
         worker owns its process (the pool's actors do).
     """
 
-    def __init__(self, cache_bytes: int, max_jobs: int = 8, *,
-                 heap_mb: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self, cache_bytes: int, max_jobs: int = 8, *, heap_mb: tuple[float, float] | None = None
+    ) -> None:
         self.cache_bytes = int(cache_bytes)
         self.max_jobs = int(max_jobs)
         self._jobs: OrderedDict[str, _JobCache] = OrderedDict()
@@ -313,8 +341,9 @@ class SamplerWorker:
 
     # --------------------------------------------------------------- API
     def info(self) -> WorkerInfo:
-        return WorkerInfo(pid=os.getpid(), node_id=self._node_id(), jobs=len(self._jobs),
-                          heap_kept=self.heap_kept)
+        return WorkerInfo(
+            pid=os.getpid(), node_id=self._node_id(), jobs=len(self._jobs), heap_kept=self.heap_kept
+        )
 
     def _job(self, state: str, spec: Any) -> _JobCache:
         job = self._jobs.get(state)
@@ -346,15 +375,26 @@ class SamplerWorker:
                 arms, counts, seed = jw.piece(p)
                 parts.extend(pull_piece(job.evaluator, arms, counts, seed))
             te = time.perf_counter()
-            reports.append(JobReport(
-                job_id=jw.job_id,
-                values=np.concatenate(parts) if parts else np.empty(0),
-                sample_s=te - ts, build_s=ts - tb, samples=int(jw.counts.sum()),
-                built_arms=built, evicted_arms=evicted,
-                cache_bytes=job.evaluator.cache.nbytes))
-        return CallReport(jobs=reports, busy_s=time.perf_counter() - t0,
-                          cpu_s=time.process_time() - c0, pid=os.getpid(),
-                          node_id=self._node_id(), minor_faults=minor_faults() - f0)
+            reports.append(
+                JobReport(
+                    job_id=jw.job_id,
+                    values=np.concatenate(parts) if parts else np.empty(0),
+                    sample_s=te - ts,
+                    build_s=ts - tb,
+                    samples=int(jw.counts.sum()),
+                    built_arms=built,
+                    evicted_arms=evicted,
+                    cache_bytes=job.evaluator.cache.nbytes,
+                )
+            )
+        return CallReport(
+            jobs=reports,
+            busy_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
+            pid=os.getpid(),
+            node_id=self._node_id(),
+            minor_faults=minor_faults() - f0,
+        )
 
     def end_job(self, state: str) -> bool:
         """Drop a job state (by state key); returns whether it was held."""
@@ -370,6 +410,9 @@ class SamplerWorker:
 
     def memory(self) -> MemoryReport:
         return MemoryReport(
-            pid=os.getpid(), node_id=self._node_id(), rss_bytes=rss_bytes(),
+            pid=os.getpid(),
+            node_id=self._node_id(),
+            rss_bytes=rss_bytes(),
             cache_bytes={j: c.evaluator.cache.nbytes for j, c in self._jobs.items()},
-            cached_arms={j: len(c.lru) for j, c in self._jobs.items()})
+            cached_arms={j: len(c.lru) for j, c in self._jobs.items()},
+        )
