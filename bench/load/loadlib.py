@@ -108,11 +108,13 @@ class Server:
         self,
         db: Path,
         log: Path,
-        sampler: str = "local",
+        sampler: str | None = "local",
         env: dict[str, str] | None = None,
         port: int | None = None,
         keys: list[str] | None = None,
     ) -> None:
+        """``sampler`` None: no ``--sampler`` flag and no ``GRASPBANDIT_SAMPLER``, so
+        ``serve`` runs its own default (the Ray backend)."""
         self.db, self.log, self.sampler = Path(db), Path(log), sampler
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
@@ -124,6 +126,8 @@ class Server:
             "GRASPBANDIT_METRICS_PUBLIC": "true",
             **(env or {}),
         }
+        if sampler is None:
+            self.env.pop("GRASPBANDIT_SAMPLER", None)
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -142,8 +146,7 @@ class Server:
             str(self.port),
             "--db",
             str(self.db),
-            "--sampler",
-            self.sampler,
+            *([] if self.sampler is None else ["--sampler", self.sampler]),
         ]
         t0 = time.monotonic()
         with self.log.open("ab") as out:
