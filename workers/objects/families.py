@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -48,7 +49,11 @@ FAMILIES: tuple[str, ...] = ("superellipse", "star", "discs")
 _CENTER = np.array([0.5, 0.5])
 
 
-def _superellipse(rng: np.random.Generator) -> tuple[sh.Shape, str]:
+Params = dict[str, Any]
+"""A member's parameters (unit coordinates), as drawn."""
+
+
+def _superellipse(rng: np.random.Generator) -> tuple[sh.Shape, Params]:
     p = float(np.exp(rng.uniform(math.log(0.7), math.log(5.0))))
     a = float(rng.uniform(0.13, 0.3))
     b = float(a / rng.uniform(1.0, 3.0))
@@ -64,11 +69,11 @@ def _superellipse(rng: np.random.Generator) -> tuple[sh.Shape, str]:
         # The p-norm minus one: sign-correct (only the sign and zero set are used).
         return (np.abs(x) ** p + np.abs(y) ** p) ** (1.0 / p) - 1.0
 
-    desc = f"superellipse p={p:.2f}, half axes {a:.3f}×{b:.3f}, angle {math.degrees(angle):.0f}°"
-    return sh.ImplicitShape(field), desc
+    params = {"p": p, "a": a, "b": b, "angle": angle, "center": c.tolist()}
+    return sh.ImplicitShape(field), params
 
 
-def _star(rng: np.random.Generator) -> tuple[sh.Shape, str]:
+def _star(rng: np.random.Generator) -> tuple[sh.Shape, Params]:
     k = int(rng.integers(3, 9))
     outer = float(rng.uniform(0.2, 0.3))
     ratio = float(rng.uniform(0.35, 0.8))
@@ -79,11 +84,11 @@ def _star(rng: np.random.Generator) -> tuple[sh.Shape, str]:
     c = _CENTER + rng.uniform(-0.04, 0.04, 2)
     loop = c + radius[:, None] * np.stack([np.cos(theta), np.sin(theta)], axis=1)
     loop = np.vstack([loop, loop[:1]])
-    desc = f"star polygon, {k} points, outer radius {outer:.3f}, inner/outer {ratio:.2f}"
-    return sh.PolygonShape(loops=(loop,)), desc
+    params = {"points": k, "outer": outer, "ratio": ratio, "center": c.tolist()}
+    return sh.PolygonShape(loops=(loop,)), params
 
 
-def _discs(rng: np.random.Generator) -> tuple[sh.Shape, str]:
+def _discs(rng: np.random.Generator) -> tuple[sh.Shape, Params]:
     count = int(rng.integers(2, 6))
     centres = [_CENTER + rng.uniform(-0.05, 0.05, 2)]
     radii = [float(rng.uniform(0.08, 0.16))]
@@ -102,11 +107,25 @@ def _discs(rng: np.random.Generator) -> tuple[sh.Shape, str]:
     def field(q: np.ndarray) -> np.ndarray:
         return sh.union(*(sh.circle(q, ci, ri) for ci, ri in disc_list))
 
-    desc = f"union of {count} discs, radii {', '.join(f'{r:.3f}' for r in radii)}"
-    return sh.ImplicitShape(field), desc
+    params = {"centers": [list(ci) for ci, _ in disc_list], "radii": radii}
+    return sh.ImplicitShape(field), params
 
 
-_BUILDERS: dict[str, Callable[[np.random.Generator], tuple[sh.Shape, str]]] = {
+def _describe(family: str, q: Params) -> str:
+    if family == "superellipse":
+        return (
+            f"superellipse p={q['p']:.2f}, half axes {q['a']:.3f}×{q['b']:.3f}, "
+            f"angle {math.degrees(q['angle']):.0f}°"
+        )
+    if family == "star":
+        return (
+            f"star polygon, {q['points']} points, outer radius {q['outer']:.3f}, "
+            f"inner/outer {q['ratio']:.2f}"
+        )
+    return f"union of {len(q['radii'])} discs, radii {', '.join(f'{r:.3f}' for r in q['radii'])}"
+
+
+_BUILDERS: dict[str, Callable[[np.random.Generator], tuple[sh.Shape, Params]]] = {
     "superellipse": _superellipse,
     "star": _star,
     "discs": _discs,
@@ -131,8 +150,8 @@ def _streams(family: str, seed: int) -> tuple[np.random.Generator, np.random.Gen
     return np.random.default_rng(geometry), np.random.default_rng(camera)
 
 
-def family_shape(family: str, seed: int) -> tuple[sh.Shape, str]:
-    """The shape (unit coordinates) of one seeded member of ``family`` and its description.
+def family_shape(family: str, seed: int) -> tuple[sh.Shape, Params]:
+    """The shape (unit coordinates) of one seeded member of ``family`` and its parameters.
 
     Raises
     ------
@@ -144,9 +163,9 @@ def family_shape(family: str, seed: int) -> tuple[sh.Shape, str]:
             "object.family", f"unknown family {family!r}; known: {', '.join(FAMILIES)}"
         )
     rng, _ = _streams(family, _check_seed(seed))
-    shape, desc = _BUILDERS[family](rng)
+    shape, params = _BUILDERS[family](rng)
     shape.outline()  # trace once; raises if the shape reached the tracing border
-    return shape, desc
+    return shape, params
 
 
 def _artefact(shape: sh.Shape, rng: np.random.Generator) -> tuple[Patch, ...]:
@@ -201,7 +220,8 @@ def make_family_object(
     BundledObject
         Named ``"<family>#<seed>"``.
     """
-    shape, desc = family_shape(family, seed)
+    shape, params = family_shape(family, seed)
+    desc = _describe(family, params)
     if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not MIN_N <= n <= MAX_N:
         raise ValidationError("object.n", f"must be an integer from {MIN_N} to {MAX_N}, got {n!r}")
     n = int(n)
