@@ -385,6 +385,9 @@ class FleetResult:
     timeline: list[tuple[float, float]] = dataclasses.field(default_factory=list)
     # (wall time, kind) of each failure
     fail_times: list[tuple[float, str]] = dataclasses.field(default_factory=list)
+    # cold calls: per served plan, the case and the answer (for grading)
+    answers: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    cases_exhausted: int = 0
 
     @property
     def served(self) -> int:
@@ -424,8 +427,25 @@ class FleetResult:
             "retried": self.retried,
             "samples_per_s": float(np.sum(self.samples)) / self.duration_s,
             "samples_per_plan_p50": float(np.median(self.samples)) if self.samples else 0.0,
+            "samples_per_plan_mean": float(np.mean(self.samples)) if self.samples else 0.0,
             "stop_reasons": dict(self.stop_reasons),
+            "cases_exhausted": self.cases_exhausted,
         }
+
+
+@dataclasses.dataclass
+class ColdSource:
+    """Cold calls: ready ``POST /v1/plan`` bodies (a new object and new grasps each),
+    handed out in order, each to one robot once (a 503 resends the same body)."""
+
+    bodies: list[tuple[str, bytes]]  # (case key, JSON body)
+    taken: int = 0
+
+    def take(self) -> tuple[str, bytes] | None:
+        if self.taken >= len(self.bodies):
+            return None
+        self.taken += 1
+        return self.bodies[self.taken - 1]
 
 
 async def _robot(
@@ -442,18 +462,32 @@ async def _robot(
     poll: bool,
     idempotent: str | None,
     retry_s: float,
+    cold: ColdSource | None = None,
 ) -> None:
     """One robot. With ``idempotent`` (a tag), every plan carries an Idempotency-Key
     and a connection failure is retried with the same key (for at most ``retry_s``),
     as a robot riding out a server restart does; the answer is then the job the
-    first attempt made."""
+    first attempt made. With ``cold``, every plan is the next body of the source
+    (a new object each call) and each answer is kept in ``res.answers``."""
     key = keys[i % len(keys)]
     gseed = i if grasp_seed is None else grasp_seed
     n = 0
+    pending: tuple[str, bytes] | None = None  # a cold body to resend after a 503
     while time.monotonic() < end and n < max_plans and res.error_count < stop_on_errors:
         n += 1
-        body = plan_body(shape_id, gseed, job_seed=i * 100_000 + n)
+        case_key = None
+        if cold is not None:
+            item = pending or cold.take()
+            pending = None
+            if item is None:
+                res.cases_exhausted += 1
+                break
+            case_key, content = item
+        else:
+            body = plan_body(shape_id, gseed, job_seed=i * 100_000 + n)
         headers = auth(key)
+        if cold is not None:
+            headers["Content-Type"] = "application/json"
         if idempotent:
             headers["Idempotency-Key"] = f"{idempotent}-r{i}-p{n}"
         t0 = time.monotonic()
@@ -461,7 +495,10 @@ async def _robot(
         r = None
         while r is None:
             try:
-                r = await client.post("/v1/plan", json=body, headers=headers)
+                if cold is not None:
+                    r = await client.post("/v1/plan", content=content, headers=headers)
+                else:
+                    r = await client.post("/v1/plan", json=body, headers=headers)
             except httpx.HTTPError as exc:
                 timeout = isinstance(exc, httpx.TimeoutException)
                 res.fail_times.append((time.time(), f"{type(exc).__name__}"))
@@ -492,6 +529,18 @@ async def _robot(
             res.job_keys[job["id"]] = key
             res.stop_reasons[str(job["stop_reason"])] += 1
             res.timeline.append((time.time(), lat))
+            if case_key is not None:
+                best = job.get("best") or {}
+                res.answers.append(
+                    {
+                        "case": case_key,
+                        "latency_s": lat,
+                        "samples": int(job["samples"]),
+                        "best_index": best.get("index"),
+                        "best_pulls": best.get("pulls"),
+                        "center_of_mass": (job.get("settings") or {}).get("center_of_mass"),
+                    }
+                )
             if job["status"] != "done":
                 res.errors.append(f"200-{job['status']}: {job.get('error')}")
             if poll:
@@ -512,6 +561,8 @@ async def _robot(
             if ra is None:
                 res.retry_after_missing += 1
             res.fail_times.append((time.time(), str(r.status_code)))
+            if cold is not None:
+                pending = (case_key, content)
             await asyncio.sleep(min(float(ra or 1), 5.0))
         else:
             res.errors.append(f"{r.status_code}: {r.text[:200]}")
@@ -532,11 +583,13 @@ async def run_fleet(
     ramp_s: float = 0.0,
     idempotent: str | None = None,
     retry_s: float = 90.0,
+    cold: ColdSource | None = None,
 ) -> FleetResult:
     """``robots`` robots for ``duration_s`` seconds (each stops by itself at the end).
 
     ``grasp_seed``: the ``generate.seed`` of every robot (one grasp set, as a fleet
     re-planning one part), or None for a set per robot. ``ramp_s`` staggers starts.
+    ``cold``: bodies of cold calls (then ``shape_id`` and ``grasp_seed`` are unused).
     """
     keys = KEYS if keys is None else keys
     res = FleetResult(robots=robots, duration_s=duration_s)
@@ -562,6 +615,7 @@ async def run_fleet(
                 poll=poll,
                 idempotent=idempotent,
                 retry_s=retry_s,
+                cold=cold,
             )
 
         # Bounded: every robot stops at `end`; in-flight calls end within the client timeout.
