@@ -246,9 +246,12 @@ class TruthCache:
         return truth
 
     def save(self) -> None:
+        """Write the file, keeping entries another run added since it was read."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.entries, separators=(",", ":")))
+        if self.path.exists():
+            self.entries = {**json.loads(self.path.read_text()), **self.entries}
+        tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(self.entries, separators=(",", ":"), sort_keys=True))
         os.replace(tmp, self.path)
 
 

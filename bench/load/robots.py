@@ -26,8 +26,8 @@ generated families (observations inline, ``bench/load/coldcalls.py``) with
 100 new grasps and ``deadline_s`` 0.5; no shape is registered first and no
 warm-up plan fills the caches (one cold warm-up call per server). The bodies of
 each step are made before it starts (``robots × (step_s / 0.5 + 1)`` of them,
-each used once; a 503 resends the same body). After the ramp, up to
-``--truth-per-step`` answers of every step (a seeded random choice) are graded
+each used once; a 503 resends the same body). After the ramp, the answers to
+the first ``--truth-per-step`` cases of every step (its first calls) are graded
 against the exact-route ground truth (cached in
 ``bench/results/robot_truth_seed<seed>.json``): samples per plan, simple
 regret (mean, p90, % of the best E[Q]) and P(5 %-good) per step. Writes
@@ -170,16 +170,15 @@ def grade_steps(
 ) -> None:
     """Grade up to ``truth_per_step`` answers of each step against the ground truth."""
     cache = coldcalls.TruthCache(cold["truth_dir"], cold["seed"], cold["truth_samples"])
-    for k, (s, got) in enumerate(zip(steps, answers, strict=False)):
-        rng = np.random.default_rng([cold["seed"], k])
-        pick = rng.permutation(len(got))[: cold["truth_per_step"]]
+    for s, got in zip(steps, answers, strict=False):
+        # The answers to the step's first cases (bodies are handed out in order, so
+        # these are its first calls): the same cases on every rerun, truths cached.
+        index = {int(a["case"].split("/")[1]): a for a in got}
         grades = []
-        for j in sorted(pick.tolist()):
-            a = got[j]
-            _, _, idx = a["case"].partition("/")
-            case = coldcalls.make_case(cold["seed"], "load", int(idx.split("/")[0]))
-            assert case.key == a["case"], (case.key, a["case"])
-            grades.append(coldcalls.grade(cache.get(case), a["best_index"]))
+        for idx in sorted(index)[: cold["truth_per_step"]]:
+            case = coldcalls.make_case(cold["seed"], "load", idx)
+            assert case.key == index[idx]["case"], (case.key, index[idx]["case"])
+            grades.append(coldcalls.grade(cache.get(case), index[idx]["best_index"]))
         cache.save()
         s["quality"] = coldcalls.quality_summary(grades)
         samples = np.array([a["samples"] for a in got]) if got else np.zeros(1)
@@ -206,8 +205,8 @@ def _cold_md(run: dict[str, Any]) -> list[str]:
     """The answers' quality per step of a cold ramp."""
     lines = [
         "",
-        "Quality of the answers (a seeded random choice of each step's plans graded against "
-        "the exact-route ground truth; regret as % of the best E[Q]):",
+        "Quality of the answers (each step's first plans graded against the exact-route "
+        "ground truth; regret as % of the best E[Q]):",
         "",
         "| robots | plans | plans/s | misses | samples/plan p50 | samples/plan mean | "
         "0-sample plans | graded | regret mean | regret p90 | P(5 %-good) |",
