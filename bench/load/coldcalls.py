@@ -12,8 +12,10 @@ Shared by ``bench/bench_robot.py`` and ``bench/load/robots.py --cold``.
 - :func:`ground_truth`: ``E[Q]`` of every arm from an in-process run of the
   exact route (:class:`~graspbandit.workers.evaluator.GraspEvaluator`, every
   arm ``samples`` pulls, a random stream of its own), on the GPIS fitted the
-  service's way (``GPIS(seed=FIT_SEED)``), with its centre of mass and torque
-  scale. :class:`TruthCache` keeps it under ``bench/results/`` keyed by seed.
+  service's way (``GPIS(seed=FIT_SEED)``, set-up route ``exact``), with its
+  centre of mass and torque scale. :class:`TruthCache` keeps it under
+  ``bench/results/`` keyed by seed, with the fitted model, and recomputes an
+  entry whose case or fit changed.
 - :func:`grade` and :func:`quality_summary`: simple regret (SPEC §6) of an
   answer, as a share of the best ``E[Q]``, and whether it is ε-good.
 """
@@ -21,6 +23,7 @@ Shared by ``bench/bench_robot.py`` and ``bench/load/robots.py --cold``.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 import time
@@ -44,11 +47,13 @@ __all__ = [
     "Case",
     "Truth",
     "TruthCache",
+    "fit_key",
     "grade",
     "ground_truth",
     "make_case",
     "plan_body",
     "quality_summary",
+    "reference_gpis",
 ]
 
 TRUTH_SAMPLES = 5000
@@ -172,16 +177,33 @@ class Truth:
         )
 
 
+def reference_gpis(case: Case) -> GPIS:
+    """The GPIS of ``case`` fitted as the service fits it, on the exact set-up route."""
+    if "setup" in inspect.signature(GPIS).parameters:  # GPIS with selectable routes
+        return GPIS(seed=FIT_SEED, setup="exact").fit(case.observations)
+    return GPIS(seed=FIT_SEED).fit(case.observations)  # exact is the only route
+
+
+def fit_key(gpis: GPIS) -> str:
+    """A fingerprint of a fitted model (its full parameters, SPEC §2)."""
+    text = json.dumps(gpis.params_.to_dict(), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def ground_truth(
-    case: Case, samples: int = TRUTH_SAMPLES, seed: int = 0, chunk: int = 250
+    case: Case,
+    samples: int = TRUTH_SAMPLES,
+    seed: int = 0,
+    chunk: int = 250,
+    gpis: GPIS | None = None,
 ) -> Truth:
     """``E[Q]`` of every arm of ``case`` from ``samples`` exact-route pulls each.
 
-    The GPIS is fitted in process as the service fits it (``GPIS(seed=FIT_SEED)``);
+    ``gpis`` is :func:`reference_gpis` of the case (fitted here if not given);
     the pulls use their own stream (``SeedSequence([seed, 7, fingerprint])``), so
     they share nothing with the service's samples.
     """
-    gpis = GPIS(seed=FIT_SEED).fit(case.observations)
+    gpis = reference_gpis(case) if gpis is None else gpis
     mp = mass_properties(gpis)
     ev = GraspEvaluator(
         gpis,
@@ -215,8 +237,10 @@ class TruthCache:
     """Ground truths of one seed in one JSON file (``<dir>/robot_truth_seed<seed>.json``).
 
     Entries are keyed by case key and pull count (a quick run's small truths
-    never replace full ones) and used only if the case fingerprint and the truth
-    version match; :meth:`get` computes and stores what is missing.
+    never replace full ones) and used only if the case fingerprint, the fitted
+    model (:func:`fit_key`: the case is refitted, which is cheap beside the
+    pulls) and the truth version match; :meth:`get` computes and stores what is
+    missing.
     """
 
     def __init__(self, directory: Path, seed: int, samples: int = TRUTH_SAMPLES) -> None:

@@ -10,12 +10,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from coldcalls import Truth, TruthCache, grade, ground_truth, make_case, plan_body, quality_summary
+from coldcalls import (
+    Truth,
+    TruthCache,
+    grade,
+    ground_truth,
+    make_case,
+    plan_body,
+    quality_summary,
+    reference_gpis,
+)
 from scipy.spatial import ConvexHull, QhullError
 
 from graspbandit.client.models import JobCreate
-from graspbandit.service.shapes import FIT_SEED
-from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.lines import sample_contacts_joint
 
 REPO = Path(__file__).resolve().parents[2]
@@ -44,7 +51,7 @@ def test_ground_truth_agrees_with_brute_force_monte_carlo() -> None:
     truth = ground_truth(case, samples=samples, seed=1)
     # Reference: every line's 3L values and gradients drawn jointly (no conditional
     # shortcut), the contact rule, and qhull for the quality.
-    gpis = GPIS(seed=FIT_SEED).fit(case.observations)
+    gpis = reference_gpis(case)
     rng = np.random.default_rng(99)
     for arm, plan in enumerate(case.plans):
         c, nrm, v = sample_contacts_joint(gpis, plan, samples, rng)  # (2, S, ...)
