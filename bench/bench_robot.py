@@ -160,7 +160,7 @@ def run_backend(
     server = Server(workdir / f"robot-{name}.db", workdir / f"robot-{name}.log", BACKENDS[name])
     key = KEYS[0]
     res: dict[str, Any] = {"backend": name, "rows": []}
-    res["startup_s"] = server.start()
+    res["startup_s"] = server.start(timeout_s=600.0)
     try:
         res["ready"] = httpx.get(f"{server.url}/readyz", timeout=5).json()
         timeout = httpx.Timeout(120.0, connect=10.0)

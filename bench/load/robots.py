@@ -99,7 +99,7 @@ def run_ramp(
     )
     out: dict[str, Any] = {"sampler": sampler, "steps": [], "cold": cold is not None}
     answers: list[list[dict[str, Any]]] = []
-    start_s = server.start()
+    start_s = server.start(timeout_s=600.0)  # a local Ray on a loaded host starts slowly
     try:
         out["startup_s"] = start_s
         t = time.monotonic()
