@@ -6,7 +6,16 @@ See ``docs/ray.md``. Typical use, one pool per process and one sampler per job::
     async with pool.open_job(evaluator) as sampler:
         final = await Coordinator(policy, sampler, config).run()
     pool.close()
+
+Only :mod:`~graspbandit.workers.pool.pool` imports Ray; its names are loaded on
+first use, so the pure rooms (pieces, scheduler, ledger, specs, stats, worker)
+import without it.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 from graspbandit.workers.pool.pieces import (
     DEFAULT_ARM_BLOCKS,
@@ -17,18 +26,15 @@ from graspbandit.workers.pool.pieces import (
     plan_pieces,
     sample_batch,
 )
-from graspbandit.workers.pool.pool import (
-    ActorStats,
-    JobStats,
-    PoolError,
-    PoolStats,
-    RaySampler,
-    SamplerPool,
-    suggested_batch,
-)
 from graspbandit.workers.pool.scheduler import Scheduler
 from graspbandit.workers.pool.settings import PoolSettings, connect
+from graspbandit.workers.pool.stats import ActorStats, JobStats, PoolStats
 from graspbandit.workers.pool.worker import SamplerWorker
+
+if TYPE_CHECKING:
+    from graspbandit.workers.pool.pool import PoolError, RaySampler, SamplerPool, suggested_batch
+
+_RAY_NAMES = ("PoolError", "RaySampler", "SamplerPool", "suggested_batch")
 
 __all__ = [
     "DEFAULT_ARM_BLOCKS",
@@ -50,3 +56,9 @@ __all__ = [
     "sample_batch",
     "suggested_batch",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _RAY_NAMES:
+        return getattr(importlib.import_module("graspbandit.workers.pool.pool"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

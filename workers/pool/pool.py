@@ -30,13 +30,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import itertools
 import logging
 import math
-import pickle
-import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -46,6 +43,7 @@ from ray.exceptions import ActorDiedError, RayActorError
 
 from graspbandit.workers.errors import GraspBanditError, ValidationError
 from graspbandit.workers.evaluator import GraspEvaluator
+from graspbandit.workers.pool.ledger import Ledger
 from graspbandit.workers.pool.pieces import (
     DEFAULT_PIECE_SAMPLES,
     JobSpec,
@@ -55,6 +53,8 @@ from graspbandit.workers.pool.pieces import (
 )
 from graspbandit.workers.pool.scheduler import PieceTask, Scheduler
 from graspbandit.workers.pool.settings import PoolSettings, connect
+from graspbandit.workers.pool.specs import SpecRetention
+from graspbandit.workers.pool.stats import ActorStats, JobStats, PoolStats
 from graspbandit.workers.pool.worker import (
     CallReport,
     JobWork,
@@ -97,215 +97,15 @@ class SamplerActor(SamplerWorker):
 _RemoteActor = ray.remote(SamplerActor)
 
 
-# ------------------------------------------------------------------ statistics
-@dataclass(frozen=True)
-class ActorStats:
-    """One actor slot of the pool.
-
-    Attributes
-    ----------
-    aid : int
-        Slot index (stable across restarts and replacements).
-    pid : int
-        Process of the current incarnation.
-    node_id : str
-    healthy : bool
-    calls, pieces, samples : int
-        Completed by this slot.
-    busy_s : float
-        Seconds the actor spent in calls (building and sampling), as it measured.
-    cpu_s : float
-        CPU seconds of the actor process in those calls (less than ``busy_s``
-        when other processes took its core).
-    minor_faults : int
-        Page faults of the actor process in those calls (near zero when its
-        heap keeps freed buffers: ``PoolSettings.heap_trim_mb``).
-    restarts : int
-        Incarnations after the first (Ray restarts and replacements).
-    max_in_flight : int
-        Most calls it had out at once.
-    """
-
-    aid: int
-    pid: int
-    node_id: str
-    healthy: bool
-    calls: int
-    pieces: int
-    samples: int
-    busy_s: float
-    cpu_s: float
-    restarts: int
-    max_in_flight: int
-    minor_faults: int = 0
-
-
-@dataclass(frozen=True)
-class PoolStats:
-    """The pool at one moment.
-
-    Attributes
-    ----------
-    actors : tuple of ActorStats
-    wall_s : float
-        Seconds since the pool started.
-    lost_calls : int
-        Calls that failed or timed out (their pieces were re-sent).
-    resent_pieces : int
-    discarded_pieces : int
-        Results that came back for pieces already delivered or abandoned.
-    """
-
-    actors: tuple[ActorStats, ...]
-    wall_s: float
-    lost_calls: int
-    resent_pieces: int
-    discarded_pieces: int
-
-    def utilisation(self, since: PoolStats | None = None) -> list[float]:
-        """Busy share of each actor since ``since`` (default: since the pool started)."""
-        wall = self.wall_s - (since.wall_s if since is not None else 0.0)
-        before = {a.aid: a.busy_s for a in since.actors} if since is not None else {}
-        return [
-            (a.busy_s - before.get(a.aid, 0.0)) / wall if wall > 0 else 0.0 for a in self.actors
-        ]
-
-
-@dataclass
-class _JobCounters:
-    samples: int = 0
-    batches: int = 0
-    pieces: int = 0
-    calls: int = 0
-    resent: int = 0
-    duplicates: int = 0
-    sample_s: float = 0.0
-    build_s: float = 0.0
-    first_submit: float | None = None
-    first_result: float | None = None
-    last_result: float | None = None
-    busy_by_actor: dict[int, float] = field(default_factory=dict)
-    samples_by_node: dict[str, int] = field(default_factory=dict)
-    builds: dict[int, int] = field(default_factory=dict)  # arm -> times built
-
-
-@dataclass(frozen=True)
-class JobStats:
-    """What the pool did for one job.
-
-    Attributes
-    ----------
-    samples, batches, pieces : int
-        Delivered to the coordinator (each exactly once).
-    resent_pieces : int
-        Pieces sent again after a lost call.
-    duplicate_pieces : int
-        Results discarded because the piece was already delivered.
-    arms_built : int
-        Distinct arms whose line distributions were built somewhere.
-    builds : int
-        Arm builds over all actors (a rebuild after an eviction or a restart counts).
-    duplicate_build_ratio : float
-        ``builds / arms_built``: 1 means every arm's set-up was paid once in the cluster.
-    sample_s, build_s : float
-        Actor seconds spent sampling and building for this job.
-    busy_by_actor : dict of int to float
-        Actor seconds per slot.
-    samples_by_node : dict of str to int
-    first_result_s : float or None
-        From the first batch submitted to the first batch delivered.
-    wall_s : float or None
-        From the first batch submitted to the last delivered.
-    spec_bytes : int
-        Pickled size of the job spec (what each actor holds besides its cache).
-    state_key : str
-        The actors hold this job's evaluator and line cache under this key
-        (shared with every open job with the same spec).
-    """
-
-    job_id: str
-    samples: int
-    batches: int
-    pieces: int
-    calls: int
-    resent_pieces: int
-    duplicate_pieces: int
-    arms_built: int
-    builds: int
-    duplicate_build_ratio: float
-    sample_s: float
-    build_s: float
-    busy_by_actor: dict[int, float]
-    samples_by_node: dict[str, int]
-    first_result_s: float | None
-    wall_s: float | None
-    spec_bytes: int
-    state_key: str
-
-    def utilisation(self, num_actors: int) -> float:
-        """Share of ``num_actors`` actors' time this job kept busy over its wall time."""
-        if not self.wall_s:
-            return 0.0
-        return (self.sample_s + self.build_s) / (num_actors * self.wall_s)
-
-
 # -------------------------------------------------------------------- internals
 @dataclass
 class _Slot:
+    """One actor slot's Ray side (its counters are in the ledger)."""
+
     aid: int
     handle: Any
-    pid: int = -1
-    node_id: str = ""
-    calls: int = 0
-    pieces: int = 0
-    samples: int = 0
-    busy_s: float = 0.0
-    cpu_s: float = 0.0
-    minor_faults: int = 0
-    restarts: int = 0
     probing: bool = False
     generation: int = 0  # bumps when the actor is replaced by a new one
-
-
-@dataclass
-class _State:
-    """One distinct spec on the pool: its object reference and the jobs using it."""
-
-    key: str
-    ref: Any
-    spec_bytes: int
-    jobs: set[str] = field(default_factory=set)
-    idle_since: float | None = None
-    retain_s: float = 0.0
-
-
-@dataclass
-class _PoolJob:
-    job_id: str
-    spec: JobSpec
-    state: _State
-    counters: _JobCounters = field(default_factory=_JobCounters)
-    requests: set[int] = field(default_factory=set)
-
-    @property
-    def ref(self) -> Any:
-        return self.state.ref
-
-
-@dataclass
-class _Request:
-    rid: int
-    job_id: str
-    num_entries: int
-    pieces: list[Any]
-    tasks: list[PieceTask]
-    future: asyncio.Future[list[NDArray[np.float64]]]
-    results: list[list[NDArray[np.float64]] | None]
-    remaining: int
-
-    @property
-    def samples(self) -> int:
-        return sum(t.samples for t in self.tasks)
 
 
 class SamplerPool:
@@ -345,8 +145,9 @@ class SamplerPool:
                 f"{self.settings.start_timeout_s} s; the cluster has "
                 f"{ray.available_resources()} free"
             ) from None
+        self.ledger = Ledger()  # started now: the pool's wall time counts from here
         for slot, info in zip(self._slots, infos, strict=True):
-            slot.pid, slot.node_id = info.pid, info.node_id
+            self.ledger.add_actor(slot.aid, info.pid, info.node_id)
             self.scheduler.add_actor(slot.aid)
         unkept = sum(not i.heap_kept for i in infos)
         if self.settings.heap_thresholds_mb is not None and unkept:
@@ -356,19 +157,11 @@ class SamplerPool:
                 unkept,
                 n,
             )
-        self._jobs: dict[str, _PoolJob] = {}
-        self._states: dict[str, _State] = {}
-        self._requests: dict[int, _Request] = {}
-        self._rids = itertools.count()
-        self._tasks: set[asyncio.Future[Any]] = set()
-        self._started = time.monotonic()
-        self._lost_calls = 0
-        self._resent = 0
-        self._discarded = 0
+        self._specs = SpecRetention(ray.put)
+        self._job_to_spec: dict[str, JobSpec] = {}  # get an open job's spec from its id
+        self._tasks: set[asyncio.Future[Any]] = set()  # background calls and probes
         self._closed = False
-        log.info(
-            "sampler pool up: %d actors on %d node(s)", n, len({s.node_id for s in self._slots})
-        )
+        log.info("sampler pool up: %d actors on %d node(s)", n, len({i.node_id for i in infos}))
 
     # ----------------------------------------------------------- lifecycle
     def _default_size(self) -> int:
@@ -400,7 +193,7 @@ class SamplerPool:
         """End every job, stop the background tasks and kill the actors."""
         if self._closed:
             return
-        for job_id in list(self._jobs):
+        for job_id in list(self._job_to_spec):
             self.end_job(job_id)
         self.release_idle(older_than_s=0.0)
         self._closed = True
@@ -456,26 +249,19 @@ class SamplerPool:
             else JobSpec.from_evaluator(job, block_arms=block_arms, piece_samples=piece_samples)
         )
         job_id = uuid.uuid4().hex[:12] if job_id is None else str(job_id)
-        if job_id in self._jobs:
+        if job_id in self._job_to_spec:
             raise ValidationError("job_id", f"job {job_id} is already open")
         self.release_idle()
-        key = spec.state_key
-        state = self._states.get(key)
-        if state is None:
-            state = _State(key, ray.put(spec), len(pickle.dumps(spec, protocol=5)))
-            self._states[key] = state
-        state.jobs.add(job_id)
-        state.idle_since = None
-        # Kept as long as the most patient of the jobs that used it asked.
-        state.retain_s = max(
-            state.retain_s, self.settings.retain_s if retain_s is None else float(retain_s)
+        kept = self._specs.acquire(
+            job_id, spec, self.settings.retain_s if retain_s is None else float(retain_s)
         )
-        self._jobs[job_id] = _PoolJob(job_id, spec, state)
+        self._job_to_spec[job_id] = spec
+        self.ledger.open_job(job_id)
         self.scheduler.add_job(
             job_id,
             spec.num_blocks,
-            state=key,
-            affinity=f"{key}/{spec.block_arms}",
+            state=kept.key,
+            affinity=f"{kept.key}/{spec.block_arms}",
             call_s=self.settings.call_s_for(deadline_s),
         )
         log.info(
@@ -483,8 +269,8 @@ class SamplerPool:
             job_id,
             spec.num_arms,
             spec.num_blocks,
-            key[:8],
-            len(state.jobs),
+            kept.key[:8],
+            len(kept.jobs),
         )
         return RaySampler(self, job_id, spec)
 
@@ -493,19 +279,15 @@ class SamplerPool:
 
         Returns the job's final statistics (None if it was not open).
         """
-        job = self._jobs.pop(job_id, None)
-        if job is None:
+        if job_id not in self._job_to_spec:
             return None
-        final = self._job_stats(job)
+        final = self.job_stats(job_id)
+        del self._job_to_spec[job_id]
         self.scheduler.remove_job(job_id)
-        for rid in list(job.requests):
-            req = self._requests.pop(rid, None)
-            if req is not None and not req.future.done():
+        for req in self.ledger.end_job(job_id):
+            if not req.future.done():
                 req.future.set_exception(PoolError(f"job {job_id} ended"))
-        state = job.state
-        state.jobs.discard(job_id)
-        if not state.jobs:
-            state.idle_since = time.monotonic()
+        self._specs.release(job_id)
         log.info("job %s ended", job_id)
         self.release_idle()
         return final
@@ -523,88 +305,26 @@ class SamplerPool:
         int
             Specs dropped.
         """
-        now = time.monotonic()
-        dropped = 0
-        for key, state in list(self._states.items()):
-            if state.jobs or state.idle_since is None:
-                continue
-            limit = state.retain_s if older_than_s is None else older_than_s
-            if now - state.idle_since < limit:
-                continue
-            del self._states[key]
+        expired = self._specs.expired(older_than_s)
+        for key in expired:
             self.scheduler.forget_state(key)
             for slot in self._slots:
                 with contextlib.suppress(Exception):
                     slot.handle.end_job.remote(key)  # fire and forget
-            dropped += 1
             log.info("job state %s dropped from the actors", key[:8])
-        return dropped
+        return len(expired)
 
     def job_stats(self, job_id: str) -> JobStats:
-        job = self._jobs.get(job_id)
-        if job is None:
+        if job_id not in self._job_to_spec:
             raise ValidationError("job_id", f"no open job {job_id}")
-        return self._job_stats(job)
-
-    @staticmethod
-    def _job_stats(job: _PoolJob) -> JobStats:
-        c = job.counters
-        builds = sum(c.builds.values())
-        first = (
-            None
-            if c.first_result is None or c.first_submit is None
-            else (c.first_result - c.first_submit)
-        )
-        wall = (
-            None
-            if c.last_result is None or c.first_submit is None
-            else (c.last_result - c.first_submit)
-        )
-        return JobStats(
-            job_id=job.job_id,
-            samples=c.samples,
-            batches=c.batches,
-            pieces=c.pieces,
-            calls=c.calls,
-            resent_pieces=c.resent,
-            duplicate_pieces=c.duplicates,
-            arms_built=len(c.builds),
-            builds=builds,
-            duplicate_build_ratio=builds / len(c.builds) if c.builds else 1.0,
-            sample_s=c.sample_s,
-            build_s=c.build_s,
-            busy_by_actor=dict(c.busy_by_actor),
-            samples_by_node=dict(c.samples_by_node),
-            first_result_s=first,
-            wall_s=wall,
-            spec_bytes=job.state.spec_bytes,
-            state_key=job.state.key,
-        )
+        kept = self._specs.of_job(job_id)
+        return self.ledger.job_stats(job_id, spec_bytes=kept.spec_bytes, state_key=kept.key)
 
     def stats(self) -> PoolStats:
-        sched = self.scheduler.actors
-        return PoolStats(
-            actors=tuple(
-                ActorStats(
-                    aid=s.aid,
-                    pid=s.pid,
-                    node_id=s.node_id,
-                    healthy=sched[s.aid].healthy,
-                    calls=s.calls,
-                    pieces=s.pieces,
-                    samples=s.samples,
-                    busy_s=s.busy_s,
-                    cpu_s=s.cpu_s,
-                    restarts=s.restarts,
-                    max_in_flight=sched[s.aid].max_in_flight,
-                    minor_faults=s.minor_faults,
-                )
-                for s in self._slots
-            ),
-            wall_s=time.monotonic() - self._started,
-            lost_calls=self._lost_calls,
-            resent_pieces=self._resent,
-            discarded_pieces=self._discarded,
+        actors = self.scheduler.actors
+        return self.ledger.pool_stats(
+            healthy={aid: a.healthy for aid, a in actors.items()},
+            max_in_flight={aid: a.max_in_flight for aid, a in actors.items()},
         )
 
     async def actor_info(self) -> list[WorkerInfo]:
@@ -630,21 +350,24 @@ class SamplerPool:
         self, job_id: str, arms: ArrayLike, counts: ArrayLike, seed: np.random.SeedSequence
     ) -> list[NDArray[np.float64]]:
         """Rewards of one batch of job ``job_id`` (what :meth:`RaySampler.sample` calls)."""
-        job = self._jobs.get(job_id)
-        if job is None or self._closed:
+        spec = self._job_to_spec.get(job_id)
+        if spec is None or self._closed:
             raise PoolError(f"job {job_id} is not open in this pool")
         a = np.asarray(arms, dtype=np.int64).ravel()
         c = np.asarray(counts, dtype=np.int64).ravel()
-        if a.size and (a.min() < 0 or a.max() >= job.spec.num_arms):
-            raise ValidationError("arms", f"arm indices must lie in [0, {job.spec.num_arms})")
-        pieces = plan_pieces(a, c, job.spec.block_arms, job.spec.piece_samples)
+        if a.size and (a.min() < 0 or a.max() >= spec.num_arms):
+            raise ValidationError("arms", f"arm indices must lie in [0, {spec.num_arms})")
+        pieces = plan_pieces(a, c, spec.block_arms, spec.piece_samples)
         if not pieces:
             return [np.empty(0) for _ in range(a.size)]
-        rid = next(self._rids)
+        future: asyncio.Future[list[NDArray[np.float64]]] = (
+            asyncio.get_running_loop().create_future()
+        )
+        req = self.ledger.submit(job_id, a.size, pieces, future)
         tasks = [
             PieceTask(
                 job_id,
-                rid,
+                req.rid,
                 i,
                 p.block,
                 a[p.entries],
@@ -653,32 +376,16 @@ class SamplerPool:
             )
             for i, p in enumerate(pieces)
         ]
-        loop = asyncio.get_running_loop()
-        req = _Request(
-            rid,
-            job_id,
-            a.size,
-            pieces,
-            tasks,
-            loop.create_future(),
-            [None] * len(pieces),
-            len(pieces),
-        )
-        self._requests[rid] = req
-        job.requests.add(rid)
-        if job.counters.first_submit is None:
-            job.counters.first_submit = time.monotonic()
         self.scheduler.enqueue(tasks)
         self._dispatch()
         try:
-            return await req.future
+            return await future
         finally:
             # Done, failed or abandoned by the coordinator: waiting pieces are
             # dropped, and results still out will be discarded on arrival.
-            self._requests.pop(rid, None)
-            job.requests.discard(rid)
+            self.ledger.finish(req.rid)
             if job_id in self.scheduler.jobs:
-                self.scheduler.drop_request(job_id, rid)
+                self.scheduler.drop_request(job_id, req.rid)
 
     def _dispatch(self) -> None:
         """Fill every free actor slot; own pieces first, then stealing."""
@@ -699,15 +406,16 @@ class SamplerPool:
 
     def _launch(self, aid: int, tasks: list[PieceTask]) -> None:
         slot = self._slots[aid]
-        by_job: dict[str, list[PieceTask]] = {}
+        by_job: dict[str, list[PieceTask]] = {}  # get the pieces of this call from a job id
         for t in tasks:
             by_job.setdefault(t.job, []).append(t)
+        kept = {j: self._specs.of_job(j) for j in by_job}  # get the stored spec from a job id
         work = [
             JobWork.pack(
                 job_id,
-                [self._jobs[job_id].ref],
+                [kept[job_id].ref],
                 [(t.key, t.arms, t.counts, t.seed) for t in ts],
-                state=self._jobs[job_id].state.key,
+                state=kept[job_id].key,
             )
             for job_id, ts in by_job.items()
         ]
@@ -758,14 +466,9 @@ class SamplerPool:
     def _lost(
         self, aid: int, generation: int, tasks: list[PieceTask], why: str, *, died: bool
     ) -> None:
-        self._lost_calls += 1
-        alive = [t for t in tasks if not t.done and t.request in self._requests]
+        alive = self.ledger.resendable(tasks)
         n = self.scheduler.requeue(alive)
-        self._resent += n
-        for t in alive:
-            job = self._jobs.get(t.job)
-            if job is not None:
-                job.counters.resent += 1
+        self.ledger.count_lost(alive, n)
         log.warning("call to actor %d lost (%s); %d piece(s) re-sent", aid, why, n)
         slot = self._slots[aid]
         if generation != slot.generation:
@@ -796,38 +499,30 @@ class SamplerPool:
                     await asyncio.sleep(delay)
                     delay = min(2 * delay, _PROBE_BACKOFF_S[1])
                     continue
-                self._answered(slot, info.pid, info.node_id)
+                self._answered(aid, info.pid, info.node_id)
                 self.scheduler.set_healthy(aid, True)
-                log.info("actor %d is back (pid %d)", aid, slot.pid)
+                log.info("actor %d is back (pid %d)", aid, info.pid)
                 self._dispatch()
                 return
         finally:
             slot.probing = False
 
-    def _answered(self, slot: _Slot, pid: int, node_id: str) -> None:
-        if pid != slot.pid:
+    def _answered(self, aid: int, pid: int, node_id: str) -> None:
+        if self.ledger.answered(aid, pid, node_id):
             # A new incarnation: whatever the old process had built is gone.
-            slot.restarts += 1
-            slot.pid = pid
-            self.scheduler.forget_actor(slot.aid)
-        slot.node_id = node_id
+            self.scheduler.forget_actor(aid)
 
     def _fail(self, tasks: list[PieceTask], exc: BaseException) -> None:
-        for rid in {t.request for t in tasks}:
-            req = self._requests.get(rid)
-            if req is not None and not req.future.done():
+        for req in self.ledger.open_requests(tasks):
+            if not req.future.done():
                 req.future.set_exception(PoolError(f"a sampler actor failed: {exc}"))
 
     def _deliver(
         self, aid: int, by_job: dict[str, list[PieceTask]], work: list[JobWork], report: CallReport
     ) -> None:
-        slot = self._slots[aid]
-        self._answered(slot, report.pid, report.node_id)
-        slot.calls += 1
-        slot.busy_s += report.busy_s
-        slot.cpu_s += report.cpu_s
-        slot.minor_faults += report.minor_faults
-        now = time.monotonic()
+        """Count a call that came back and hand out the batches it completed."""
+        self._answered(aid, report.pid, report.node_id)
+        self.ledger.count_call(aid, report)
         for jw, jr in zip(work, report.jobs, strict=True):
             tasks = by_job[jw.job_id]
             self.scheduler.record(
@@ -839,43 +534,9 @@ class SamplerPool:
                 build_s=jr.build_s,
                 served_arms=np.unique(jw.arms),
             )
-            slot.pieces += len(tasks)
-            slot.samples += jr.samples
-            job = self._jobs.get(jw.job_id)
-            if job is None:
-                self._discarded += len(tasks)
-                continue
-            c = job.counters
-            c.calls += 1
-            c.sample_s += jr.sample_s
-            c.build_s += jr.build_s
-            c.busy_by_actor[aid] = c.busy_by_actor.get(aid, 0.0) + jr.sample_s + jr.build_s
-            for arm in jr.built_arms.tolist():
-                c.builds[arm] = c.builds.get(arm, 0) + 1
-            for task, rewards in zip(tasks, jw.split(jr.values), strict=True):
-                req = self._requests.get(task.request)
-                if req is None or req.future.done():
-                    self._discarded += 1
-                    continue
-                if req.results[task.index] is not None:
-                    c.duplicates += 1
-                    self._discarded += 1
-                    continue
-                req.results[task.index] = rewards
-                req.remaining -= 1
-                task.done = True
-                c.pieces += 1
-                c.samples_by_node[report.node_id] = (
-                    c.samples_by_node.get(report.node_id, 0) + task.samples
-                )
-                if req.remaining == 0:
-                    out = assemble(req.num_entries, req.pieces, req.results)
-                    c.samples += req.samples
-                    c.batches += 1
-                    if c.first_result is None:
-                        c.first_result = now
-                    c.last_result = now
-                    req.future.set_result(out)
+            rewards = jw.split(jr.values)
+            for req in self.ledger.deliver(aid, report.node_id, tasks, jr, rewards):
+                req.future.set_result(assemble(req.num_entries, req.pieces, req.results))
 
 
 class RaySampler:
