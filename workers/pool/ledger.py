@@ -255,7 +255,7 @@ class Ledger:
         complete = []
         for task, got in zip(tasks, rewards, strict=True):
             req = self._rid_to_request.get(task.request)
-            if req is None or req.future.done():
+            if req is None or req.remaining == 0 or req.future.done():  # closed or complete
                 self.discarded_pieces += 1
                 continue
             if req.results[task.index] is not None:
