@@ -50,7 +50,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from benchlib import RunInfo, command_line, load, write_results
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -120,7 +120,7 @@ def bench(obj: str, n: int, plans_count: int, samples: int, seed: int) -> Result
     grasp_rng, shape_rng, plan_rng = (
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)
     )
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, plans_count, plan_rng)
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, plans_count, plan_rng)
     ev = GraspEvaluator(
         gp, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
     )

@@ -57,7 +57,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.objects import make_object
@@ -263,12 +263,8 @@ def main() -> int:
         result["fit_s"] = time.perf_counter() - t0
         gpis = GPIS.from_params(shape["gp"]).fit(obj.observations)
         com, rho = np.asarray(shape["center_of_mass"]), float(shape["torque_scale"])
-        plans100 = random_grasp_plans(
-            com, rho, 100, np.random.default_rng(np.random.SeedSequence(1))
-        )
-        plans1000 = random_grasp_plans(
-            com, rho, 1000, np.random.default_rng(np.random.SeedSequence(2))
-        )
+        plans100 = random_grasps(com, rho, 100, np.random.default_rng(np.random.SeedSequence(1)))
+        plans1000 = random_grasps(com, rho, 1000, np.random.default_rng(np.random.SeedSequence(2)))
         t0 = time.perf_counter()
         eq100 = ground_truth(gpis, plans100, com, rho, truth_100, 101)
         eq1000 = (

@@ -63,7 +63,7 @@ from benchlib import (
     write_results,
 )
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.linalg import psd_factor
@@ -199,7 +199,7 @@ def bench(
     params = base.params_.to_dict()
     mp = mass_properties(base)
     com, rho = mp.center_of_mass, mp.torque_scale
-    plans = random_grasp_plans(com, rho, plans_count, np.random.default_rng(SEED))
+    plans = random_grasps(com, rho, plans_count, np.random.default_rng(SEED))
     rows = []
     for n in sizes:
         obs = make_object(obj, n).observations

@@ -45,7 +45,7 @@ import numpy as np
 from bench_api import plans_body, server
 from benchlib import RunInfo, command_line, write_results
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.objects import make_object
 
 MODES = (0, 65_536, 262_144)
@@ -75,8 +75,8 @@ def _one_mode(mode: int, shape_body: dict[str, Any], tmp: Path) -> dict[str, Any
     with server(env, tmp / "server.log") as url, httpx.Client(base_url=url, timeout=600) as c:
         shape = c.post("/v1/shapes", json=shape_body).json()
         com, rho = np.asarray(shape["center_of_mass"]), float(shape["torque_scale"])
-        long_grasps = plans_body(random_grasp_plans(com, rho, 100, np.random.default_rng(1)))
-        plan_grasps = plans_body(random_grasp_plans(com, rho, 100, np.random.default_rng(2)))
+        long_grasps = plans_body(random_grasps(com, rho, 100, np.random.default_rng(1)))
+        plan_grasps = plans_body(random_grasps(com, rho, 100, np.random.default_rng(2)))
         long = {"shape": {"id": shape["id"]}, "grasps": long_grasps, "policy": "uniform"}
         plan = {
             "shape": {"id": shape["id"]},

@@ -75,7 +75,7 @@ import ray
 
 from graspbandit.service.coordinator import Coordinator, JobConfig, make_job_policy
 from graspbandit.service.sampling import LocalSampler
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.heap import keep_freed_memory, minor_faults
@@ -245,7 +245,7 @@ def _machine_ceiling(spec: JobSpec) -> dict[str, float]:
 
 def _evaluator(gpis: GPIS, n: int, seed: int) -> GraspEvaluator:
     mp = mass_properties(gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, n, np.random.default_rng(seed))
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, n, np.random.default_rng(seed))
     return GraspEvaluator(
         gpis, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
     )

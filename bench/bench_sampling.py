@@ -67,7 +67,7 @@ from benchlib import (
 )
 
 from graspbandit.workers import lines as lines_mod
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.lines import LineDistributions, sample_contacts
@@ -105,9 +105,7 @@ class Setup:
 def make_setup(obj: str, n: int, arms: int) -> Setup:
     gp = GPIS(seed=0).fit(make_object(obj, n).observations)
     mp = mass_properties(gp)
-    plans = random_grasp_plans(
-        mp.center_of_mass, mp.torque_scale, arms, np.random.default_rng(SEED)
-    )
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, arms, np.random.default_rng(SEED))
     ev = GraspEvaluator(
         gp,
         list(plans),

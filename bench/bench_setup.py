@@ -60,7 +60,7 @@ from benchlib import (
     write_results,
 )
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -119,7 +119,7 @@ def bench(obj: str, n: int, plans_count: int, repeats: int) -> Row:
     condition_s = best_time(lambda: GPIS.from_params(gp.params_).fit(obs), repeats)
     mass_s = best_time(lambda: mass_properties(gp), repeats)
     mp = mass_properties(gp)
-    plans = random_grasp_plans(
+    plans = random_grasps(
         mp.center_of_mass, mp.torque_scale, plans_count, np.random.default_rng(SEED)
     )
     arms = np.arange(plans_count)

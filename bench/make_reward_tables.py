@@ -7,7 +7,7 @@ Run from the repository root (about a minute per object on one core)::
 
 For each object: fit the GPIS to the object's simulated (noisy, occluded)
 observations, draw ``--plans`` random two-finger grasp plans around its expected
-centre of mass (:func:`graspbandit.workers.candidates.random_grasp_plans`, radius
+centre of mass (:func:`graspbandit.api.grasps.random_grasps`, radius
 = torque scale), and draw ``--samples`` independent Ferrari–Canny qualities of
 every plan with :class:`graspbandit.workers.evaluator.GraspEvaluator`. Writes
 ``<out>/<object>.npz`` with
@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -85,7 +85,7 @@ def make_table(
     obj = make_object(name, n=grid, seed=seed)
     gpis = GPIS(seed=int(gp_ss.generate_state(1)[0])).fit(obj.observations)
     mp = mass_properties(gpis)
-    plan_arr = random_grasp_plans(
+    plan_arr = random_grasps(
         mp.center_of_mass, mp.torque_scale, plans, np.random.default_rng(plan_ss)
     )
     ev = GraspEvaluator(gpis, validate_plans(plan_arr), friction=friction, line_points=line_points)

@@ -9,43 +9,13 @@ Imports only numpy, pydantic and httpx: no Ray, SciPy, FastAPI or matplotlib.
 * :mod:`graspbandit.client.errors` — one exception hierarchy.
 * :mod:`graspbandit.client.helpers` — observations from masks and point clouds,
   random grasp plans.
-* :mod:`graspbandit.client.models` — the API v1 wire models, shared with the server.
+* :mod:`graspbandit.api` — the API v1 wire models, shared with the server and
+  re-exported here (also as :mod:`graspbandit.client.models`).
 """
 
 from httpx import Timeout
 
-from graspbandit.client._base import (
-    DEFAULT_BASE_URL,
-    DEFAULT_TIMEOUT,
-    Retry,
-    build_job,
-    build_shape,
-)
-from graspbandit.client.aio import AsyncClient, AsyncJob
-from graspbandit.client.errors import (
-    APIError,
-    BadRequest,
-    Conflict,
-    Forbidden,
-    GraspBanditClientError,
-    JobTimeout,
-    NotFound,
-    PayloadTooLarge,
-    ProtocolError,
-    RateLimited,
-    ServerError,
-    ServiceUnavailable,
-    TransportError,
-    Unauthorized,
-    ValidationFailed,
-)
-from graspbandit.client.helpers import (
-    observations_from_mask,
-    observations_from_points,
-    random_grasps,
-    signed_distance_from_mask,
-)
-from graspbandit.client.models import (
+from graspbandit.api.models import (
     ArmOut,
     ArmsOut,
     Budget,
@@ -67,6 +37,34 @@ from graspbandit.client.models import (
     ShapeRef,
     WorkspaceIn,
 )
+from graspbandit.client._base import DEFAULT_BASE_URL, DEFAULT_TIMEOUT
+from graspbandit.client.aio import AsyncClient, AsyncJob
+from graspbandit.client.errors import (
+    APIError,
+    BadRequest,
+    ClientClosed,
+    Conflict,
+    Forbidden,
+    GraspBanditClientError,
+    JobTimeout,
+    NotFound,
+    PayloadTooLarge,
+    ProtocolError,
+    RateLimited,
+    ServerError,
+    ServiceUnavailable,
+    TransportError,
+    Unauthorized,
+    ValidationFailed,
+)
+from graspbandit.client.helpers import (
+    observations_from_mask,
+    observations_from_points,
+    random_grasps,
+    signed_distance_from_mask,
+)
+from graspbandit.client.inputs import build_job, build_shape
+from graspbandit.client.retry import Retry
 from graspbandit.client.sync import Client, Job
 
 __all__ = [
@@ -80,6 +78,7 @@ __all__ = [
     "BadRequest",
     "Budget",
     "Client",
+    "ClientClosed",
     "Confidence",
     "Conflict",
     "Forbidden",

@@ -1,52 +1,33 @@
-"""Everything :class:`~graspbandit.client.Client` and :class:`~graspbandit.client.AsyncClient`
-share: configuration, request building, the retry policy, response and error
-decoding, input coercion and the server-sent-events decoder. The two clients
-add only the I/O (``httpx.Client`` or ``httpx.AsyncClient``, ``time.sleep`` or
-``asyncio.sleep``).
+"""What :class:`~graspbandit.client.Client` and :class:`~graspbandit.client.AsyncClient`
+share: configuration, the client's state, and the building of calls.
+
+A :class:`Call` is one API request before it becomes an ``httpx.Request``. An
+*exchange* is a generator that yields the steps of one operation (a
+:class:`Call` to send, a :class:`Sleep` to wait), is sent each call's response,
+and returns the operation's result; it does no I/O itself. Each client runs
+exchanges with its own loop (``_run``), blocking or awaited, so every decision
+is written once (``graspbandit.client.endpoints``), as httpx keeps everything
+but the I/O in its ``BaseClient``.
 """
 
 from __future__ import annotations
 
-import email.utils
-import json
-import logging
-import math
+import enum
 import random
-import time
 import urllib.parse
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Generator, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any, TypeVar
 
 import httpx
-import numpy as np
 import pydantic
 
-from graspbandit.client.errors import (
-    APIError,
-    ProtocolError,
-    ServerError,
-    TransportError,
-    error_for_status,
-)
-from graspbandit.client.models import (
-    API_VERSION,
-    Budget,
-    ErrorBody,
-    ErrorDetail,
-    GenerateSpec,
-    GPSpec,
-    GraspIn,
-    GridObservationsIn,
-    JobCreate,
-    JobOut,
-    PointObservationsIn,
-    ShapeCreate,
-    ShapeOut,
-    ShapeRef,
-)
+from graspbandit.api.models import API_VERSION, JobCreate
+from graspbandit.client.decoding import decode
+from graspbandit.client.errors import ClientClosed
+from graspbandit.client.retry import Retry
 
 __all__ = [
     "DEFAULT_BASE_URL",
@@ -54,18 +35,14 @@ __all__ = [
     "USE_CLIENT_DEFAULT",
     "BaseClient",
     "Call",
-    "Retry",
-    "SSEDecoder",
-    "ServerSentEvent",
-    "api_error",
-    "build_job",
-    "build_shape",
-    "snapshot_from_event",
-    "to_jsonable",
+    "ClientState",
+    "Exchange",
+    "Sleep",
+    "fetch",
+    "quote_id",
 ]
 
-log = logging.getLogger("graspbandit.client")
-
+T = TypeVar("T")
 M = TypeVar("M", bound=pydantic.BaseModel)
 
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
@@ -96,393 +73,20 @@ except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare 
 USER_AGENT = f"graspbandit-client/{_VERSION} httpx/{httpx.__version__}"
 
 
-# ----------------------------------------------------------------------- retries
-@dataclass(frozen=True)
-class Retry:
-    """When and how long to wait before sending a request again.
-
-    A request is retried on a connection error (connect, connect timeout, pool
-    timeout: the server never saw it) and on a status in ``statuses``. Errors
-    after the request went out (read/write errors and timeouts, a dropped
-    connection) are retried only for *replayable* requests: ``GET``, ``DELETE``
-    and submits carrying an ``Idempotency-Key``.
-
-    The n-th retry (n = 0, 1, …) waits ``min(backoff_max, backoff_factor·2ⁿ)``
-    scaled by a uniform factor in ``[1 - jitter, 1]``, or exactly the server's
-    ``Retry-After`` when it sent one. A ``Retry-After`` above ``retry_after_max``
-    is not waited for: the error is raised at once, carrying ``retry_after``.
-
-    Attributes
-    ----------
-    retries : int
-        Retries after the first attempt (0 disables retrying).
-    backoff_factor : float
-        First wait, seconds.
-    backoff_max : float
-        Longest computed wait, seconds.
-    jitter : float
-        In [0, 1]: 0 waits exactly the computed backoff, 1 is "full jitter".
-    statuses : frozenset of int
-        Response statuses that are retried (502, 503, 504 by default; 429 is
-        not: too many concurrent jobs do not end by waiting a second).
-    retry_after_max : float
-        Longest ``Retry-After`` honoured, seconds.
-    """
-
-    retries: int = 3
-    backoff_factor: float = 0.5
-    backoff_max: float = 30.0
-    jitter: float = 0.5
-    statuses: frozenset[int] = frozenset({502, 503, 504})
-    retry_after_max: float = 120.0
-
-    def __post_init__(self) -> None:
-        if self.retries < 0:
-            raise ValueError(f"retries must be >= 0, got {self.retries}")
-        if self.backoff_factor < 0 or self.backoff_max < 0:
-            raise ValueError("backoff_factor and backoff_max must be >= 0")
-        if not 0.0 <= self.jitter <= 1.0:
-            raise ValueError(f"jitter must be in [0, 1], got {self.jitter}")
-
-    @classmethod
-    def coerce(cls, value: int | Retry | None) -> Retry:
-        if value is None:
-            return cls(retries=0)
-        if isinstance(value, Retry):
-            return value
-        return cls(retries=int(value))
-
-    def backoff(self, attempt: int, rng: random.Random) -> float:
-        """Seconds to wait before retry number ``attempt`` (0-based), without ``Retry-After``."""
-        base = min(self.backoff_max, self.backoff_factor * 2.0**attempt)
-        return base * (1.0 - self.jitter * rng.random())
-
-    def after_response(
-        self, attempt: int, response: httpx.Response, rng: random.Random
-    ) -> float | None:
-        """Seconds to wait before retrying after ``response``, or None to stop."""
-        if attempt >= self.retries or response.status_code not in self.statuses:
-            return None
-        retry_after = parse_retry_after(response.headers.get("Retry-After"))
-        if retry_after is None:
-            return self.backoff(attempt, rng)
-        return retry_after if retry_after <= self.retry_after_max else None
-
-    def after_error(
-        self, attempt: int, exc: httpx.TransportError, replayable: bool, rng: random.Random
-    ) -> float | None:
-        """Seconds to wait before retrying after a transport error, or None to stop."""
-        if attempt >= self.retries:
-            return None
-        unsent = isinstance(exc, httpx.ConnectError | httpx.ConnectTimeout | httpx.PoolTimeout)
-        return self.backoff(attempt, rng) if unsent or replayable else None
+try:
+    _VERSION = metadata.version("graspbandit")
+except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare checkout
+    _VERSION = "0"
+USER_AGENT = f"graspbandit-client/{_VERSION} httpx/{httpx.__version__}"
 
 
-def parse_retry_after(value: str | None, now: float | None = None) -> float | None:
-    """``Retry-After`` (delta-seconds or an HTTP date) in seconds from now, or None."""
-    if value is None:
-        return None
-    value = value.strip()
-    try:
-        seconds = float(value)
-    except ValueError:
-        try:
-            when = email.utils.parsedate_to_datetime(value)
-        except (TypeError, ValueError):
-            return None
-        seconds = when.timestamp() - (time.time() if now is None else now)
-    return max(0.0, seconds) if math.isfinite(seconds) else None
+class ClientState(enum.Enum):
+    """A client's life: usable until closed, never after (httpx's ``ClientState``)."""
+
+    OPEN = "open"
+    CLOSED = "closed"
 
 
-# ------------------------------------------------------------------------ inputs
-def to_jsonable(value: Any) -> Any:
-    """Turn numpy arrays and scalars, tuples and pydantic models into JSON types.
-
-    Models are dumped without their ``None`` fields, so the server's defaults apply.
-    """
-    if isinstance(value, pydantic.BaseModel):
-        return value.model_dump(mode="json", exclude_none=True)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Mapping):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_jsonable(v) for v in value]
-    if hasattr(value, "to_dict") and callable(value.to_dict):
-        # The core's GridObservations/PointObservations (duck-typed: no import).
-        return to_jsonable(value.to_dict())
-    return value
-
-
-def _observations(value: Any) -> GridObservationsIn | PointObservationsIn:
-    if isinstance(value, GridObservationsIn | PointObservationsIn):
-        return value
-    return ShapeCreate.model_validate({"observations": to_jsonable(value)}).observations
-
-
-def build_shape(observations: Any, gp: GPSpec | Mapping[str, Any] | None = None) -> ShapeCreate:
-    """A :class:`ShapeCreate` from a wire model, a dict (numpy arrays allowed) or the
-    core's observation objects; a :class:`ShapeCreate` passes through (``gp`` overrides)."""
-    if isinstance(observations, ShapeCreate):
-        if gp is None:
-            return observations
-        return ShapeCreate(
-            observations=observations.observations, gp=GPSpec.model_validate(to_jsonable(gp))
-        )
-    if isinstance(observations, Mapping) and "observations" in observations:
-        data = to_jsonable(observations)
-        if gp is not None:
-            data["gp"] = to_jsonable(gp)
-        return ShapeCreate.model_validate(data)
-    return ShapeCreate(
-        observations=_observations(observations),
-        gp=None if gp is None else GPSpec.model_validate(to_jsonable(gp)),
-    )
-
-
-def _shape_field(value: Any) -> ShapeRef | ShapeCreate:
-    if isinstance(value, ShapeRef | ShapeCreate):
-        return value
-    if isinstance(value, str):
-        return ShapeRef(id=value)
-    if isinstance(value, ShapeOut):
-        return ShapeRef(id=value.id)
-    if isinstance(value, Mapping) and set(value) == {"id"}:
-        return ShapeRef(id=value["id"])
-    return build_shape(value)
-
-
-def _grasps_field(value: Any) -> list[GraspIn]:
-    if isinstance(value, np.ndarray):
-        value = list(value)
-    out = []
-    for g in value:
-        if isinstance(g, GraspIn):
-            out.append(g)
-        elif isinstance(g, Mapping):
-            out.append(GraspIn.model_validate(to_jsonable(g)))
-        else:
-            out.append(GraspIn(lines=to_jsonable(g)))
-    return out
-
-
-def build_job(job: JobCreate | Mapping[str, Any] | None = None, **fields: Any) -> JobCreate:
-    """A :class:`JobCreate` from a model or a dict, with keyword fields overriding.
-
-    ``shape`` may be a shape id, a :class:`ShapeOut`/:class:`ShapeRef`, a
-    :class:`ShapeCreate`, observations (model, dict or the core's object);
-    ``grasps`` a list of :class:`GraspIn`, of ``(m, 2, 2)`` arrays or one
-    ``(n, m, 2, 2)`` array; ``generate`` a :class:`GenerateSpec`, a dict or a
-    count. Giving ``grasps`` drops the base job's ``generate`` and vice versa.
-    Keyword fields that are ``None`` are ignored.
-
-    Raises
-    ------
-    pydantic.ValidationError
-        The job is invalid (the error names the field).
-    """
-    fields = {k: v for k, v in fields.items() if v is not None}
-    if isinstance(job, JobCreate) and not fields:
-        return job
-    if job is None:
-        data: dict[str, Any] = {}
-    elif isinstance(job, JobCreate):
-        data = dict(job)
-        data = {k: v for k, v in data.items() if k in job.model_fields_set}
-    else:
-        data = dict(job)
-    if "grasps" in fields:
-        data.pop("generate", None)
-    if "generate" in fields:
-        data.pop("grasps", None)
-    data.update(fields)
-    if data.get("shape") is not None:
-        data["shape"] = _shape_field(data["shape"])
-    if data.get("grasps") is not None:
-        data["grasps"] = _grasps_field(data["grasps"])
-    generate = data.get("generate")
-    if isinstance(generate, int) and not isinstance(generate, bool):
-        data["generate"] = GenerateSpec(count=generate)
-    if isinstance(data.get("budget"), Mapping):
-        data["budget"] = Budget.model_validate(to_jsonable(data["budget"]))
-    return JobCreate.model_validate(
-        {k: v if isinstance(v, pydantic.BaseModel) else to_jsonable(v) for k, v in data.items()}
-    )
-
-
-def image_params(
-    job: Any, top: int | None, grasps: Sequence[Any] | None, samples: int | None
-) -> dict[str, Any]:
-    """Query parameters of ``GET /v1/shapes/{id}/image.png``."""
-    params: dict[str, Any] = {"top": top, "samples": samples}
-    if job is not None:
-        params["job"] = job if isinstance(job, str) else job.id
-    if grasps is not None:
-        plans = [g.model_dump(mode="json") for g in _grasps_field(grasps)]
-        params["grasps"] = json.dumps(plans, separators=(",", ":"))
-    return params
-
-
-# ------------------------------------------------------------------------ events
-@dataclass(frozen=True)
-class ServerSentEvent:
-    """One dispatched server-sent event (WHATWG HTML §9.2)."""
-
-    event: str = "message"
-    data: str = ""
-    id: str | None = None
-    retry: int | None = None
-
-    def json(self) -> Any:
-        return json.loads(self.data)
-
-
-@dataclass
-class SSEDecoder:
-    """Incremental ``text/event-stream`` decoder: feed it lines (without their ends).
-
-    ``decode(line)`` returns an event when ``line`` is the blank line that ends
-    one, else None. Comment lines (``:``) are ignored; ``id`` persists across
-    events as the last event id.
-    """
-
-    _event: str = ""
-    _data: list[str] = field(default_factory=list)
-    _retry: int | None = None
-    last_event_id: str | None = None
-
-    def decode(self, line: str) -> ServerSentEvent | None:
-        if not line:
-            if not self._data:
-                self._event, self._retry = "", None
-                return None
-            event = ServerSentEvent(
-                event=self._event or "message",
-                data="\n".join(self._data),
-                id=self.last_event_id,
-                retry=self._retry,
-            )
-            self._event, self._data, self._retry = "", [], None
-            return event
-        if line.startswith(":"):
-            return None
-        name, _, value = line.partition(":")
-        value = value.removeprefix(" ")
-        if name == "data":
-            self._data.append(value)
-        elif name == "event":
-            self._event = value
-        elif name == "id":
-            if "\0" not in value:
-                self.last_event_id = value
-        elif name == "retry" and value.isdigit():
-            self._retry = int(value)
-        return None
-
-
-def snapshot_from_event(event: ServerSentEvent) -> JobOut | None:
-    """The anytime result carried by an event, or None for events without one (pings).
-
-    ``data`` is a :class:`JobOut` as JSON (or ``{"job": JobOut}``). An ``error``
-    event carries an :class:`ErrorBody` and is raised as :class:`ServerError`.
-
-    Raises
-    ------
-    ProtocolError
-        ``data`` is not JSON, or looks like a job but does not validate.
-    ServerError
-        The server reported an error on the stream.
-    """
-    if not event.data.strip():
-        return None
-    try:
-        payload = event.json()
-    except ValueError as exc:
-        raise ProtocolError(
-            f"event {event.event!r} does not carry JSON: {event.data[:200]!r}"
-        ) from exc
-    if event.event == "error":
-        body = _error_body(payload)
-        raise ServerError(500, body.code, body.message, body.details)
-    if isinstance(payload, dict) and isinstance(payload.get("job"), dict):
-        payload = payload["job"]
-    if not (isinstance(payload, dict) and "status" in payload and "id" in payload):
-        return None
-    try:
-        return JobOut.model_validate(payload)
-    except pydantic.ValidationError as exc:
-        raise ProtocolError(f"event {event.event!r} is not a valid job snapshot: {exc}") from exc
-
-
-# ---------------------------------------------------------------------- decoding
-def _error_body(payload: Any, fallback: str = "error") -> ErrorBody:
-    if isinstance(payload, dict):
-        if isinstance(payload.get("error"), dict):
-            payload = payload["error"]
-        if "code" in payload and "message" in payload:
-            try:
-                return ErrorBody.model_validate(payload)
-            except pydantic.ValidationError:
-                pass
-        detail = payload.get("detail")
-        if isinstance(detail, str):
-            return ErrorBody(code=fallback, message=detail)
-        if isinstance(detail, list):  # FastAPI's default validation error shape
-            details = [
-                ErrorDetail(
-                    field=".".join(str(p) for p in d.get("loc", ())), reason=str(d.get("msg", ""))
-                )
-                for d in detail
-                if isinstance(d, dict)
-            ]
-            return ErrorBody(code="validation_error", message="invalid request", details=details)
-    return ErrorBody(code=fallback, message=str(payload)[:500] if payload is not None else "")
-
-
-def api_error(response: httpx.Response) -> APIError:
-    """The typed exception for an error response (its body must have been read)."""
-    status = response.status_code
-    try:
-        payload = response.json()
-    except ValueError:
-        payload = response.text.strip() or None
-    body = _error_body(payload, fallback=f"http_{status}")
-    message = body.message or response.reason_phrase
-    return error_for_status(status)(
-        status,
-        body.code,
-        message,
-        body.details,
-        retry_after=parse_retry_after(response.headers.get("Retry-After")),
-        request_id=response.headers.get("X-Request-ID"),
-    )
-
-
-def decode(response: httpx.Response, model: type[M]) -> M:
-    """Validate a read 2xx response as ``model``; raise the typed error otherwise."""
-    if response.is_error:
-        raise api_error(response)
-    try:
-        return model.model_validate_json(response.content)
-    except pydantic.ValidationError as exc:
-        raise ProtocolError(
-            f"{response.request.method} {response.request.url.path} answered "
-            f"{response.status_code} with a body that is not a "
-            f"{model.__name__}: {exc}"
-        ) from exc
-
-
-def transport_error(
-    request: httpx.Request, exc: httpx.TransportError, attempts: int = 1
-) -> TransportError:
-    tries = f" (after {attempts} attempts)" if attempts > 1 else ""
-    detail = str(exc) or "no detail"
-    return TransportError(f"{request.method} {request.url}: {type(exc).__name__}: {detail}{tries}")
-
-
-# ---------------------------------------------------------------------- requests
 @dataclass(frozen=True)
 class Call:
     """One logical API call, before it becomes an ``httpx.Request`` (resent as is on retry)."""
@@ -494,6 +98,24 @@ class Call:
     headers: dict[str, str] = field(default_factory=dict)
     timeout: Any = USE_CLIENT_DEFAULT
     replayable: bool = False
+    retried: bool = True  # False: sent once, whatever the retry policy
+
+
+@dataclass(frozen=True)
+class Sleep:
+    """An exchange's step: wait this long before the next one."""
+
+    seconds: float
+
+
+Exchange = Generator[Call | Sleep, Any, T]
+"""Yields steps, is sent each :class:`Call`'s read response, returns the result."""
+
+
+def fetch(call: Call, model: type[M]) -> Exchange[M]:
+    """The exchange of one call whose 2xx answer is a ``model``."""
+    response = yield call
+    return decode(response, model)
 
 
 class BaseClient:
@@ -539,6 +161,7 @@ class BaseClient:
         if api_key:
             self._headers["Authorization"] = f"Bearer {api_key}"
         self._random = random.Random()
+        self._state = ClientState.OPEN
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(base_url={self.base_url!r})"
@@ -615,16 +238,26 @@ class BaseClient:
             timeout=timeout,
         )
 
-    def _log_retry(self, call: Call, attempt: int, delay: float, why: str) -> None:
-        log.warning(
-            "%s %s: %s; retry %d/%d in %.2f s",
+    def _build(self, call: Call) -> httpx.Request:
+        return self._http.build_request(  # type: ignore[attr-defined] - each client's pool
             call.method,
             call.url,
-            why,
-            attempt + 1,
-            self.retry.retries,
-            delay,
+            content=call.content,
+            params=call.params,
+            headers=call.headers,
+            timeout=call.timeout,
         )
+
+    # -- state
+    def _check_open(self) -> None:
+        if self._state is ClientState.CLOSED:
+            raise ClientClosed(
+                f"this {type(self).__name__} is closed (close() or the end of its `with` "
+                "block) and cannot send requests; create a new client"
+            )
+
+    def _retry_for(self, call: Call) -> Retry:
+        return self.retry if call.retried else Retry(retries=0)
 
 
 def quote_id(value: str) -> str:
@@ -632,15 +265,3 @@ def quote_id(value: str) -> str:
     if not isinstance(value, str) or not value:
         raise ValueError(f"not a valid id: {value!r}")
     return urllib.parse.quote(value, safe="")
-
-
-class PollSchedule:
-    """Waits between status polls: ``first``, growing by ``factor`` up to ``longest`` seconds."""
-
-    def __init__(self, first: float = 0.1, factor: float = 1.5, longest: float = 2.0) -> None:
-        self._next, self._factor, self._longest = first, factor, longest
-
-    def next(self, remaining: float | None) -> float:
-        wait = self._next
-        self._next = min(self._longest, self._next * self._factor)
-        return wait if remaining is None else max(0.0, min(wait, remaining))

@@ -16,9 +16,10 @@
     │       └── ServiceUnavailable (503)
     ├── TransportError                              no answer: connect, read, write, timeout
     ├── ProtocolError                               an answer the client cannot read
-    └── JobTimeout                                  ``Job.wait(timeout)`` ran out
+    ├── JobTimeout                                  ``Job.wait(timeout)`` ran out
+    └── ClientClosed                                a closed client was used again
 
-Every :class:`APIError` carries the server's :class:`~graspbandit.client.models.ErrorBody`
+Every :class:`APIError` carries the server's :class:`~graspbandit.api.models.ErrorBody`
 fields (``code``, ``message``, ``details`` naming each offending field and the
 reason) and, where the server sent one, ``retry_after`` in seconds.
 """
@@ -27,14 +28,15 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from graspbandit.client.models import ErrorDetail
+from graspbandit.api.models import ErrorDetail
 
 if TYPE_CHECKING:
-    from graspbandit.client.models import JobOut
+    from graspbandit.api.models import JobOut
 
 __all__ = [
     "APIError",
     "BadRequest",
+    "ClientClosed",
     "Conflict",
     "Forbidden",
     "GraspBanditClientError",
@@ -172,6 +174,11 @@ class TransportError(GraspBanditClientError):
 
 class ProtocolError(GraspBanditClientError):
     """The server answered, but not in a form the client understands."""
+
+
+class ClientClosed(GraspBanditClientError, RuntimeError):
+    """The client was closed (``close()``/``aclose()`` or the end of its ``with`` block)
+    and cannot send or be reopened: make a new one."""
 
 
 class JobTimeout(GraspBanditClientError):

@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from graspbandit.client.models import GraspIn, GridObservationsIn, PointObservationsIn, WorkspaceIn
+from graspbandit.api import grasps as api_grasps
+from graspbandit.api.models import GraspIn, GridObservationsIn, PointObservationsIn, WorkspaceIn
 
 __all__ = [
     "estimate_normals",
@@ -347,16 +348,11 @@ def random_grasps(
     offset: float = 0.6,
     max_angle: float = math.pi / 6,
 ) -> list[GraspIn]:
-    """Seeded random two-finger grasp plans around an object.
+    """Seeded random two-finger grasp plans around an object, as wire models.
 
-    The server's ``generate`` draws the same plans for the same centre, radius,
-    count and seed (``numpy.random.default_rng(seed)``):
-
-    1. finger 1 approaches from direction ``θ ~ U[0, 2π)``, finger 2 from
-       ``θ + π + δ``, ``δ ~ U[-max_angle, max_angle]``;
-    2. each line of action is offset sideways by ``u ~ U[-offset·R, offset·R]``;
-    3. it starts ``R·(1 + margin)`` from the centre (outside the object) and ends
-       as deep as the centre.
+    The plans of :func:`graspbandit.api.grasps.random_grasps` (which documents the
+    drawing rule and the parameters), so the server's ``generate`` draws the same
+    plans for the same centre, radius, count and seed.
 
     Parameters
     ----------
@@ -366,29 +362,16 @@ def random_grasps(
         Radius R of the disc that holds the object, metres (e.g.
         ``ShapeOut.torque_scale``).
     count : int
-    seed : int or numpy.random.Generator
+    seed : int or numpy.random.Generator, default=0
 
     Returns
     -------
     list of GraspIn
         ``count`` plans of two lines ``[a, b]`` (a = finger start).
     """
-    if isinstance(count, bool) or int(count) != count or count < 1:
-        raise ValueError(f"count must be a positive integer, got {count!r}")
-    count = int(count)
-    radius = _positive(radius, "radius")
-    c = np.asarray(_point(center, "center"))
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    theta = rng.uniform(0.0, 2.0 * np.pi, count)
-    delta = rng.uniform(-max_angle, max_angle, count)
-    angles = np.stack([theta, theta + np.pi + delta], axis=1)  # (count, 2)
-    u = rng.uniform(-offset * radius, offset * radius, (count, 2))
-    d = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (count, 2, 2), outward
-    perp = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-    r_out = radius * (1.0 + margin)
-    a = c + r_out * d + u[..., None] * perp
-    b = a - r_out * d
-    plans = np.stack([a, b], axis=2)  # (count, 2 fingers, 2 ends, 2)
+    plans = api_grasps.random_grasps(
+        center, radius, count, seed, margin=margin, offset=offset, max_angle=max_angle
+    )
     return [GraspIn(lines=p.tolist()) for p in plans]
 
 

@@ -1,59 +1,43 @@
-"""The blocking client: :class:`Client` and its job handle :class:`Job`."""
+"""The blocking client: :class:`Client` and its job handle :class:`Job`.
+
+Only I/O lives here: sending, sleeping and reading event streams. The API's
+methods and every decision (retry, polling, reconnection) are shared with
+:mod:`graspbandit.client.aio` (see :mod:`graspbandit.client.endpoints`).
+"""
 
 from __future__ import annotations
 
 import contextlib
-import itertools
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from types import TracebackType
 from typing import Any
 
 import httpx
-import pydantic
 
+from graspbandit.api.models import JobOut
 from graspbandit.client._base import (
     DEFAULT_BASE_URL,
     DEFAULT_TIMEOUT,
-    USE_CLIENT_DEFAULT,
-    BaseClient,
     Call,
-    PollSchedule,
-    Retry,
-    SSEDecoder,
-    api_error,
-    build_job,
-    build_shape,
-    decode,
-    image_params,
-    quote_id,
-    snapshot_from_event,
-    transport_error,
+    ClientState,
+    Exchange,
+    Sleep,
 )
-from graspbandit.client.errors import JobTimeout, TransportError
-from graspbandit.client.models import (
-    API_VERSION,
-    ArmsOut,
-    GPSpec,
-    HealthOut,
-    JobCreate,
-    JobList,
-    JobOut,
-    ReadyOut,
-    ServerInfo,
-    ShapeOut,
-)
+from graspbandit.client.decoding import api_error, transport_error
+from graspbandit.client.endpoints import Endpoints, JobHandle
+from graspbandit.client.errors import TransportError
+from graspbandit.client.retry import Attempts, Retry
+from graspbandit.client.sse import SSEDecoder, snapshot_from_event
 
 __all__ = ["Client", "Job"]
 
-V = f"/{API_VERSION}"
 
-
-class Client(BaseClient):
+class Client(Endpoints):
     """A blocking graspbandit API client.
 
     Use it as a context manager (or call :meth:`close`) so the connection pool
-    it opens is closed.
+    it opens is closed; a closed client raises :class:`ClientClosed` if used again.
 
     Parameters
     ----------
@@ -90,14 +74,17 @@ class Client(BaseClient):
         self._http = http_client or httpx.Client(timeout=self.timeout, transport=transport)
         self._sleep = time.sleep
         self._clock = time.monotonic
+        self._job_handle = Job
 
     # -- lifecycle
     def close(self) -> None:
-        """Close the connection pool (only if this client opened it)."""
+        """Close the connection pool (only if this client opened it); the client is done."""
+        self._state = ClientState.CLOSED
         if self._owns_http:
             self._http.close()
 
     def __enter__(self) -> Client:
+        self._check_open()
         return self
 
     def __exit__(
@@ -109,172 +96,42 @@ class Client(BaseClient):
         self.close()
 
     # -- I/O
+    def _run(self, exchange: Exchange[Any]) -> Any:
+        reply: httpx.Response | None = None
+        while True:
+            try:
+                step = exchange.send(reply)
+            except StopIteration as done:
+                return done.value
+            reply = None
+            if isinstance(step, Sleep):
+                self._sleep(step.seconds)
+            else:
+                reply = self._send(step)
+
     def _send(self, call: Call, *, stream: bool = False) -> httpx.Response:
-        request = self._http.build_request(
-            call.method,
-            call.url,
-            content=call.content,
-            params=call.params,
-            headers=call.headers,
-            timeout=call.timeout,
-        )
-        for attempt in itertools.count():
+        self._check_open()
+        request = self._build(call)
+        attempts = Attempts(self._retry_for(call), request, call.replayable, self._random)
+        while True:
             try:
                 response = self._http.send(request, stream=stream)
             except httpx.TransportError as exc:
-                delay = self.retry.after_error(attempt, exc, call.replayable, self._random)
-                if delay is None:
-                    raise transport_error(request, exc, attempt + 1) from exc
-                why = f"{type(exc).__name__}"
-            else:
-                delay = self.retry.after_response(attempt, response, self._random)
-                if delay is None:
-                    return response
-                response.close()
-                why = f"status {response.status_code}"
-            self._log_retry(call, attempt, delay, why)
+                self._sleep(attempts.after_error(exc))
+                continue
+            if (delay := attempts.after_response(response)) is None:
+                return response
+            response.close()
             self._sleep(delay)
-        raise AssertionError("unreachable")  # pragma: no cover
 
-    def _request(self, call: Call, model: type[Any]) -> Any:
-        return decode(self._send(call), model)
-
-    # -- shapes
-    def create_shape(
-        self,
-        observations: Any,
-        gp: GPSpec | Mapping[str, Any] | None = None,
-        *,
-        timeout: Any = USE_CLIENT_DEFAULT,
-    ) -> ShapeOut:
-        """Fit a GPIS to observations on the server (``POST /v1/shapes``).
-
-        Parameters
-        ----------
-        observations : GridObservationsIn, PointObservationsIn, ShapeCreate, dict or
-            the core's observation object (numpy arrays allowed in dicts).
-        gp : GPSpec or dict, optional
-            GPIS parameters to hold fixed; the others are fitted.
-        timeout : httpx.Timeout, float or None, optional
-            Overrides the client's timeout: fitting is O(N³) in the training
-            points, so large shapes may need a longer read timeout.
-
-        Returns
-        -------
-        ShapeOut
-            ``id``, the full fitted ``gp``, ``center_of_mass``, ``torque_scale``, …
-        """
-        call = self._call(
-            "POST", f"{V}/shapes", body=build_shape(observations, gp), timeout=timeout
-        )
-        return self._request(call, ShapeOut)
-
-    def get_shape(self, shape_id: str) -> ShapeOut:
-        return self._request(self._call("GET", f"{V}/shapes/{quote_id(shape_id)}"), ShapeOut)
-
-    def shape_image(
-        self,
-        shape_id: str,
-        *,
-        job: str | Job | None = None,
-        top: int | None = None,
-        grasps: Sequence[Any] | None = None,
-        samples: int | None = None,
-    ) -> bytes:
-        """The GPIS picture as PNG (``GET /v1/shapes/{id}/image.png``).
-
-        Parameters
-        ----------
-        job : str or job handle, optional
-            Draw this job's ``top`` best grasps (the first as the recommendation).
-        grasps : sequence of grasp plans, optional
-            Further plans to draw (models, dicts or ``(m, 2, 2)`` arrays).
-        samples : int, optional
-            Sampled outlines drawn to show the shape's uncertainty.
-        """
-        params = image_params(job, top, grasps, samples)
-        call = self._call(
-            "GET",
-            f"{V}/shapes/{quote_id(shape_id)}/image.png",
-            params=params,
-            headers={"Accept": "image/png"},
-        )
-        response = self._send(call)
-        if response.is_error:
-            raise api_error(response)
-        return response.content
-
-    # -- jobs
-    def submit(
-        self,
-        job: JobCreate | Mapping[str, Any] | None = None,
-        *,
-        idempotency_key: str | None = None,
-        **fields: Any,
-    ) -> Job:
-        """Start a job (``POST /v1/jobs``) and return its handle at once.
-
-        ``job`` and/or keyword fields (``shape``, ``grasps``, ``generate``,
-        ``policy``, ``budget``, …) as in :func:`~graspbandit.client._base.build_job`.
-        An ``Idempotency-Key`` (generated unless given) goes with the request and
-        every retry of it, so a retried submit returns the same job.
-        """
-        call, key = self._submit_call(build_job(job, **fields), idempotency_key)
-        out = self._request(call, JobOut)
-        return Job(self, out.id, last=out, idempotency_key=key)
-
-    def plan(
-        self,
-        job: JobCreate | Mapping[str, Any] | None = None,
-        *,
-        timeout: Any = USE_CLIENT_DEFAULT,
-        idempotency_key: str | None = None,
-        **fields: Any,
-    ) -> JobOut:
-        """Run a job to its end in one call (``POST /v1/plan``) and return the final result.
-
-        The read timeout defaults to the job's ``budget.deadline_s`` plus a minute
-        (no limit without a deadline).
-        """
-        body = build_job(job, **fields)
-        call, _ = self._submit_call(
-            body, idempotency_key, path=f"{V}/plan", timeout=self._plan_timeout(body, timeout)
-        )
-        return self._request(call, JobOut)
-
-    def job(self, job_id: str) -> Job:
-        """A handle on an existing job (no request is made)."""
-        return Job(self, job_id)
-
-    def get_job(self, job_id: str) -> JobOut:
-        return self._request(self._call("GET", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
-
-    def get_arms(self, job_id: str, *, lines: bool = False) -> ArmsOut:
-        """Every arm's statistics; ``lines=True`` adds each grasp plan's lines."""
-        call = self._call(
-            "GET", f"{V}/jobs/{quote_id(job_id)}/arms", params={"lines": "true"} if lines else None
-        )
-        return self._request(call, ArmsOut)
-
-    def cancel(self, job_id: str) -> JobOut:
-        return self._request(self._call("DELETE", f"{V}/jobs/{quote_id(job_id)}"), JobOut)
-
-    def list_jobs(
-        self, *, limit: int | None = None, cursor: str | None = None, status: str | None = None
-    ) -> JobList:
-        """One page of the caller's jobs (``GET /v1/jobs``)."""
-        params = {"limit": limit, "cursor": cursor, "status": status}
-        return self._request(self._call("GET", f"{V}/jobs", params=params), JobList)
-
+    # -- streams
     def iter_jobs(self, *, limit: int | None = None, status: str | None = None) -> Iterator[JobOut]:
         """Every job of the caller, following ``next_cursor`` page by page."""
-        cursor = None
-        while True:
-            page = self.list_jobs(limit=limit, cursor=cursor, status=status)
+        page = self.list_jobs(limit=limit, status=status)
+        yield from page.items
+        while page.next_cursor:
+            page = self.list_jobs(limit=limit, cursor=page.next_cursor, status=status)
             yield from page.items
-            if not page.next_cursor:
-                return
-            cursor = page.next_cursor
 
     def stream_job(
         self, job_id: str, *, last_event_id: str | None = None, read_timeout: float | None = None
@@ -282,7 +139,7 @@ class Client(BaseClient):
         """One connection to ``GET /v1/jobs/{id}/events``: ``(snapshot, event id)`` pairs
         until the server closes it. Prefer :meth:`Job.stream`, which reconnects."""
         response = self._send(self._events_call(job_id, last_event_id, read_timeout), stream=True)
-        try:
+        with contextlib.closing(response):
             if response.is_error:
                 response.read()
                 raise api_error(response)
@@ -294,88 +151,12 @@ class Client(BaseClient):
                         yield snap, event.id
             except httpx.TransportError as exc:
                 raise transport_error(response.request, exc) from exc
-        finally:
-            response.close()
-
-    # -- service
-    def health(self) -> HealthOut:
-        """``GET /healthz``: the process is up."""
-        return self._request(self._call("GET", "/healthz"), HealthOut)
-
-    def ready(self) -> ReadyOut:
-        """``GET /readyz``: whether the server takes jobs (503 reads as ``ready=False``).
-
-        Sent once, without retries. Raises :class:`TransportError` if the server
-        cannot be reached.
-        """
-        call = self._call("GET", "/readyz")
-        request = self._http.build_request(
-            call.method, call.url, headers=call.headers, timeout=call.timeout
-        )
-        try:
-            response = self._http.send(request)
-        except httpx.TransportError as exc:
-            raise transport_error(request, exc) from exc
-        if response.status_code == 503:
-            with contextlib.suppress(pydantic.ValidationError):
-                return ReadyOut.model_validate_json(response.content)
-            return ReadyOut(ready=False, sampler="unknown", detail=response.text[:200])
-        return decode(response, ReadyOut)
-
-    def info(self) -> ServerInfo:
-        """``GET /v1/info``: policies, defaults and limits of this server."""
-        return self._request(self._call("GET", f"{V}/info"), ServerInfo)
-
-    def metrics(self) -> str:
-        """``GET /metrics`` (Prometheus text)."""
-        response = self._send(self._call("GET", "/metrics", headers={"Accept": "text/plain"}))
-        if response.is_error:
-            raise api_error(response)
-        return response.text
 
 
-class Job:
-    """A handle on one job of a :class:`Client`.
+class Job(JobHandle):
+    """A handle on one job of a :class:`Client` (see :class:`JobHandle`)."""
 
-    Attributes
-    ----------
-    id : str
-    last : JobOut or None
-        The latest anytime result this handle has seen.
-    idempotency_key : str or None
-        The key its submit was sent with.
-    """
-
-    def __init__(
-        self,
-        client: Client,
-        job_id: str,
-        *,
-        last: JobOut | None = None,
-        idempotency_key: str | None = None,
-    ) -> None:
-        self.client = client
-        self.id = job_id
-        self.last = last
-        self.idempotency_key = idempotency_key
-
-    def __repr__(self) -> str:
-        status = f" status={self.last.status!r}" if self.last else ""
-        return f"<Job {self.id}{status}>"
-
-    def status(self) -> JobOut:
-        """The anytime result now (``GET /v1/jobs/{id}``)."""
-        self.last = self.client.get_job(self.id)
-        return self.last
-
-    def arms(self, *, lines: bool = False) -> ArmsOut:
-        """Every arm's statistics (``GET /v1/jobs/{id}/arms``), optionally with the lines."""
-        return self.client.get_arms(self.id, lines=lines)
-
-    def cancel(self) -> JobOut:
-        """Cancel the job (``DELETE /v1/jobs/{id}``); the result so far is kept."""
-        self.last = self.client.cancel(self.id)
-        return self.last
+    client: Client
 
     def wait(self, timeout: float | None = None, *, stream: bool = False) -> JobOut:
         """Block until the job stops; return its final result (whatever its status).
@@ -388,72 +169,46 @@ class Job:
         JobTimeout
             ``timeout`` seconds passed first (the job keeps running).
         """
-        if stream:
-            for snap in self.stream(timeout=timeout):  # noqa: B007 - ends on the final one
-                pass
-            return snap
-        start = self.client._clock()
-        schedule = PollSchedule()
-        while True:
-            snap = self.status()
-            if snap.done:
-                return snap
-            remaining = None if timeout is None else timeout - (self.client._clock() - start)
-            if remaining is not None and remaining <= 0:
-                raise JobTimeout(self.id, timeout, self.last)
-            self.client._sleep(schedule.next(remaining))
+        if not stream:
+            return self.client._run(self._poll(timeout))
+        for snap in self.stream(timeout=timeout):  # noqa: B007 - ends on the final one
+            pass
+        return snap
 
     def stream(self, timeout: float | None = None) -> Iterator[JobOut]:
         """Yield anytime snapshots from the event stream until the job stops.
 
         The last snapshot yielded is the final one (``snap.done``). A dropped
         stream is reopened (with ``Last-Event-ID``) under the client's retry
-        policy; a stream that closes early is completed from ``GET /v1/jobs/{id}``.
+        policy (:class:`~graspbandit.client.waits.Reconnect`); a stream that
+        closes early is completed from ``GET /v1/jobs/{id}``.
 
         Raises
         ------
         JobTimeout
             ``timeout`` seconds passed before the job stopped.
         """
-        start = self.client._clock()
-        last_id: str | None = None
-        failures = 0
-
-        def out_of_time() -> bool:
-            return timeout is not None and self.client._clock() - start >= timeout
-
+        plan = self._reconnect(timeout)
         while True:
-            if out_of_time():
-                raise JobTimeout(self.id, timeout, self.last)
-            remaining = None if timeout is None else timeout - (self.client._clock() - start)
+            plan.check_time(self.last)
             error: TransportError | None = None
+            events = self.client.stream_job(
+                self.id, last_event_id=plan.last_event_id, read_timeout=plan.remaining()
+            )
             try:
-                events = self.client.stream_job(
-                    self.id, last_event_id=last_id, read_timeout=remaining
-                )
                 with contextlib.closing(events):
                     for snap, event_id in events:
-                        failures = 0
-                        last_id = event_id or last_id
+                        plan.on_event(event_id)
                         self.last = snap
                         yield snap
                         if snap.done:
                             return
-                        if out_of_time():
-                            raise JobTimeout(self.id, timeout, self.last)
+                        plan.check_time(snap)
             except TransportError as exc:
-                if out_of_time():
-                    raise JobTimeout(self.id, timeout, self.last) from exc
+                plan.check_time(self.last, cause=exc)
                 error = exc
             # The stream ended or broke before the job did: has the job stopped meanwhile?
-            snap = self.status()
-            if snap.done:
+            if (snap := self.status()).done:
                 yield snap
                 return
-            if failures >= self.client.retry.retries:
-                raise error or TransportError(
-                    f"the event stream of job {self.id} closed before the job stopped "
-                    f"(status {snap.status!r})"
-                )
-            self.client._sleep(self.client.retry.backoff(failures, self.client._random))
-            failures += 1
+            self.client._sleep(plan.backoff(snap, error))

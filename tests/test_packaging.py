@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import tomllib
+import zipfile
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -17,3 +22,27 @@ def test_every_package_is_listed_for_installation() -> None:
             rel = init.parent.relative_to(ROOT / folder)
             found.add(".".join([name, *rel.parts]))
     assert found == listed
+
+
+def test_the_wire_models_are_a_package_of_their_own() -> None:
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert config["package-dir"]["graspbandit.api"] == "api"
+    assert "graspbandit.api" in config["packages"]
+
+
+@pytest.mark.slow
+def test_the_wheel_ships_the_api_package(tmp_path: Path) -> None:
+    # A real (non-editable) build: the bare install must carry graspbandit.api.
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q"]
+        + ["-w", str(tmp_path), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    (wheel,) = tmp_path.glob("graspbandit-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for module in ("__init__", "models", "grasps"):
+        assert f"graspbandit/api/{module}.py" in names
+    assert "graspbandit/client/models.py" in names

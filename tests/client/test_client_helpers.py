@@ -156,16 +156,37 @@ def test_point_cloud_arguments_are_checked() -> None:
         observations_from_points(np.ones((4, 2)))
 
 
-def test_random_grasps_equal_the_core_generator() -> None:
-    from graspbandit.workers.candidates import random_grasp_plans
+def _old_formula(center, radius, count, rng, margin=0.3, offset=0.6, max_angle=np.pi / 6):
+    # The generator as written twice before issue #13 (client/helpers.py and
+    # workers/candidates.py), kept here verbatim as the reference.
+    theta = rng.uniform(0.0, 2.0 * np.pi, count)
+    delta = rng.uniform(-max_angle, max_angle, count)
+    angles = np.stack([theta, theta + np.pi + delta], axis=1)
+    u = rng.uniform(-offset * radius, offset * radius, (count, 2))
+    d = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    perp = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+    r_out = radius * (1.0 + margin)
+    a = np.asarray(center, dtype=float) + r_out * d + u[..., None] * perp
+    return np.stack([a, a - r_out * d], axis=2)
+
+
+def test_random_grasps_draw_what_the_old_formula_drew() -> None:
+    from graspbandit.api.grasps import random_grasps as core_random_grasps
 
     for seed in (0, 7):
+        old = _old_formula([0.15, 0.12], 0.08, 25, np.random.default_rng(seed))
         mine = random_grasps([0.15, 0.12], 0.08, 25, seed)
-        core = random_grasp_plans(
+        core = core_random_grasps(
             np.array([0.15, 0.12]), 0.08, 25, np.random.default_rng(np.random.SeedSequence(seed))
         )
         assert all(isinstance(g, GraspIn) for g in mine)
-        np.testing.assert_allclose(grasp_array(mine), core, rtol=0, atol=1e-15)
+        assert core.shape == (25, 2, 2, 2)
+        np.testing.assert_array_equal(core, old)
+        np.testing.assert_array_equal(grasp_array(mine), old)
+    wide = _old_formula([0, 0], 1.0, 9, np.random.default_rng(3), 0.5, 0.2, 0.1)
+    np.testing.assert_array_equal(
+        core_random_grasps([0, 0], 1.0, 9, 3, margin=0.5, offset=0.2, max_angle=0.1), wide
+    )
 
 
 def test_random_grasps_arguments_are_checked() -> None:

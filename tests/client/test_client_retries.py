@@ -9,7 +9,7 @@ import pytest
 from client_fakes import BASE, FakeSleep, Script, job_json
 
 from graspbandit.client import Client, Retry, ServiceUnavailable, TransportError
-from graspbandit.client._base import parse_retry_after
+from graspbandit.client.decoding import parse_retry_after
 
 JOB = {"shape": {"id": "shape-1"}, "generate": {"count": 10}}
 

@@ -9,7 +9,7 @@ import pytest
 from client_fakes import FakeSleep, Script, job_json, sse
 
 from graspbandit.client import Client, JobOut, JobTimeout, ProtocolError, ServerError
-from graspbandit.client._base import ServerSentEvent, SSEDecoder, snapshot_from_event
+from graspbandit.client.sse import ServerSentEvent, SSEDecoder, snapshot_from_event
 
 
 def decode_all(lines: list[str]) -> list[ServerSentEvent]:

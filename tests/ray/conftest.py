@@ -14,7 +14,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -72,7 +72,7 @@ def pool(ray_cluster: object) -> Iterator[SamplerPool]:
 def evaluator(ellipse_gpis: GPIS) -> GraspEvaluator:
     """48 random two-finger grasp plans on the half-occluded ellipse."""
     mp = mass_properties(ellipse_gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 48, np.random.default_rng(11))
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, 48, np.random.default_rng(11))
     return GraspEvaluator(
         ellipse_gpis, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
     )

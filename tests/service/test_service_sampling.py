@@ -114,7 +114,7 @@ def test_reward_table_replays_stored_samples(tmp_path) -> None:
 @pytest.fixture(scope="module")
 def grasp_evaluator():
     """A small real evaluator over the numerical core (GPIS + Ferrari–Canny)."""
-    from graspbandit.workers.candidates import random_grasp_plans
+    from graspbandit.api.grasps import random_grasps
     from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
     from graspbandit.workers.gpis import GPIS
     from graspbandit.workers.mass import mass_properties
@@ -123,7 +123,7 @@ def grasp_evaluator():
     obj = make_object("tape_roll", n=15)
     gpis = GPIS(seed=0).fit(obj.observations)
     mp = mass_properties(gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 6, np.random.default_rng(0))
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, 6, np.random.default_rng(0))
     return GraspEvaluator(gpis, validate_plans(plans), line_points=20)
 
 

@@ -7,7 +7,7 @@ import pytest
 from builders import ellipse_observations
 from scipy.spatial import ConvexHull, QhullError
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.errors import ValidationError
 from graspbandit.workers.evaluator import GraspEvaluator, build_evaluator, validate_plans
 from graspbandit.workers.gpis import GPIS
@@ -32,7 +32,7 @@ def _qhull_quality(c: np.ndarray, n: np.ndarray, z: np.ndarray, rho: float, mu: 
 @pytest.fixture(scope="module")
 def evaluator(ellipse_gpis: GPIS) -> GraspEvaluator:
     mp_center = np.array([0.15, 0.15])
-    plans = random_grasp_plans(mp_center, 0.09, 40, np.random.default_rng(0))
+    plans = random_grasps(mp_center, 0.09, 40, np.random.default_rng(0))
     return GraspEvaluator(ellipse_gpis, validate_plans(plans))
 
 
@@ -124,12 +124,12 @@ def test_bad_grasp_plans_name_the_field(plans: list, field: str) -> None:
 
 def test_candidates_start_outside_and_approach_from_opposite_sides() -> None:
     center = np.array([0.1, 0.2])
-    plans = random_grasp_plans(center, 0.05, 500, np.random.default_rng(0))
+    plans = random_grasps(center, 0.05, 500, np.random.default_rng(0))
     assert plans.shape == (500, 2, 2, 2)
     start = np.linalg.norm(plans[:, :, 0] - center, axis=-1)
     assert np.all(start >= 0.05)
     d = plans[:, :, 1] - plans[:, :, 0]
     cos = np.sum(d[:, 0] * d[:, 1], -1) / np.prod(np.linalg.norm(d, axis=-1), -1)
     assert np.all(cos < -np.cos(np.pi / 6) + 1e-9)
-    again = random_grasp_plans(center, 0.05, 500, np.random.default_rng(0))
+    again = random_grasps(center, 0.05, 500, np.random.default_rng(0))
     np.testing.assert_array_equal(plans, again)

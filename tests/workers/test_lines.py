@@ -145,10 +145,10 @@ def test_skipping_impossible_segments_changes_no_draw(
 
 def test_tables_do_not_depend_on_which_lines_share_a_build(ellipse_gpis: GPIS) -> None:
     """Workers build arms in different groupings; a retried batch must replay bit for bit."""
-    from graspbandit.workers.candidates import random_grasp_plans
+    from graspbandit.api.grasps import random_grasps
     from graspbandit.workers.lines import LineDistributions
 
-    lines = random_grasp_plans(np.array([0.15, 0.15]), 0.09, 12, np.random.default_rng(0)).reshape(
+    lines = random_grasps(np.array([0.15, 0.15]), 0.09, 12, np.random.default_rng(0)).reshape(
         -1, 2, 2
     )
     together = build_line_distributions(ellipse_gpis, lines)

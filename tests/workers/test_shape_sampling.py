@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -16,7 +16,7 @@ def test_expected_quality_agrees_with_grasp_sampling_on_a_bundled_object() -> No
     gp = GPIS(seed=0).fit(make_object("loofa", 25).observations)
     mp = mass_properties(gp)
     rng = np.random.default_rng(0)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 60, rng)
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, 60, rng)
     ev = GraspEvaluator(
         gp, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
     )
