@@ -73,9 +73,9 @@ import numpy as np
 import psutil
 import ray
 
+from graspbandit.api.grasps import random_grasps
 from graspbandit.service.coordinator import Coordinator, JobConfig, make_job_policy
 from graspbandit.service.sampling import LocalSampler
-from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.heap import keep_freed_memory, minor_faults

@@ -66,8 +66,8 @@ from benchlib import (
     write_results,
 )
 
-from graspbandit.workers import lines as lines_mod
 from graspbandit.api.grasps import random_grasps
+from graspbandit.workers import lines as lines_mod
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.lines import LineDistributions, sample_contacts

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 import random
+import time
 import urllib.parse
 import uuid
 from collections.abc import Generator, Mapping
@@ -135,7 +136,14 @@ class BaseClient:
         None or 0 never retries.
     headers : mapping, optional
         Extra headers on every request.
+    transport : httpx.BaseTransport or httpx.AsyncBaseTransport, optional
+        For tests (``httpx.MockTransport``) or custom networking.
+    http_client : httpx.Client or httpx.AsyncClient, optional
+        An existing pool to send through (e.g. Starlette's ``TestClient``); the
+        caller keeps ownership and closes it.
     """
+
+    _http_class: type[httpx.Client] | type[httpx.AsyncClient]  # the pool a client opens
 
     def __init__(
         self,
@@ -145,7 +153,11 @@ class BaseClient:
         timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
         retries: int | Retry | None = 3,
         headers: Mapping[str, str] | None = None,
+        transport: Any = None,
+        http_client: Any = None,
     ) -> None:
+        if http_client is not None and transport is not None:
+            raise ValueError("give either transport or http_client, not both")
         url = httpx.URL(base_url)
         if url.scheme not in ("http", "https") or not url.host:
             raise ValueError(f"base_url must be an absolute http(s) URL, got {base_url!r}")
@@ -162,6 +174,9 @@ class BaseClient:
             self._headers["Authorization"] = f"Bearer {api_key}"
         self._random = random.Random()
         self._state = ClientState.OPEN
+        self._owns_http = http_client is None
+        self._http = http_client or self._http_class(timeout=self.timeout, transport=transport)
+        self._clock = time.monotonic
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(base_url={self.base_url!r})"
@@ -239,7 +254,7 @@ class BaseClient:
         )
 
     def _build(self, call: Call) -> httpx.Request:
-        return self._http.build_request(  # type: ignore[attr-defined] - each client's pool
+        return self._http.build_request(
             call.method,
             call.url,
             content=call.content,

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import time
-from collections.abc import AsyncIterator, Mapping
+from collections.abc import AsyncIterator
 from types import TracebackType
 from typing import Any
 
@@ -17,8 +16,6 @@ import httpx
 
 from graspbandit.api.models import JobOut
 from graspbandit.client._base import (
-    DEFAULT_BASE_URL,
-    DEFAULT_TIMEOUT,
     Call,
     ClientState,
     Exchange,
@@ -27,10 +24,52 @@ from graspbandit.client._base import (
 from graspbandit.client.decoding import api_error, transport_error
 from graspbandit.client.endpoints import Endpoints, JobHandle
 from graspbandit.client.errors import TransportError
-from graspbandit.client.retry import Attempts, Retry
+from graspbandit.client.retry import Attempts
 from graspbandit.client.sse import SSEDecoder, snapshot_from_event
 
 __all__ = ["AsyncClient", "AsyncJob"]
+
+
+class AsyncJob(JobHandle):
+    """A handle on one job of an :class:`AsyncClient` (see :class:`JobHandle`); awaited."""
+
+    client: AsyncClient
+
+    async def wait(self, timeout: float | None = None, *, stream: bool = False) -> JobOut:
+        """Wait until the job stops; return its final result (see :meth:`Job.wait`)."""
+        if not stream:
+            return await self.client._run(self._poll(timeout))
+        async for snap in self.stream(timeout=timeout):  # noqa: B007 - ends on the final one
+            pass
+        return snap
+
+    async def stream(self, timeout: float | None = None) -> AsyncIterator[JobOut]:
+        """Yield anytime snapshots until the job stops (see :meth:`Job.stream`)."""
+        plan = self._reconnect(timeout)
+        while True:
+            plan.check_time(self.last)
+            error: TransportError | None = None
+            try:
+                async with contextlib.aclosing(
+                    self.client.stream_job(
+                        self.id, last_event_id=plan.last_event_id, read_timeout=plan.remaining()
+                    )
+                ) as events:
+                    async for snap, event_id in events:
+                        plan.on_event(event_id)
+                        self.last = snap
+                        yield snap
+                        if snap.done:
+                            return
+                        plan.check_time(snap)
+            except TransportError as exc:
+                plan.check_time(self.last, cause=exc)
+                error = exc
+            # Ended or broke before the job did: completed from the status, or reopened.
+            if (snap := await self.status()).done:
+                yield snap
+                return
+            await self.client._sleep(plan.backoff(snap, error))
 
 
 class AsyncClient(Endpoints):
@@ -42,13 +81,9 @@ class AsyncClient(Endpoints):
 
     Parameters
     ----------
-    base_url, api_key, timeout, retries, headers
-        See :class:`~graspbandit.client._base.BaseClient`.
-    transport : httpx.AsyncBaseTransport, optional
-        For tests (``httpx.MockTransport``) or custom networking.
-    http_client : httpx.AsyncClient, optional
-        An existing ``httpx.AsyncClient`` to send through; the caller keeps
-        ownership and closes it.
+    base_url, api_key, timeout, retries, headers, transport, http_client
+        See :class:`~graspbandit.client._base.BaseClient` (``transport`` and
+        ``http_client`` are httpx.AsyncBaseTransport / httpx.AsyncClient).
 
     Examples
     --------
@@ -58,25 +93,9 @@ class AsyncClient(Endpoints):
     ...         print(snap.samples, snap.best)
     """
 
-    def __init__(
-        self,
-        base_url: str = DEFAULT_BASE_URL,
-        api_key: str | None = None,
-        *,
-        timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
-        retries: int | Retry | None = 3,
-        headers: Mapping[str, str] | None = None,
-        transport: httpx.AsyncBaseTransport | None = None,
-        http_client: httpx.AsyncClient | None = None,
-    ) -> None:
-        super().__init__(base_url, api_key, timeout=timeout, retries=retries, headers=headers)
-        if http_client is not None and transport is not None:
-            raise ValueError("give either transport or http_client, not both")
-        self._owns_http = http_client is None
-        self._http = http_client or httpx.AsyncClient(timeout=self.timeout, transport=transport)
-        self._sleep = asyncio.sleep
-        self._clock = time.monotonic
-        self._job_handle = AsyncJob
+    _http_class = httpx.AsyncClient
+    _job_handle = AsyncJob
+    _sleep = staticmethod(asyncio.sleep)
 
     # -- lifecycle
     async def aclose(self) -> None:
@@ -159,45 +178,3 @@ class AsyncClient(Endpoints):
                 raise transport_error(response.request, exc) from exc
         finally:
             await response.aclose()
-
-
-class AsyncJob(JobHandle):
-    """A handle on one job of an :class:`AsyncClient` (see :class:`JobHandle`); awaited."""
-
-    client: AsyncClient
-
-    async def wait(self, timeout: float | None = None, *, stream: bool = False) -> JobOut:
-        """Wait until the job stops; return its final result (see :meth:`Job.wait`)."""
-        if not stream:
-            return await self.client._run(self._poll(timeout))
-        async for snap in self.stream(timeout=timeout):  # noqa: B007 - ends on the final one
-            pass
-        return snap
-
-    async def stream(self, timeout: float | None = None) -> AsyncIterator[JobOut]:
-        """Yield anytime snapshots until the job stops (see :meth:`Job.stream`)."""
-        plan = self._reconnect(timeout)
-        while True:
-            plan.check_time(self.last)
-            error: TransportError | None = None
-            try:
-                async with contextlib.aclosing(
-                    self.client.stream_job(
-                        self.id, last_event_id=plan.last_event_id, read_timeout=plan.remaining()
-                    )
-                ) as events:
-                    async for snap, event_id in events:
-                        plan.on_event(event_id)
-                        self.last = snap
-                        yield snap
-                        if snap.done:
-                            return
-                        plan.check_time(snap)
-            except TransportError as exc:
-                plan.check_time(self.last, cause=exc)
-                error = exc
-            # Ended or broke before the job did: completed from the status, or reopened.
-            if (snap := await self.status()).done:
-                yield snap
-                return
-            await self.client._sleep(plan.backoff(snap, error))

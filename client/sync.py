@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from types import TracebackType
 from typing import Any
 
@@ -17,8 +17,6 @@ import httpx
 
 from graspbandit.api.models import JobOut
 from graspbandit.client._base import (
-    DEFAULT_BASE_URL,
-    DEFAULT_TIMEOUT,
     Call,
     ClientState,
     Exchange,
@@ -27,10 +25,71 @@ from graspbandit.client._base import (
 from graspbandit.client.decoding import api_error, transport_error
 from graspbandit.client.endpoints import Endpoints, JobHandle
 from graspbandit.client.errors import TransportError
-from graspbandit.client.retry import Attempts, Retry
+from graspbandit.client.retry import Attempts
 from graspbandit.client.sse import SSEDecoder, snapshot_from_event
 
 __all__ = ["Client", "Job"]
+
+
+class Job(JobHandle):
+    """A handle on one job of a :class:`Client` (see :class:`JobHandle`)."""
+
+    client: Client
+
+    def wait(self, timeout: float | None = None, *, stream: bool = False) -> JobOut:
+        """Block until the job stops; return its final result (whatever its status).
+
+        Polls ``GET /v1/jobs/{id}`` at growing intervals (0.1 s up to 2 s), or
+        follows the event stream with ``stream=True``.
+
+        Raises
+        ------
+        JobTimeout
+            ``timeout`` seconds passed first (the job keeps running).
+        """
+        if not stream:
+            return self.client._run(self._poll(timeout))
+        for snap in self.stream(timeout=timeout):  # noqa: B007 - ends on the final one
+            pass
+        return snap
+
+    def stream(self, timeout: float | None = None) -> Iterator[JobOut]:
+        """Yield anytime snapshots from the event stream until the job stops.
+
+        The last snapshot yielded is the final one (``snap.done``). A dropped
+        stream is reopened (with ``Last-Event-ID``) under the client's retry
+        policy (:class:`~graspbandit.client.waits.Reconnect`); a stream that
+        closes early is completed from ``GET /v1/jobs/{id}``.
+
+        Raises
+        ------
+        JobTimeout
+            ``timeout`` seconds passed before the job stopped.
+        """
+        plan = self._reconnect(timeout)
+        while True:
+            plan.check_time(self.last)
+            error: TransportError | None = None
+            events = self.client.stream_job(
+                self.id, last_event_id=plan.last_event_id, read_timeout=plan.remaining()
+            )
+            try:
+                with contextlib.closing(events):
+                    for snap, event_id in events:
+                        plan.on_event(event_id)
+                        self.last = snap
+                        yield snap
+                        if snap.done:
+                            return
+                        plan.check_time(snap)
+            except TransportError as exc:
+                plan.check_time(self.last, cause=exc)
+                error = exc
+            # The stream ended or broke before the job did: has the job stopped meanwhile?
+            if (snap := self.status()).done:
+                yield snap
+                return
+            self.client._sleep(plan.backoff(snap, error))
 
 
 class Client(Endpoints):
@@ -41,13 +100,9 @@ class Client(Endpoints):
 
     Parameters
     ----------
-    base_url, api_key, timeout, retries, headers
-        See :class:`~graspbandit.client._base.BaseClient`.
-    transport : httpx.BaseTransport, optional
-        For tests (``httpx.MockTransport``) or custom networking.
-    http_client : httpx.Client, optional
-        An existing ``httpx.Client`` to send through (e.g. Starlette's
-        ``TestClient``); the caller keeps ownership and closes it.
+    base_url, api_key, timeout, retries, headers, transport, http_client
+        See :class:`~graspbandit.client._base.BaseClient` (``transport`` and
+        ``http_client`` are httpx.BaseTransport / httpx.Client).
 
     Examples
     --------
@@ -56,25 +111,9 @@ class Client(Endpoints):
     ...     result = job.wait(timeout=60)
     """
 
-    def __init__(
-        self,
-        base_url: str = DEFAULT_BASE_URL,
-        api_key: str | None = None,
-        *,
-        timeout: httpx.Timeout | float | None = DEFAULT_TIMEOUT,
-        retries: int | Retry | None = 3,
-        headers: Mapping[str, str] | None = None,
-        transport: httpx.BaseTransport | None = None,
-        http_client: httpx.Client | None = None,
-    ) -> None:
-        super().__init__(base_url, api_key, timeout=timeout, retries=retries, headers=headers)
-        if http_client is not None and transport is not None:
-            raise ValueError("give either transport or http_client, not both")
-        self._owns_http = http_client is None
-        self._http = http_client or httpx.Client(timeout=self.timeout, transport=transport)
-        self._sleep = time.sleep
-        self._clock = time.monotonic
-        self._job_handle = Job
+    _http_class = httpx.Client
+    _job_handle = Job
+    _sleep = staticmethod(time.sleep)
 
     # -- lifecycle
     def close(self) -> None:
@@ -151,64 +190,3 @@ class Client(Endpoints):
                         yield snap, event.id
             except httpx.TransportError as exc:
                 raise transport_error(response.request, exc) from exc
-
-
-class Job(JobHandle):
-    """A handle on one job of a :class:`Client` (see :class:`JobHandle`)."""
-
-    client: Client
-
-    def wait(self, timeout: float | None = None, *, stream: bool = False) -> JobOut:
-        """Block until the job stops; return its final result (whatever its status).
-
-        Polls ``GET /v1/jobs/{id}`` at growing intervals (0.1 s up to 2 s), or
-        follows the event stream with ``stream=True``.
-
-        Raises
-        ------
-        JobTimeout
-            ``timeout`` seconds passed first (the job keeps running).
-        """
-        if not stream:
-            return self.client._run(self._poll(timeout))
-        for snap in self.stream(timeout=timeout):  # noqa: B007 - ends on the final one
-            pass
-        return snap
-
-    def stream(self, timeout: float | None = None) -> Iterator[JobOut]:
-        """Yield anytime snapshots from the event stream until the job stops.
-
-        The last snapshot yielded is the final one (``snap.done``). A dropped
-        stream is reopened (with ``Last-Event-ID``) under the client's retry
-        policy (:class:`~graspbandit.client.waits.Reconnect`); a stream that
-        closes early is completed from ``GET /v1/jobs/{id}``.
-
-        Raises
-        ------
-        JobTimeout
-            ``timeout`` seconds passed before the job stopped.
-        """
-        plan = self._reconnect(timeout)
-        while True:
-            plan.check_time(self.last)
-            error: TransportError | None = None
-            events = self.client.stream_job(
-                self.id, last_event_id=plan.last_event_id, read_timeout=plan.remaining()
-            )
-            try:
-                with contextlib.closing(events):
-                    for snap, event_id in events:
-                        plan.on_event(event_id)
-                        self.last = snap
-                        yield snap
-                        if snap.done:
-                            return
-                        plan.check_time(snap)
-            except TransportError as exc:
-                plan.check_time(self.last, cause=exc)
-                error = exc
-            # The stream ended or broke before the job did: has the job stopped meanwhile?
-            if (snap := self.status()).done:
-                yield snap
-                return
-            self.client._sleep(plan.backoff(snap, error))

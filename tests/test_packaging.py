@@ -34,8 +34,7 @@ def test_the_wire_models_are_a_package_of_their_own() -> None:
 def test_the_wheel_ships_the_api_package(tmp_path: Path) -> None:
     # A real (non-editable) build: the bare install must carry graspbandit.api.
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q"]
-        + ["-w", str(tmp_path), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
         capture_output=True,
         text=True,
         timeout=300,
