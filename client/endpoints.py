@@ -297,6 +297,11 @@ class JobHandle:
                 raise JobTimeout(self.id, timeout, self.last)
             yield Sleep(schedule.next(remaining))
 
+    def _seen_event(self, plan: Reconnect, snap: JobOut, event_id: str | None) -> JobOut:
+        plan.on_event(event_id)
+        self.last = snap
+        return snap
+
     def _reconnect(self, timeout: float | None) -> Reconnect:
         return Reconnect(
             self.id, timeout, self.client.retry, self.client._random, self.client._clock

@@ -76,9 +76,7 @@ class Job(JobHandle):
             try:
                 with contextlib.closing(events):
                     for snap, event_id in events:
-                        plan.on_event(event_id)
-                        self.last = snap
-                        yield snap
+                        yield self._seen_event(plan, snap, event_id)
                         if snap.done:
                             return
                         plan.check_time(snap)
