@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -32,9 +33,17 @@ def test_the_wire_models_are_a_package_of_their_own() -> None:
 
 @pytest.mark.slow
 def test_the_wheel_ships_the_api_package(tmp_path: Path) -> None:
-    # A real (non-editable) build: the bare install must carry graspbandit.api.
+    # A real (non-editable) build, of a copy so that no build/ lands in the checkout:
+    # the bare install must carry graspbandit.api.
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    src = tmp_path / "src"
+    for name in ("pyproject.toml", "README.md"):
+        src.mkdir(exist_ok=True)
+        shutil.copy(ROOT / name, src / name)
+    for folder in set(config["package-dir"].values()):
+        shutil.copytree(ROOT / folder, src / folder, ignore=shutil.ignore_patterns("__pycache__"))
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(src)],
         capture_output=True,
         text=True,
         timeout=300,
