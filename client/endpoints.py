@@ -50,6 +50,7 @@ V = f"/{API_VERSION}"
 
 
 def _body(call: Call) -> Exchange[httpx.Response]:
+    """The exchange of one call whose 2xx answer is not JSON (an image, metrics text)."""
     response = yield call
     if response.is_error:
         raise api_error(response)
@@ -57,6 +58,7 @@ def _body(call: Call) -> Exchange[httpx.Response]:
 
 
 def _ready(call: Call) -> Exchange[ReadyOut]:
+    """``GET /readyz``: a 503 is an answer (not ready), not an error."""
     response = yield call
     if response.status_code == 503:
         with contextlib.suppress(pydantic.ValidationError):
@@ -66,6 +68,7 @@ def _ready(call: Call) -> Exchange[ReadyOut]:
 
 
 def _then(exchange: Exchange[Any], step: Any) -> Exchange[Any]:
+    """``exchange`` with its result passed through ``step``."""
     return step((yield from exchange))
 
 
