@@ -20,10 +20,11 @@ Batch ``i`` is always sampled with ``batch_seed(job_seed, i)``, so a retried
 batch returns the same rewards, and a job resumed from :meth:`Coordinator.checkpoint`
 re-dispatches its unfinished batches with their original seeds.
 
-Subscribers (:meth:`Coordinator.subscribe`) receive :class:`Snapshot` objects —
+Subscribers (:meth:`Coordinator.subscribe`) receive :class:`Answer` objects —
 the anytime answer — at most every ``snapshot_interval_s`` and always at the
-end. Each subscriber holds only the latest snapshot: a slow reader misses
-intermediate ones, it never slows sampling.
+end; :meth:`Coordinator.answer` gives the answer now. Each subscriber holds
+only the latest answer: a slow reader misses intermediate ones, it never
+slows sampling.
 """
 
 from __future__ import annotations
@@ -42,15 +43,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from graspbandit.service.policies import Policy, make_policy, restore_policy
+from graspbandit.service.policies import (
+    REWARD_SLACK,
+    Policy,
+    in_reward_range,
+    make_policy,
+    restore_policy,
+)
 from graspbandit.service.sampling import Sampler, SamplerError, batch_seed, policy_seed
 from graspbandit.workers.errors import ValidationError
 
 __all__ = [
+    "Answer",
     "ArmSummary",
     "Coordinator",
     "JobConfig",
-    "Snapshot",
     "StopReason",
     "Subscription",
     "make_job_policy",
@@ -59,8 +66,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_VERSION = 1
-_REWARD_SLACK = 1e-6
+CHECKPOINT_VERSION = 2
+"""Version of :meth:`Coordinator.checkpoint`; 1 (batch pulls under ``counts``) is still read."""
 
 
 class StopReason(StrEnum):
@@ -106,9 +113,9 @@ class JobConfig:
     max_retries : int
         Retries of a failed batch, each with the same seed (default 2).
     snapshot_interval_s : float
-        Least time between published snapshots (default 0.1 s).
+        Least time between published answers (default 0.1 s).
     top_k : int
-        Arms listed in each snapshot (default 5).
+        Arms listed in each answer (default 5).
     """
 
     seed: int = 0
@@ -153,7 +160,7 @@ class JobConfig:
 
 @dataclass(frozen=True)
 class ArmSummary:
-    """One arm in a snapshot: its mean reward, interval, completed pulls, and whether it is
+    """One arm in an answer: its mean reward, interval, completed pulls, and whether it is
     still in the active set."""
 
     arm: int
@@ -168,13 +175,13 @@ class ArmSummary:
 
 
 @dataclass(frozen=True)
-class Snapshot:
+class Answer:
     """The anytime answer of a job (SPEC §6).
 
     Attributes
     ----------
     seq : int
-        Increases by one per published snapshot.
+        Increases by one per answer made.
     recommendation : ArmSummary
         The arm the policy names now.
     samples : int
@@ -220,51 +227,56 @@ class Snapshot:
         return d
 
 
-class Subscription:
-    """A subscriber's view of a job: an async iterator over snapshots, latest only.
+Snapshot = Answer
+"""Transitional alias for ``service/jobs.py``. TODO(#13 merge): delete with its last use."""
 
-    Holds at most one snapshot: publishing replaces an unread one, so the
-    producer never waits. Iteration ends after the final snapshot.
+
+class Subscription:
+    """A subscriber's view of a job: an async iterator over answers, latest only.
+
+    Holds at most one answer: publishing replaces an unread one, so the
+    producer never waits. Iteration ends after the final answer.
     """
 
     def __init__(self) -> None:
-        self._queue: asyncio.Queue[Snapshot] = asyncio.Queue(maxsize=1)
+        self._queue: asyncio.Queue[Answer] = asyncio.Queue(maxsize=1)
         self._finished = False
         self.dropped = 0
 
-    def offer(self, snapshot: Snapshot) -> None:
-        """Make ``snapshot`` the next one read, dropping an unread older one."""
+    def offer(self, answer: Answer) -> None:
+        """Make ``answer`` the next one read, dropping an unread older one."""
         if self._queue.full():
             self._queue.get_nowait()
             self.dropped += 1
-        self._queue.put_nowait(snapshot)
+        self._queue.put_nowait(answer)
 
     def __aiter__(self) -> Subscription:
         return self
 
-    async def __anext__(self) -> Snapshot:
+    async def __anext__(self) -> Answer:
         if self._finished:
             raise StopAsyncIteration
-        snap = await self._queue.get()
-        if snap.done:
+        answer = await self._queue.get()
+        if answer.done:
             self._finished = True
-        return snap
+        return answer
 
 
 @dataclass
 class _Batch:
     index: int
-    arms: NDArray[np.int64]
-    counts: NDArray[np.int64]
+    arms: NDArray[np.int64]  # (A,) distinct arms
+    pulls: NDArray[np.int64]  # (A,) pulls of each
     attempt: int = 0
     errors: list[str] = field(default_factory=list)
 
     @property
-    def pulls(self) -> int:
-        return int(self.counts.sum())
+    def size(self) -> int:
+        """Pulls in the batch."""
+        return int(self.pulls.sum())
 
     def to_dict(self) -> dict[str, Any]:
-        return {"batch": self.index, "arms": self.arms.tolist(), "counts": self.counts.tolist()}
+        return {"batch": self.index, "arms": self.arms.tolist(), "pulls": self.pulls.tolist()}
 
 
 def make_job_policy(name: str, sampler: Sampler, config: JobConfig, **params: Any) -> Policy:
@@ -306,7 +318,7 @@ class Coordinator:
             raise ValidationError(
                 "sampler", f"has {sampler.num_arms} arms, the policy {policy.num_arms}"
             )
-        if sampler.reward_bound > policy.reward_bound * (1 + _REWARD_SLACK):
+        if sampler.reward_bound > policy.reward_bound * (1 + REWARD_SLACK):
             raise ValidationError(
                 "sampler",
                 f"reward bound {sampler.reward_bound} exceeds the policy's {policy.reward_bound}",
@@ -336,12 +348,12 @@ class Coordinator:
         self._cancel_requested = False
         self._wakeup: asyncio.Event | None = None
         self._running = False
-        self.latest: Snapshot | None = None
-        self.final: Snapshot | None = None
+        self.latest: Answer | None = None  # the last answer published
+        self.final: Answer | None = None  # the answer at the stop
 
     # ------------------------------------------------------------ public API
     def subscribe(self) -> Subscription:
-        """A new subscription; it first holds the latest snapshot, if any."""
+        """A new subscription; it first holds the latest answer, if any."""
         sub = Subscription()
         if self.latest is not None:
             sub.offer(self.latest)
@@ -368,16 +380,23 @@ class Coordinator:
     def samples(self) -> int:
         return self._samples
 
-    async def run(self) -> Snapshot:
-        """Run the job to its stop; returns the final snapshot.
+    def answer(self) -> Answer:
+        """The anytime answer now: the final one once stopped, else one made from the
+        policy's current state (not published; ``seq`` is the last published one's)."""
+        if self.final is not None:
+            return self.final
+        return self._make_answer(None, None, seq=self._seq)
+
+    async def run(self) -> Answer:
+        """Run the job to its stop; returns the final answer.
 
         Raises
         ------
         SamplerError
             A batch failed more than ``max_retries`` times (after the final
-            snapshot, reason ``failed``, was published).
+            answer, reason ``failed``, was published).
         asyncio.CancelledError
-            If the task running this was cancelled (final snapshot: ``cancelled``).
+            If the task running this was cancelled (final answer: ``cancelled``).
         """
         if self._running or self.final is not None:
             raise RuntimeError("a Coordinator runs once; resume from a checkpoint instead")
@@ -440,7 +459,7 @@ class Coordinator:
         return {
             "version": CHECKPOINT_VERSION,
             "config": self.config.to_dict(),
-            "policy": self.policy.snapshot(),
+            "policy": self.policy.checkpoint(),
             "next_batch": self._next_batch,
             "unfinished": [b.to_dict() for b in unfinished],
             "samples": self._samples,
@@ -460,7 +479,7 @@ class Coordinator:
         clock: Callable[[], float] = time.monotonic,
     ) -> Coordinator:
         """Resume a job; ``config`` may change limits (not the seed)."""
-        if checkpoint.get("version") != CHECKPOINT_VERSION:
+        if checkpoint.get("version") not in (1, CHECKPOINT_VERSION):
             raise ValidationError(
                 "checkpoint.version", f"unsupported version {checkpoint.get('version')!r}"
             )
@@ -473,7 +492,7 @@ class Coordinator:
             _Batch(
                 int(b["batch"]),
                 np.asarray(b["arms"], dtype=np.int64),
-                np.asarray(b["counts"], dtype=np.int64),
+                np.asarray(b["pulls"] if "pulls" in b else b["counts"], dtype=np.int64),
             )
             for b in checkpoint["unfinished"]
         ]
@@ -500,7 +519,7 @@ class Coordinator:
         return None
 
     def _out(self) -> int:
-        return sum(b.pulls for b in self._pending.values())
+        return sum(b.size for b in self._pending.values())
 
     def _fill(self) -> None:
         cfg = self.config
@@ -532,7 +551,7 @@ class Coordinator:
 
     def _launch(self, batch: _Batch) -> None:
         seed = batch_seed(self.config.seed, batch.index)
-        fut = asyncio.ensure_future(self.sampler.sample(batch.arms, batch.counts, seed))
+        fut = asyncio.ensure_future(self.sampler.sample(batch.arms, batch.pulls, seed))
         self._pending[fut] = batch
 
     def _complete(self, fut: asyncio.Future[Any]) -> None:
@@ -548,7 +567,7 @@ class Coordinator:
             rewards, problem = self._check(batch, fut.result())
         if problem is None:
             self.policy.update_many(batch.arms, rewards)
-            self._samples += batch.pulls
+            self._samples += batch.size
             self._batches += 1
             return
         batch.errors.append(problem)
@@ -571,21 +590,17 @@ class Coordinator:
         if len(rewards) != batch.arms.size:
             return [], f"{len(rewards)} reward arrays for {batch.arms.size} arms"
         sizes = np.fromiter((r.size for r in rewards), dtype=np.int64, count=len(rewards))
-        wrong = np.flatnonzero(sizes != batch.counts)
+        wrong = np.flatnonzero(sizes != batch.pulls)
         if wrong.size:
             i = int(wrong[0])
-            return [], f"arm {int(batch.arms[i])}: {sizes[i]} rewards for {batch.counts[i]} pulls"
+            return [], f"arm {int(batch.arms[i])}: {sizes[i]} rewards for {batch.pulls[i]} pulls"
         # One pass over the whole batch; the per-arm search only runs on a bad batch.
-        b = self.policy.reward_bound * (1 + _REWARD_SLACK)
+        b = self.policy.reward_bound
         flat = np.concatenate(rewards) if rewards else np.empty(0)
-        if flat.size and not (
-            np.isfinite(flat).all() and flat.min() >= -b * _REWARD_SLACK and flat.max() <= b
-        ):
+        if not in_reward_range(flat, b):
             for arm, r in zip(batch.arms.tolist(), rewards, strict=True):
-                if r.size and not (
-                    np.isfinite(r).all() and r.min() >= -b * _REWARD_SLACK and r.max() <= b
-                ):
-                    return [], f"arm {arm}: rewards outside [0, {self.policy.reward_bound}]"
+                if not in_reward_range(r, b):
+                    return [], f"arm {arm}: rewards outside [0, {b}]"
         return rewards, None
 
     async def _abandon(self) -> None:
@@ -595,7 +610,10 @@ class Coordinator:
         if futs:
             await asyncio.gather(*futs, return_exceptions=True)
 
-    def _snapshot(self, reason: StopReason | None, error: str | None) -> Snapshot:
+    def _make_answer(
+        self, reason: StopReason | None, error: str | None, seq: int | None = None
+    ) -> Answer:
+        """An answer from the policy's state; a new ``seq`` unless one is given."""
         p = self.policy
 
         def summary(arm: int) -> ArmSummary:
@@ -604,13 +622,15 @@ class Coordinator:
                 mean=float(p.means_[arm]),
                 lower=float(p.lower_[arm]),
                 upper=float(p.upper_[arm]),
-                pulls=int(p.counts_[arm]),
+                pulls=int(p.pulls_[arm]),
                 active=bool(p.active_[arm]),
             )
 
-        self._seq += 1
-        return Snapshot(
-            seq=self._seq,
+        if seq is None:
+            self._seq += 1
+            seq = self._seq
+        return Answer(
+            seq=seq,
             recommendation=summary(p.recommendation()),
             samples=self._samples,
             in_flight=p.total_in_flight,
@@ -628,21 +648,21 @@ class Coordinator:
         if not force and now - self._last_publish < self.config.snapshot_interval_s:
             return
         self._last_publish = now
-        self._offer(self._snapshot(None, None))
+        self._offer(self._make_answer(None, None))
 
-    def _offer(self, snap: Snapshot) -> None:
-        self.latest = snap
+    def _offer(self, answer: Answer) -> None:
+        self.latest = answer
         for sub in self._subscribers:
-            sub.offer(snap)
+            sub.offer(answer)
 
-    def _finish(self, reason: StopReason, error: SamplerError | None) -> Snapshot:
+    def _finish(self, reason: StopReason, error: SamplerError | None) -> Answer:
         # The pending map is now the set of abandoned batches: keep them for checkpoint().
         self._queued = sorted([*self._queued, *self._pending.values()], key=lambda b: b.index)
         self._pending = {}
         self._elapsed_before = self.elapsed_s
         self._started = None
         self._running = False
-        final = self._snapshot(reason, None if error is None else str(error))
+        final = self._make_answer(reason, None if error is None else str(error))
         self.final = final
         self._offer(final)
         log.info(
@@ -651,6 +671,6 @@ class Coordinator:
         return final
 
 
-async def run_job(policy: Policy, sampler: Sampler, config: JobConfig | None = None) -> Snapshot:
-    """Run one job to its stop and return the final snapshot."""
+async def run_job(policy: Policy, sampler: Sampler, config: JobConfig | None = None) -> Answer:
+    """Run one job to its stop and return the final answer."""
     return await Coordinator(policy, sampler, config).run()

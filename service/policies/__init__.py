@@ -6,14 +6,17 @@ Registered API names: ``uniform``, ``successive_elimination``,
 
 from graspbandit.service.policies.base import (
     RECOMMENDATION_RULES,
+    REWARD_SLACK,
     Policy,
+    arm_table,
     get_policy_class,
+    in_reward_range,
     make_policy,
     policy_names,
     register,
     restore_policy,
 )
-from graspbandit.service.policies.bounds import anytime_intervals, normal_intervals
+from graspbandit.service.policies.bounds import Bound, EmpiricalBernstein, NormalBound
 from graspbandit.service.policies.elimination import AnytimeElimination, SuccessiveElimination
 from graspbandit.service.policies.halving import SequentialHalving
 from graspbandit.service.policies.lucb import LUCB
@@ -27,16 +30,20 @@ __all__ = [
     "DEFAULT_POLICY",
     "LUCB",
     "RECOMMENDATION_RULES",
+    "REWARD_SLACK",
     "AnytimeElimination",
+    "Bound",
+    "EmpiricalBernstein",
+    "NormalBound",
     "Policy",
     "SequentialHalving",
     "SuccessiveElimination",
     "TopTwoThompson",
     "Uniform",
-    "anytime_intervals",
+    "arm_table",
     "get_policy_class",
+    "in_reward_range",
     "make_policy",
-    "normal_intervals",
     "policy_names",
     "register",
     "restore_policy",

@@ -2,34 +2,49 @@
 
 A :class:`Policy` is asked for pulls (:meth:`Policy.actions`), told what came
 back (:meth:`Policy.update`, :meth:`Policy.update_many`) and asked for its
-answer (:meth:`Policy.recommendation`, :meth:`Policy.intervals`,
+answer (:meth:`Policy.recommendation`, :meth:`Policy.top_k`,
 :meth:`Policy.confidence_reached`). It knows nothing of workers, clocks or
 networks; the coordinator (:mod:`graspbandit.service.coordinator`) drives it.
 
 State kept per arm (all arrays of shape (K,)):
 
-``counts_``     completed pulls;
+``stats_``      the reward statistics (:class:`~.stats.ArmStats`), read as
+                ``pulls_`` (completed pulls), ``means_`` (mean reward) and
+                ``m2_`` (sum of squared deviations, Chan et al.'s pairwise
+                merge);
 ``in_flight_``  pulls handed out by :meth:`actions` and not yet returned;
-``means_``      mean reward;
-``m2_``         sum of squared deviations from the mean (Chan et al.'s
-                pairwise update: stable, and independent of the order in which
-                batches arrive up to rounding);
 ``active_``     the active set;
-``lower_``, ``upper_``  the policy's confidence interval of each arm.
+``lower_``, ``upper_``  the policy's confidence interval of each arm, from
+                :attr:`Policy.bound` (a running intersection when
+                ``valid_bounds``).
 
-Pulls in flight count towards an arm's *virtual* count (``counts_ +
+Pulls in flight count towards an arm's *virtual* pulls (``pulls_ +
 in_flight_``), which is what allocation rules spread over, so that parallel
 workers asking at the same time do not all pull the same arm. Results may
 arrive in any order and at any delay; results for arms nobody asked for are
 accepted too (prior data).
 
-:meth:`snapshot` returns a JSON-serialisable dict holding every piece of state,
-the numpy ``Generator`` state included; :meth:`Policy.restore` rebuilds a policy
-whose future behaviour is identical, bit for bit.
+:meth:`Policy.checkpoint` returns a JSON-serialisable dict holding every piece
+of state, the numpy ``Generator`` state included; :meth:`Policy.restore`
+rebuilds a policy whose future behaviour is identical, bit for bit (and reads
+the version-1 checkpoints of earlier releases).
+
+Extension points for a new policy (subclass, decorate with :func:`register`):
+
+* ``_select(max_pulls)`` — the allocation rule (required); a policy with an
+  initial phase sets :attr:`Policy.n_init` and calls
+  :meth:`Policy._initial_pulls` first;
+* ``_after_update(arms)`` — eliminations, rounds, stopping state;
+* ``bound`` — the :class:`~.bounds.Bound` every interval comes from (set it in
+  ``__init__``; default the anytime empirical-Bernstein bound);
+* ``_extra_state`` / ``_load_extra_state`` — policy-specific checkpoint state;
+* constructor parameters: keyword-only, each stored on the attribute of the
+  same name; :meth:`Policy.params` reads them from the signatures.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import numbers
 from abc import ABC, abstractmethod
@@ -39,21 +54,26 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from graspbandit.service.policies.bounds import DEFAULT_EXPONENT, EmpiricalBernstein
+from graspbandit.service.policies.bounds import DEFAULT_EXPONENT, Bound, EmpiricalBernstein
+from graspbandit.service.policies.stats import ArmStats
 from graspbandit.workers.errors import ValidationError
 
 __all__ = [
+    "CHECKPOINT_VERSION",
     "RECOMMENDATION_RULES",
-    "SNAPSHOT_VERSION",
+    "REWARD_SLACK",
     "Policy",
+    "arm_table",
     "get_policy_class",
+    "in_reward_range",
     "make_policy",
     "policy_names",
     "register",
     "restore_policy",
 ]
 
-SNAPSHOT_VERSION = 1
+CHECKPOINT_VERSION = 2
+"""Version of :meth:`Policy.checkpoint`; 1 (pulls under the key ``counts``) is still read."""
 RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled")
 """How an arm is named at an arbitrary moment (see ``docs/policies.md``):
 
@@ -62,8 +82,8 @@ RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled")
 ``most_pulled``  most completed pulls among active arms (ties: higher mean).
 """
 
-# Rewards may exceed the bound by float32 rounding of stored tables.
-_REWARD_SLACK = 1e-6
+REWARD_SLACK = 1e-6
+"""Rewards may exceed the bound by this fraction of it (float32 rounding of stored tables)."""
 
 _REGISTRY: dict[str, type[Policy]] = {}
 
@@ -99,9 +119,34 @@ def make_policy(name: str, num_arms: int, reward_bound: float, **params: Any) ->
     return get_policy_class(name)(num_arms, reward_bound, **params)
 
 
-def restore_policy(snapshot: dict[str, Any]) -> Policy:
-    """Rebuild any policy from :meth:`Policy.snapshot` output."""
-    return Policy.restore(snapshot)
+def restore_policy(checkpoint: dict[str, Any]) -> Policy:
+    """Rebuild any policy from :meth:`Policy.checkpoint` output."""
+    return Policy.restore(checkpoint)
+
+
+def in_reward_range(rewards: FloatArray, reward_bound: float) -> bool:
+    """Whether all ``rewards`` (any shape) are finite and in ``[0, b]``, up to :data:`REWARD_SLACK`.
+
+    The one reward-range check of the service (the policy's and the coordinator's).
+    """
+    if rewards.size == 0:
+        return True
+    lo, hi = float(rewards.min()), float(rewards.max())
+    slack = REWARD_SLACK * reward_bound
+    return math.isfinite(lo) and math.isfinite(hi) and lo >= -slack and hi <= reward_bound + slack
+
+
+def arm_table(checkpoint: dict[str, Any]) -> dict[str, list[Any]]:
+    """Every arm's ``mean``, ``lower``, ``upper``, ``pulls`` and ``active`` (lists of K)
+    from a :meth:`Policy.checkpoint` of any version, without rebuilding the policy."""
+    st = checkpoint["state"]
+    return {
+        "mean": st["means"],
+        "lower": st["lower"],
+        "upper": st["upper"],
+        "pulls": st["pulls"] if "pulls" in st else st["counts"],
+        "active": st["active"],
+    }
 
 
 def check_int(value: Any, field: str, minimum: int) -> int:
@@ -161,6 +206,8 @@ class Policy(ABC):
     valid_bounds: ClassVar[bool] = True
     """Whether :attr:`lower_`/:attr:`upper_` hold for all arms and times w.p. ≥ 1 - delta."""
     default_recommend: ClassVar[str] = "mean"
+    n_init: int = 0
+    """Pulls per arm of the initial phase (:meth:`_initial_pulls`); 0: none."""
 
     def __init__(
         self,
@@ -195,22 +242,14 @@ class Policy(ABC):
             )
         self.recommend = recommend
         self.exponent = check_float(exponent, "policy.exponent", 1.0, math.inf, low_open=True)
-        self._params: dict[str, Any] = {
-            "delta": self.delta,
-            "epsilon": self.epsilon,
-            "epsilon_rel": self.epsilon_rel,
-            "recommend": self.recommend,
-            "exponent": self.exponent,
-        }
         self.bernstein = EmpiricalBernstein(
             self.num_arms, self.reward_bound, self.delta, self.exponent
         )
+        self.bound: Bound = self.bernstein  # every interval's source; a subclass may replace it
         K = self.num_arms
         self.rng_ = np.random.default_rng(seed)
-        self.counts_: IntArray = np.zeros(K, dtype=np.int64)
+        self.stats_ = ArmStats(K)
         self.in_flight_: IntArray = np.zeros(K, dtype=np.int64)
-        self.means_: FloatArray = np.zeros(K)
-        self.m2_: FloatArray = np.zeros(K)
         self.active_: NDArray[np.bool_] = np.ones(K, dtype=bool)
         self.lower_: FloatArray = np.zeros(K)
         self.upper_: FloatArray = np.full(K, self.reward_bound)
@@ -225,17 +264,8 @@ class Policy(ABC):
     def _after_update(self, arms: IntArray) -> None:  # noqa: B027 - optional hook
         """Called after the statistics of ``arms`` changed (eliminations, rounds)."""
 
-    def _fresh_intervals(self, arms: IntArray) -> tuple[FloatArray, FloatArray]:
-        """Intervals of ``arms`` from their current statistics (default: anytime EB)."""
-        n = self.counts_[arms]
-        var = np.where(n >= 2, self.m2_[arms] / np.maximum(n - 1, 1), 0.0)
-        r = self.bernstein.radius(n, var)
-        mu = self.means_[arms]
-        b = self.reward_bound
-        return np.clip(mu - r, 0.0, b), np.clip(mu + r, 0.0, b)
-
     def _extra_state(self) -> dict[str, Any]:
-        """Policy-specific state for :meth:`snapshot` (JSON-serialisable)."""
+        """Policy-specific state for :meth:`checkpoint` (JSON-serialisable)."""
         return {}
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook
@@ -288,18 +318,7 @@ class Policy(ABC):
         k = r.size
         if k == 0:
             return
-        if k == 1:
-            mb, m2b = float(r[0]), 0.0
-        else:
-            mb = float(r.sum() / k)
-            m2b = float(np.square(r - mb).sum())
-        na = int(self.counts_[arm])
-        n = na + k
-        ma = float(self.means_[arm])
-        d = mb - ma
-        self.means_[arm] = ma + d * (k / n)
-        self.m2_[arm] = float(self.m2_[arm]) + m2b + d * d * (na * k / n)
-        self.counts_[arm] = n
+        self.stats_.add(arm, r)
         self.in_flight_[arm] = max(0, int(self.in_flight_[arm]) - k)
         self._refresh_one(arm)
         self._after_update(np.array([arm], dtype=np.int64))
@@ -328,45 +347,17 @@ class Policy(ABC):
             return
         some = lengths > 0
         arms, lengths = arms[some], lengths[some]
-        if np.unique(arms).size == arms.size:
-            # The usual case (one entry per arm, as actions() hands them out):
-            # contiguous segments, no sort over the rewards.
-            uniq = arms
-            starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-            nb = lengths.astype(np.float64)
-            mb = np.add.reduceat(flat, starts) / nb
-            dev = flat - np.repeat(mb, lengths)
-            m2b = np.add.reduceat(dev * dev, starts)
-        else:
-            owner = np.repeat(arms, lengths)
-            uniq, inv = np.unique(owner, return_inverse=True)
-            nb = np.bincount(inv).astype(np.float64)
-            mb = np.bincount(inv, weights=flat) / nb
-            dev = flat - mb[inv]
-            m2b = np.bincount(inv, weights=dev * dev)
-        na = self.counts_[uniq].astype(np.float64)
-        n = na + nb
-        ma = self.means_[uniq]
-        d = mb - ma
-        self.means_[uniq] = ma + d * (nb / n)
-        self.m2_[uniq] = self.m2_[uniq] + m2b + d * d * (na * nb / n)
-        nbi = nb.astype(np.int64)
-        self.counts_[uniq] += nbi
-        self.in_flight_[uniq] = np.maximum(self.in_flight_[uniq] - nbi, 0)
+        uniq, added = self.stats_.add_many(arms, lengths, flat)
+        self.in_flight_[uniq] = np.maximum(self.in_flight_[uniq] - added, 0)
         self._refresh(uniq)
         self._after_update(uniq)
 
-    def _fresh_interval_one(self, arm: int) -> tuple[float, float]:
-        """Scalar :meth:`_fresh_intervals` for the one-arm hot path (no numpy overhead)."""
-        n = int(self.counts_[arm])
-        var = float(self.m2_[arm]) / (n - 1) if n >= 2 else 0.0
-        r = self.bernstein.radius_one(n, var)
-        mu = float(self.means_[arm])
-        b = self.reward_bound
-        return min(max(mu - r, 0.0), b), min(max(mu + r, 0.0), b)
-
+    # The interval refresh, once: both paths take intervals from ``self.bound``
+    # (``interval_one`` is ``intervals`` in scalar maths, for the one-arm hot
+    # path), then intersect them with the past ones when the bounds are valid.
     def _refresh_one(self, arm: int) -> None:
-        lo, hi = self._fresh_interval_one(arm)
+        s = self.stats_
+        lo, hi = self.bound.interval_one(int(s.pulls[arm]), float(s.means[arm]), float(s.m2[arm]))
         if self.valid_bounds:
             lo = max(lo, float(self.lower_[arm]))
             hi = min(hi, float(self.upper_[arm]))
@@ -376,7 +367,8 @@ class Policy(ABC):
         self.upper_[arm] = hi
 
     def _refresh(self, arms: IntArray) -> None:
-        lo, hi = self._fresh_intervals(arms)
+        s = self.stats_
+        lo, hi = self.bound.intervals(s.pulls[arms], s.means[arms], s.m2[arms])
         if self.valid_bounds:
             # Running intersection: every past interval holds on the same event.
             lo = np.maximum(lo, self.lower_[arms])
@@ -398,11 +390,11 @@ class Policy(ABC):
         """
         rule = self.recommend if rule is None else rule
         if rule == "mean":
-            s = np.where(self.counts_ > 0, self.means_, -1.0)
+            s = np.where(self.pulls_ > 0, self.means_, -1.0)
         elif rule == "lcb":
             s = self.lower_.copy()
         elif rule == "most_pulled":
-            s = self.counts_ + 0.5 * self.means_ / self.reward_bound
+            s = self.pulls_ + 0.5 * self.means_ / self.reward_bound
         else:
             raise ValidationError("recommend", f"unknown rule {rule!r}")
         return np.where(self.active_, s, -np.inf)
@@ -432,10 +424,6 @@ class Policy(ABC):
         if rec in top and top[0] != rec:  # the certified arm (or a tie) comes first
             top = np.concatenate([[rec], top[top != rec]])
         return top
-
-    def intervals(self) -> tuple[FloatArray, FloatArray]:
-        """Confidence intervals ``(lower (K,), upper (K,))`` (copies)."""
-        return self.lower_.copy(), self.upper_.copy()
 
     @property
     def has_target(self) -> bool:
@@ -470,6 +458,40 @@ class Policy(ABC):
         return False
 
     @property
+    def pulls_(self) -> IntArray:
+        """Completed pulls per arm, shape (K,) (a view of :attr:`stats_`)."""
+        return self.stats_.pulls
+
+    @property
+    def means_(self) -> FloatArray:
+        """Mean reward per arm, shape (K,) (a view of :attr:`stats_`)."""
+        return self.stats_.means
+
+    @property
+    def m2_(self) -> FloatArray:
+        """Sum of squared deviations per arm, shape (K,) (a view of :attr:`stats_`)."""
+        return self.stats_.m2
+
+    @property
+    def counts_(self) -> IntArray:
+        """Transitional alias of :attr:`pulls_`, for ``service/jobs.py`` only.
+
+        TODO(#13 merge): delete once ``jobs.py`` (split on branch h13svc) calls
+        :meth:`arm_table` and :func:`arm_table`.
+        """
+        return self.stats_.pulls
+
+    def arm_table(self) -> dict[str, list[Any]]:
+        """Every arm's ``mean``, ``lower``, ``upper``, ``pulls`` and ``active`` (lists of K)."""
+        return {
+            "mean": self.means_.tolist(),
+            "lower": self.lower_.tolist(),
+            "upper": self.upper_.tolist(),
+            "pulls": self.pulls_.tolist(),
+            "active": self.active_.tolist(),
+        }
+
+    @property
     def num_active(self) -> int:
         """Size of the active set."""
         return int(self.active_.sum())
@@ -477,7 +499,7 @@ class Policy(ABC):
     @property
     def total_pulls(self) -> int:
         """Completed pulls over all arms."""
-        return int(self.counts_.sum())
+        return int(self.pulls_.sum())
 
     @property
     def total_in_flight(self) -> int:
@@ -485,14 +507,32 @@ class Policy(ABC):
         return int(self.in_flight_.sum())
 
     # -------------------------------------------------------- serialisation
+    @classmethod
+    def param_names(cls) -> tuple[str, ...]:
+        """Names of the constructor parameters, base class first (without ``seed``).
+
+        Read from the keyword-only parameters of every ``__init__`` in the MRO,
+        so a parameter is recorded by declaring it; each must be stored, once
+        validated, on the attribute of the same name.
+        """
+        names: dict[str, None] = {}
+        for klass in reversed(cls.__mro__):
+            init = klass.__dict__.get("__init__")
+            if init is None or not issubclass(klass, Policy):
+                continue
+            for p in inspect.signature(init).parameters.values():
+                if p.kind is p.KEYWORD_ONLY and p.name != "seed":
+                    names[p.name] = None
+        return tuple(names)
+
     def params(self) -> dict[str, Any]:
         """Constructor parameters (without the seed), JSON-serialisable."""
-        return dict(self._params)
+        return {name: getattr(self, name) for name in self.param_names()}
 
-    def snapshot(self) -> dict[str, Any]:
+    def checkpoint(self) -> dict[str, Any]:
         """Every piece of state as a JSON-serialisable dict (see :meth:`restore`)."""
         state = {
-            "counts": self.counts_.tolist(),
+            "pulls": self.pulls_.tolist(),
             "in_flight": self.in_flight_.tolist(),
             "means": self.means_.tolist(),
             "m2": self.m2_.tolist(),
@@ -506,7 +546,7 @@ class Policy(ABC):
         state.update(self._extra_state())
         return {
             "policy": self.name,
-            "version": SNAPSHOT_VERSION,
+            "version": CHECKPOINT_VERSION,
             "num_arms": self.num_arms,
             "reward_bound": self.reward_bound,
             "params": self.params(),
@@ -514,25 +554,29 @@ class Policy(ABC):
         }
 
     @classmethod
-    def restore(cls, snapshot: dict[str, Any]) -> Policy:
-        """Rebuild a policy from :meth:`snapshot`; it behaves identically from here on."""
+    def restore(cls, checkpoint: dict[str, Any]) -> Policy:
+        """Rebuild a policy from :meth:`checkpoint`; it behaves identically from here on.
+
+        Reads version 2 and the version-1 checkpoints of earlier releases (whose
+        state names the pulls ``counts``).
+        """
         try:
-            target = get_policy_class(snapshot["policy"])
-            if snapshot.get("version") != SNAPSHOT_VERSION:
-                raise ValidationError(
-                    "snapshot.version", f"unsupported version {snapshot.get('version')!r}"
-                )
+            target = get_policy_class(checkpoint["policy"])
+            version = checkpoint.get("version")
+            if version not in (1, CHECKPOINT_VERSION):
+                raise ValidationError("checkpoint.version", f"unsupported version {version!r}")
             if not issubclass(target, cls):
                 raise ValidationError(
-                    "snapshot.policy", f"{snapshot['policy']!r} is not a {cls.__name__}"
+                    "checkpoint.policy", f"{checkpoint['policy']!r} is not a {cls.__name__}"
                 )
-            obj = target(snapshot["num_arms"], snapshot["reward_bound"], **snapshot["params"])
-            st = snapshot["state"]
+            obj = target(checkpoint["num_arms"], checkpoint["reward_bound"], **checkpoint["params"])
+            st = checkpoint["state"]
             K = obj.num_arms
-            obj.counts_ = _array(st["counts"], np.int64, K, "counts")
+            pulls = "pulls" if version == CHECKPOINT_VERSION else "counts"
+            obj.stats_.pulls = _array(st[pulls], np.int64, K, pulls)
             obj.in_flight_ = _array(st["in_flight"], np.int64, K, "in_flight")
-            obj.means_ = _array(st["means"], np.float64, K, "means")
-            obj.m2_ = _array(st["m2"], np.float64, K, "m2")
+            obj.stats_.means = _array(st["means"], np.float64, K, "means")
+            obj.stats_.m2 = _array(st["m2"], np.float64, K, "m2")
             obj.active_ = _array(st["active"], bool, K, "active")
             obj.lower_ = _array(st["lower"], np.float64, K, "lower")
             obj.upper_ = _array(st["upper"], np.float64, K, "upper")
@@ -544,7 +588,7 @@ class Policy(ABC):
             obj.rng_ = np.random.Generator(bitgen)
             obj._load_extra_state(st)
         except (KeyError, TypeError, AttributeError) as exc:
-            raise ValidationError("snapshot", f"malformed policy snapshot ({exc!r})") from None
+            raise ValidationError("checkpoint", f"malformed policy checkpoint ({exc!r})") from None
         return obj
 
     # ---------------------------------------------------------------- helpers
@@ -564,12 +608,7 @@ class Policy(ABC):
         if r.size == 0:
             return r
         lo, hi = float(r.min()), float(r.max())
-        slack = _REWARD_SLACK * self.reward_bound
-        if (
-            not (math.isfinite(lo) and math.isfinite(hi))
-            or lo < -slack
-            or hi > self.reward_bound + slack
-        ):
+        if not in_reward_range(r, self.reward_bound):
             raise ValidationError(
                 "rewards",
                 f"must be finite and lie in [0, {self.reward_bound}], got range [{lo}, {hi}]",
@@ -579,7 +618,20 @@ class Policy(ABC):
         return r
 
     def _virtual(self, arms: IntArray) -> IntArray:
-        return self.counts_[arms] + self.in_flight_[arms]
+        return self.pulls_[arms] + self.in_flight_[arms]
+
+    def _initial_pulls(self, act: IntArray, max_pulls: int) -> tuple[IntArray, IntArray]:
+        """The shared prologue: pulls bringing the arms ``act`` to :attr:`n_init` virtual pulls.
+
+        At most ``max_pulls``, spread lowest first (:meth:`_spread`); empty once
+        every arm of ``act`` has ``n_init`` pulls done or in flight. Returns
+        ``(arms (A,), counts (A,))``.
+        """
+        short = act[self._virtual(act) < self.n_init]
+        if not short.size:
+            return short, short
+        need = int((self.n_init - self._virtual(short)).sum())
+        return self._spread(short, min(max_pulls, need))
 
     def _spread(self, arms: IntArray, total: int) -> tuple[IntArray, IntArray]:
         """Water-fill ``total`` pulls over ``arms``, lowest virtual count first.
@@ -623,7 +675,7 @@ class Policy(ABC):
 def _array(values: Any, dtype: Any, size: int, field: str) -> np.ndarray:
     arr = np.asarray(values, dtype=dtype)
     if arr.shape != (size,):
-        raise ValidationError(f"snapshot.state.{field}", f"must have {size} entries")
+        raise ValidationError(f"checkpoint.state.{field}", f"must have {size} entries")
     return arr
 
 

@@ -1,12 +1,13 @@
 """Confidence intervals for the mean reward of an arm.
 
-Two families, both computed from per-arm sufficient statistics (count ``n``,
-mean, and ``m2`` = sum of squared deviations from the mean):
+Two families, both computed from per-arm sufficient statistics (pulls ``n``,
+mean, and ``m2`` = sum of squared deviations from the mean), each a
+:class:`Bound` (a radius around the mean, vectorised and scalar):
 
-* :func:`normal_intervals` — the paper's ``mean ± z·σ̂/√n`` (z = 1.96). Valid
+* :class:`NormalBound` — the paper's ``mean ± z·σ̂/√n`` (z = 1.96). Valid
   only asymptotically, for one arm at one fixed time; with zero-inflated rewards
   and n = 2 it often has zero width (two zeros give σ̂ = 0).
-* :func:`anytime_intervals` — empirical-Bernstein intervals (Maurer & Pontil
+* :class:`EmpiricalBernstein` — empirical-Bernstein intervals (Maurer & Pontil
   2009, Thm 4) with a union bound over arms and sample counts, so that with
   probability at least ``1 - delta`` *every* arm's interval contains its mean
   *at every time*, whatever the sampling rule and stopping time. For rewards in
@@ -21,8 +22,11 @@ mean, and ``m2`` = sum of squared deviations from the mean):
   ``delta``. ``s > 1`` (default 1.1) trades early width against late width.
   Fewer than two samples give the trivial interval ``[0, b]``.
 
-All functions are vectorised over arms: every array argument has shape (K,) or
-broadcasts to it.
+All array arguments have shape (K,) or broadcast to it. A policy holds one
+bound and refreshes every interval through it (``Policy.bound``), so its
+one-arm and batch update paths cannot use different intervals; a new bound
+implements :class:`Bound` (``radius`` and ``radius_one`` must agree to
+rounding, which ``tests/service/test_policy_bounds.py`` checks for each bound).
 """
 
 from __future__ import annotations
@@ -33,14 +37,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import zeta
 
+FloatArray = NDArray[np.float64]
+
 __all__ = [
     "DEFAULT_EXPONENT",
     "DEFAULT_Z",
+    "Bound",
     "EmpiricalBernstein",
-    "anytime_intervals",
-    "anytime_log_term",
-    "empirical_bernstein_radius",
-    "normal_intervals",
+    "NormalBound",
     "sample_variance",
 ]
 
@@ -55,92 +59,77 @@ def sample_variance(counts: ArrayLike, m2: ArrayLike) -> NDArray[np.float64]:
     return np.where(n >= 2, m2 / np.maximum(n - 1.0, 1.0), 0.0)
 
 
-def normal_intervals(
-    counts: ArrayLike, means: ArrayLike, m2: ArrayLike, reward_bound: float, z: float = DEFAULT_Z
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The paper's intervals ``mean ± z·σ̂/√n`` (σ̂ with ddof = 1), clipped to ``[0, b]``.
+class Bound:
+    """A confidence radius around an arm's mean, from its pulls and sample variance.
 
-    Arms with fewer than two samples get ``[0, b]``.
-
-    Returns
-    -------
-    lower, upper : ndarray of shape (K,)
+    Subclasses implement :meth:`radius` (vectorised) and :meth:`radius_one`
+    (the same formula on Python floats, for per-pull loops and the one-arm
+    update); both give ``inf`` below two pulls. :meth:`intervals` clips
+    ``mean ± radius`` to ``[0, reward_bound]``.
     """
-    n = np.asarray(counts, dtype=np.float64)
-    mu = np.asarray(means, dtype=np.float64)
-    radius = z * np.sqrt(sample_variance(n, m2) / np.maximum(n, 1.0))
-    enough = n >= 2
-    lower = np.where(enough, np.maximum(mu - radius, 0.0), 0.0)
-    upper = np.where(enough, np.minimum(mu + radius, reward_bound), reward_bound)
-    return lower, upper
+
+    reward_bound: float
+
+    def radius(self, counts: ArrayLike, variance: ArrayLike) -> FloatArray:
+        """Radius per arm, shape (K,); ``inf`` where ``counts < 2``."""
+        raise NotImplementedError
+
+    def radius_one(self, count: float, variance: float) -> float:
+        """Radius of one arm with ``count`` pulls of sample variance ``variance``."""
+        raise NotImplementedError
+
+    def intervals(
+        self, counts: ArrayLike, means: ArrayLike, m2: ArrayLike
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(lower (K,), upper (K,))``: ``mean ± radius`` clipped to ``[0, b]``."""
+        n = np.asarray(counts, dtype=np.float64)
+        r = self.radius(n, sample_variance(n, m2))
+        mu = np.asarray(means, dtype=np.float64)
+        b = self.reward_bound
+        return np.clip(mu - r, 0.0, b), np.clip(mu + r, 0.0, b)
+
+    def interval_one(self, count: int, mean: float, m2: float) -> tuple[float, float]:
+        """Scalar :meth:`intervals` of one arm (no numpy overhead)."""
+        var = m2 / (count - 1) if count >= 2 else 0.0
+        r = self.radius_one(count, var)
+        b = self.reward_bound
+        return min(max(mean - r, 0.0), b), min(max(mean + r, 0.0), b)
 
 
-def anytime_log_term(
-    counts: ArrayLike, num_arms: int, delta: float, exponent: float = DEFAULT_EXPONENT
-) -> NDArray[np.float64]:
-    """``L = log(4 K ζ(s) (n-1)^s / delta)`` for ``n ≥ 2`` (``n < 2`` is treated as 2)."""
-    if not 0.0 < delta < 1.0:
-        raise ValueError(f"delta must lie in (0, 1), got {delta}")
-    if not exponent > 1.0:
-        raise ValueError(f"exponent must exceed 1, got {exponent}")
-    const = math.log(4.0 * num_arms * float(zeta(exponent)) / delta)
-    n = np.maximum(np.asarray(counts, dtype=np.float64), 2.0)
-    return const + exponent * np.log(n - 1.0)
+class NormalBound(Bound):
+    """The paper's radius ``z·σ̂/√n`` (σ̂ with ddof = 1).
 
-
-def empirical_bernstein_radius(
-    counts: ArrayLike, variance: ArrayLike, reward_bound: float, log_term: ArrayLike
-) -> NDArray[np.float64]:
-    """Maurer–Pontil radius ``sqrt(2 V L / n) + 7 b L / (3 (n-1))``; ``inf`` where ``n < 2``."""
-    n = np.asarray(counts, dtype=np.float64)
-    L = np.asarray(log_term, dtype=np.float64)
-    v = np.asarray(variance, dtype=np.float64)
-    safe = np.maximum(n, 2.0)
-    radius = np.sqrt(2.0 * v * L / safe) + 7.0 * reward_bound * L / (3.0 * (safe - 1.0))
-    return np.where(n >= 2, radius, np.inf)
-
-
-def anytime_intervals(
-    counts: ArrayLike,
-    means: ArrayLike,
-    m2: ArrayLike,
-    reward_bound: float,
-    num_arms: int,
-    delta: float,
-    exponent: float = DEFAULT_EXPONENT,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Empirical-Bernstein intervals valid simultaneously over ``num_arms`` arms and all times.
+    Valid only asymptotically, for one arm at one fixed time; with
+    zero-inflated rewards and n = 2 it often has zero width (two zeros give
+    σ̂ = 0). Fewer than two pulls give the trivial interval ``[0, b]``.
 
     Parameters
     ----------
-    counts, means, m2 : array_like of shape (K,)
-        Per-arm sample count, mean and sum of squared deviations.
     reward_bound : float
-        ``b``: every reward lies in ``[0, b]``.
-    num_arms : int
-        Arms covered by the union bound (the job's K, even if fewer are passed).
-    delta : float
-        Total failure probability, in (0, 1).
-    exponent : float
-        ``s > 1`` of the union over sample counts.
-
-    Returns
-    -------
-    lower, upper : ndarray of shape (K,)
-        Clipped to ``[0, b]``.
+    z : float, default=1.96
+        Normal quantile.
     """
-    n = np.asarray(counts, dtype=np.float64)
-    mu = np.asarray(means, dtype=np.float64)
-    radius = empirical_bernstein_radius(
-        n, sample_variance(n, m2), reward_bound, anytime_log_term(n, num_arms, delta, exponent)
-    )
-    lower = np.clip(mu - radius, 0.0, reward_bound)
-    upper = np.clip(mu + radius, 0.0, reward_bound)
-    return lower, upper
+
+    def __init__(self, reward_bound: float, z: float = DEFAULT_Z) -> None:
+        self.reward_bound = float(reward_bound)
+        self.z = float(z)
+
+    def radius(self, counts: ArrayLike, variance: ArrayLike) -> FloatArray:
+        n = np.asarray(counts, dtype=np.float64)
+        r = self.z * np.sqrt(np.asarray(variance, dtype=np.float64) / np.maximum(n, 1.0))
+        return np.where(n >= 2, r, np.inf)
+
+    def radius_one(self, count: float, variance: float) -> float:
+        if count < 2:
+            return math.inf
+        return self.z * math.sqrt(variance / count)
 
 
-class EmpiricalBernstein:
+class EmpiricalBernstein(Bound):
     """The anytime empirical-Bernstein radius for one job, with its constant precomputed.
+
+    With probability ≥ ``1 - delta`` every arm's interval holds at every time
+    (module docstring).
 
     ``radius`` is vectorised; ``radius_one`` is the same formula in scalar
     ``math`` for the per-pull loops of batch selection (no numpy overhead).

@@ -10,15 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.service.policies.base import (
-    FloatArray,
-    IntArray,
-    Policy,
-    check_float,
-    check_int,
-    register,
-)
-from graspbandit.service.policies.bounds import DEFAULT_Z, normal_intervals
+from graspbandit.service.policies.base import IntArray, Policy, check_float, check_int, register
+from graspbandit.service.policies.bounds import DEFAULT_Z, NormalBound
 
 __all__ = ["AnytimeElimination", "SuccessiveElimination"]
 
@@ -62,26 +55,21 @@ class SuccessiveElimination(Policy):
         super().__init__(num_arms, reward_bound, **kwargs)
         self.n_init = check_int(n_init, "policy.n_init", 2)
         self.z = check_float(z, "policy.z", 0.0, float("inf"), low_open=True)
-        self._params.update(n_init=self.n_init, z=self.z)
+        self.bound = NormalBound(self.reward_bound, self.z)  # reported intervals, both paths
         self.initialised_ = False
-
-    def _fresh_intervals(self, arms: IntArray) -> tuple[FloatArray, FloatArray]:
-        return normal_intervals(
-            self.counts_[arms], self.means_[arms], self.m2_[arms], self.reward_bound, self.z
-        )
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
         return self._spread(np.flatnonzero(self.active_), max_pulls)
 
     def _after_update(self, arms: IntArray) -> None:
         if not self.initialised_:
-            if int(self.counts_.min()) < self.n_init:
+            if int(self.pulls_.min()) < self.n_init:
                 return
             self.initialised_ = True
         act = np.flatnonzero(self.active_)
         if act.size < 2:
             return
-        n = self.counts_[act]
+        n = self.pulls_[act]
         mu = self.means_[act]
         c = self.z * np.sqrt(self.m2_[act] / ((n - 1) * n))
         b = int(np.argmax(mu))

@@ -63,7 +63,6 @@ class SequentialHalving(Policy):
             if initial_budget is None
             else check_int(initial_budget, "policy.initial_budget", 1)
         )
-        self._params.update(budget=self.budget, initial_budget=self.initial_budget)
         self.phase_ = 0
         self.round_ = 0
         self.target_ = self._increment(K)
@@ -111,7 +110,7 @@ class SequentialHalving(Policy):
     def _after_update(self, arms: IntArray) -> None:
         while True:
             act = np.flatnonzero(self.active_)
-            if int(self.counts_[act].min()) < self.target_:
+            if int(self.pulls_[act].min()) < self.target_:
                 return
             if act.size == 1:
                 if self.budget is not None:

@@ -44,19 +44,15 @@ class LUCB(Policy):
     ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.n_init = check_int(n_init, "policy.n_init", 1)
-        self._params.update(n_init=self.n_init)
 
     def _after_update(self, arms: IntArray) -> None:
         self._eliminate_dominated(arms)
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
         act = np.flatnonzero(self.active_)
-        v = self._virtual(act)
-        short = act[v < self.n_init]
         picks: list[IntArray] = []
-        if short.size:
-            need = int((self.n_init - self._virtual(short)).sum())
-            arms, counts = self._spread(short, min(max_pulls, need))
+        arms, counts = self._initial_pulls(act, max_pulls)
+        if arms.size:
             max_pulls -= int(counts.sum())
             picks.append(np.repeat(arms, counts))
         if max_pulls > 0 and act.size == 1:
@@ -71,7 +67,7 @@ class LUCB(Policy):
         if total == 1 and not earlier and not self.in_flight_.any():
             # Sequential hot path: the cached intervals are the current ones.
             mu = self.means_[act]
-            h = int(np.argmax(np.where(self.counts_[act] > 0, mu, -1.0)))
+            h = int(np.argmax(np.where(self.pulls_[act] > 0, mu, -1.0)))
             upper = self.upper_[act]
             width_h = upper[h] - self.lower_[act[h]]
             upper[h] = -math.inf
@@ -81,7 +77,7 @@ class LUCB(Policy):
         extra = np.zeros(self.num_arms, dtype=np.int64)
         for p in earlier:
             np.add.at(extra, p, 1)
-        n = self.counts_[act]
+        n = self.pulls_[act]
         pending = self.in_flight_[act] + extra[act]
         nv = (n + pending).astype(np.float64)
         var = np.where(n >= 2, self.m2_[act] / np.maximum(n - 1, 1), 0.0)
@@ -91,7 +87,7 @@ class LUCB(Policy):
         lower = self.lower_[act]
         hall = np.flatnonzero(pending)
         if hall.size:  # pending pulls counted as returned with the same variance
-            r = self.bernstein.radius(nv[hall], var[hall])
+            r = self.bound.radius(nv[hall], var[hall])
             upper[hall] = np.minimum(upper[hall], np.minimum(mu[hall] + r, b))
             lower[hall] = np.maximum(lower[hall], np.maximum(mu[hall] - r, 0.0))
         h = int(np.argmax(np.where(n > 0, mu, -1.0)))
@@ -114,7 +110,7 @@ class LUCB(Policy):
             pick = 0 if cu[0] - cl[0] >= cu[c] - cl[c] else c
             out[t] = act[idx[pick]]
             cn[pick] += 1.0
-            rp = self.bernstein.radius_one(cn[pick], cv[pick])
+            rp = self.bound.radius_one(cn[pick], cv[pick])
             cu[pick] = min(cu[pick], cm[pick] + rp, b)
             cl[pick] = max(cl[pick], cm[pick] - rp, 0.0)
         return out

@@ -105,13 +105,6 @@ class TopTwoThompson(Policy):
             prior_weight, "policy.prior_weight", 0.0, 1e6, low_open=True
         )
         self.candidate_refresh = check_int(candidate_refresh, "policy.candidate_refresh", 0)
-        self._params.update(
-            beta=self.beta,
-            n_init=self.n_init,
-            prior=self.prior,
-            prior_weight=self.prior_weight,
-            candidate_refresh=self.candidate_refresh,
-        )
         self.candidates_: IntArray | None = None
         self.candidate_age_ = 0
         self._candidate_set: set[int] = set()
@@ -135,7 +128,7 @@ class TopTwoThompson(Policy):
         self._track_max([rewards])
         if self._cache_u == u == self._u():  # patch one arm; same ops as the full rebuild
             m, a, den, sd0 = _terms(
-                float(self.counts_[arm]),
+                float(self.pulls_[arm]),
                 float(self.means_[arm]),
                 float(self.m2_[arm]),
                 u,
@@ -166,7 +159,7 @@ class TopTwoThompson(Policy):
         u = self._u()
         if self._cache_u != u:
             self._post_m, self._post_a, self._post_den, self._post_sd0 = _terms(
-                self.counts_.astype(np.float64),
+                self.pulls_.astype(np.float64),
                 self.means_,
                 self.m2_,
                 u,
@@ -226,15 +219,12 @@ class TopTwoThompson(Policy):
             return act[pick : pick + 1], np.ones(1, dtype=np.int64)
         act = np.flatnonzero(self.active_)
         picks: list[IntArray] = []
-        short = act[:0]
         if not self.initialised_:
-            short = act[self._virtual(act) < self.n_init]
-            self.initialised_ = int(self.counts_.min()) >= self.n_init
-        if short.size:
-            need = int((self.n_init - self._virtual(short)).sum())
-            arms, counts = self._spread(short, min(max_pulls, need))
-            max_pulls -= int(counts.sum())
-            picks.append(np.repeat(arms, counts))
+            self.initialised_ = int(self.pulls_.min()) >= self.n_init
+            arms, counts = self._initial_pulls(act, max_pulls)
+            if arms.size:
+                max_pulls -= int(counts.sum())
+                picks.append(np.repeat(arms, counts))
         if max_pulls > 0 and act.size == 1:
             picks.append(np.full(max_pulls, act[0], dtype=np.int64))
         elif max_pulls > 0:
@@ -271,14 +261,14 @@ class TopTwoThompson(Policy):
         self.initialised_ = bool(state["initialised"])
         self._cache_u = self._u()  # rebuild the terms without dropping the candidates
         self._post_m, self._post_a, self._post_den, self._post_sd0 = _terms(
-            self.counts_.astype(np.float64),
+            self.pulls_.astype(np.float64),
             self.means_,
             self.m2_,
             self._cache_u,
             self.prior_weight,
             np.sqrt,
         )
-        cand = state.get("candidates")  # absent in snapshots from before the candidate set
+        cand = state.get("candidates")  # absent in checkpoints from before the candidate set
         self.candidates_ = None if cand is None else np.asarray(cand, dtype=np.int64)
         self._candidate_set = set() if cand is None else {int(a) for a in cand}
         self.candidate_age_ = int(state.get("candidate_age", 0))

@@ -1,4 +1,4 @@
-"""The coordinator core: every stop reason, out-of-order batches, retries, snapshots, resume."""
+"""The coordinator core: every stop reason, out-of-order batches, retries, answers, resume."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from graspbandit.service.coordinator import (
+    Answer,
     Coordinator,
     JobConfig,
-    Snapshot,
     StopReason,
     make_job_policy,
     run_job,
@@ -148,7 +148,7 @@ async def test_cancel_stops_the_job(arms20: ZeroInflatedArms) -> None:
     assert final.elapsed_s < 3.0
 
 
-async def test_cancelling_the_task_publishes_a_final_snapshot(arms20) -> None:
+async def test_cancelling_the_task_publishes_a_final_answer(arms20) -> None:
     sampler = SlowSampler(LocalSampler(arms20), delay=0.005)
     cfg = JobConfig(seed=4, budget=10**9)
     coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
@@ -228,7 +228,7 @@ async def test_a_retried_batch_returns_the_same_rewards(arms20, flaky_sampler) -
     fb = await run_job(b, flaky, cfg)
     assert all(len(s) == 2 and s[0] == s[1] for s in flaky.attempts.values())
     assert fb.retries == len(flaky.attempts)
-    assert a.snapshot() == b.snapshot()
+    assert a.checkpoint() == b.checkpoint()
     assert fa.recommendation == fb.recommendation
 
 
@@ -248,18 +248,18 @@ async def test_same_seed_same_job_different_seed_different_job(arms20) -> None:
         cfg = JobConfig(seed=seed, budget=500, batch_size=5, max_in_flight=1)
         policy = make_job_policy("top_two_thompson", sampler, cfg)
         await run_job(policy, sampler, cfg)
-        return policy.snapshot()
+        return policy.checkpoint()
 
     first, again, other = await once(1), await once(1), await once(2)
     assert first == again and first != other
 
 
-async def test_subscribers_get_latest_snapshots_and_never_block(arms20) -> None:
+async def test_subscribers_get_latest_answers_and_never_block(arms20) -> None:
     sampler = LocalSampler(arms20)
     cfg = JobConfig(seed=6, budget=3000, batch_size=4, max_in_flight=2, snapshot_interval_s=0.0)
     coord = Coordinator(make_job_policy("top_two_thompson", sampler, cfg), sampler, cfg)
     fast, slow = coord.subscribe(), coord.subscribe()
-    seen: list[Snapshot] = []
+    seen: list[Answer] = []
 
     async def read_fast() -> None:
         async for snap in fast:
@@ -306,7 +306,7 @@ async def test_resume_from_checkpoint_is_bit_for_bit(arms20) -> None:
     resumed = Coordinator.from_checkpoint(ckpt, LocalSampler(arms20))
     final = await resumed.run()
     assert final.stop_reason is StopReason.BUDGET and final.samples == 1500
-    assert resumed.policy.snapshot() == ref.snapshot()
+    assert resumed.policy.checkpoint() == ref.checkpoint()
     assert final.recommendation == ref_final.recommendation
 
 

@@ -1,4 +1,4 @@
-"""Policies: batching and in-flight accounting, any-order results, snapshot/restore, answers."""
+"""Policies: batching and in-flight accounting, any-order results, checkpoint/restore, answers."""
 
 from __future__ import annotations
 
@@ -138,7 +138,7 @@ def test_release_forgets_lost_pulls() -> None:
 def test_results_nobody_asked_for_are_accepted() -> None:
     p = make_policy("uniform", 3, B, seed=0)
     p.update(1, [0.2, 0.4])
-    assert p.counts_[1] == 2 and p.in_flight_[1] == 0
+    assert p.pulls_[1] == 2 and p.in_flight_[1] == 0
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -151,12 +151,12 @@ def test_out_of_order_delayed_results_are_all_recorded(name: str, arms20: ZeroIn
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_snapshot_restore_is_bit_for_bit(name: str, arms20: ZeroInflatedArms) -> None:
-    """Run, snapshot through JSON, restore, continue both: same pulls, same answer, same state."""
+def test_checkpoint_restore_is_bit_for_bit(name: str, arms20: ZeroInflatedArms) -> None:
+    """Run, checkpoint through JSON, restore, continue both: same pulls, same answer, same state."""
     p = make_policy(name, arms20.num_arms, B, seed=5, epsilon_rel=0.1)
     _drive(p, arms20, 700, np.random.default_rng(6))
-    p.actions(5)  # pulls in flight at snapshot time travel with it
-    q = restore_policy(json.loads(json.dumps(p.snapshot())))
+    p.actions(5)  # pulls in flight at checkpoint time travel with it
+    q = restore_policy(json.loads(json.dumps(p.checkpoint())))
     assert type(q) is type(p)
     ra, rb = np.random.default_rng(7), np.random.default_rng(7)
     for step in range(60):
@@ -168,17 +168,17 @@ def test_snapshot_restore_is_bit_for_bit(name: str, arms20: ZeroInflatedArms) ->
             q.update_many([arm], arms20.pull([arm], [count], rb))
         assert p.recommendation() == q.recommendation()
         assert p.confidence_reached() == q.confidence_reached()
-    assert p.snapshot() == q.snapshot()
+    assert p.checkpoint() == q.checkpoint()
 
 
-def test_restore_rejects_malformed_snapshots() -> None:
-    snap = make_policy("uniform", 3, B).snapshot()
+def test_restore_rejects_malformed_checkpoints() -> None:
+    ckpt = make_policy("uniform", 3, B).checkpoint()
     with pytest.raises(ValidationError):
-        restore_policy({**snap, "version": 99})
+        restore_policy({**ckpt, "version": 99})
     with pytest.raises(ValidationError):
-        restore_policy({**snap, "policy": "nope"})
-    bad = json.loads(json.dumps(snap))
-    bad["state"]["counts"] = [0, 0]
+        restore_policy({**ckpt, "policy": "nope"})
+    bad = json.loads(json.dumps(ckpt))
+    bad["state"]["pulls"] = [0, 0]
     with pytest.raises(ValidationError):
         restore_policy(bad)
     with pytest.raises(ValidationError):

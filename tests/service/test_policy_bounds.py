@@ -5,12 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspbandit.service.policies.bounds import (
-    EmpiricalBernstein,
-    anytime_intervals,
-    normal_intervals,
-    sample_variance,
-)
+from graspbandit.service.policies.bounds import EmpiricalBernstein, NormalBound
 from graspbandit.service.rewards import ZeroInflatedArms
 
 B = float(np.sqrt(1.25))
@@ -30,7 +25,7 @@ def test_normal_interval_is_the_papers_formula() -> None:
     counts = np.array([0, 1, 2, 10])
     means = np.array([0.0, 0.3, 0.2, 0.1])
     m2 = np.array([0.0, 0.0, 0.02, 0.09])
-    lo, hi = normal_intervals(counts, means, m2, B)
+    lo, hi = NormalBound(B).intervals(counts, means, m2)
     assert lo[0] == 0 and hi[0] == B and lo[1] == 0 and hi[1] == B
     r = 1.96 * np.sqrt(0.02 / 1) / np.sqrt(2)
     assert hi[2] == pytest.approx(0.2 + r)
@@ -38,28 +33,40 @@ def test_normal_interval_is_the_papers_formula() -> None:
 
 
 def test_two_zeros_give_a_zero_width_normal_interval() -> None:
-    lo, hi = normal_intervals([2], [0.0], [0.0], B)
+    lo, hi = NormalBound(B).intervals([2], [0.0], [0.0])
     assert lo[0] == hi[0] == 0.0
 
 
-def test_scalar_radius_matches_vectorised() -> None:
-    eb = EmpiricalBernstein(1000, B, 0.05)
-    n = np.array([2, 3, 10, 1000, 123456])
-    var = np.array([0.0, 0.01, 0.02, 0.003, 0.1])
-    vec = eb.radius(n, var)
-    one = [eb.radius_one(float(a), float(v)) for a, v in zip(n, var, strict=True)]
+@pytest.mark.parametrize("bound", [EmpiricalBernstein(1000, B, 0.05), NormalBound(B, 1.96)])
+def test_scalar_radius_and_interval_match_vectorised(bound) -> None:
+    """The one-arm update path uses the scalar forms: they must agree with the batch path."""
+    n = np.array([0, 1, 2, 3, 10, 1000, 123456])
+    var = np.array([0.0, 0.0, 0.0, 0.01, 0.02, 0.003, 0.1])
+    vec = bound.radius(n, var)
+    one = [bound.radius_one(float(a), float(v)) for a, v in zip(n, var, strict=True)]
     np.testing.assert_allclose(vec, one, rtol=1e-12)
-    assert np.isinf(eb.radius([0, 1], [0.0, 0.0])).all()
+    assert np.isinf(vec[:2]).all()
+    mu = np.array([0.0, 0.3, 0.0, 0.1, 0.2, 0.5, 1.0])
+    m2 = var * np.maximum(n - 1, 0)
+    lo, hi = bound.intervals(n, mu, m2)
+    for i in range(n.size):
+        lo1, hi1 = bound.interval_one(int(n[i]), float(mu[i]), float(m2[i]))
+        assert lo1 == pytest.approx(lo[i], rel=1e-12, abs=1e-15)
+        assert hi1 == pytest.approx(hi[i], rel=1e-12, abs=1e-15)
 
 
-def test_anytime_intervals_match_the_class() -> None:
+def test_anytime_intervals_are_mean_plus_minus_the_maurer_pontil_radius() -> None:
+    """Against the formula of the module docstring, written out independently."""
     n = np.array([5, 50, 500])
     mu = np.array([0.1, 0.2, 0.3])
     m2 = np.array([0.1, 0.5, 2.0])
-    lo, hi = anytime_intervals(n, mu, m2, B, 10, 0.1)
-    r = EmpiricalBernstein(10, B, 0.1).radius(n, sample_variance(n, m2))
-    np.testing.assert_allclose(hi, np.minimum(mu + r, B))
-    np.testing.assert_allclose(lo, np.maximum(mu - r, 0))
+    K, delta, s = 10, 0.1, 1.1
+    lo, hi = EmpiricalBernstein(K, B, delta, s).intervals(n, mu, m2)
+    zeta = sum(k**-s for k in range(1, 2_000_000)) + (2_000_000 ** (1 - s)) / (s - 1)
+    L = np.log(4 * K * zeta * (n - 1) ** s / delta)
+    r = np.sqrt(2 * (m2 / (n - 1)) * L / n) + 7 * B * L / (3 * (n - 1))
+    np.testing.assert_allclose(hi, np.minimum(mu + r, B), rtol=1e-6)
+    np.testing.assert_allclose(lo, np.maximum(mu - r, 0), rtol=1e-6)
 
 
 def test_anytime_bounds_cover_all_arms_at_all_times_normal_bounds_do_not() -> None:
@@ -77,9 +84,9 @@ def test_anytime_bounds_cover_all_arms_at_all_times_normal_bounds_do_not() -> No
     x = np.stack([np.stack(arms.pull(np.arange(K), np.full(K, T), rng)) for _ in range(runs)])
     n, mean, m2 = _running_stats(x)  # (runs, K, T)
     mu = arms.means[None, :, None]
-    lo, hi = anytime_intervals(n, mean, m2, B, K, delta)
+    lo, hi = EmpiricalBernstein(K, B, delta).intervals(n, mean, m2)
     anytime_miss = np.any((lo > mu) | (hi < mu), axis=(1, 2))
-    nlo, nhi = normal_intervals(n, mean, m2, B)
+    nlo, nhi = NormalBound(B).intervals(n, mean, m2)
     normal_miss = np.any((nlo > mu) | (nhi < mu), axis=(1, 2))
     assert anytime_miss.mean() <= delta
     assert normal_miss.mean() > 0.9

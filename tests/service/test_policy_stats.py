@@ -26,7 +26,7 @@ def test_variance_is_stable_with_a_large_offset() -> None:
     x = 1e8 + rng.random(5000)
     p = make_policy("uniform", 2, 2e8, seed=0)
     _feed_in_batches(p, 0, x, rng, many=True)
-    var = p.m2_[0] / (p.counts_[0] - 1)
+    var = p.m2_[0] / (p.pulls_[0] - 1)
     assert var == pytest.approx(np.var(x, ddof=1), rel=1e-7)
     assert p.means_[0] == pytest.approx(x.mean(), rel=1e-15)
     naive = (np.sum(x * x) - x.size * x.mean() ** 2) / (x.size - 1)
@@ -41,7 +41,7 @@ def test_statistics_do_not_depend_on_order_or_batching(many: bool) -> None:
     for trial in range(5):
         p = make_policy("uniform", 3, B, seed=0)
         _feed_in_batches(p, 1, rng.permutation(x), np.random.default_rng(trial), many)
-        assert p.counts_[1] == x.size
+        assert p.pulls_[1] == x.size
         assert p.means_[1] == pytest.approx(ref_mean, rel=1e-12)
         assert p.m2_[1] / (x.size - 1) == pytest.approx(ref_var, rel=1e-12)
 
@@ -55,7 +55,7 @@ def test_update_many_with_repeated_arms_equals_separate_updates() -> None:
     a.update_many(arms, rewards)
     for arm, r in zip(arms, rewards, strict=True):
         b.update(arm, r)
-    np.testing.assert_array_equal(a.counts_, b.counts_)
+    np.testing.assert_array_equal(a.pulls_, b.pulls_)
     np.testing.assert_allclose(a.means_, b.means_, rtol=1e-13)
     np.testing.assert_allclose(a.m2_, b.m2_, rtol=1e-12, atol=1e-15)
 
@@ -68,7 +68,7 @@ def test_bad_rewards_are_rejected(bad: list[float]) -> None:
     assert err.value.field == "rewards"
     with pytest.raises(ValidationError):
         p.update_many([0], [bad])
-    assert p.counts_[0] == 0
+    assert p.pulls_[0] == 0
 
 
 def test_float32_rounding_above_the_bound_is_clipped() -> None:
