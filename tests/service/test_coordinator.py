@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -389,3 +390,47 @@ async def test_a_sampler_can_serve_several_event_loops(arms20) -> None:
     first = await sampler.sample(np.array([0]), np.array([2]), batch_seed(0, 0))
     second = await asyncio.to_thread(other_loop)
     np.testing.assert_array_equal(first[0], second[0])
+
+
+V1_CHECKPOINTS = json.loads(
+    (Path(__file__).parent / "data" / "checkpoints_v1.json").read_text(encoding="utf-8")
+)
+
+
+@pytest.mark.parametrize("name", sorted(V1_CHECKPOINTS))
+async def test_a_job_checkpointed_by_the_previous_release_resumes(name: str) -> None:
+    """Checkpoints written by the release before #13 (version 1: pulls under ``counts``;
+    made by ``data/capture_checkpoints_v1.py``) resume to the state that release reached."""
+    case = V1_CHECKPOINTS[name]
+    ckpt, want = case["checkpoint"], case["final"]
+    assert ckpt["version"] == 1 and ckpt["policy"]["version"] == 1
+    arms = ZeroInflatedArms.random(12, np.random.default_rng(3), best_gap=0.3)
+    coord = Coordinator.from_checkpoint(ckpt, LocalSampler(arms))
+    assert coord.policy.params() == ckpt["policy"]["params"]  # read from the constructors now
+    final = await coord.run()
+    got = coord.policy.checkpoint()
+    st, old = got["state"], want["policy"]["state"]
+    assert st["pulls"] == old["counts"]
+    for key in set(old) - {"counts"}:
+        assert st[key] == old[key], key
+    assert got["params"] == want["policy"]["params"]
+    answer = json.loads(json.dumps(final.to_dict()))
+    for key in ("recommendation", "samples", "in_flight", "active", "top_k", "stop_reason"):
+        assert answer[key] == want["answer"][key], key
+    assert coord.checkpoint()["version"] == 2 and got["version"] == 2
+
+
+async def test_answer_is_the_anytime_answer_before_during_and_after(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    cfg = JobConfig(seed=3, budget=400, batch_size=8)
+    coord = Coordinator(make_job_policy("lucb", sampler, cfg), sampler, cfg)
+    before = coord.answer()
+    assert before.samples == 0 and before.seq == 0 and not before.done
+    assert before.recommendation.pulls == 0
+    final = await coord.run()
+    assert coord.answer() is final and final.samples == 400
+    p = coord.policy
+    rec = p.recommendation()
+    assert final.recommendation.arm == rec
+    assert final.recommendation.pulls == int(p.pulls_[rec])
+    assert final.recommendation.mean == pytest.approx(float(p.means_[rec]))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from graspbandit.service.policies import make_policy
+from graspbandit.service.rewards import ZeroInflatedArms
 from graspbandit.workers.errors import ValidationError
 
 B = float(np.sqrt(1.25))
@@ -86,3 +87,58 @@ def test_bad_arm_is_rejected() -> None:
         p.update_many([0, -1], [[0.1], [0.2]])
     with pytest.raises(ValidationError):
         p.update_many([0], [[0.1], [0.2]])
+
+
+ALL = [
+    "uniform",
+    "successive_elimination",
+    "anytime_elimination",
+    "lucb",
+    "top_two_thompson",
+    "sequential_halving",
+]
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_update_and_update_many_agree_for_every_policy(name: str) -> None:
+    """The same rewards through update() and through update_many() give the same
+    statistics, intervals, active set and recommendation, pull after pull."""
+    arms = ZeroInflatedArms.random(6, np.random.default_rng(4), best_gap=0.3)
+    one = make_policy(name, arms.num_arms, B, seed=5)
+    many = make_policy(name, arms.num_arms, B, seed=5)
+    rng = np.random.default_rng(6)
+    for _ in range(40):
+        acts = one.actions(5)
+        np.testing.assert_array_equal(acts, many.actions(5))
+        for arm, count in acts.tolist():
+            r = arms.pull([arm], [count], rng)[0]
+            one.update(arm, r)
+            many.update_many([arm], [r])
+        np.testing.assert_array_equal(one.pulls_, many.pulls_)
+        np.testing.assert_allclose(one.means_, many.means_, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(one.m2_, many.m2_, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(one.lower_, many.lower_, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(one.upper_, many.upper_, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(one.active_, many.active_)
+        for rule in ("mean", "lcb", "most_pulled"):
+            assert one.recommendation(rule) == many.recommendation(rule)
+    assert one.total_pulls == many.total_pulls > 100
+
+
+@pytest.mark.parametrize("many", [False, True])
+def test_successive_elimination_reports_the_papers_normal_interval(many: bool) -> None:
+    """SPEC §6: C = z·σ̂/√n (σ̂ with ddof = 1), z = 1.96, through either update path.
+
+    Before #13 the one-arm path reported the empirical-Bernstein interval
+    ([0, 1.118] for these four rewards) and only update_many the normal one.
+    """
+    x = np.array([0.5, 0.2, 0.0, 0.4])
+    p = make_policy("successive_elimination", 3, B, seed=0)
+    if many:
+        p.update_many([1], [x])
+    else:
+        p.update(1, x)
+    c = 1.96 * np.std(x, ddof=1) / np.sqrt(x.size)
+    assert p.lower_[1] == pytest.approx(x.mean() - c, rel=1e-12)
+    assert p.upper_[1] == pytest.approx(x.mean() + c, rel=1e-12)
+    assert 0 < p.lower_[1] < p.upper_[1] < B
