@@ -13,6 +13,8 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import ray  # a dev dependency: a broken install must fail this suite, not skip it
+from ray.cluster_utils import Cluster
 
 from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.evaluator import GraspEvaluator
@@ -43,9 +45,6 @@ def one_blas_thread() -> Iterator[None]:
 @pytest.fixture(scope="session")
 def ray_cluster() -> Iterator[object]:
     """A one-node Ray cluster (2 CPUs, 200 MiB object store, no dashboard)."""
-    ray = pytest.importorskip("ray")
-    from ray.cluster_utils import Cluster
-
     cluster = Cluster(
         initialize_head=True,
         head_node_args={

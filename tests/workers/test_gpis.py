@@ -170,12 +170,35 @@ def test_hyperparameters_recovered_from_gp_draws() -> None:
     assert 0.2 * S2 < p.variance < 5 * S2
 
 
-def test_constant_mean_is_fitted() -> None:
+def test_constant_mean_is_fitted_by_maximum_likelihood() -> None:
+    """The fitted constant is the likelihood's maximiser, not merely inside its search range.
+
+    For fixed kernel hyperparameters the maximum-likelihood constant mean has a
+    closed form, the generalised least-squares estimate ``1ᵀK⁻¹y / 1ᵀK⁻¹1``; at
+    the joint optimum the fitted constant must equal it for the fitted kernel,
+    and moving the constant or any free hyperparameter must lower the likelihood.
+    """
     obs = _disk_grid(n=13)
     gp = GPIS(mean={"kind": "constant"}, lengthscale=ELL, seed=0).fit(obs)
-    assert gp.params_.mean.kind == "constant" and gp.params_.mean.value is not None
-    _, y, _ = obs.training_set()
-    assert y.min() <= gp.params_.mean.value <= y.max()
+    p = gp.params_
+    assert p.mean.kind == "constant" and p.mean.value is not None
+    X, y, noise = obs.training_set()
+    d2 = np.sum((X[:, None, :] - X[None, :, :]) ** 2, axis=-1)
+    K = p.variance * np.exp(-0.5 * d2 / p.lengthscale**2) + np.diag(noise + p.noise_floor)
+    ones = np.ones(len(y))
+    gls = float(ones @ np.linalg.solve(K, y) / (ones @ np.linalg.solve(K, ones)))
+    spread = float(y.max() - y.min())
+    assert p.mean.value == pytest.approx(gls, abs=1e-4 * spread)
+    best = gp.log_marginal_likelihood()
+    for step in (-0.05, 0.05):
+        moved = PriorMean("constant", value=p.mean.value + step * spread)
+        assert gp.log_marginal_likelihood(GPParams(**{**p.__dict__, "mean": moved})) < best
+    for factor in (0.7, 1.4):  # the variance is free and interior (lengthscale fixed)
+        worse = GPParams(**{**p.__dict__, "variance": p.variance * factor})
+        assert gp.log_marginal_likelihood(worse) < best, factor
+    # The noise floor sits at its lower bound (the noise is known): raising it cannot help.
+    more = GPParams(**{**p.__dict__, "noise_floor": max(p.noise_floor * 1e3, 1e-9)})
+    assert gp.log_marginal_likelihood(more) <= best + 1e-9
 
 
 def test_fitted_record_rebuilds_the_same_posterior() -> None:
