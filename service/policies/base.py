@@ -242,10 +242,10 @@ class Policy(ABC):
             )
         self.recommend = recommend
         self.exponent = check_float(exponent, "policy.exponent", 1.0, math.inf, low_open=True)
-        self.bernstein = EmpiricalBernstein(
+        # Every interval's source, in both update paths; a subclass may replace it.
+        self.bound: Bound = EmpiricalBernstein(
             self.num_arms, self.reward_bound, self.delta, self.exponent
         )
-        self.bound: Bound = self.bernstein  # every interval's source; a subclass may replace it
         K = self.num_arms
         self.rng_ = np.random.default_rng(seed)
         self.stats_ = ArmStats(K)
