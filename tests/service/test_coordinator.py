@@ -1,17 +1,18 @@
-"""The coordinator core: every stop reason, out-of-order batches, retries, snapshots, resume."""
+"""The coordinator core: every stop reason, out-of-order batches, retries, answers, resume."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from graspbandit.service.coordinator import (
+    Answer,
     Coordinator,
     JobConfig,
-    Snapshot,
     StopReason,
     make_job_policy,
     run_job,
@@ -148,7 +149,7 @@ async def test_cancel_stops_the_job(arms20: ZeroInflatedArms) -> None:
     assert final.elapsed_s < 3.0
 
 
-async def test_cancelling_the_task_publishes_a_final_snapshot(arms20) -> None:
+async def test_cancelling_the_task_publishes_a_final_answer(arms20) -> None:
     sampler = SlowSampler(LocalSampler(arms20), delay=0.005)
     cfg = JobConfig(seed=4, budget=10**9)
     coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
@@ -228,7 +229,7 @@ async def test_a_retried_batch_returns_the_same_rewards(arms20, flaky_sampler) -
     fb = await run_job(b, flaky, cfg)
     assert all(len(s) == 2 and s[0] == s[1] for s in flaky.attempts.values())
     assert fb.retries == len(flaky.attempts)
-    assert a.snapshot() == b.snapshot()
+    assert a.checkpoint() == b.checkpoint()
     assert fa.recommendation == fb.recommendation
 
 
@@ -248,18 +249,18 @@ async def test_same_seed_same_job_different_seed_different_job(arms20) -> None:
         cfg = JobConfig(seed=seed, budget=500, batch_size=5, max_in_flight=1)
         policy = make_job_policy("top_two_thompson", sampler, cfg)
         await run_job(policy, sampler, cfg)
-        return policy.snapshot()
+        return policy.checkpoint()
 
     first, again, other = await once(1), await once(1), await once(2)
     assert first == again and first != other
 
 
-async def test_subscribers_get_latest_snapshots_and_never_block(arms20) -> None:
+async def test_subscribers_get_latest_answers_and_never_block(arms20) -> None:
     sampler = LocalSampler(arms20)
     cfg = JobConfig(seed=6, budget=3000, batch_size=4, max_in_flight=2, snapshot_interval_s=0.0)
     coord = Coordinator(make_job_policy("top_two_thompson", sampler, cfg), sampler, cfg)
     fast, slow = coord.subscribe(), coord.subscribe()
-    seen: list[Snapshot] = []
+    seen: list[Answer] = []
 
     async def read_fast() -> None:
         async for snap in fast:
@@ -306,7 +307,7 @@ async def test_resume_from_checkpoint_is_bit_for_bit(arms20) -> None:
     resumed = Coordinator.from_checkpoint(ckpt, LocalSampler(arms20))
     final = await resumed.run()
     assert final.stop_reason is StopReason.BUDGET and final.samples == 1500
-    assert resumed.policy.snapshot() == ref.snapshot()
+    assert resumed.policy.checkpoint() == ref.checkpoint()
     assert final.recommendation == ref_final.recommendation
 
 
@@ -389,3 +390,47 @@ async def test_a_sampler_can_serve_several_event_loops(arms20) -> None:
     first = await sampler.sample(np.array([0]), np.array([2]), batch_seed(0, 0))
     second = await asyncio.to_thread(other_loop)
     np.testing.assert_array_equal(first[0], second[0])
+
+
+V1_CHECKPOINTS = json.loads(
+    (Path(__file__).parent / "data" / "checkpoints_v1.json").read_text(encoding="utf-8")
+)
+
+
+@pytest.mark.parametrize("name", sorted(V1_CHECKPOINTS))
+async def test_a_job_checkpointed_by_the_previous_release_resumes(name: str) -> None:
+    """Checkpoints written by the release before #13 (version 1: pulls under ``counts``;
+    made by ``data/capture_checkpoints_v1.py``) resume to the state that release reached."""
+    case = V1_CHECKPOINTS[name]
+    ckpt, want = case["checkpoint"], case["final"]
+    assert ckpt["version"] == 1 and ckpt["policy"]["version"] == 1
+    arms = ZeroInflatedArms.random(12, np.random.default_rng(3), best_gap=0.3)
+    coord = Coordinator.from_checkpoint(ckpt, LocalSampler(arms))
+    assert coord.policy.params() == ckpt["policy"]["params"]  # read from the constructors now
+    final = await coord.run()
+    got = coord.policy.checkpoint()
+    st, old = got["state"], want["policy"]["state"]
+    assert st["pulls"] == old["counts"]
+    for key in set(old) - {"counts"}:
+        assert st[key] == old[key], key
+    assert got["params"] == want["policy"]["params"]
+    answer = json.loads(json.dumps(final.to_dict()))
+    for key in ("recommendation", "samples", "in_flight", "active", "top_k", "stop_reason"):
+        assert answer[key] == want["answer"][key], key
+    assert coord.checkpoint()["version"] == 2 and got["version"] == 2
+
+
+async def test_answer_is_the_anytime_answer_before_during_and_after(arms20) -> None:
+    sampler = LocalSampler(arms20)
+    cfg = JobConfig(seed=3, budget=400, batch_size=8)
+    coord = Coordinator(make_job_policy("lucb", sampler, cfg), sampler, cfg)
+    before = coord.answer()
+    assert before.samples == 0 and before.seq == 0 and not before.done
+    assert before.recommendation.pulls == 0
+    final = await coord.run()
+    assert coord.answer() is final and final.samples == 400
+    p = coord.policy
+    rec = p.recommendation()
+    assert final.recommendation.arm == rec
+    assert final.recommendation.pulls == int(p.pulls_[rec])
+    assert final.recommendation.mean == pytest.approx(float(p.means_[rec]))
