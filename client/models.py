@@ -10,6 +10,7 @@ Every float rejects NaN and ±inf (``allow_inf_nan=False``).
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -52,7 +53,16 @@ API_VERSION = "v1"
 
 Point = tuple[float, float]
 Line = tuple[Point, Point]
-JobStatus = Literal["queued", "running", "done", "failed", "cancelled"]
+
+
+class JobStatus(StrEnum):
+    """Where a job is: ``queued``, ``running``, then ``done``, ``failed`` or ``cancelled``."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
 
 
 class _Model(BaseModel):

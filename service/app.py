@@ -23,9 +23,12 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from graspbandit.client.models import ErrorBody, ErrorDetail
 from graspbandit.service import routes
 from graspbandit.service.auth import check_bind, hash_key
-from graspbandit.service.errors import ApiError, install_handlers
-from graspbandit.service.jobs import JobManager, load_backend
+from graspbandit.service.backends import load_backend
+from graspbandit.service.errors import HTTPProblem, install_handlers
+from graspbandit.service.faults import LimitExceeded
+from graspbandit.service.jobs import JobManager
 from graspbandit.service.metrics import Metrics, MetricsMiddleware
+from graspbandit.service.reads import JobReads
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
 from graspbandit.service.store import StoreThread, open_store
@@ -53,9 +56,11 @@ class BodyLimitMiddleware:
         self.max_bytes = max_bytes
         self.drain_bytes = max(4 * max_bytes, 64 * 2**20) if drain_bytes is None else drain_bytes
 
-    def _error(self) -> ApiError:
-        return ApiError.limit(
-            413, "body", f"the request body exceeds the limit of {self.max_bytes} bytes"
+    def _error(self) -> HTTPProblem:
+        return HTTPProblem.of(
+            LimitExceeded(
+                "body", f"the request body exceeds the limit of {self.max_bytes} bytes", size=True
+            )
         )
 
     async def _drain(self, receive: Receive, more: bool) -> bool:
@@ -80,7 +85,7 @@ class BodyLimitMiddleware:
             exc = (
                 self._error()
                 if length.isdigit()
-                else ApiError(400, "bad_request", "invalid Content-Length")
+                else HTTPProblem(400, "bad_request", "invalid Content-Length")
             )
             drained = (
                 length.isdigit()
@@ -136,6 +141,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     jobs = JobManager(settings, store, shapes, backend, metrics, db)
     app.state.shapes = shapes
     app.state.jobs = jobs
+    app.state.reads = JobReads(jobs, store, db)
+    app.state.db = db
     resumed = await jobs.start()
     if resumed:
         log.info("resuming %d job(s) from the store", resumed)
@@ -159,8 +166,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         with contextlib.suppress(asyncio.CancelledError):
             await up
         await jobs.close()
-        with contextlib.suppress(Exception):
+        try:
             await backend.close()
+        except Exception:  # shutting down either way; say what did not close
+            log.exception("the %s sampler did not close cleanly", backend.name)
         db.close()
         store.close()
 
@@ -181,9 +190,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     metrics = Metrics()
     app.state.metrics = metrics
-    metrics.watch_store(
-        lambda: app.state.store.count_jobs_by_status() if hasattr(app.state, "store") else {}
-    )
+    # /metrics counts the stored jobs on the store's thread before each render.
+    metrics.watch_store(lambda: getattr(app.state, "job_counts", {}))
     install_handlers(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics)

@@ -2,7 +2,8 @@
 
 With no key configured the server is open and every caller is the owner
 ``"anonymous"`` — :func:`check_bind` lets that happen on loopback only. With
-keys, every ``/v1`` call needs one (401 without, or with an unknown one), and
+keys, every ``/v1`` call needs one (:class:`Unauthorized` without, or with an
+unknown one), and
 a job belongs to the key that made it: another key sees a 404.
 """
 
@@ -16,7 +17,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from graspbandit.service.errors import ApiError
+from graspbandit.service.faults import Unauthorized
 from graspbandit.service.settings import Settings
 
 __all__ = [
@@ -53,20 +54,16 @@ class Caller:
         return self.owner[:12]
 
 
-def _unauthorized(message: str) -> ApiError:
-    return ApiError(401, "unauthorized", message, headers={"WWW-Authenticate": "Bearer"})
-
-
 async def require_caller(request: Request, credentials: Credentials) -> Caller:
-    """Dependency of every ``/v1`` route: the caller, or 401."""
+    """Dependency of every ``/v1`` route: the caller, or :class:`Unauthorized`."""
     keys: frozenset[str] = request.app.state.key_hashes
     if not keys:
         return Caller(ANONYMOUS)
     if credentials is None or credentials.scheme.lower() != "bearer" or not credentials.credentials:
-        raise _unauthorized("this server needs 'Authorization: Bearer <API key>'")
+        raise Unauthorized("this server needs 'Authorization: Bearer <API key>'")
     digest = hash_key(credentials.credentials)
     if digest not in keys:
-        raise _unauthorized("unknown API key")
+        raise Unauthorized("unknown API key")
     return Caller(digest)
 
 

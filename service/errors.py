@@ -4,7 +4,9 @@ One handler set maps
 
 * request validation (pydantic)        → 422 ``invalid_request``, one detail per field;
 * the core's :class:`ValidationError`  → 422 ``invalid_input``, naming the field;
-* :class:`ApiError` (limits, auth, ids) → its own status, code and details;
+* the service's domain errors (:mod:`graspbandit.service.faults`) → 413/422 limits,
+  401, 404, 409, 429 and 503 with ``Retry-After`` (:func:`status_of`);
+* :class:`HTTPProblem` (raised at the edge: routes, middleware) → its own status;
 * Starlette's ``HTTPException``         → its status (404 unknown route, 405, ...);
 * a store failure (``sqlite3.Error``)    → 507 ``store_unavailable`` when the disk is full,
   else 503, with ``Retry-After``;
@@ -28,10 +30,29 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from graspbandit.client.models import ErrorBody, ErrorDetail
+from graspbandit.service.faults import (
+    InvalidRequest,
+    JobConflict,
+    LimitExceeded,
+    NotFound,
+    NotReady,
+    RetryLater,
+    Saturated,
+    ServiceFault,
+    TooManyJobs,
+    Unauthorized,
+)
 from graspbandit.service.store import store_unavailable
 from graspbandit.workers.errors import ValidationError
 
-__all__ = ["ERROR_RESPONSES", "ApiError", "field_prefix", "format_loc", "install_handlers"]
+__all__ = [
+    "ERROR_RESPONSES",
+    "HTTPProblem",
+    "field_prefix",
+    "format_loc",
+    "install_handlers",
+    "status_of",
+]
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +75,7 @@ _CODES = {
 }
 
 
-class ApiError(StarletteHTTPException):
+class HTTPProblem(StarletteHTTPException):
     """An error with an HTTP status, a stable ``code``, a message and field details.
 
     A Starlette ``HTTPException``, so it passes through FastAPI's body reading
@@ -94,13 +115,44 @@ class ApiError(StarletteHTTPException):
         )
 
     @classmethod
-    def not_found(cls, what: str, ident: str, field: str | None = None) -> ApiError:
+    def not_found(cls, what: str, ident: str, field: str | None = None) -> HTTPProblem:
         details = [(field, f"no {what} {ident!r}")] if field else []
         return cls(404, f"{what}_not_found", f"no {what} {ident!r}", details)
 
     @classmethod
-    def limit(cls, status: int, field: str, reason: str) -> ApiError:
+    def limit(cls, status: int, field: str, reason: str) -> HTTPProblem:
         return cls(status, "limit_exceeded", f"{field}: {reason}", [(field, reason)])
+
+    @classmethod
+    def of(cls, fault: ServiceFault) -> HTTPProblem:
+        """The HTTP form of a domain error: status, body and headers."""
+        headers: dict[str, str] | None = None
+        if isinstance(fault, RetryLater):
+            headers = {"Retry-After": str(fault.retry_after)}
+        elif isinstance(fault, Unauthorized):
+            headers = {"WWW-Authenticate": "Bearer"}
+        return cls(status_of(fault), fault.code, fault.message, fault.details, headers)
+
+
+_STATUS_OF_FAULT: tuple[tuple[type[ServiceFault], int], ...] = (
+    (InvalidRequest, 422),
+    (NotFound, 404),
+    (Unauthorized, 401),
+    (JobConflict, 409),
+    (TooManyJobs, 429),
+    (NotReady, 503),
+    (Saturated, 503),
+)
+
+
+def status_of(fault: ServiceFault) -> int:
+    """The HTTP status of a domain error (413 for a size limit, 422 for a value limit)."""
+    if isinstance(fault, LimitExceeded):
+        return 413 if fault.size else 422
+    for cls, status in _STATUS_OF_FAULT:
+        if isinstance(fault, cls):
+            return status
+    return 500
 
 
 def format_loc(loc: Sequence[Any]) -> str:
@@ -158,8 +210,13 @@ async def _core_validation(_: Request, exc: ValidationError) -> JSONResponse:
     )
 
 
-async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
+async def _problem(_: Request, exc: HTTPProblem) -> JSONResponse:
     return _response(exc.status, exc.body(), exc.headers)
+
+
+async def _fault(_: Request, exc: ServiceFault) -> JSONResponse:
+    problem = HTTPProblem.of(exc)
+    return _response(problem.status, problem.body(), problem.headers)
 
 
 async def _http_exception(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -190,7 +247,8 @@ def install_handlers(app: FastAPI) -> None:
     """Register the handler set on ``app``."""
     app.add_exception_handler(RequestValidationError, _request_validation)
     app.add_exception_handler(ValidationError, _core_validation)
-    app.add_exception_handler(ApiError, _api_error)
+    app.add_exception_handler(HTTPProblem, _problem)
+    app.add_exception_handler(ServiceFault, _fault)
     app.add_exception_handler(StarletteHTTPException, _http_exception)
     app.add_exception_handler(sqlite3.Error, _store_error)
     app.add_exception_handler(Exception, _unhandled)

@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import collections
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -27,6 +28,8 @@ from prometheus_client.core import GaugeMetricFamily
 from prometheus_client.exposition import generate_latest
 from prometheus_client.registry import Collector
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+log = logging.getLogger(__name__)
 
 __all__ = ["CONTENT_TYPE_LATEST", "Metrics", "MetricsMiddleware"]
 
@@ -62,6 +65,7 @@ class _StoreCollector(Collector):
         try:
             counts = self._counts()
         except Exception:  # a closed store must not break the scrape
+            log.warning("could not count the stored jobs", exc_info=True)
             counts = {}
         for status in ("queued", "running", "done", "failed", "cancelled"):
             fam.add_metric([status], counts.get(status, 0))

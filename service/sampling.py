@@ -71,9 +71,9 @@ class Sampler(Protocol):
 
     Implementations must be deterministic in ``seed``: the same
     ``(arms, counts, seed)`` gives the same rewards (a retry is a replay).
-    A sampler may also have a ``preferred_batch_size`` (int): the pulls per
-    batch it runs best at, which a job with ``JobConfig.max_batch_size`` set
-    follows (the Ray pool's: one full call per actor at its measured cost).
+    ``preferred_batch_size`` is the pulls per batch it runs best at (None: no
+    preference), which a job with ``JobConfig.max_batch_size`` set follows
+    (the Ray pool's: one full call per actor at its measured cost).
     """
 
     @property
@@ -81,6 +81,9 @@ class Sampler(Protocol):
 
     @property
     def reward_bound(self) -> float: ...
+
+    @property
+    def preferred_batch_size(self) -> int | None: ...
 
     async def sample(
         self, arms: NDArray[np.int64], counts: NDArray[np.int64], seed: np.random.SeedSequence
@@ -138,6 +141,11 @@ class LocalSampler:
     @property
     def reward_bound(self) -> float:
         return float(self.evaluator.reward_bound)
+
+    @property
+    def preferred_batch_size(self) -> int | None:
+        """None: any batch size runs as well in-process."""
+        return None
 
     async def sample(
         self, arms: NDArray[np.int64], counts: NDArray[np.int64], seed: np.random.SeedSequence

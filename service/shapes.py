@@ -35,7 +35,8 @@ from graspbandit.client.models import (
     ShapeOut,
     WorkspaceIn,
 )
-from graspbandit.service.errors import ApiError, field_prefix
+from graspbandit.service.errors import field_prefix
+from graspbandit.service.faults import InvalidRequest, LimitExceeded, NotFound
 from graspbandit.service.metrics import Metrics
 from graspbandit.service.settings import Settings
 from graspbandit.service.store import ShapeRow, Store, StoreThread
@@ -66,15 +67,16 @@ def shape_id(body: ShapeCreate) -> str:
 
 
 def check_shape_limits(settings: Settings, body: ShapeCreate, prefix: str) -> None:
-    """413 for a workspace or training set over the limits (before any numpy work)."""
+    """A size :class:`LimitExceeded` for a workspace or training set over the limits
+    (checked before any numpy work)."""
     obs = body.observations
     field = f"{prefix}.observations"
     if obs.cells > settings.max_grid_cells:
         name = "sdf" if isinstance(obs, GridObservationsIn) else "workspace.size"
-        raise ApiError.limit(
-            413,
+        raise LimitExceeded(
             f"{field}.{name}",
             f"{obs.cells} workspace cells exceed the limit of {settings.max_grid_cells}",
+            size=True,
         )
     if isinstance(obs, GridObservationsIn):
         n = obs.cells if obs.observed is None else sum(sum(r) for r in obs.observed)
@@ -83,11 +85,11 @@ def check_shape_limits(settings: Settings, body: ShapeCreate, prefix: str) -> No
         n = len(obs.points)
         name = "points"
     if n > settings.max_training_points:
-        raise ApiError.limit(
-            413,
+        raise LimitExceeded(
             f"{field}.{name}",
             f"{n} observed cells or points exceed the limit of "
             f"{settings.max_training_points} (the GPIS costs O(N³))",
+            size=True,
         )
 
 
@@ -155,11 +157,10 @@ def _fit(
     except ValidationError:
         raise
     except (GraspBanditError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
-        raise ApiError(
-            422,
-            "fit_failed",
+        raise InvalidRequest(
             f"the GPIS could not be fitted to these observations ({type(exc).__name__}: {exc})",
             [(f"{prefix}.observations", str(exc) or type(exc).__name__)],
+            code="fit_failed",
         ) from None
     seconds = time.perf_counter() - t0
     gp = gpis.params_.to_dict()
@@ -169,11 +170,10 @@ def _fit(
         and np.isfinite(rho)
         and rho > 0
     ):
-        raise ApiError(
-            422,
-            "fit_failed",
+        raise InvalidRequest(
             "the GPIS fit to these observations is not finite (check their scale)",
             [(f"{prefix}.observations", "non-finite fit")],
+            code="fit_failed",
         )
     observed = obs.observed if isinstance(obs, GridObservations) else None
     fitted = FittedShape(sid, gpis, com, rho, observed)
@@ -234,7 +234,7 @@ class ShapeService:
             return hit
         row = await self.db(self.store.get_shape, sid)
         if row is None:
-            raise ApiError.not_found("shape", sid)
+            raise NotFound("shape", sid)
         return await self._fitted(
             sid, ShapeCreate.model_validate(row.request), row.record, "shape", None
         )
@@ -295,10 +295,10 @@ class ShapeService:
             self._cache.popitem(last=False)
 
     # --------------------------------------------------------------- reads
-    def get(self, sid: str, owner: str) -> ShapeRow:
-        row = self.store.get_shape(sid, owner)
+    async def get(self, sid: str, owner: str) -> ShapeRow:
+        row = await self.db(self.store.get_shape, sid, owner)
         if row is None:
-            raise ApiError.not_found("shape", sid)
+            raise NotFound("shape", sid)
         return row
 
     @staticmethod

@@ -7,12 +7,13 @@ from typing import Annotated
 from fastapi import Depends, Header, Request
 
 from graspbandit.service.auth import Caller, require_caller
-from graspbandit.service.errors import ApiError
+from graspbandit.service.errors import HTTPProblem
 from graspbandit.service.jobs import JobManager
+from graspbandit.service.reads import JobReads
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
 
-__all__ = ["CallerDep", "IdempotencyKey", "JobsDep", "SettingsDep", "ShapesDep"]
+__all__ = ["CallerDep", "IdempotencyKey", "JobsDep", "ReadsDep", "SettingsDep", "ShapesDep"]
 
 
 def get_settings(request: Request) -> Settings:
@@ -21,6 +22,10 @@ def get_settings(request: Request) -> Settings:
 
 def get_jobs(request: Request) -> JobManager:
     return request.app.state.jobs
+
+
+def get_reads(request: Request) -> JobReads:
+    return request.app.state.reads
 
 
 def get_shapes(request: Request) -> ShapeService:
@@ -40,7 +45,7 @@ def idempotency_key(
         return None
     key = key.strip()
     if not 1 <= len(key) <= 255 or not key.isprintable():
-        raise ApiError(
+        raise HTTPProblem(
             422,
             "invalid_request",
             "Idempotency-Key: 1 to 255 printable characters",
@@ -51,6 +56,7 @@ def idempotency_key(
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 JobsDep = Annotated[JobManager, Depends(get_jobs)]
+ReadsDep = Annotated[JobReads, Depends(get_reads)]
 ShapesDep = Annotated[ShapeService, Depends(get_shapes)]
 CallerDep = Annotated[Caller, Depends(require_caller)]
 IdempotencyKey = Annotated[str | None, Depends(idempotency_key)]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import JSONResponse
 
@@ -13,6 +15,8 @@ from graspbandit.service.policies import DEFAULT_POLICY, policy_names
 from graspbandit.service.routes.deps import CallerDep, SettingsDep
 
 router = APIRouter(tags=["health"])
+
+log = logging.getLogger(__name__)
 
 
 @router.get("/healthz", response_model=HealthOut, summary="The process is up")
@@ -50,7 +54,15 @@ async def readyz(request: Request) -> Response:
     summary="Prometheus metrics",
 )
 async def metrics(request: Request) -> Response:
-    return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
+    state = request.app.state
+    store, db = getattr(state, "store", None), getattr(state, "db", None)
+    if store is not None and db is not None:  # counted on the store's thread, not here
+        try:
+            state.job_counts = await db(store.count_jobs_by_status)
+        except Exception as exc:  # a closed store must not break the scrape
+            log.warning("could not count the stored jobs for /metrics: %s", exc)
+            state.job_counts = {}
+    return Response(state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
 
 @router.get(

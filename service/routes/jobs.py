@@ -9,11 +9,12 @@ from fastapi import APIRouter, Depends, Path, Query, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from graspbandit.client.models import ArmsOut, ErrorBody, JobCreate, JobList, JobOut, JobStatus
-from graspbandit.service.errors import ERROR_RESPONSES, ApiError
+from graspbandit.service.errors import ERROR_RESPONSES, HTTPProblem
 from graspbandit.service.routes.deps import (
     CallerDep,
     IdempotencyKey,
     JobsDep,
+    ReadsDep,
     SettingsDep,
 )
 
@@ -22,9 +23,9 @@ router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
 JobId = Annotated[str, Path(min_length=1, max_length=128, description="a job id")]
 
 
-def _own_job(job_id: JobId, caller: CallerDep, jobs: JobsDep) -> str:
+async def _own_job(job_id: JobId, caller: CallerDep, reads: ReadsDep) -> str:
     """404 before a stream starts for a job that does not exist or is another key's."""
-    jobs.job_out(job_id, caller.owner)
+    await reads.row(job_id, caller.owner)
     return job_id
 
 
@@ -44,6 +45,7 @@ async def submit_job(
     response: Response,
     caller: CallerDep,
     jobs: JobsDep,
+    reads: ReadsDep,
     idempotency_key: IdempotencyKey,
 ) -> JobOut:
     """Returns the job (``queued``) at once; poll it, stream its events or wait
@@ -51,13 +53,13 @@ async def submit_job(
     the job the first one made."""
     row = await jobs.submit(caller.owner, body, idempotency_key)
     response.headers["Location"] = f"/v1/jobs/{row.id}"
-    return jobs.job_out(row.id, caller.owner)
+    return await reads.job_out(row.id, caller.owner)
 
 
 @router.get("", response_model=JobList, summary="The caller's jobs, newest first")
 async def list_jobs(
     caller: CallerDep,
-    jobs: JobsDep,
+    reads: ReadsDep,
     settings: SettingsDep,
     limit: Annotated[int, Query(ge=1, le=1000)] = 20,
     cursor: Annotated[
@@ -66,24 +68,24 @@ async def list_jobs(
     status: JobStatus | None = None,
 ) -> JobList:
     if limit > settings.max_page_size:
-        raise ApiError.limit(422, "query.limit", f"at most {settings.max_page_size} per page")
-    items, nxt = jobs.list(caller.owner, limit=limit, cursor=cursor, status=status)
+        raise HTTPProblem.limit(422, "query.limit", f"at most {settings.max_page_size} per page")
+    items, nxt = await reads.list(caller.owner, limit=limit, cursor=cursor, status=status)
     return JobList(items=items, next_cursor=nxt)
 
 
 @router.get("/{job_id}", response_model=JobOut, summary="The anytime result of a job")
-async def get_job(job_id: JobId, caller: CallerDep, jobs: JobsDep) -> JobOut:
-    return jobs.job_out(job_id, caller.owner)
+async def get_job(job_id: JobId, caller: CallerDep, reads: ReadsDep) -> JobOut:
+    return await reads.job_out(job_id, caller.owner)
 
 
 @router.get("/{job_id}/arms", response_model=ArmsOut, summary="Every arm's statistics")
 async def get_arms(
     job_id: JobId,
     caller: CallerDep,
-    jobs: JobsDep,
+    reads: ReadsDep,
     lines: Annotated[bool, Query(description="include each grasp plan's lines")] = False,
 ) -> ArmsOut:
-    return jobs.arms(job_id, caller.owner, include_lines=lines)
+    return await reads.arms(job_id, caller.owner, include_lines=lines)
 
 
 @router.get(
@@ -98,14 +100,16 @@ async def get_arms(
     },
 )
 async def job_events(
-    job_id: Annotated[str, Depends(_own_job)], caller: CallerDep, jobs: JobsDep
+    job_id: Annotated[str, Depends(_own_job)], caller: CallerDep, reads: ReadsDep
 ) -> AsyncIterator[ServerSentEvent]:
-    async for kind, out in jobs.events(job_id, caller.owner):
+    async for kind, out in reads.events(job_id, caller.owner):
         yield ServerSentEvent(data=out, event=kind, id=str(out.samples))
 
 
 @router.delete("/{job_id}", response_model=JobOut, summary="Cancel a job")
-async def cancel_job(job_id: JobId, caller: CallerDep, jobs: JobsDep) -> JobOut:
+async def cancel_job(job_id: JobId, caller: CallerDep, jobs: JobsDep, reads: ReadsDep) -> JobOut:
     """Stops the job (``cancelled``, its anytime answer kept); a job that has
     already stopped is returned unchanged."""
-    return await jobs.cancel(job_id, caller.owner)
+    await reads.row(job_id, caller.owner)
+    await jobs.cancel(job_id, caller.owner)
+    return await reads.job_out(job_id, caller.owner)

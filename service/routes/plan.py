@@ -6,7 +6,7 @@ from fastapi import APIRouter
 
 from graspbandit.client.models import ErrorBody, JobCreate, JobOut
 from graspbandit.service.errors import ERROR_RESPONSES
-from graspbandit.service.routes.deps import CallerDep, IdempotencyKey, JobsDep
+from graspbandit.service.routes.deps import CallerDep, IdempotencyKey, JobsDep, ReadsDep
 
 router = APIRouter(prefix="/v1", tags=["plan"], responses=ERROR_RESPONSES)
 
@@ -22,10 +22,14 @@ router = APIRouter(prefix="/v1", tags=["plan"], responses=ERROR_RESPONSES)
     },
 )
 async def plan(
-    body: JobCreate, caller: CallerDep, jobs: JobsDep, idempotency_key: IdempotencyKey
+    body: JobCreate,
+    caller: CallerDep,
+    jobs: JobsDep,
+    reads: ReadsDep,
+    idempotency_key: IdempotencyKey,
 ) -> JobOut:
     """The same body as ``POST /v1/jobs``; blocks until the job stops (its
     deadline, budget or confidence target) and returns the final result."""
     row = await jobs.submit(caller.owner, body, idempotency_key)
     await jobs.wait(row.id)
-    return jobs.job_out(row.id, caller.owner)
+    return await reads.job_out(row.id, caller.owner)

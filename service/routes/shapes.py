@@ -10,8 +10,8 @@ from pydantic import TypeAdapter
 from pydantic import ValidationError as PydanticValidationError
 
 from graspbandit.client.models import GraspIn, ShapeCreate, ShapeOut
-from graspbandit.service.errors import ERROR_RESPONSES, ApiError, format_loc
-from graspbandit.service.routes.deps import CallerDep, JobsDep, SettingsDep, ShapesDep
+from graspbandit.service.errors import ERROR_RESPONSES, HTTPProblem, format_loc
+from graspbandit.service.routes.deps import CallerDep, ReadsDep, SettingsDep, ShapesDep
 
 router = APIRouter(prefix="/v1/shapes", tags=["shapes"], responses=ERROR_RESPONSES)
 
@@ -50,7 +50,7 @@ async def create_shape(
 
 @router.get("/{shape_id}", response_model=ShapeOut, summary="A fitted shape")
 async def get_shape(shape_id: ShapeId, caller: CallerDep, shapes: ShapesDep) -> ShapeOut:
-    return shapes.to_out(shapes.get(shape_id, caller.owner), cached=True)
+    return shapes.to_out(await shapes.get(shape_id, caller.owner), cached=True)
 
 
 @router.get(
@@ -63,7 +63,7 @@ async def shape_image(
     shape_id: ShapeId,
     caller: CallerDep,
     shapes: ShapesDep,
-    jobs: JobsDep,
+    reads: ReadsDep,
     settings: SettingsDep,
     job: Annotated[
         str | None, Query(max_length=128, description="draw this job's top grasps")
@@ -82,13 +82,13 @@ async def shape_image(
     """The posterior mean surface and its zero level set, a spread of sampled
     outlines, the unobserved cells, the centre of mass and optional grasps
     (the first drawn as the recommendation)."""
-    shapes.get(shape_id, caller.owner)
+    await shapes.get(shape_id, caller.owner)
     plans: list[np.ndarray] = []
     labels: list[str] = []
     if job is not None:
-        out = jobs.job_out(job, caller.owner)
+        out = await reads.job_out(job, caller.owner)
         if out.shape_id != shape_id:
-            raise ApiError(
+            raise HTTPProblem(
                 422,
                 "invalid_request",
                 f"job {job} is not on shape {shape_id}",
@@ -104,11 +104,11 @@ async def shape_image(
         except PydanticValidationError as exc:
             err = exc.errors()[0]
             loc = format_loc(("query", "grasps", *err["loc"]))
-            raise ApiError(
+            raise HTTPProblem(
                 422, "invalid_request", f"{loc}: {err['msg']}", [(loc, err["msg"])]
             ) from None
         if len(extra) > MAX_DRAWN_GRASPS:
-            raise ApiError.limit(
+            raise HTTPProblem.limit(
                 422, "query.grasps", f"at most {MAX_DRAWN_GRASPS} grasps are drawn"
             )
         for i, g in enumerate(extra):

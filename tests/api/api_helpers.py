@@ -200,7 +200,7 @@ class GatedBackend:
     fail: str | None = None
 
     def __init__(self, settings: Settings) -> None:
-        from graspbandit.service.jobs import LocalBackend
+        from graspbandit.service.backends import LocalBackend
 
         self.inner = LocalBackend(settings)
 

@@ -11,15 +11,15 @@ import httpx
 import pytest
 from api_helpers import GatedBackend, job_body, serve, settings, shape_body
 
-from graspbandit.service import jobs
-from graspbandit.service.jobs import SamplerBackend, load_backend
+from graspbandit.service import backends
+from graspbandit.service.backends import SamplerBackend, load_backend
 from graspbandit.service.policies import DEFAULT_POLICY, policy_names
 from graspbandit.service.settings import Settings
 
 
 @pytest.fixture
 def gated(monkeypatch: pytest.MonkeyPatch) -> type[GatedBackend]:
-    monkeypatch.setitem(jobs.SAMPLER_BACKENDS, "local", "api_helpers:GatedBackend")
+    monkeypatch.setitem(backends.SAMPLER_BACKENDS, "local", "api_helpers:GatedBackend")
     GatedBackend.gate, GatedBackend.fail = asyncio.Event(), None
     return GatedBackend
 
@@ -62,7 +62,7 @@ async def test_a_sampler_that_fails_to_start(tmp_path, gated) -> None:
 def test_backends_load_on_demand() -> None:
     backend = load_backend(Settings(db=":memory:", sampler="local"))
     assert isinstance(backend, SamplerBackend) and backend.name == "local"
-    assert jobs.SAMPLER_BACKENDS["ray"] == "graspbandit.service.jobs:RayBackend"
+    assert backends.SAMPLER_BACKENDS["ray"] == "graspbandit.service.backends:RayBackend"
     ray = load_backend(Settings(db=":memory:", sampler="ray"))
     assert ray.name == "ray" and not ray.ready  # nothing started (Ray is imported by start())
 

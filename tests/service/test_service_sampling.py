@@ -141,7 +141,7 @@ async def test_local_sampler_over_the_numerical_core(grasp_evaluator) -> None:
 async def test_the_local_backend_fixes_its_heap_thresholds_unless_told_not_to() -> None:
     import ctypes.util
 
-    from graspbandit.service.jobs import LocalBackend
+    from graspbandit.service.backends import LocalBackend
     from graspbandit.service.settings import Settings
 
     libc = ctypes.util.find_library("c")
