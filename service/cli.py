@@ -42,14 +42,6 @@ __all__ = ["background_server", "build_parser", "main"]
 log = logging.getLogger("graspbandit")
 
 
-def _progress(done: int, total: int, width: int = 30) -> None:
-    filled = int(width * done / max(total, 1))
-    sys.stderr.write(f"\r  sampling [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
-    sys.stderr.flush()
-    if done >= total:
-        sys.stderr.write("\n")
-
-
 class ProgressBar:
     """A one-line progress bar on stderr with the anytime best grasp.
 
@@ -73,11 +65,12 @@ class ProgressBar:
             parts.append(snap.elapsed_s / self.deadline_s)
         return 1.0 if snap.done else min(1.0, max(parts))
 
-    def line(self, snap: JobOut) -> str:
-        f = self.fraction(snap)
+    def bar(self, f: float) -> str:
         filled = round(self.width * f)
-        text = (
-            f"  [{'#' * filled}{'.' * (self.width - filled)}] {100 * f:3.0f}%  "
+        return f"  [{'#' * filled}{'.' * (self.width - filled)}] {100 * f:3.0f}%  "
+
+    def line(self, snap: JobOut) -> str:
+        text = self.bar(self.fraction(snap)) + (
             f"{snap.samples:>9,} samples  {snap.elapsed_s:5.1f} s  {snap.status:<9}"
         )
         if snap.active is not None:
@@ -88,14 +81,23 @@ class ProgressBar:
         return text
 
     def update(self, snap: JobOut) -> None:
+        """Draw a job's anytime answer."""
+        self.draw(self.fraction(snap), self.line(snap), snap.done)
+
+    def advance(self, done: int, total: int) -> None:
+        """Draw ``done`` of ``total`` samples (``demo --offline``, no job)."""
+        f = min(1.0, done / max(total, 1))
+        self.draw(f, self.bar(f) + f"{done:>9,} / {total:,} samples", done >= total)
+
+    def draw(self, fraction: float, line: str, done: bool) -> None:
         if self.tty:
-            self.stream.write("\r" + self.line(snap) + ("\n" if snap.done else ""))
+            self.stream.write("\r" + line + ("\n" if done else ""))
         else:
-            tenth = int(10 * self.fraction(snap))
-            if tenth == self._tenth and not snap.done:
+            tenth = int(10 * fraction)
+            if tenth == self._tenth and not done:
                 return
             self._tenth = tenth
-            self.stream.write(self.line(snap) + "\n")
+            self.stream.write(line + "\n")
         self.stream.flush()
 
 
@@ -131,6 +133,7 @@ def demo_offline(args: argparse.Namespace) -> int:
     sq = np.zeros(args.grasps)
     step = max(1, args.samples // 20)
     done = 0
+    bar = ProgressBar(args.samples, None)
     t1 = time.perf_counter()
     while done < args.samples:
         k = min(step, args.samples - done)
@@ -138,7 +141,7 @@ def demo_offline(args: argparse.Namespace) -> int:
         sums += q.sum(1)
         sq += (q**2).sum(1)
         done += k
-        _progress(done, args.samples)
+        bar.advance(done, args.samples)
     t_sample = time.perf_counter() - t1
     mean = sums / done
     se = np.sqrt(np.maximum(sq / done - mean**2, 0) / done)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, SecretStr, field_validator
@@ -188,11 +187,6 @@ class Settings(BaseSettings):
         if any(len(k.get_secret_value()) < 8 for k in value):
             raise ValueError("API keys need at least 8 characters")
         return value
-
-    @property
-    def db_path(self) -> Path | None:
-        """The store file, or None for an in-memory store."""
-        return None if self.db == ":memory:" else Path(self.db)
 
     @property
     def auth_enabled(self) -> bool:

@@ -70,8 +70,13 @@ def test_demo_offline_uses_the_core_alone(tmp_path: Path, capsys) -> None:
         ]
     )
     assert rc == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "best grasp #" in out and "in-process" not in out
+    # The one progress bar of the CLI: off a terminal, a line per tenth, ending at 100 %.
+    bars = captured.err.strip().splitlines()
+    assert 1 <= len(bars) <= 11 and bars[-1].endswith("60 / 60 samples"), bars
+    assert "100%" in bars[-1]
     result = json.loads((tmp_path / "loofa.json").read_text())
     assert result["best"]["index"] == result["top"][0]["index"]
     assert result["best"]["ci"][0] <= result["best"]["mean"] <= result["best"]["ci"][1]
