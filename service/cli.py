@@ -421,13 +421,14 @@ def demo(args: argparse.Namespace) -> int:
 def plan(args: argparse.Namespace) -> int:
     """``graspbandit plan FILE``: POST a JobCreate JSON to ``/v1/plan``; print the result."""
     from graspbandit.client import Client, JobCreate
+    from graspbandit.client.models import JobStatus
 
     text = sys.stdin.read() if args.file == "-" else Path(args.file).read_text()
     body = JobCreate.model_validate_json(text)
     with Client(args.url, api_key=args.api_key, retries=args.retries) as client:
         result = client.plan(body, **({} if args.timeout is None else {"timeout": args.timeout}))
     print(result.model_dump_json(indent=2))
-    return 0 if result.status == "done" else 1
+    return 0 if result.status == JobStatus.DONE else 1
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -29,6 +29,8 @@ from prometheus_client.exposition import generate_latest
 from prometheus_client.registry import Collector
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from graspbandit.client.models import JobStatus
+
 log = logging.getLogger(__name__)
 
 __all__ = ["CONTENT_TYPE_LATEST", "Metrics", "MetricsMiddleware"]
@@ -67,7 +69,7 @@ class _StoreCollector(Collector):
         except Exception:  # a closed store must not break the scrape
             log.warning("could not count the stored jobs", exc_info=True)
             counts = {}
-        for status in ("queued", "running", "done", "failed", "cancelled"):
+        for status in JobStatus:
             fam.add_metric([status], counts.get(status, 0))
         yield fam
 
