@@ -260,9 +260,9 @@ def _embedded_settings(db: Path) -> Settings:
 def serve(args: argparse.Namespace) -> int:
     """``graspbandit serve``: the API server in the foreground until interrupted.
 
-    Pulls run on a Ray pool (a local Ray, or ``--ray-address``), unless
-    ``--sampler local`` or ``GRASPBANDIT_SAMPLER`` says otherwise; the other
-    settings come from the environment (``GRASPBANDIT_*``).
+    Pulls run on a Ray pool (a local Ray, or ``--ray-address``), the default of
+    ``Settings.sampler``, unless ``--sampler local`` or ``GRASPBANDIT_SAMPLER``
+    says otherwise; the other settings come from the environment (``GRASPBANDIT_*``).
     """
     from graspbandit.service.app import run_server
     from graspbandit.service.settings import Settings
@@ -270,7 +270,7 @@ def serve(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {}
     if args.sampler is not None:
         overrides["sampler"] = args.sampler
-    elif args.ray_address is not None or "GRASPBANDIT_SAMPLER" not in os.environ:
+    elif args.ray_address is not None:  # joining a cluster means sampling on it
         overrides["sampler"] = "ray"
     if args.ray_address is not None:
         overrides["ray_address"] = args.ray_address

@@ -59,7 +59,9 @@ class Settings(BaseSettings):
 
     # ----------------------------------------------------------- sampling
     sampler: Literal["local", "ray"] = Field(
-        default="local", description="where pulls run: in-process threads or the Ray pool"
+        default="ray",
+        description="where pulls run: the Ray pool (a local Ray unless ray_address is set) "
+        "or in-process threads ('local': the demo's and the tests' choice)",
     )
     ray_address: str | None = Field(
         default=None, description="Ray cluster to join (None: start a local one)"

@@ -95,6 +95,7 @@ def job_body(shape: dict[str, Any], **fields: Any) -> dict[str, Any]:
 def settings(tmp_path: Path, **overrides: Any) -> Settings:
     base: dict[str, Any] = {
         "db": str(tmp_path / "graspbandit.db"),
+        "sampler": "local",
         "checkpoint_interval_s": 0.2,
         "snapshot_interval_s": 0.05,
     }

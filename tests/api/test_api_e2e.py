@@ -28,6 +28,7 @@ def server_env(tmp_path: Path, **extra: str) -> dict[str, str]:
     return {
         "GRASPBANDIT_DB": str(tmp_path / "graspbandit.db"),
         "GRASPBANDIT_API_KEYS": KEY,
+        "GRASPBANDIT_SAMPLER": "local",
         "GRASPBANDIT_CHECKPOINT_INTERVAL_S": "0.2",
         **extra,
     }

@@ -137,7 +137,7 @@ async def test_local_backend_rewards_equal_the_local_sampler(ellipse_gpis) -> No
     reference = await LocalSampler(GraspEvaluator(ellipse_gpis, plans)).sample(
         arms, counts, batch_seed(3, 1)
     )
-    backend = load_backend(Settings(db=":memory:"))
+    backend = load_backend(Settings(db=":memory:", sampler="local"))
     await backend.start()
     try:
         sampler = backend.sampler(GraspEvaluator(ellipse_gpis, plans), job_id="j")
