@@ -115,11 +115,6 @@ class HTTPProblem(StarletteHTTPException):
         )
 
     @classmethod
-    def not_found(cls, what: str, ident: str, field: str | None = None) -> HTTPProblem:
-        details = [(field, f"no {what} {ident!r}")] if field else []
-        return cls(404, f"{what}_not_found", f"no {what} {ident!r}", details)
-
-    @classmethod
     def limit(cls, status: int, field: str, reason: str) -> HTTPProblem:
         return cls(status, "limit_exceeded", f"{field}: {reason}", [(field, reason)])
 

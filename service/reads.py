@@ -104,17 +104,6 @@ class JobReads:
                 plans = [np.asarray(p) for p in full.plans]
         return arms_out(row, table, samples, plans if include_lines else None)
 
-    async def plans_of(self, job_id: str, owner: str) -> list[np.ndarray] | None:
-        """The job's grasp plans (None before they are generated)."""
-        await self.row(job_id, owner)
-        live = self.jobs.live.get(job_id)
-        if live is not None and live.plans is not None:
-            return live.plans
-        full = await self.db(self.store.get_job, job_id)
-        if full is None or full.plans is None:
-            return None
-        return [np.asarray(p, dtype=float) for p in full.plans]
-
     async def events(self, job_id: str, owner: str) -> AsyncIterator[tuple[str, JobOut]]:
         """``("snapshot", job)`` while the job runs, then one ``("end", job)``."""
         first = await self.job_out(job_id, owner)
