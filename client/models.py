@@ -64,6 +64,10 @@ class JobStatus(StrEnum):
     FAILED = "failed"
     CANCELLED = "cancelled"
 
+    def __repr__(self) -> str:
+        # As the plain string it was: reprs and messages that show a status stay the same.
+        return repr(self.value)
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(allow_inf_nan=False, extra="forbid")
