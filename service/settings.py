@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, SecretStr, field_validator
@@ -60,7 +59,9 @@ class Settings(BaseSettings):
 
     # ----------------------------------------------------------- sampling
     sampler: Literal["local", "ray"] = Field(
-        default="local", description="where pulls run: in-process threads or the Ray pool"
+        default="ray",
+        description="where pulls run: the Ray pool (a local Ray unless ray_address is set) "
+        "or in-process threads ('local': the demo's and the tests' choice)",
     )
     ray_address: str | None = Field(
         default=None, description="Ray cluster to join (None: start a local one)"
@@ -188,11 +189,6 @@ class Settings(BaseSettings):
         if any(len(k.get_secret_value()) < 8 for k in value):
             raise ValueError("API keys need at least 8 characters")
         return value
-
-    @property
-    def db_path(self) -> Path | None:
-        """The store file, or None for an in-memory store."""
-        return None if self.db == ":memory:" else Path(self.db)
 
     @property
     def auth_enabled(self) -> bool:
