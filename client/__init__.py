@@ -10,7 +10,7 @@ Imports only numpy, pydantic and httpx: no Ray, SciPy, FastAPI or matplotlib.
 * :mod:`graspbandit.client.helpers` — observations from masks and point clouds,
   random grasp plans.
 * :mod:`graspbandit.api` — the API v1 wire models, shared with the server and
-  re-exported here (also as :mod:`graspbandit.client.models`).
+  re-exported here.
 """
 
 from httpx import Timeout

@@ -36,7 +36,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from graspbandit.client.models import JobCreate
+from graspbandit.api import JobCreate
 from graspbandit.service.faults import (
     InvalidRequest,
     LimitExceeded,

@@ -20,7 +20,7 @@ from fastapi import FastAPI
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from graspbandit.client.models import ErrorBody, ErrorDetail
+from graspbandit.api import ErrorBody, ErrorDetail
 from graspbandit.service import routes
 from graspbandit.service.auth import check_bind, hash_key
 from graspbandit.service.backends import load_backend

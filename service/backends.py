@@ -26,7 +26,7 @@ from graspbandit.service.metrics import Metrics
 from graspbandit.service.sampling import LocalSampler, Sampler
 from graspbandit.service.settings import Settings
 from graspbandit.workers.evaluator import GraspEvaluator
-from graspbandit.workers.heap import heap_thresholds, keep_freed_memory
+from graspbandit.workers.heap import keep_freed_memory
 
 __all__ = [
     "SAMPLER_BACKENDS",
@@ -179,7 +179,7 @@ class LocalBackend:
 
     The pool (``local_workers`` threads, default one per CPU) is the backend's
     own, so sampling never queues behind store writes or shape fits. Starting
-    it fixes this process's glibc heap thresholds (``heap_trim_mb``,
+    it fixes this process's glibc heap thresholds (the pool's ``heap_trim_mb``,
     ``heap_mmap_mb``; :mod:`graspbandit.workers.heap`), as the Ray actors do,
     so freed sampling buffers are reused rather than faulted in again.
     """
@@ -189,7 +189,7 @@ class LocalBackend:
     def __init__(self, settings: Settings) -> None:
         self.threads = settings.local_threads
         self.workers = settings.local_workers or os.cpu_count() or 1
-        self.heap_mb = heap_thresholds(settings.heap_trim_mb, settings.heap_mmap_mb)
+        self.heap_mb = settings.pool.heap_thresholds_mb
         self.heap_kept = False
         self._executor: ThreadPoolExecutor | None = None
         self._locks: weakref.WeakKeyDictionary[GraspEvaluator, threading.Lock] = (
@@ -247,13 +247,11 @@ class RayBackend:
         self.pool: Any = None
 
     async def start(self) -> None:
-        from graspbandit.workers.pool import PoolSettings, SamplerPool
+        from graspbandit.workers.pool import SamplerPool
 
-        pool_settings = (
-            PoolSettings(address=self.settings.ray_address)
-            if self.settings.ray_address
-            else PoolSettings()
-        )
+        pool_settings = self.settings.pool
+        if self.settings.ray_address:
+            pool_settings = pool_settings.model_copy(update={"address": self.settings.ray_address})
         self.pool = await asyncio.to_thread(SamplerPool, pool_settings)
 
     async def close(self) -> None:

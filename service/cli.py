@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from graspbandit.client import JobOut
+    from graspbandit.api import JobOut
     from graspbandit.service.settings import Settings
 
 __all__ = ["background_server", "build_parser", "main"]
@@ -103,7 +103,7 @@ class ProgressBar:
 
 def demo_offline(args: argparse.Namespace) -> int:
     """``demo --offline``: fit, sample and rank one bundled object with the core alone."""
-    from graspbandit.workers.candidates import random_grasp_plans
+    from graspbandit.api.grasps import random_grasps
     from graspbandit.workers.evaluator import GraspEvaluator
     from graspbandit.workers.gpis import GPIS
     from graspbandit.workers.mass import mass_properties
@@ -120,7 +120,7 @@ def demo_offline(args: argparse.Namespace) -> int:
         f"object {obj.name} ({args.n}x{args.n}, {int(obj.observations.observed.sum())} "
         f"observed cells): GPIS fitted in {t_fit:.2f} s"
     )
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, args.grasps, rng)
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, args.grasps, rng)
     ev = GraspEvaluator(
         gpis,
         list(plans),
@@ -420,8 +420,8 @@ def demo(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------- planning
 def plan(args: argparse.Namespace) -> int:
     """``graspbandit plan FILE``: POST a JobCreate JSON to ``/v1/plan``; print the result."""
-    from graspbandit.client import Client, JobCreate
-    from graspbandit.client.models import JobStatus
+    from graspbandit.api import JobCreate, JobStatus
+    from graspbandit.client import Client
 
     text = sys.stdin.read() if args.file == "-" else Path(args.file).read_text()
     body = JobCreate.model_validate_json(text)

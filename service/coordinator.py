@@ -227,10 +227,6 @@ class Answer:
         return d
 
 
-Snapshot = Answer
-"""Transitional alias for ``service/jobs.py``. TODO(#13 merge): delete with its last use."""
-
-
 class Subscription:
     """A subscriber's view of a job: an async iterator over answers, latest only.
 
@@ -544,7 +540,7 @@ class Coordinator:
         cfg = self.config
         if cfg.max_batch_size is None:
             return cfg.batch_size
-        preferred = getattr(self.sampler, "preferred_batch_size", None)
+        preferred = self.sampler.preferred_batch_size
         if preferred is None:
             return cfg.batch_size
         return min(cfg.max_batch_size, max(cfg.batch_size, int(preferred)))

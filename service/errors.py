@@ -1,4 +1,4 @@
-"""JSON errors: every 4xx/5xx body is an :class:`~graspbandit.client.models.ErrorBody`.
+"""JSON errors: every 4xx/5xx body is an :class:`~graspbandit.api.ErrorBody`.
 
 One handler set maps
 
@@ -29,7 +29,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from graspbandit.client.models import ErrorBody, ErrorDetail
+from graspbandit.api import ErrorBody, ErrorDetail
 from graspbandit.service.faults import (
     InvalidRequest,
     JobConflict,

@@ -3,7 +3,7 @@
 Raised below the routes (admission, the job manager, shapes, auth) so that
 they can be reused by a CLI, a test or a second front end;
 :mod:`graspbandit.service.errors` is the one place that maps each to an
-HTTP status, an :class:`~graspbandit.client.models.ErrorBody` and headers.
+HTTP status, an :class:`~graspbandit.api.ErrorBody` and headers.
 Every fault has a stable ``code``, a ``message`` and ``details``, a list of
 ``(field, reason)`` with dotted request fields (``body.grasps[3].lines``).
 """

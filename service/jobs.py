@@ -35,14 +35,15 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.client.models import JobCreate, JobStatus, ShapeRef
+from graspbandit.api import JobCreate, JobStatus, ShapeRef
+from graspbandit.api.grasps import random_grasps
 from graspbandit.service import admission
 from graspbandit.service.admission import WaitEstimator
 from graspbandit.service.backends import CountingSampler, SamplerBackend
 from graspbandit.service.coordinator import (
+    Answer,
     Coordinator,
     JobConfig,
-    Snapshot,
     StopReason,
     make_job_policy,
 )
@@ -59,7 +60,6 @@ from graspbandit.service.store import (
     StoreThread,
 )
 from graspbandit.service.views import answer_fields, arms_table
-from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.errors import GraspBanditError
 from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
 
@@ -359,7 +359,7 @@ class JobManager:
         if plans is None:
             assert body.generate is not None
             rng = np.random.default_rng(np.random.SeedSequence(body.generate.seed))
-            plans = list(random_grasp_plans(com, rho, body.generate.count, rng))
+            plans = list(random_grasps(com, rho, body.generate.count, rng))
         live.plans = plans
         settings = dict(
             row.settings, center_of_mass=[float(c) for c in com], torque_scale=float(rho)
@@ -446,7 +446,7 @@ class JobManager:
             except sqlite3.Error as exc:  # e.g. a full disk: keep sampling, retry next time
                 log.warning("could not checkpoint job %s: %s", live.id, exc)
 
-    async def _finish(self, live: LiveJob, coord: Coordinator, final: Snapshot) -> None:
+    async def _finish(self, live: LiveJob, coord: Coordinator, final: Answer) -> None:
         status = _STATUS_OF_STOP.get(final.stop_reason, JobStatus.DONE)
         fields = answer_fields(final, live.plans, coord.policy.active_)
         result = {"job": fields, "arms": arms_table(coord.policy)}

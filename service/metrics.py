@@ -29,7 +29,7 @@ from prometheus_client.exposition import generate_latest
 from prometheus_client.registry import Collector
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from graspbandit.client.models import JobStatus
+from graspbandit.api import JobStatus
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.client.models import ArmsOut, JobOut
+from graspbandit.api import ArmsOut, JobOut
 from graspbandit.service.faults import InvalidRequest, NotFound
 from graspbandit.service.jobs import JobManager
 from graspbandit.service.store import JobRow, Store, StoreThread

@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from graspbandit.workers.pool.settings import PoolSettings
+
 __all__ = ["Settings"]
 
 _MiB = 1024 * 1024
@@ -72,17 +74,10 @@ class Settings(BaseSettings):
     local_workers: int | None = Field(
         default=None, ge=1, description="sampling threads of the local backend (None: one per CPU)"
     )
-    heap_trim_mb: float = Field(
-        default=64.0,
-        ge=0,
-        description="free heap the local backend's process keeps, MiB "
-        "(glibc; 0 keeps glibc's adaptive threshold)",
-    )
-    heap_mmap_mb: float = Field(
-        default=32.0,
-        ge=0,
-        description="blocks this large get pages of their own, MiB "
-        "(glibc; 0 keeps glibc's adaptive threshold)",
+    pool: PoolSettings = Field(
+        default_factory=PoolSettings,
+        description="the Ray pool's settings (env GRASPBANDIT_RAY_*); its glibc heap "
+        "thresholds (heap_trim_mb, heap_mmap_mb) hold for the local backend's process too",
     )
     default_policy: str | None = Field(
         default=None, description="policy of jobs that name none (None: the engine's default)"

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.client.models import (
+from graspbandit.api import (
     GPSpec,
     GridObservationsIn,
     PointObservationsIn,

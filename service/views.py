@@ -2,7 +2,7 @@
 anytime answer.
 
 The anytime answer of a running job is its coordinator's latest
-:class:`~graspbandit.service.coordinator.Snapshot` as :func:`answer_fields`
+:class:`~graspbandit.service.coordinator.Answer` as :func:`answer_fields`
 (what the store keeps in the row's ``snapshot`` column); a stopped job's is
 the stored one. The per-arm table (``mean``, ``lower``, ``upper``, ``pulls``,
 ``active``: lists of K) comes from the live policy, the stored result, the
@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.client.models import ArmOut, ArmsOut, JobOut
-from graspbandit.service.coordinator import ArmSummary, Snapshot
+from graspbandit.api import ArmOut, ArmsOut, JobOut
+from graspbandit.service.coordinator import Answer, ArmSummary
+from graspbandit.service.policies import arm_table
 from graspbandit.service.store import JobRow
 
 __all__ = [
@@ -41,7 +42,7 @@ def _arm(a: ArmSummary, plans: list[np.ndarray] | None, active: bool = True) -> 
 
 
 def answer_fields(
-    snap: Snapshot, plans: list[np.ndarray] | None, active: np.ndarray | None = None
+    snap: Answer, plans: list[np.ndarray] | None, active: np.ndarray | None = None
 ) -> dict[str, Any]:
     """The anytime part of a :class:`JobOut` from a coordinator's answer.
 
@@ -85,25 +86,12 @@ def job_out(row: JobRow, answer: dict[str, Any] | None = None) -> JobOut:
 
 def arms_table(policy: Any) -> dict[str, list[Any]]:
     """The per-arm table of a live policy."""
-    return {
-        "mean": policy.means_.tolist(),
-        "lower": policy.lower_.tolist(),
-        "upper": policy.upper_.tolist(),
-        "pulls": policy.counts_.tolist(),
-        "active": policy.active_.tolist(),
-    }
+    return policy.arm_table()
 
 
 def checkpoint_arms(checkpoint: dict[str, Any]) -> dict[str, list[Any]]:
-    """The per-arm table of a job's stored checkpoint (its policy's state)."""
-    st = checkpoint["policy"]["state"]
-    return {
-        "mean": st["means"],
-        "lower": st["lower"],
-        "upper": st["upper"],
-        "pulls": st["counts"],
-        "active": st["active"],
-    }
+    """The per-arm table of a job's stored checkpoint (its policy's state, any version)."""
+    return arm_table(checkpoint["policy"])
 
 
 def prior_arms(settings: dict[str, Any]) -> dict[str, list[Any]]:

@@ -53,4 +53,3 @@ def test_the_wheel_ships_the_api_package(tmp_path: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     for module in ("__init__", "models", "grasps"):
         assert f"graspbandit/api/{module}.py" in names
-    assert "graspbandit/client/models/__init__.py" in names  # the re-export

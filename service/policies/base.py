@@ -472,15 +472,6 @@ class Policy(ABC):
         """Sum of squared deviations per arm, shape (K,) (a view of :attr:`stats_`)."""
         return self.stats_.m2
 
-    @property
-    def counts_(self) -> IntArray:
-        """Transitional alias of :attr:`pulls_`, for ``service/jobs.py`` only.
-
-        TODO(#13 merge): delete once ``jobs.py`` (split on branch h13svc) calls
-        :meth:`arm_table` and :func:`arm_table`.
-        """
-        return self.stats_.pulls
-
     def arm_table(self) -> dict[str, list[Any]]:
         """Every arm's ``mean``, ``lower``, ``upper``, ``pulls`` and ``active`` (lists of K)."""
         return {

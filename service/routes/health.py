@@ -7,7 +7,7 @@ import logging
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import JSONResponse
 
-from graspbandit.client.models import HealthOut, ReadyOut, ServerInfo
+from graspbandit.api import HealthOut, ReadyOut, ServerInfo
 from graspbandit.service.auth import require_metrics_access
 from graspbandit.service.errors import ERROR_RESPONSES
 from graspbandit.service.metrics import CONTENT_TYPE_LATEST

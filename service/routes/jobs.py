@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Query, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from graspbandit.client.models import ArmsOut, ErrorBody, JobCreate, JobList, JobOut, JobStatus
+from graspbandit.api import ArmsOut, ErrorBody, JobCreate, JobList, JobOut, JobStatus
 from graspbandit.service.errors import ERROR_RESPONSES, HTTPProblem
 from graspbandit.service.routes.deps import (
     CallerDep,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from graspbandit.client.models import ErrorBody, JobCreate, JobOut
+from graspbandit.api import ErrorBody, JobCreate, JobOut
 from graspbandit.service.errors import ERROR_RESPONSES
 from graspbandit.service.routes.deps import CallerDep, IdempotencyKey, JobsDep, ReadsDep
 

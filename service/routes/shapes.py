@@ -9,7 +9,7 @@ from fastapi import APIRouter, Path, Query, Response
 from pydantic import TypeAdapter
 from pydantic import ValidationError as PydanticValidationError
 
-from graspbandit.client.models import GraspIn, ShapeCreate, ShapeOut
+from graspbandit.api import GraspIn, ShapeCreate, ShapeOut
 from graspbandit.service.errors import ERROR_RESPONSES, HTTPProblem, format_loc
 from graspbandit.service.routes.deps import CallerDep, ReadsDep, SettingsDep, ShapesDep
 

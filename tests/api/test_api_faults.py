@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 from api_helpers import job_body, two_finger_grasps
 
-from graspbandit.client.models import JobCreate
+from graspbandit.api import JobCreate
 from graspbandit.service import admission
 from graspbandit.service.errors import HTTPProblem, status_of
 from graspbandit.service.faults import (

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import ray
 
-from graspbandit.service.coordinator import Coordinator, JobConfig, Snapshot, make_job_policy
+from graspbandit.service.coordinator import Answer, Coordinator, JobConfig, make_job_policy
 from graspbandit.workers.pool import JobSpec, PieceSampler, SamplerPool
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
@@ -28,17 +28,17 @@ async def _run(sampler: object) -> Coordinator:
 
 
 @pytest.fixture(scope="module")
-def reference(spec: JobSpec) -> Snapshot:
+def reference(spec: JobSpec) -> Answer:
     """The fault-free answer, computed in-process with the same pieces and seeds."""
 
-    async def go() -> Snapshot:
+    async def go() -> Answer:
         return await (await _run(PieceSampler(spec))).run()
 
     return asyncio.run(go())
 
 
 async def _wait_busy(
-    pool: SamplerPool, aid: int, job: Coordinator, samples: int, task: asyncio.Future[Snapshot]
+    pool: SamplerPool, aid: int, job: Coordinator, samples: int, task: asyncio.Future[Answer]
 ) -> None:
     """Until the job has ``samples`` and actor ``aid`` has a call out."""
     while job.samples < samples or pool.scheduler.actors[aid].in_flight == 0:
@@ -53,7 +53,7 @@ async def _wait_healthy(pool: SamplerPool, timeout: float = 60.0) -> None:
         await asyncio.sleep(0.05)
 
 
-def _same_answer(got: Snapshot, want: Snapshot) -> None:
+def _same_answer(got: Answer, want: Answer) -> None:
     assert got.samples == want.samples == CONFIG.budget
     assert got.batches == want.batches
     assert got.recommendation == want.recommendation
@@ -62,7 +62,7 @@ def _same_answer(got: Snapshot, want: Snapshot) -> None:
 
 
 async def test_sigkill_of_an_actor_mid_job_changes_nothing_but_time(
-    pool: SamplerPool, spec: JobSpec, reference: Snapshot
+    pool: SamplerPool, spec: JobSpec, reference: Answer
 ) -> None:
     before = pool.stats()
     victim = before.actors[0]
@@ -86,7 +86,7 @@ async def test_sigkill_of_an_actor_mid_job_changes_nothing_but_time(
 
 
 async def test_an_actor_dead_for_good_is_replaced(
-    pool: SamplerPool, spec: JobSpec, reference: Snapshot
+    pool: SamplerPool, spec: JobSpec, reference: Answer
 ) -> None:
     victim = pool.stats().actors[1]
     with pool.open_job(spec) as sampler:

@@ -143,6 +143,7 @@ async def test_the_local_backend_fixes_its_heap_thresholds_unless_told_not_to() 
 
     from graspbandit.service.backends import LocalBackend
     from graspbandit.service.settings import Settings
+    from graspbandit.workers.pool.settings import PoolSettings
 
     libc = ctypes.util.find_library("c")
     glibc = libc is not None and hasattr(ctypes.CDLL(libc), "gnu_get_libc_version")
@@ -153,7 +154,7 @@ async def test_the_local_backend_fixes_its_heap_thresholds_unless_told_not_to() 
         assert backend.heap_kept is glibc
     finally:
         await backend.close()
-    off = LocalBackend(Settings(db=":memory:", heap_trim_mb=0))
+    off = LocalBackend(Settings(db=":memory:", pool=PoolSettings(heap_trim_mb=0)))
     await off.start()
     try:
         assert off.heap_mb is None and off.heap_kept is False

@@ -7,7 +7,7 @@ import pickle
 import numpy as np
 import pytest
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -36,7 +36,7 @@ class Store:
 
 def _spec(gpis: GPIS, seed: int, block_arms: int = 4) -> JobSpec:
     mp = mass_properties(gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 8, np.random.default_rng(seed))
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, 8, np.random.default_rng(seed))
     ev = GraspEvaluator(
         gpis, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
     )
