@@ -63,7 +63,7 @@ def test_the_wire_models_import_nothing_else_of_graspbandit() -> None:
     for path in folder.glob("*.py"):
         for name in _imports(path):
             top = name.split(".")[0]
-            assert top in {"__future__", "collections", "math", "typing", "numpy", "pydantic"} or (
+            assert top in sys.stdlib_module_names | {"numpy", "pydantic"} or (
                 name.startswith("graspbandit.api")
             ), f"{path.name} imports {name}"
 

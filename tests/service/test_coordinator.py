@@ -34,6 +34,7 @@ class SlowSampler:
 
     num_arms = property(lambda self: self.inner.num_arms)
     reward_bound = property(lambda self: self.inner.reward_bound)
+    preferred_batch_size = None  # the Sampler protocol: no preference
 
     async def sample(self, arms, counts, seed):
         try:
