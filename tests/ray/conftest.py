@@ -13,8 +13,10 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import ray  # a dev dependency: a broken install must fail this suite, not skip it
+from ray.cluster_utils import Cluster
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -43,9 +45,6 @@ def one_blas_thread() -> Iterator[None]:
 @pytest.fixture(scope="session")
 def ray_cluster() -> Iterator[object]:
     """A one-node Ray cluster (2 CPUs, 200 MiB object store, no dashboard)."""
-    ray = pytest.importorskip("ray")
-    from ray.cluster_utils import Cluster
-
     cluster = Cluster(
         initialize_head=True,
         head_node_args={
@@ -72,7 +71,7 @@ def pool(ray_cluster: object) -> Iterator[SamplerPool]:
 def evaluator(ellipse_gpis: GPIS) -> GraspEvaluator:
     """48 random two-finger grasp plans on the half-occluded ellipse."""
     mp = mass_properties(ellipse_gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 48, np.random.default_rng(11))
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, 48, np.random.default_rng(11))
     return GraspEvaluator(
         ellipse_gpis, list(plans), center_of_mass=mp.center_of_mass, torque_scale=mp.torque_scale
     )
