@@ -4,7 +4,7 @@ Shared by ``bench/bench_robot.py`` and ``bench/load/robots.py --cold``.
 
 - :func:`make_case`: a new object from a generated family
   (:mod:`graspbandit.workers.objects.families`, seen through the simulated
-  camera) plus ``grasps`` new two-finger grasp plans, all from
+  camera) plus ``grasps`` new two-finger grasp plans (``random_grasps``), all from
   ``(seed, stream, index)``. The plans are placed from the object's true extent
   (centre of its outline, radius of the disc that holds it), as a robot would
   from its segmentation, so a case does not depend on any fit.
@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from graspbandit.api.grasps import random_grasps
 from graspbandit.service.shapes import FIT_SEED
-from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -102,7 +102,7 @@ def make_case(seed: int, stream: str, index: int, grasps: int = 100, n: int = 25
     centre = 0.5 * (loops.min(axis=0) + loops.max(axis=0))
     radius = float(np.max(np.hypot(*(loops - centre).T)))
     rng = np.random.default_rng(ss.spawn(1)[0])
-    plans = random_grasp_plans(centre, radius, grasps, rng)
+    plans = random_grasps(centre, radius, grasps, rng)
     obs = obj.observations
     h = hashlib.sha256()
     for arr in (obs.sdf, obs.observed, obs.noise, plans):

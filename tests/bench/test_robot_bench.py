@@ -22,7 +22,7 @@ from coldcalls import (
 )
 from scipy.spatial import ConvexHull, QhullError
 
-from graspbandit.client.models import JobCreate
+from graspbandit.api.models import JobCreate
 from graspbandit.workers.lines import sample_contacts_joint
 
 REPO = Path(__file__).resolve().parents[2]
