@@ -386,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="gbrobot-") as tmp:
         for name in args.backends.split(","):
             results["runs"].append(run_backend(name, plan, Path(tmp), warm))
+            # every call so far, in case a later backend fails
+            (out / f"{stem}.partial.json").write_text(json.dumps(results, default=str))
     cache = TruthCache(out, args.seed, args.truth_samples)
     truths = {}
     for _, bodies in plan:
@@ -399,6 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     results["loadavg_after"] = os.getloadavg()
     (out / f"{stem}.json").write_text(json.dumps(results, indent=1, default=str))
+    (out / f"{stem}.partial.json").unlink(missing_ok=True)
     write_md(results, out / f"{stem}.md")
     plot(results, out / f"{stem}.png")
     print((out / f"{stem}.md").read_text())
