@@ -171,8 +171,14 @@ class Server:
                     f"server exited {self.proc.returncode}: {self.log.read_text()[-3000:]}"
                 )
             with contextlib.suppress(httpx.TransportError):
-                if httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200:
+                r = httpx.get(f"{self.url}/readyz", timeout=2)
+                if r.status_code == 200:
                     return time.monotonic() - t0
+                detail = r.json().get("detail") if r.status_code == 503 else None
+                if detail and detail != "sampler starting":
+                    # The sampler failed to start (e.g. a local Ray timed out on a
+                    # loaded host): it will not become ready, so stop waiting.
+                    raise RuntimeError(f"server not ready: {detail}")
             if time.monotonic() - t0 > timeout_s:
                 raise TimeoutError(f"server not ready in {timeout_s} s")
             time.sleep(0.1)
