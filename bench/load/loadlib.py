@@ -160,7 +160,11 @@ class Server:
                 start_new_session=True,
                 preexec_fn=_die_with_parent,
             )
-        self.wait_ready(timeout_s)
+        try:
+            self.wait_ready(timeout_s)
+        except BaseException:
+            self.stop()  # a server that will not be ready must not outlive the caller
+            raise
         return time.monotonic() - t0
 
     def wait_ready(self, timeout_s: float = 180.0) -> float:
