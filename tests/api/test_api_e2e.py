@@ -139,7 +139,6 @@ def test_restart_resumes_from_the_checkpoint(tmp_path: Path) -> None:
 
 
 def test_ray_pool_backend(tmp_path: Path) -> None:
-    pytest.importorskip("ray")
     env = server_env(tmp_path, GRASPBANDIT_SAMPLER="ray", GRASPBANDIT_RAY_NUM_ACTORS="2")
     proc = UvicornProcess(env, tmp_path / "server.log").start()
     try:
