@@ -19,6 +19,8 @@ from pydantic import (
     Discriminator,
     Field,
     Tag,
+    ValidationInfo,
+    field_validator,
     model_validator,
 )
 
@@ -30,6 +32,9 @@ __all__ = [
     "Confidence",
     "ErrorBody",
     "ErrorDetail",
+    "FingerNoise",
+    "FrictionNormal",
+    "FrictionUniform",
     "GPSpec",
     "GenerateSpec",
     "GraspIn",
@@ -41,6 +46,7 @@ __all__ = [
     "JobStatus",
     "MeanSpec",
     "PointObservationsIn",
+    "PoseUncertainty",
     "ReadyOut",
     "ServerInfo",
     "ShapeCreate",
@@ -248,6 +254,78 @@ class Confidence(_Model):
     delta: Annotated[float, Field(gt=0, lt=1)] = 0.05
 
 
+class FrictionUniform(_Model):
+    """Friction coefficient ``mu ~ U[low, high]``, drawn per sample."""
+
+    low: Annotated[float, Field(ge=0)]
+    high: Annotated[float, Field(ge=0)]
+
+    @field_validator("high")
+    @classmethod
+    def _ordered(cls, high: float, info: ValidationInfo) -> float:
+        low = info.data.get("low")
+        if low is not None and high < low:
+            raise ValueError(f"must be >= low ({low}), got {high}")
+        return high
+
+
+class FrictionNormal(_Model):
+    """Friction coefficient from a normal(mean, std) truncated to ``[0, max]``, drawn per
+    sample. ``max`` is required when ``std > 0``: the reward bound is ``sqrt(1 + max²)``."""
+
+    mean: Annotated[float, Field(ge=0)]
+    std: Annotated[float, Field(ge=0)]
+    max: Annotated[float, Field(gt=0)] | None = Field(default=None, validate_default=True)
+
+    @field_validator("max")
+    @classmethod
+    def _bounded(cls, top: float | None, info: ValidationInfo) -> float | None:
+        mean, std = info.data.get("mean"), info.data.get("std")
+        if top is None and std is not None and std > 0:
+            raise ValueError("is required: a normal with std > 0 has unbounded support")
+        if top is not None and mean is not None and top < mean:
+            raise ValueError(f"must be >= mean ({mean}), got {top}")
+        return top
+
+
+def _friction_tag(v: Any) -> str:
+    if isinstance(v, dict):
+        return "uniform" if "low" in v or "high" in v else "normal"
+    if isinstance(v, (FrictionUniform, FrictionNormal)):
+        return "uniform" if isinstance(v, FrictionUniform) else "normal"
+    return "value"
+
+
+Friction = Annotated[
+    Annotated[Annotated[float, Field(ge=0)], Tag("value")]
+    | Annotated[FrictionUniform, Tag("uniform")]
+    | Annotated[FrictionNormal, Tag("normal")],
+    Discriminator(_friction_tag),
+]
+
+
+class PoseUncertainty(_Model):
+    """Planar rigid perturbation of the object about its expected centre of mass."""
+
+    translation_std: Annotated[float, Field(ge=0, le=1)] = Field(
+        default=0.0, description="metres per axis"
+    )
+    rotation_std: Annotated[float, Field(ge=0, le=3.2)] = Field(
+        default=0.0, description="radians"
+    )
+
+
+class FingerNoise(_Model):
+    """Where each finger lands, relative to its line of action, drawn per line."""
+
+    lateral_std: Annotated[float, Field(ge=0, le=1)] = Field(
+        default=0.0, description="metres, across the line"
+    )
+    approach_std: Annotated[float, Field(ge=0, le=1)] = Field(
+        default=0.0, description="metres, along the line"
+    )
+
+
 class JobCreate(_Model):
     """``POST /v1/jobs`` and ``POST /v1/plan``."""
 
@@ -262,7 +340,15 @@ class JobCreate(_Model):
     )
     grasps: list[GraspIn] | None = None
     generate: GenerateSpec | None = None
-    friction: Annotated[float, Field(ge=0)] = 0.5
+    friction: Friction = Field(
+        default=0.5, description="mu, or {low, high} (uniform) or {mean, std, max} (normal)"
+    )
+    pose_uncertainty: PoseUncertainty | None = None
+    finger_noise: FingerNoise | None = None
+    perturbation_draws: Annotated[int, Field(ge=1, le=256)] | None = Field(
+        default=None,
+        description="K perturbed copies of each plan under pose or finger noise (default 16)",
+    )
     line_points: Annotated[int, Field(ge=2)] = 50
     center_of_mass: Point | None = None
     torque_scale: Annotated[float, Field(gt=0)] | None = None

@@ -49,6 +49,7 @@ from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import canonical_json
 from graspbandit.workers.errors import ValidationError
 from graspbandit.workers.quality import quality_upper_bound
+from graspbandit.workers.uncertainty import FrictionDist, Perturbation
 
 __all__ = [
     "WaitEstimator",
@@ -61,6 +62,7 @@ __all__ = [
     "policy_args",
     "request_hash",
     "resolve_policy",
+    "resolve_uncertainty",
 ]
 
 
@@ -206,6 +208,27 @@ def policy_args(settings: Settings, body: JobCreate) -> tuple[str, dict[str, Any
     return name, params
 
 
+def resolve_uncertainty(body: JobCreate) -> tuple[FrictionDist, Perturbation | None]:
+    """The job's friction distribution and its pose and finger perturbation (None when
+    the lines stay as planned); the perturbation's copies are seeded by the job's seed."""
+
+    def plain(model: Any) -> Any:
+        return model.model_dump() if hasattr(model, "model_dump") else model
+
+    try:
+        friction = FrictionDist.of(plain(body.friction))
+        perturbation = Perturbation.of(
+            plain(body.pose_uncertainty),
+            plain(body.finger_noise),
+            body.perturbation_draws,
+            seed=body.seed,
+        )
+    except ValidationError as exc:
+        field = f"body.{exc.field}"
+        raise InvalidRequest(f"{field}: {exc.reason}", [(field, exc.reason)]) from None
+    return friction, perturbation
+
+
 def resolve_policy(settings: Settings, body: JobCreate) -> tuple[str, dict[str, Any]]:
     """Validate the policy by building it once; returns its name and full parameters."""
     name, params = policy_args(settings, body)
@@ -220,7 +243,8 @@ def resolve_policy(settings: Settings, body: JobCreate) -> tuple[str, dict[str, 
         probe.setdefault("seed", 0)
         if name == "sequential_halving" and body.budget.samples is not None:
             probe.setdefault("budget", body.budget.samples)
-        policy = make_policy(name, body.num_grasps, quality_upper_bound(body.friction), **probe)
+        bound = quality_upper_bound(resolve_uncertainty(body)[0].upper)
+        policy = make_policy(name, body.num_grasps, bound, **probe)
     except ValidationError as exc:
         raise InvalidRequest(
             f"{_policy_field(exc.field)}: {exc.reason}",
@@ -305,10 +329,15 @@ def job_settings(
     """What a job runs with, resolved at admission and stored with it (``JobOut.settings``)."""
     name, params = policy
     deadline = body.budget.deadline_s or settings.default_deadline_s
+    friction, perturbation = resolve_uncertainty(body)
+    moved = {} if perturbation is None else perturbation.to_dict()
     return {
         "policy": name,
         "policy_params": params,
-        "friction": body.friction,
+        "friction": friction.to_dict(),
+        "pose_uncertainty": moved.get("pose_uncertainty") if body.pose_uncertainty else None,
+        "finger_noise": moved.get("finger_noise") if body.finger_noise else None,
+        "perturbation_draws": moved.get("perturbation_draws"),
         "line_points": body.line_points,
         "center_of_mass": body.center_of_mass,
         "torque_scale": body.torque_scale,
@@ -322,5 +351,5 @@ def job_settings(
         "max_batch_size": max_batch_size(settings, backend, deadline),
         "max_in_flight": settings.max_in_flight,
         "sampler": backend,
-        "reward_bound": quality_upper_bound(body.friction),
+        "reward_bound": quality_upper_bound(friction.upper),
     }

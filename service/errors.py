@@ -57,7 +57,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 # Union tags pydantic puts into locations; they are not request fields.
-_TAGS_AFTER = {"shape": {"inline", "ref"}, "observations": {"grid", "points"}}
+_TAGS_AFTER = {
+    "shape": {"inline", "ref"},
+    "observations": {"grid", "points"},
+    "friction": {"value", "uniform", "normal"},
+}
 
 _CODES = {
     400: "bad_request",

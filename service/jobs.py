@@ -402,11 +402,13 @@ class JobManager:
         rho: float,
     ) -> GraspEvaluator:
         """The arms of a job; an identical grasp set on the same shape reuses its line cache."""
+        friction, perturbation = admission.resolve_uncertainty(body)
         key = (
             fitted.id,
             _plans_digest(plans),
             body.line_points,
-            body.friction,
+            friction,
+            perturbation,
             tuple(float(c) for c in com),
             float(rho),
         )
@@ -417,7 +419,8 @@ class JobManager:
         ev = GraspEvaluator(
             fitted.gpis,
             plans,
-            friction=body.friction,
+            friction=friction,
+            perturbation=perturbation,
             line_points=body.line_points,
             center_of_mass=com,
             torque_scale=rho,

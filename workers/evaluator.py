@@ -25,6 +25,7 @@ from graspbandit.workers.lines import (
 from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.observations import GridObservations, PointObservations, as_finite_array
 from graspbandit.workers.quality import ferrari_canny, quality_upper_bound
+from graspbandit.workers.uncertainty import FrictionDist, Perturbation, sample_copies
 
 __all__ = ["DEFAULT_FRICTION", "GraspEvaluator", "build_evaluator", "validate_plans"]
 
@@ -103,8 +104,8 @@ class GraspEvaluator:
         Fitted GPIS.
     plans : list of ndarray of shape (m_i, 2, 2)
         Grasp plans (validated by :func:`validate_plans`).
-    friction : float
-        Friction coefficient mu ≥ 0.
+    friction : float or FrictionDist or dict
+        Friction coefficient mu ≥ 0, or its distribution (drawn per sample).
     line_points : int
         Points per line of action (SPEC §3).
     center_of_mass : ndarray of shape (2,) or None
@@ -113,6 +114,9 @@ class GraspEvaluator:
         Override of ρ.
     rank_rtol : float
         Eigen truncation of the line covariance (see :mod:`graspbandit.workers.lines`).
+    perturbation : Perturbation or None
+        Pose and finger noise: K perturbed copies of every plan are built and
+        each sample draws one (see :mod:`graspbandit.workers.uncertainty`).
     """
 
     def __init__(
@@ -120,19 +124,21 @@ class GraspEvaluator:
         gpis: GPIS,
         plans: list[np.ndarray],
         *,
-        friction: float = DEFAULT_FRICTION,
+        friction: float | FrictionDist | dict[str, Any] = DEFAULT_FRICTION,
         line_points: int = DEFAULT_LINE_POINTS,
         center_of_mass: np.ndarray | None = None,
         torque_scale: float | None = None,
         rank_rtol: float = 1e-10,
+        perturbation: Perturbation | None = None,
     ) -> None:
-        if not np.isfinite(friction) or friction < 0:
-            raise ValidationError("friction", f"must be a finite value >= 0, got {friction}")
+        self.friction_dist = FrictionDist.of(friction)
         if line_points < 2:
             raise ValidationError("line_points", f"must be at least 2, got {line_points}")
         self.gpis = gpis
         self.plans = plans
-        self.friction = float(friction)
+        # A number stays a number (what the pool's spec and older callers read).
+        self.friction = self.friction_dist.low if self.friction_dist.fixed else self.friction_dist
+        self.perturbation = perturbation
         self.line_points = int(line_points)
         self.rank_rtol = rank_rtol
         if center_of_mass is None or torque_scale is None:
@@ -149,6 +155,13 @@ class GraspEvaluator:
         self.arm_lines = [len(p) for p in plans]
         self.line_start = np.concatenate([[0], np.cumsum(self.arm_lines)[:-1]]).astype(np.intp)
         self.lines = np.concatenate(plans, axis=0)  # (total_lines, 2, 2)
+        # Line id k·total + l is copy k of line l; without perturbation K = 1, copy 0 = the plan.
+        self.copies = 1 if perturbation is None else perturbation.draws
+        self.setup_lines = (
+            self.lines
+            if perturbation is None
+            else perturbation.copies(self.lines, self.arm_lines, com).reshape(-1, 2, 2)
+        )
         self.cache = LineCache()
 
     @property
@@ -157,8 +170,8 @@ class GraspEvaluator:
 
     @property
     def reward_bound(self) -> float:
-        """A-priori upper bound of any reward, ``sqrt(1 + mu²)`` (SPEC §5)."""
-        return quality_upper_bound(self.friction)
+        """A-priori upper bound of any reward, ``sqrt(1 + mu_max²)`` (SPEC §5)."""
+        return quality_upper_bound(self.friction_dist.upper)
 
     def _line_ids(self, arms: np.ndarray) -> np.ndarray:
         return np.concatenate(
@@ -172,11 +185,13 @@ class GraspEvaluator:
         """Build the line distributions of ``arms`` not built yet; returns how many lines."""
         arms = self._check_arms(arms)
         ids = self._line_ids(arms) if arms.size else np.empty(0, np.intp)
+        if self.copies > 1:
+            ids = (np.arange(self.copies)[:, None] * len(self.lines) + ids).ravel()
         missing = np.unique([i for i in ids.tolist() if i not in self.cache])
         if missing.size:
             dist = build_line_distributions(
                 self.gpis,
-                self.lines[missing],
+                self.setup_lines[missing],
                 line_points=self.line_points,
                 rank_rtol=self.rank_rtol,
             )
@@ -206,9 +221,14 @@ class GraspEvaluator:
             raise ValidationError("arms", "sample_grasps needs arms with equal line counts")
         m = m.pop()
         self.prepare(arms)
+        A = arms.size
+        if self.perturbation is not None:
+            ids = np.arange(self.copies)[:, None] * len(self.lines) + self._line_ids(arms)
+            rows = self.cache.rows(ids.ravel()).reshape(self.copies, A, m)
+            dist = self.cache.dist
+            return sample_copies(lambda r, t: sample_contacts(dist, t, rng, rows=r), rows, count, rng)
         rows = self.cache.rows(self._line_ids(arms))
         c, n, v = sample_contacts(self.cache.dist, count, rng, rows=rows)
-        A = arms.size
         # (A·m, count, ...) → (A, count, m, ...)
         c = c.reshape(A, m, count, 2).transpose(0, 2, 1, 3)
         n = n.reshape(A, m, count, 2).transpose(0, 2, 1, 3)
@@ -248,13 +268,14 @@ class GraspEvaluator:
                 continue
             c, n, v = self.sample_grasps(arms[sel], count, rng)
             A, _, m, _ = c.shape
+            mu = self.friction_dist.draw(rng, A * count)  # after the shape draw: none when fixed
             q = ferrari_canny(
                 c.reshape(A * count, m, 2),
                 n.reshape(A * count, m, 2),
                 v.reshape(A * count, m),
                 self.center_of_mass,
                 self.torque_scale,
-                self.friction,
+                mu,
             )
             q = q.reshape(A, count)
             for j, i in enumerate(sel.tolist()):
@@ -281,11 +302,12 @@ def build_evaluator(
     plans: Any,
     *,
     gp: GPParams | dict[str, Any] | None = None,
-    friction: float = DEFAULT_FRICTION,
+    friction: float | FrictionDist | dict[str, Any] = DEFAULT_FRICTION,
     line_points: int = DEFAULT_LINE_POINTS,
     center_of_mass: Any = None,
     torque_scale: float | None = None,
     seed: int = 0,
+    perturbation: Perturbation | None = None,
     **gpis_kwargs: Any,
 ) -> GraspEvaluator:
     """Fit a GPIS to ``observations`` (unless ``gp`` fixes it) and wrap ``plans`` as arms."""
@@ -310,6 +332,7 @@ def build_evaluator(
         line_points=line_points,
         center_of_mass=center_of_mass,
         torque_scale=torque_scale,
+        perturbation=perturbation,
     )
 
 

@@ -39,6 +39,7 @@ from graspbandit.workers.errors import ValidationError
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.quality import quality_upper_bound
+from graspbandit.workers.uncertainty import FrictionDist, Perturbation
 
 __all__ = [
     "DEFAULT_ARM_BLOCKS",
@@ -74,7 +75,7 @@ class JobSpec:
         The fitted GPIS (its posterior is shipped as is; nothing is refitted).
     plans : tuple of ndarray of shape (m_i, 2, 2)
         Grasp plans, validated.
-    friction : float
+    friction : float or FrictionDist
     line_points : int
     center_of_mass : ndarray of shape (2,)
     torque_scale : float
@@ -83,17 +84,20 @@ class JobSpec:
         Arms per block (affinity unit); part of the job's reward definition.
     piece_samples : int
         Most samples per piece; part of the job's reward definition.
+    perturbation : Perturbation or None
+        Pose and finger noise (its seeded copies are rebuilt identically).
     """
 
     gpis: GPIS
     plans: tuple[np.ndarray, ...]
-    friction: float
+    friction: float | FrictionDist
     line_points: int
     center_of_mass: np.ndarray
     torque_scale: float
     rank_rtol: float
     block_arms: int
     piece_samples: int
+    perturbation: Perturbation | None = None
 
     def __post_init__(self) -> None:
         if self.block_arms < 1:
@@ -123,6 +127,7 @@ class JobSpec:
             rank_rtol=evaluator.rank_rtol,
             block_arms=int(block_arms),
             piece_samples=int(piece_samples),
+            perturbation=evaluator.perturbation,
         )
 
     @property
@@ -135,7 +140,7 @@ class JobSpec:
 
     @property
     def reward_bound(self) -> float:
-        return quality_upper_bound(self.friction)
+        return quality_upper_bound(FrictionDist.of(self.friction).upper)
 
     @cached_property
     def state_key(self) -> str:
@@ -153,7 +158,10 @@ class JobSpec:
             json.dumps(
                 {
                     "gp": g.params_.to_dict(),
-                    "friction": self.friction,
+                    "friction": FrictionDist.of(self.friction).to_dict(),
+                    "perturbation": None
+                    if self.perturbation is None
+                    else self.perturbation.to_dict(),
                     "line_points": self.line_points,
                     "rank_rtol": self.rank_rtol,
                     "torque_scale": self.torque_scale,
@@ -178,6 +186,7 @@ class JobSpec:
             center_of_mass=self.center_of_mass,
             torque_scale=self.torque_scale,
             rank_rtol=self.rank_rtol,
+            perturbation=self.perturbation,
         )
 
 
