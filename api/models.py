@@ -310,9 +310,7 @@ class PoseUncertainty(_Model):
     translation_std: Annotated[float, Field(ge=0, le=1)] = Field(
         default=0.0, description="metres per axis"
     )
-    rotation_std: Annotated[float, Field(ge=0, le=3.2)] = Field(
-        default=0.0, description="radians"
-    )
+    rotation_std: Annotated[float, Field(ge=0, le=3.2)] = Field(default=0.0, description="radians")
 
 
 class FingerNoise(_Model):

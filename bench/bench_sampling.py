@@ -44,7 +44,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
+import functools
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -536,5 +538,115 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if worst_rate >= MUST else 1
 
 
+# ------------------------------------------------- uncertainty beyond shape (#19)
+UNCERTAINTY_KINDS: dict[str, dict] = {
+    "none (fixed μ = 0.5)": {},
+    "friction U[0.3, 0.7]": {"friction": {"low": 0.3, "high": 0.7}},
+    "friction N(0.5, 0.1) on [0, 1]": {"friction": {"mean": 0.5, "std": 0.1, "max": 1.0}},
+    "pose 5 mm, 5°": {"pose": {"translation_std": 0.005, "rotation_std": np.radians(5)}},
+    "fingers 3 mm, 3 mm": {"finger": {"lateral_std": 0.003, "approach_std": 0.003}},
+    "all three": {
+        "friction": {"low": 0.3, "high": 0.7},
+        "pose": {"translation_std": 0.005, "rotation_std": np.radians(5)},
+        "finger": {"lateral_std": 0.003, "approach_std": 0.003},
+    },
+}
+
+
+def uncertainty_costs(
+    obj: str, n: int, arms: int, count: int, draws: int, repeats: int
+) -> list[tuple[str, float, float]]:
+    """(kind, CPU µs per grasp sample, CPU ms of set-up per plan) with each kind enabled."""
+    from graspbandit.workers.uncertainty import Perturbation
+
+    gp = GPIS(seed=0).fit(make_object(obj, n).observations)
+    mp = mass_properties(gp)
+    plans = list(
+        random_grasps(mp.center_of_mass, mp.torque_scale, arms, np.random.default_rng(SEED))
+    )
+    out = []
+    for label, kind in UNCERTAINTY_KINDS.items():
+        perturbation = Perturbation.of(kind.get("pose"), kind.get("finger"), draws, seed=SEED)
+        evaluator = functools.partial(
+            GraspEvaluator,
+            gp,
+            plans,
+            friction=kind.get("friction", FRICTION),
+            center_of_mass=mp.center_of_mass,
+            torque_scale=mp.torque_scale,
+            perturbation=perturbation,
+        )
+        setup = best_time(functools.partial(_prepare_all, evaluator, arms), max(1, repeats // 2))
+        ev = _prepare_all(evaluator, arms)
+        pull = functools.partial(
+            ev.pull, np.arange(arms), np.full(arms, count), np.random.default_rng(SEED)
+        )
+        out.append(
+            (
+                label,
+                best_time(pull, repeats, warm_up=True) / (arms * count) * 1e6,
+                setup / arms * 1e3,
+            )
+        )
+        print(f"  {obj} {label} done", file=sys.stderr, flush=True)
+    return out
+
+
+def _prepare_all(evaluator: Callable[[], GraspEvaluator], arms: int) -> GraspEvaluator:
+    ev = evaluator()
+    ev.prepare(np.arange(arms))
+    return ev
+
+
+def uncertainty_table(rows: dict[str, list[tuple[str, float, float]]], draws: int) -> str:
+    md = [
+        "| object | enabled | µs per grasp sample | × none | set-up ms per plan | × none |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for obj, items in rows.items():
+        _, base_us, base_ms = items[0]
+        for label, us, ms in items:
+            md.append(
+                f"| {obj} | {label} | {us:.2f} | {us / base_us:.2f} | {ms:.1f} | "
+                f"{ms / base_ms:.1f} |"
+            )
+    return "\n".join(md)
+
+
+def uncertainty_main(argv: list[str] | None = None) -> int:
+    """``bench_sampling.py uncertainty``: the cost of friction, pose and finger noise."""
+    ap = argparse.ArgumentParser(description="cost per sample with each uncertainty enabled")
+    ap.add_argument("--objects", default="tape_roll,measuring_cup")
+    ap.add_argument("--n", type=int, default=25)
+    ap.add_argument("--arms", type=int, default=100, help="plans, pulled in one call")
+    ap.add_argument("--count", type=int, default=300, help="samples per plan per call")
+    ap.add_argument("--draws", type=int, default=16, help="K perturbed copies per plan")
+    ap.add_argument("--repeats", type=int, default=4)
+    ap.add_argument("--quick", action="store_true", help="one object, 20 plans")
+    add_clock_option(ap)
+    args = ap.parse_args(argv)
+    use_clock(args.clock)
+    if args.quick:
+        args.objects, args.arms, args.repeats = "tape_roll", 20, 2
+    run = RunInfo.start()
+    rows = {
+        obj: uncertainty_costs(obj, args.n, args.arms, args.count, args.draws, args.repeats)
+        for obj in args.objects.split(",")
+    }
+    command = command_line(__file__, ["uncertainty", *(argv or [])])
+    report = (
+        f"{run.header()}\n\nCommand: `{command}`; {args.n}×{args.n} grid, L = 50, "
+        f"{args.arms} random two-finger plans pulled {args.count} times each in one "
+        f"call, best of {args.repeats} rounds ({clock_label()}); pose and finger noise with "
+        f"K = {args.draws} copies per plan. Set-up: building every plan's line "
+        f"distributions (all K copies), best of {max(1, args.repeats // 2)}.\n\n"
+        f"{uncertainty_table(rows, args.draws)}\n"
+    )
+    out = Path(__file__).resolve().parent / "results" / "sampling_uncertainty.md"
+    out.write_text(report)
+    sys.stdout.write(report)
+    return 0
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(uncertainty_main(sys.argv[2:]) if sys.argv[1:2] == ["uncertainty"] else main())

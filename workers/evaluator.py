@@ -226,7 +226,9 @@ class GraspEvaluator:
             ids = np.arange(self.copies)[:, None] * len(self.lines) + self._line_ids(arms)
             rows = self.cache.rows(ids.ravel()).reshape(self.copies, A, m)
             dist = self.cache.dist
-            return sample_copies(lambda r, t: sample_contacts(dist, t, rng, rows=r), rows, count, rng)
+            return sample_copies(
+                lambda r, t: sample_contacts(dist, t, rng, rows=r), rows, count, rng
+            )
         rows = self.cache.rows(self._line_ids(arms))
         c, n, v = sample_contacts(self.cache.dist, count, rng, rows=rows)
         # (A·m, count, ...) → (A, count, m, ...)

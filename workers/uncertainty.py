@@ -323,9 +323,11 @@ def sample_copies(
     contacts, normals : ndarray of shape (A, count, m, 2)
     valid : ndarray of bool, shape (A, count, m)
 
-    Each arm draws its own copy per sample; the arms whose copy k was drawn
-    the same number of times share one call, so the loop runs over
-    (copy, multiplicity) groups, never over samples.
+    Each arm draws its own copy per sample. The arms whose copy k was drawn
+    about as often share one call: multiplicities are rounded up to a ladder
+    of ratio ≈ 1.5, the surplus draws are discarded (keeping the first t of
+    t' i.i.d. draws is still an i.i.d. draw), so the loop runs over a few
+    (copy, rung) groups, never over samples.
     """
     k_all, arms, m = rows.shape
     which = rng.integers(k_all, size=(arms, count))
@@ -335,12 +337,26 @@ def sample_copies(
     for k in range(k_all):
         mask = which == k  # (A, count)
         times = mask.sum(axis=1)
-        for t in np.unique(times[times > 0]).tolist():
-            sel = np.nonzero(times == t)[0]
+        rung = np.where(times > 0, _ladder(times), 0)
+        for t in np.unique(rung[rung > 0]).tolist():
+            sel = np.nonzero(rung == t)[0]
             cc, nn, vv = sample(rows[k, sel].ravel(), t)  # (|sel|·m, t, ...)
             a_idx, s_idx = np.nonzero(mask[sel])  # row-major: arm, then sample
+            # The j-th sample of an arm in this group takes that arm's j-th draw.
+            first = np.concatenate([[0], np.cumsum(times[sel])[:-1]])
+            j_idx = np.arange(a_idx.size) - first[a_idx]
             arm_rows = sel[a_idx]
-            c[arm_rows, s_idx] = cc.reshape(sel.size, m, t, 2).transpose(0, 2, 1, 3).reshape(-1, m, 2)
-            n[arm_rows, s_idx] = nn.reshape(sel.size, m, t, 2).transpose(0, 2, 1, 3).reshape(-1, m, 2)
-            v[arm_rows, s_idx] = vv.reshape(sel.size, m, t).transpose(0, 2, 1).reshape(-1, m)
+            cc = cc.reshape(sel.size, m, t, 2)[a_idx, :, j_idx]
+            nn = nn.reshape(sel.size, m, t, 2)[a_idx, :, j_idx]
+            vv = vv.reshape(sel.size, m, t)[a_idx, :, j_idx]
+            c[arm_rows, s_idx], n[arm_rows, s_idx], v[arm_rows, s_idx] = cc, nn, vv
     return c, n, v
+
+
+def _ladder(times: np.ndarray) -> np.ndarray:
+    """Round counts ≥ 1 up to 1, 2, 3, 4, 6, 9, 13, 19, 28, ... (each ≈ 1.5× the last)."""
+    rungs = [1, 2, 3, 4]
+    while rungs[-1] < times.max():
+        rungs.append(math.ceil(rungs[-1] * 1.5))
+    ladder = np.asarray(rungs)
+    return ladder[np.searchsorted(ladder, times)]

@@ -99,7 +99,7 @@ def test_uniform_friction_gives_the_analytic_expected_quality_over_http(
 
 async def test_job_settings_report_the_resolved_distributions(api, shape) -> None:
     body = job_body(
-        shape,
+        {"id": shape["id"]},
         friction={"mean": 0.5, "std": 0.2, "max": 1.2},
         pose_uncertainty={"translation_std": 0.002, "rotation_std": 0.05},
         finger_noise={"lateral_std": 0.001},
@@ -124,7 +124,7 @@ async def test_job_settings_report_the_resolved_distributions(api, shape) -> Non
 
 
 async def test_default_settings_are_unchanged(api, shape) -> None:
-    r = await api.post("/v1/plan", json=job_body(shape, budget={"samples": 60}))
+    r = await api.post("/v1/plan", json=job_body({"id": shape["id"]}, budget={"samples": 60}))
     assert r.status_code == 200, r.text
     s = r.json()["settings"]
     assert s["friction"] == 0.5 and s["reward_bound"] == pytest.approx(np.sqrt(1.25))
@@ -149,8 +149,7 @@ async def test_default_settings_are_unchanged(api, shape) -> None:
     ],
 )
 async def test_bad_uncertainty_is_a_422_naming_the_field(api, shape, fields, field) -> None:
-    r = await api.post("/v1/jobs", json=job_body(shape, **fields))
+    r = await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, **fields))
     assert r.status_code == 422, r.text
     fields_named = [d["field"] for d in r.json()["details"]]
     assert field in fields_named, r.json()
-

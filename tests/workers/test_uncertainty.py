@@ -48,9 +48,7 @@ def ellipse() -> GPIS:
 
 
 def disc_evaluator(gpis: GPIS, **kwargs) -> GraspEvaluator:
-    return GraspEvaluator(
-        gpis, [DISC_PLAN], center_of_mass=CENTRE, torque_scale=RADIUS, **kwargs
-    )
+    return GraspEvaluator(gpis, [DISC_PLAN], center_of_mass=CENTRE, torque_scale=RADIUS, **kwargs)
 
 
 def mean_and_se(q: np.ndarray) -> tuple[float, float]:
