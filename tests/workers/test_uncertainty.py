@@ -230,3 +230,17 @@ def test_bad_perturbations_name_the_field() -> None:
         Perturbation.of(None, {"lateral_std": 0.01}, draws=0)
     assert info.value.field == "perturbation_draws"
     assert Perturbation.of(None, None) is None
+
+
+def test_the_pool_spec_rebuilds_the_same_rewards(ellipse) -> None:
+    from graspbandit.workers.pool.pieces import JobSpec
+
+    p = Perturbation(translation_std=0.005, lateral_std=0.002, draws=5, seed=8)
+    ev = GraspEvaluator(ellipse, [DISC_PLAN], friction={"low": 0.3, "high": 0.9}, perturbation=p)
+    spec = JobSpec.from_evaluator(ev)
+    assert spec.reward_bound == pytest.approx(np.sqrt(1.81))
+    other = JobSpec.from_evaluator(GraspEvaluator(ellipse, [DISC_PLAN], friction=0.9))
+    assert spec.state_key != other.state_key
+    a = ev.pull([0], [500], np.random.default_rng(1))[0]
+    b = spec.evaluator().pull([0], [500], np.random.default_rng(1))[0]
+    np.testing.assert_array_equal(a, b)
