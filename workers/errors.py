@@ -34,3 +34,11 @@ class ValidationError(GraspBanditError, ValueError):
 
 class NumericalError(GraspBanditError, ArithmeticError):
     """A computation that cannot be completed even after the documented fallbacks."""
+
+
+class LimitExceeded(ValidationError):
+    """A request whose computation would exceed a resource bound (memory), refused up front.
+
+    A :class:`ValidationError`, so the API answers it with a 4xx naming the field;
+    the reason names the limit and what to change.
+    """

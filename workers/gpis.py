@@ -21,15 +21,24 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
-from graspbandit.workers.errors import ValidationError
+from graspbandit.workers.errors import LimitExceeded, ValidationError
 from graspbandit.workers.kernel import se_joint_prior, se_kernel, se_value_gradient_cross
 from graspbandit.workers.linalg import PSDFactor, psd_factor
+from graspbandit.workers.lowrank import PosteriorBasis, exact_basis, lowrank_basis
 from graspbandit.workers.means import PriorMean, estimate_radial
 from graspbandit.workers.observations import GridObservations, PointObservations, Workspace
 
-__all__ = ["GPIS", "GPParams"]
+__all__ = ["DEFAULT_SETUP", "GPIS", "MEMORY_LIMIT_BYTES", "SETUP_ROUTES", "GPParams"]
 
 log = logging.getLogger(__name__)
+
+#: Set-up routes (SPEC §3): ``lowrank`` (the default, see :mod:`graspbandit.workers.lowrank`)
+#: and ``exact``, the reference.
+SETUP_ROUTES = ("lowrank", "exact")
+DEFAULT_SETUP = "lowrank"
+#: Peak memory a GPIS may plan for; requests above it are refused before any work.
+MEMORY_LIMIT_BYTES = 2 * 1024**3
+_GiB = 1024**3
 
 
 @dataclass(frozen=True)
@@ -102,6 +111,13 @@ class GPIS:
         Seeds the restarts and the subset.
     lengthscale_bounds : tuple of float
         Bounds as multiples of the workspace resolution (lower) and diagonal (upper).
+    setup : {"lowrank", "exact"}, default "lowrank"
+        Route of the posterior basis every prediction uses (SPEC §3 and
+        :mod:`graspbandit.workers.lowrank`). ``lowrank`` falls back to ``exact``
+        where it would not be smaller or not be exact to its bound; :attr:`route_`
+        says which was used.
+    memory_limit : int, default 2 GiB
+        Conditioning that would need more memory raises :class:`LimitExceeded`.
 
     Attributes
     ----------
@@ -115,6 +131,9 @@ class GPIS:
         Factor of ``K(X, X) + diag(noise_)``.
     alpha_ : ndarray of shape (N,)
         ``K⁻¹ (y - m(X))``.
+    basis_ : PosteriorBasis
+        What predictions are computed from (route ``route_``).
+    route_ : {"lowrank", "exact"}
     workspace_ : Workspace
     log_marginal_likelihood_value_ : float
     """
@@ -130,6 +149,8 @@ class GPIS:
         max_fit_points: int = 800,
         seed: int = 0,
         lengthscale_bounds: tuple[float, float] = (0.5, 1.0),
+        setup: str = DEFAULT_SETUP,
+        memory_limit: int = MEMORY_LIMIT_BYTES,
     ) -> None:
         self.mean = PriorMean.from_dict(mean)
         self.variance = _positive(variance, "gp.variance")
@@ -139,6 +160,10 @@ class GPIS:
         self.max_fit_points = int(max_fit_points)
         self.seed = int(seed)
         self.lengthscale_bounds = lengthscale_bounds
+        if setup not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {setup!r}")
+        self.setup = setup
+        self.memory_limit = int(memory_limit)
 
     @classmethod
     def from_params(cls, params: GPParams | dict[str, Any], **kwargs: Any) -> GPIS:
@@ -189,20 +214,99 @@ class GPIS:
         self.X_train_ = X
         self.y_train_ = y
         self.noise_ = noise + params.noise_floor
-        K = se_kernel(X, X, params.variance, params.lengthscale)
-        K[np.diag_indices_from(K)] += self.noise_
-        self.factor_: PSDFactor = psd_factor(K)
-        resid = y - params.mean(X)
-        self.alpha_ = self.factor_.solve(resid)
-        self.log_marginal_likelihood_value_ = float(
-            -0.5 * resid @ self.alpha_
-            - 0.5 * self.factor_.logdet()
-            - 0.5 * len(y) * math.log(2 * math.pi)
-        )
-        if self.factor_.method != "cholesky" or self.factor_.jitter > 0:
-            log.info(
-                "GPIS covariance needed %s (jitter %.3g)", self.factor_.method, self.factor_.jitter
+        self._bases: dict[str, PosteriorBasis] = {}
+        self._exact: tuple[PSDFactor, np.ndarray, float] | None = None
+        self.basis_ = self.basis(self.setup)
+        self.route_ = self.basis_.route
+
+    def _check_exact_memory(self) -> None:
+        N = self.X_train_.shape[0]
+        need = 3 * 8 * N * N  # K, its factor and a work copy
+        if need > self.memory_limit:
+            raise LimitExceeded(
+                "setup",
+                f"the exact route for {N:,} training points needs about {need / _GiB:.1f} GiB, "
+                f"over the memory limit of {self.memory_limit / _GiB:.1f} GiB; use setup "
+                "'lowrank' or fewer observed cells",
             )
+
+    def _exact_factor(self) -> tuple[PSDFactor, np.ndarray, float]:
+        if self._exact is None:
+            self._check_exact_memory()
+            X, p = self.X_train_, self.params_
+            K = se_kernel(X, X, p.variance, p.lengthscale)
+            K[np.diag_indices_from(K)] += self.noise_
+            factor = psd_factor(K)
+            del K
+            resid = self.y_train_ - p.mean(X)
+            alpha = factor.solve(resid)
+            lml = float(
+                -0.5 * resid @ alpha
+                - 0.5 * factor.logdet()
+                - 0.5 * len(resid) * math.log(2 * math.pi)
+            )
+            if factor.method != "cholesky" or factor.jitter > 0:
+                log.info("GPIS covariance needed %s (jitter %.3g)", factor.method, factor.jitter)
+            self._exact = (factor, alpha, lml)
+        return self._exact
+
+    @property
+    def factor_(self) -> PSDFactor:
+        """Factor of ``K + D`` (built on first use when the route is ``lowrank``)."""
+        self._check_fitted()
+        return self._exact_factor()[0]
+
+    @property
+    def alpha_(self) -> np.ndarray:
+        """``K⁻¹ (y - m(X))`` (built on first use when the route is ``lowrank``)."""
+        self._check_fitted()
+        return self._exact_factor()[1]
+
+    @property
+    def log_marginal_likelihood_value_(self) -> float:
+        """Log marginal likelihood of the conditioned model on the route used, nats."""
+        self._check_fitted()
+        if self.route_ == "lowrank":
+            return self._lowrank_lml
+        return self._exact_factor()[2]
+
+    def basis(self, route: str) -> PosteriorBasis:
+        """The posterior basis of ``route`` (built once, then cached).
+
+        ``lowrank`` gives the exact basis where a low-rank one would not be
+        smaller than the training set or not meet its error bound.
+        """
+        self._check_fitted()
+        if route not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {route!r}")
+        if route not in self._bases:
+            if route == "lowrank":
+                built = self._lowrank()
+                if built is None:
+                    basis = self.basis("exact")
+                else:
+                    basis = built
+            else:
+                factor, alpha, _ = self._exact_factor()
+                basis = exact_basis(self.X_train_, factor, alpha)
+            self._bases[route] = basis
+        return self._bases[route]
+
+    def _lowrank(self) -> PosteriorBasis | None:
+        X, p = self.X_train_, self.params_
+        built = lowrank_basis(
+            X,
+            self.y_train_ - p.mean(X),
+            self.noise_,
+            p.variance,
+            p.lengthscale,
+            self.workspace_.extent,
+            memory_limit=self.memory_limit,
+        )
+        if built is None:
+            return None
+        self._lowrank_lml = built.log_marginal_likelihood
+        return built.basis
 
     # --------------------------------------------------- marginal likelihood
     def _bounds(self, X: np.ndarray, y_scale: float) -> dict[str, tuple[float, float]]:
@@ -335,11 +439,12 @@ class GPIS:
         self._check_fitted()
         p = self.params_
         P = np.asarray(P, dtype=float)
-        Ks = se_kernel(P, self.X_train_, p.variance, p.lengthscale)  # (n, N)
-        mu = p.mean(P) + Ks @ self.alpha_
+        b = self.basis_
+        Ks = se_kernel(P, b.points, p.variance, p.lengthscale)  # (n, M)
+        mu = p.mean(P) + Ks @ b.alpha
         if not (return_std or return_cov):
             return mu
-        V = self.factor_.whiten(Ks.T)  # (r, n)
+        V = b.whiten(Ks.T)  # (r, n)
         out: list[np.ndarray] = [mu]
         if return_std:
             var = p.variance - np.einsum("ij,ij->j", V, V)
@@ -365,11 +470,12 @@ class GPIS:
         p = self.params_
         P = np.asarray(P, dtype=float)
         L = P.shape[0]
-        cross = se_value_gradient_cross(P, self.X_train_, p.variance, p.lengthscale)
-        cross = cross.reshape(3 * L, -1)  # (3L, N)
+        b = self.basis_
+        cross = se_value_gradient_cross(P, b.points, p.variance, p.lengthscale)
+        cross = cross.reshape(3 * L, -1)  # (3L, M)
         prior_mean = np.concatenate([p.mean(P), p.mean.gradient(P).T.ravel()])
-        mu = prior_mean + cross @ self.alpha_
-        V = self.factor_.whiten(cross.T)  # (r, 3L)
+        mu = prior_mean + cross @ b.alpha
+        V = b.whiten(cross.T)  # (r, 3L)
         cov = se_joint_prior(P, p.variance, p.lengthscale) - V.T @ V
         return mu, cov
 

@@ -170,16 +170,17 @@ def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np
     p = gpis.params_
     n, L, _ = points.shape
     flat = points.reshape(n * L, 2)
-    cross = se_value_gradient_cross(flat, gpis.X_train_, p.variance, p.lengthscale)
+    b = gpis.basis_
+    cross = se_value_gradient_cross(flat, b.points, p.variance, p.lengthscale)
     # (3, n·L, N) → (n, 3L, N): values, x-derivatives, y-derivatives per line.
     cross = cross.reshape(3, n, L, -1).transpose(1, 0, 2, 3).reshape(n, 3 * L, -1)
     prior_mean = np.concatenate(
         [p.mean(flat).reshape(n, 1, L), p.mean.gradient(flat).reshape(n, L, 2).transpose(0, 2, 1)],
         axis=1,
     ).reshape(n, 3 * L)
-    mean = prior_mean + cross @ gpis.alpha_
+    mean = prior_mean + cross @ b.alpha
     # One triangular solve for every line's columns: a BLAS-3 call, not n small ones.
-    V = gpis.factor_.whiten(cross.reshape(n * 3 * L, -1).T)  # (r, n·3L)
+    V = b.whiten(cross.reshape(n * 3 * L, -1).T)  # (r, n·3L)
     V = V.reshape(V.shape[0], n, 3 * L).transpose(1, 0, 2)  # (n, r, 3L)
     prior = np.stack([se_joint_prior(points[i], p.variance, p.lengthscale) for i in range(n)])
     cov = prior - np.matmul(V.transpose(0, 2, 1), V)
@@ -240,7 +241,8 @@ def _build_chunk(
     """
     p = gpis.params_
     s2, ell = p.variance, p.lengthscale
-    X = gpis.X_train_
+    basis = gpis.basis_
+    X = basis.points
     n, L, _ = points.shape
     flat = points.reshape(n * L, 2)
     # Pass 1: values.
@@ -248,8 +250,8 @@ def _build_chunk(
     # Row-wise dot products (einsum), not one GEMV over the chunk: BLAS blocks
     # depend on the row count, and a line's draws must not depend on which
     # other lines shared its chunk (retries replay bit for bit on any worker).
-    mean_f = (p.mean(flat) + np.einsum("ij,j->i", Kf, gpis.alpha_)).reshape(n, L)
-    Vf = gpis.factor_.whiten(Kf.T)  # (R, n·L)
+    mean_f = (p.mean(flat) + np.einsum("ij,j->i", Kf, basis.alpha)).reshape(n, L)
+    Vf = basis.whiten(Kf.T)  # (R, n·L)
     Vf = np.ascontiguousarray(Vf.reshape(-1, n, L).transpose(1, 0, 2))  # (n, R, L)
     d = points[:, :, None, :] - points[:, None, :, :]
     prior_ff = s2 * np.exp(-0.5 * np.einsum("nijk,nijk->nij", d, d) / ell**2)
@@ -268,9 +270,9 @@ def _build_chunk(
     if M:
         Kg = se_gradient_cross(G_pts, X, s2, ell).reshape(2 * M, -1)  # x rows, then y rows
         mean_g_sel = (
-            p.mean.gradient(G_pts) + np.einsum("ij,j->i", Kg, gpis.alpha_).reshape(2, M).T
+            p.mean.gradient(G_pts) + np.einsum("ij,j->i", Kg, basis.alpha).reshape(2, M).T
         )  # (M, 2)
-        Vg = gpis.factor_.whiten(Kg.T)  # (R, 2M)
+        Vg = basis.whiten(Kg.T)  # (R, 2M)
     starts = np.searchsorted(li, np.arange(n + 1))
     factors, ranks = [], []
     eig = []

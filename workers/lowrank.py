@@ -1,0 +1,278 @@
+"""Posterior bases: what every GPIS prediction is computed from (SPEC §2–3).
+
+Every posterior the core needs (values and gradients on lines of action, on
+the workspace cells) has the form
+
+    μ(p) = m(p) + k(B, p)ᵀ β,        Σ(p, p') = k(p, p') - (W k(B, p))ᵀ (W k(B, p'))
+
+for a set of *basis points* ``B`` (M, 2), a weight vector ``β`` (M,) and a
+whitening map ``W`` (r, M), where ``k(B, p)`` stands for the prior covariance
+of the basis values with whatever is predicted at ``p`` (a value or a
+gradient component). Two bases exist:
+
+* **exact** (:func:`exact_basis`): ``B`` = the N training points, ``β = K⁻¹(y - m)``,
+  ``W = L⁻¹`` with ``K + D = L Lᵀ``. The reference route of SPEC §3, O(N³) once and
+  O(N²) per predicted column.
+* **lowrank** (:func:`lowrank_basis`): ``B`` = M inducing points chosen by a
+  pivoted Cholesky of the prior on a grid that covers the data (spacing
+  ``lengthscale / GRID_PER_LENGTHSCALE``), stopped when the prior variance left
+  unexplained is below ``rtol · s2`` everywhere on that grid and on every
+  training point. With ``G`` (N, M) the Nyström factor of the training
+  covariance (``K ≈ G Gᵀ``) and ``A = Gᵀ D⁻¹ G``, the posterior of the
+  Nyström model is exact in closed form: ``β = L_B⁻ᵀ (I + A)⁻¹ Gᵀ D⁻¹ (y - m)``
+  and ``W = diag(√(a/(1+a))) Uᵀ L_B⁻¹`` from ``A = U diag(a) Uᵀ``. The
+  prior term ``k(p, p')`` stays exact. The SE kernel's spectrum decays
+  super-exponentially, so M depends on the workspace's size in lengthscales,
+  not on the grid: set-up per predicted column costs O(M²) instead of O(N²),
+  and conditioning O(N M²) instead of O(N³).
+
+Why it is accurate: the model replaces ``K`` by ``G Gᵀ`` with ``K - G Gᵀ`` PSD
+and its diagonal at most ``ε = rtol · s2`` on every training point, so by
+Cauchy–Schwarz every neglected cross-covariance is at most ``√(ε s2)`` and the
+neglected part of ``K`` has norm at most ``N ε``. Compared with the
+measurement noise ``D`` this is a relative perturbation of ``N ε / min(D)``
+(:attr:`LowRankBasis.relative_perturbation`); :func:`lowrank_basis` refuses
+(returns ``None``) when it exceeds ``max_perturbation`` so the caller uses
+the exact route.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg
+
+from graspbandit.workers.kernel import se_kernel
+from graspbandit.workers.linalg import PSDFactor
+
+__all__ = [
+    "DEFAULT_LOWRANK_RTOL",
+    "GRID_PER_LENGTHSCALE",
+    "MARGIN_LENGTHSCALES",
+    "PosteriorBasis",
+    "exact_basis",
+    "lowrank_basis",
+]
+
+log = logging.getLogger(__name__)
+
+#: Pivoted Cholesky stops when no covered point has more than ``rtol · s2`` of
+#: prior variance left unexplained.
+DEFAULT_LOWRANK_RTOL = 1e-12
+#: Candidate inducing points per lengthscale along each axis.
+GRID_PER_LENGTHSCALE = 2.5
+#: The covered box is the data's and the workspace's, widened by this many
+#: lengthscales (beyond it the prior and the posterior agree to e^{-18}).
+MARGIN_LENGTHSCALES = 1.0
+
+
+@dataclass(frozen=True)
+class PosteriorBasis:
+    """``(B, β, W)`` of the module docstring.
+
+    Attributes
+    ----------
+    route : {"exact", "lowrank"}
+    points : ndarray of shape (M, 2)
+        Basis points ``B`` (the training points on the exact route).
+    alpha : ndarray of shape (M,)
+        ``β``: the posterior mean is ``m(p) + k(B, p)ᵀ β``.
+    whitener : object with ``whiten(C) -> ndarray (r, p)``
+        ``W`` applied to columns ``C`` (M, p) of prior cross-covariances.
+    error_bound : float
+        Largest prior variance the basis leaves unexplained on any training
+        point, m² (0 on the exact route).
+    """
+
+    route: str
+    points: np.ndarray
+    alpha: np.ndarray
+    whitener: object
+    error_bound: float = 0.0
+
+    @property
+    def size(self) -> int:
+        return self.points.shape[0]
+
+    def whiten(self, C: np.ndarray) -> np.ndarray:
+        """``W C`` for prior cross-covariance columns C of shape (M, p); returns (r, p)."""
+        return self.whitener.whiten(C)
+
+
+class _DenseWhitener:
+    """``W`` stored as a dense (r, M) matrix: one GEMM per batch of columns."""
+
+    def __init__(self, W: np.ndarray) -> None:
+        self.W = np.ascontiguousarray(W)
+
+    def whiten(self, C: np.ndarray) -> np.ndarray:
+        return self.W @ C
+
+
+def exact_basis(X: np.ndarray, factor: PSDFactor, alpha: np.ndarray) -> PosteriorBasis:
+    """The exact route: the training points, ``K⁻¹ (y - m)`` and the training factor."""
+    return PosteriorBasis(route="exact", points=X, alpha=alpha, whitener=factor)
+
+
+def covering_grid(
+    X: np.ndarray, box: tuple[float, float, float, float], lengthscale: float
+) -> np.ndarray:
+    """Candidate inducing points: a grid over ``box`` ∪ bbox(X), widened by the margin.
+
+    Returns
+    -------
+    ndarray of shape (c, 2)
+    """
+    margin = MARGIN_LENGTHSCALES * lengthscale
+    xmin = min(box[0], float(X[:, 0].min())) - margin
+    xmax = max(box[1], float(X[:, 0].max())) + margin
+    ymin = min(box[2], float(X[:, 1].min())) - margin
+    ymax = max(box[3], float(X[:, 1].max())) + margin
+    step = lengthscale / GRID_PER_LENGTHSCALE
+    nx = max(2, math.ceil((xmax - xmin) / step) + 1)
+    ny = max(2, math.ceil((ymax - ymin) / step) + 1)
+    gx, gy = np.meshgrid(np.linspace(xmin, xmax, nx), np.linspace(ymin, ymax, ny))
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+def pivoted_cholesky(
+    C: np.ndarray, variance: float, lengthscale: float, tol: float, max_rank: int
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Greedy pivoted Cholesky of the prior ``k(C, C)``.
+
+    Parameters
+    ----------
+    C : ndarray of shape (c, 2)
+    tol : float
+        Stop when every residual variance is at most ``tol`` (m²).
+    max_rank : int
+
+    Returns
+    -------
+    pivots : ndarray of int, shape (M,)
+    L : ndarray of shape (M, M)
+        Lower-triangular Cholesky factor of ``k(C[pivots], C[pivots])``.
+    residual : float
+        Largest residual variance left on C.
+    """
+    c = C.shape[0]
+    max_rank = min(max_rank, c)
+    rows = np.empty((max_rank, c))  # Gᵀ: row j is the j-th Nyström column
+    d = np.full(c, float(variance))
+    pivots: list[int] = []
+    for j in range(max_rank):
+        i = int(np.argmax(d))
+        if d[i] <= tol:
+            break
+        pivots.append(i)
+        row = se_kernel(C[i : i + 1], C, variance, lengthscale)[0]
+        if j:
+            row -= rows[:j, i] @ rows[:j]
+        row /= math.sqrt(d[i])
+        rows[j] = row
+        d -= row * row
+        d[pivots] = 0.0
+    M = len(pivots)
+    piv = np.asarray(pivots, dtype=np.intp)
+    L = np.tril(rows[:M, piv].T)
+    return piv, L, float(d.max()) if c else 0.0
+
+
+@dataclass(frozen=True)
+class LowRankBasis:
+    """A built low-rank basis and the figures that say how far it can be trusted.
+
+    Attributes
+    ----------
+    basis : PosteriorBasis
+    relative_perturbation : float
+        ``N ε / min(noise)``: the neglected prior covariance relative to the
+        smallest measurement variance.
+    log_marginal_likelihood : float
+        Of the Nyström model (Woodbury), nats.
+    """
+
+    basis: PosteriorBasis
+    relative_perturbation: float
+    log_marginal_likelihood: float
+
+
+def lowrank_basis(
+    X: np.ndarray,
+    resid: np.ndarray,
+    noise: np.ndarray,
+    variance: float,
+    lengthscale: float,
+    box: tuple[float, float, float, float],
+    *,
+    rtol: float = DEFAULT_LOWRANK_RTOL,
+    max_rank: int = 4000,
+    max_perturbation: float = 1e-4,
+    memory_limit: int = 2 * 1024**3,
+) -> LowRankBasis | None:
+    """Build the low-rank basis, or ``None`` where it would be larger or less exact than N.
+
+    Parameters
+    ----------
+    X : ndarray of shape (N, 2)
+        Training points.
+    resid : ndarray of shape (N,)
+        ``y - m(X)``.
+    noise : ndarray of shape (N,)
+        Per-point variance including the noise floor, m².
+    box : tuple of float
+        ``(xmin, xmax, ymin, ymax)`` that predictions will be asked for (the workspace).
+    rtol : float
+        Residual prior variance allowed, relative to ``variance``.
+    max_rank : int
+        Largest M tried; a basis that needs more is not built.
+    max_perturbation : float
+        Largest ``N ε / min(noise)`` accepted.
+    memory_limit : int
+        Bytes; a basis whose build could need more is not attempted.
+    """
+    N = X.shape[0]
+    tol = rtol * variance
+    C = covering_grid(X, box, lengthscale)
+    rank_cap = min(max_rank, N, C.shape[0])
+    # Pivot rows (c, M), k(Z, X) and G (2 N M), W and its work copies (4 M²).
+    need = 8 * rank_cap * (C.shape[0] + 2 * N + 4 * rank_cap)
+    if need > memory_limit:
+        log.info("low-rank basis not tried: %.2f GiB > limit", need / 1024**3)
+        return None
+    piv, L_B, grid_resid = pivoted_cholesky(C, variance, lengthscale, tol, rank_cap)
+    M = piv.size
+    if M >= N or grid_resid > tol:
+        return None
+    Z = C[piv]
+    # Nyström factor of the training covariance, K ≈ G Gᵀ with G = k(X, Z) L_B⁻ᵀ.
+    G = linalg.solve_triangular(L_B, se_kernel(Z, X, variance, lengthscale), lower=True)  # (M, N)
+    G = G.T  # (N, M)
+    eps = float(np.max(variance - np.einsum("ij,ij->i", G, G)))
+    eps = max(eps, 0.0)
+    min_noise = float(np.min(noise))
+    pert = math.inf if min_noise <= 0 else N * max(eps, tol) / min_noise
+    if pert > max_perturbation:
+        log.info("low-rank basis refused: perturbation %.3g > %.3g", pert, max_perturbation)
+        return None
+    Gs = G / np.sqrt(noise)[:, None]
+    A = Gs.T @ Gs  # (M, M), Gᵀ D⁻¹ G
+    a, U = linalg.eigh(A, check_finite=False)
+    a = np.maximum(a, 0.0)
+    # Σ = k - gᵀ (I - (I+A)⁻¹) g with g = L_B⁻¹ k(Z, ·); I - (I+A)⁻¹ = U diag(a/(1+a)) Uᵀ.
+    Linv = linalg.solve_triangular(L_B, np.eye(M), lower=True)
+    W = (np.sqrt(a / (1.0 + a))[:, None] * U.T) @ Linv  # (M, M)
+    b = Gs.T @ (resid / np.sqrt(noise))  # Gᵀ D⁻¹ r
+    ub = U.T @ b
+    beta = Linv.T @ (U @ (ub / (1.0 + a)))
+    # Woodbury: rᵀ (GGᵀ + D)⁻¹ r and log det (GGᵀ + D).
+    quad = float(resid @ (resid / noise)) - float(ub @ (ub / (1.0 + a)))
+    logdet = float(np.sum(np.log1p(a))) + float(np.sum(np.log(noise)))
+    lml = -0.5 * quad - 0.5 * logdet - 0.5 * N * math.log(2 * math.pi)
+    basis = PosteriorBasis(
+        route="lowrank", points=Z, alpha=beta, whitener=_DenseWhitener(W), error_bound=eps
+    )
+    return LowRankBasis(basis=basis, relative_perturbation=pert, log_marginal_likelihood=lml)
