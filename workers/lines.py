@@ -26,6 +26,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graspbandit.workers.anchors import (
+    DEFAULT_ANCHOR_RTOL,
+    anchor_count,
+    chebyshev_nodes,
+    interpolation_matrix,
+)
 from graspbandit.workers.errors import ValidationError
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.kernel import (
@@ -37,6 +43,7 @@ from graspbandit.workers.kernel import (
     se_value_gradient_cross,
 )
 from graspbandit.workers.linalg import psd_factor
+from graspbandit.workers.lowrank import PosteriorBasis
 
 __all__ = [
     "DEFAULT_LINE_POINTS",
@@ -155,8 +162,16 @@ def _pad_rank(d: LineDistributions, r: int) -> LineDistributions:
     )
 
 
-def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def line_joint_posterior(
+    gpis: GPIS,
+    points: np.ndarray,
+    setup: str = "exact",
+    anchor_rtol: float = DEFAULT_ANCHOR_RTOL,
+) -> tuple[np.ndarray, np.ndarray]:
     """Joint posterior ``[f, ∂xf, ∂yf]`` on many lines at once, batching the solve.
+
+    With ``setup="lowrank"`` it is the joint distribution the low-rank route
+    samples from (the B-image of the anchors'), to compare with the exact one.
 
     Parameters
     ----------
@@ -169,8 +184,10 @@ def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np
     """
     p = gpis.params_
     n, L, _ = points.shape
+    if setup == "lowrank":
+        return _lowrank_joint(gpis, points, anchor_rtol)
     flat = points.reshape(n * L, 2)
-    b = gpis.basis_
+    b = gpis.basis("exact")
     cross = se_value_gradient_cross(flat, b.points, p.variance, p.lengthscale)
     # (3, n·L, N) → (n, 3L, N): values, x-derivatives, y-derivatives per line.
     cross = cross.reshape(3, n, L, -1).transpose(1, 0, 2, 3).reshape(n, 3 * L, -1)
@@ -187,6 +204,26 @@ def line_joint_posterior(gpis: GPIS, points: np.ndarray) -> tuple[np.ndarray, np
     return mean, cov
 
 
+def _lowrank_joint(
+    gpis: GPIS, points: np.ndarray, anchor_rtol: float
+) -> tuple[np.ndarray, np.ndarray]:
+    n, L, _ = points.shape
+    basis = gpis.basis("lowrank")
+    lengths = np.linalg.norm(points[:, -1] - points[:, 0], axis=1) / gpis.params_.lengthscale
+    mean = np.empty((n, 3 * L))
+    cov = np.empty((n, 3 * L, 3 * L))
+    for i in range(n):
+        m = anchor_count(float(lengths[i]), L, anchor_rtol)
+        if m >= L:
+            mean[i : i + 1], cov[i : i + 1] = line_joint_posterior(gpis, points[i : i + 1])
+            continue
+        mf, mg, S, B = _anchor_posterior(gpis, basis, points[i : i + 1], m)
+        T = np.kron(np.eye(3), B)
+        mean[i] = np.concatenate([mf[0], mg[0, :, 0], mg[0, :, 1]])
+        cov[i] = T @ S[0] @ T.T
+    return mean, cov
+
+
 #: Default of ``crossing_sigmas``: segments whose crossing needs an 8σ event are skipped.
 DEFAULT_CROSSING_SIGMAS = 8.0
 
@@ -199,6 +236,8 @@ def build_line_distributions(
     rank_rtol: float = 1e-10,
     crossing_sigmas: float = DEFAULT_CROSSING_SIGMAS,
     chunk: int = 32,
+    setup: str | None = None,
+    anchor_rtol: float = DEFAULT_ANCHOR_RTOL,
 ) -> LineDistributions:
     """Pre-compute the sampling factors of each line of action.
 
@@ -220,18 +259,169 @@ def build_line_distributions(
         every segment.
     chunk : int
         Lines per batched solve (bounds memory at ``chunk · 3L · N`` floats).
+    setup : {"lowrank", "exact"} or None
+        Route (SPEC §3): ``exact`` predicts every line point from the exact
+        basis; ``lowrank`` predicts ``m`` Chebyshev anchors per line
+        (:mod:`graspbandit.workers.anchors`) from the GPIS's low-rank basis.
+        Default: the GPIS's own ``setup``.
+    anchor_rtol : float
+        Prior residual variance of the anchor model allowed (``lowrank`` only).
     """
+    route = gpis.setup if setup is None else setup
+    basis = gpis.basis(route)
     lines = np.asarray(lines, dtype=float)
     points = discretise_lines(lines, line_points)
-    parts = [
-        _build_chunk(gpis, points[i : i + chunk], rank_rtol, crossing_sigmas)
-        for i in range(0, points.shape[0], chunk)
-    ]
-    return LineDistributions.concatenate(parts)
+    if route == "exact":
+        parts = [
+            _build_chunk(gpis, basis, points[i : i + chunk], rank_rtol, crossing_sigmas)
+            for i in range(0, points.shape[0], chunk)
+        ]
+        return LineDistributions.concatenate(parts)
+    # Each line's anchor count depends on its own length only, so its tables do
+    # not depend on which lines shared its chunk.
+    lengths = np.linalg.norm(lines[:, 1] - lines[:, 0], axis=1) / gpis.params_.lengthscale
+    counts = np.array([anchor_count(x, line_points, anchor_rtol) for x in lengths.tolist()])
+    parts, order = [], []
+    for m in np.unique(counts).tolist():
+        idx = np.nonzero(counts == m)[0]
+        for i in range(0, idx.size, chunk):
+            sel = idx[i : i + chunk]
+            if m >= line_points:
+                parts.append(_build_chunk(gpis, basis, points[sel], rank_rtol, crossing_sigmas))
+            else:
+                parts.append(
+                    _build_chunk_anchored(gpis, basis, points[sel], m, rank_rtol, crossing_sigmas)
+                )
+            order.append(sel)
+    dist = LineDistributions.concatenate(parts)
+    inverse = np.empty(lines.shape[0], dtype=np.intp)
+    inverse[np.concatenate(order)] = np.arange(lines.shape[0])
+    return dist.take(inverse)
+
+
+def _anchor_joint_prior(anchors: np.ndarray, variance: float, lengthscale: float) -> np.ndarray:
+    """``se_joint_prior`` of each line's anchors, (n, 3m, 3m), for anchors (n, m, 2)."""
+    n, m, _ = anchors.shape
+    d = anchors[:, :, None, :] - anchors[:, None, :, :]  # (n, m, m, 2)
+    l2 = lengthscale**2
+    k = variance * np.exp(-0.5 * np.einsum("nijk,nijk->nij", d, d) / l2)
+    out = np.empty((n, 3 * m, 3 * m))
+    out[:, :m, :m] = k
+    for a in range(2):
+        gf = -d[..., a] / l2 * k
+        out[:, (a + 1) * m : (a + 2) * m, :m] = gf
+        out[:, :m, (a + 1) * m : (a + 2) * m] = gf.transpose(0, 2, 1)
+        for b in range(2):
+            gg = ((a == b) / l2 - d[..., a] * d[..., b] / l2**2) * k
+            out[:, (a + 1) * m : (a + 2) * m, (b + 1) * m : (b + 2) * m] = gg
+    return out
+
+
+def _anchor_posterior(
+    gpis: GPIS, basis: PosteriorBasis, points: np.ndarray, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Line-point means and the anchors' joint covariance of the anchor model.
+
+    Returns
+    -------
+    mean_f : ndarray of shape (n, L)
+    mean_g : ndarray of shape (n, L, 2)
+    S : ndarray of shape (n, 3m, 3m)
+        Joint posterior covariance of ``[f, ∂xf, ∂yf]`` at the anchors.
+    B : ndarray of shape (L, m)
+        Interpolation matrix.
+    """
+    p = gpis.params_
+    s2, ell = p.variance, p.lengthscale
+    n, L, _ = points.shape
+    B = interpolation_matrix(L, m)  # (L, m)
+    nodes = chebyshev_nodes(m)
+    a = points[:, 0]
+    anchors = a[:, None, :] + nodes[None, :, None] * (points[:, -1] - a)[:, None, :]  # (n, m, 2)
+    cross = se_value_gradient_cross(anchors.reshape(n * m, 2), basis.points, s2, ell)
+    M = cross.shape[-1]
+    # Row-wise dot products, not one GEMV over the chunk (see _build_chunk).
+    corr = np.einsum("cij,j->ci", cross, basis.alpha).reshape(3, n, m)
+    V = basis.whiten(cross.reshape(3 * n * m, M).T)  # (r, 3·n·m)
+    V = V.reshape(-1, 3, n, m).transpose(2, 0, 1, 3).reshape(n, -1, 3 * m)  # (n, r, 3m)
+    S = _anchor_joint_prior(anchors, s2, ell) - np.matmul(V.transpose(0, 2, 1), V)
+    S = 0.5 * (S + S.transpose(0, 2, 1))  # (n, 3m, 3m): [f, ∂xf, ∂yf] at the anchors
+    flat = points.reshape(n * L, 2)
+    mean_f = p.mean(flat).reshape(n, L) + corr[0] @ B.T
+    mean_g = p.mean.gradient(flat).reshape(n, L, 2) + np.stack(
+        [corr[1] @ B.T, corr[2] @ B.T], axis=-1
+    )  # (n, L, 2)
+    return mean_f, mean_g, S, B
+
+
+def _build_chunk_anchored(
+    gpis: GPIS,
+    basis: PosteriorBasis,
+    points: np.ndarray,
+    m: int,
+    rank_rtol: float,
+    crossing_sigmas: float,
+) -> LineDistributions:
+    """The ``lowrank`` route for lines of one anchor count ``m``: all in batched products.
+
+    The line's ``[f, ∂xf, ∂yf]`` is ``(I₃ ⊗ B)`` times the anchors' (B of shape (L, m)),
+    so its value factor, gradient gains and conditional gradient covariances are
+    B-images of the anchors' (3m-dimensional) ones. Prior means stay exact at the
+    line points; only the smooth posterior corrections are interpolated.
+    """
+    n, L, _ = points.shape
+    mean_f, mean_g, S, B = _anchor_posterior(gpis, basis, points, m)
+    S_ff = S[:, :m, :m]
+    var = np.einsum("lm,nmk,lk->nl", B, S_ff, B)
+    sd = np.sqrt(np.maximum(var, 0.0))
+    seg_ok = (mean_f[:, :-1] > -crossing_sigmas * sd[:, :-1]) & (
+        mean_f[:, 1:] < crossing_sigmas * sd[:, 1:]
+    )
+    # Value factor: truncated eigen-decomposition of the anchors' Σ_ff, largest first.
+    w, E = np.linalg.eigh(S_ff)
+    w, E = w[:, ::-1], E[:, :, ::-1]
+    keep = w > rank_rtol * np.maximum(w[:, :1], 0.0)
+    keep[:, 0] &= w[:, 0] > 0
+    ranks = keep.sum(axis=1)
+    r = max(int(ranks.max()), 1)
+    w, E, keep = w[:, :r], E[:, :, :r], keep[:, :r]
+    root = np.where(keep, np.sqrt(np.where(keep, w, 1.0)), 0.0)  # (n, r)
+    inv_root = np.where(keep, 1.0 / np.where(keep, root, 1.0), 0.0)
+    factor = np.matmul(B, E * root[:, None, :]).transpose(0, 2, 1)  # (n, r, L)
+    # Gains G = Σ_gf A⁺ᵀ = Σ_gf E Λ^-½ at the anchors; the line's are B times them.
+    G_a = np.matmul(S[:, m:, :m], E) * inv_root[:, None, :]  # (n, 2m, r)
+    C_a = S[:, m:, m:] - np.matmul(G_a, G_a.transpose(0, 2, 1))  # (n, 2m, 2m)
+    gx = np.matmul(B, G_a[:, :m])  # (n, L, r)
+    gy = np.matmul(B, G_a[:, m:])
+    seg_gain = np.stack([gx[:, :-1], gy[:, :-1], gx[:, 1:], gy[:, 1:]], axis=2)  # (n, L-1, 4, r)
+    seg_mean = np.concatenate([mean_g[:, :-1], mean_g[:, 1:]], axis=2)  # (n, L-1, 4)
+    seg_cov = np.empty((n, L - 1, 3, 3))
+    for e, (ca, cb) in enumerate(((0, 0), (0, 1), (1, 1))):
+        T = np.matmul(B, C_a[:, ca * m : (ca + 1) * m, cb * m : (cb + 1) * m])  # (n, L, m)
+        Tt = np.matmul(B, C_a[:, cb * m : (cb + 1) * m, ca * m : (ca + 1) * m])
+        seg_cov[:, :, e, 0] = np.einsum("nlm,lm->nl", T[:, :-1], B[:-1])
+        seg_cov[:, :, e, 1] = np.einsum("nlm,lm->nl", T[:, :-1], B[1:]) + np.einsum(
+            "nlm,lm->nl", Tt[:, :-1], B[1:]
+        )
+        seg_cov[:, :, e, 2] = np.einsum("nlm,lm->nl", T[:, 1:], B[1:])
+    return LineDistributions(
+        points=points,
+        mean_f=mean_f,
+        factor=np.ascontiguousarray(factor),
+        seg_mean=seg_mean,
+        seg_gain=np.ascontiguousarray(seg_gain),
+        seg_cov=seg_cov,
+        seg_ok=seg_ok,
+        rank=ranks,
+    )
 
 
 def _build_chunk(
-    gpis: GPIS, points: np.ndarray, rank_rtol: float, crossing_sigmas: float
+    gpis: GPIS,
+    basis: PosteriorBasis,
+    points: np.ndarray,
+    rank_rtol: float,
+    crossing_sigmas: float,
 ) -> LineDistributions:
     """Two passes over one chunk: the values on every point, the gradients only where needed.
 
@@ -241,7 +431,6 @@ def _build_chunk(
     """
     p = gpis.params_
     s2, ell = p.variance, p.lengthscale
-    basis = gpis.basis_
     X = basis.points
     n, L, _ = points.shape
     flat = points.reshape(n * L, 2)

@@ -1,0 +1,107 @@
+"""Chebyshev anchors along a line of action: the low-rank set-up route's line model (SPEC §3).
+
+Along a line ``p(t) = a + t (b - a)``, t ∈ [0, 1], the GPIS's values and
+gradients are analytic functions of t. The ``lowrank`` route predicts them at
+``m`` Chebyshev–Lobatto anchors ``t_j`` only and carries them to the ``L``
+line points by the barycentric interpolation matrix ``B`` (L, m):
+``[f, ∂xf, ∂yf](t_k) ≈ B [f, ∂xf, ∂yf](t_j)``. The joint distribution of a
+line is then the image of a 3m-dimensional one, so set-up needs 3m predicted
+columns instead of L + 2 per gradient point and an m×m eigen-decomposition
+instead of an L×L one.
+
+The interpolation residual ``e = x_line - (I₃ ⊗ B) x_anchors`` is a Gaussian
+whose *posterior* covariance is at most its *prior* one (conditioning never
+adds variance), and the prior one depends only on the line's length in
+lengthscales. :func:`anchor_count` picks the smallest ``m`` whose prior
+residual variance is below ``rtol`` of the prior variance (values) and of
+``s2/l²`` (gradients) at every line point; the residual is then dropped.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from graspbandit.workers.kernel import se_joint_prior
+
+__all__ = [
+    "ANCHOR_COUNTS",
+    "DEFAULT_ANCHOR_RTOL",
+    "anchor_count",
+    "chebyshev_nodes",
+    "interpolation_matrix",
+]
+
+#: Anchor counts tried, smallest first (a line that needs more uses its L points).
+ANCHOR_COUNTS = (6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40)
+#: Largest prior residual variance dropped, relative to ``s2`` (values) and ``s2/l²``.
+DEFAULT_ANCHOR_RTOL = 1e-12
+
+
+def chebyshev_nodes(m: int) -> np.ndarray:
+    """Chebyshev–Lobatto nodes on [0, 1], ascending, shape (m,); both ends included."""
+    return 0.5 * (1.0 - np.cos(np.pi * np.arange(m) / (m - 1)))
+
+
+@lru_cache(maxsize=256)
+def _interpolation_matrix(L: int, m: int) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, L)
+    nodes = chebyshev_nodes(m)
+    w = (-1.0) ** np.arange(m)
+    w[0] *= 0.5
+    w[-1] *= 0.5
+    diff = t[:, None] - nodes[None, :]
+    exact = np.isclose(diff, 0.0, atol=1e-15)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = w / diff
+        B = c / c.sum(axis=1, keepdims=True)
+    rows = exact.any(axis=1)
+    B[rows] = exact[rows].astype(float)
+    B.setflags(write=False)
+    return B
+
+
+def interpolation_matrix(L: int, m: int) -> np.ndarray:
+    """Barycentric interpolation from ``m`` Chebyshev nodes to ``L`` even points, (L, m)."""
+    return _interpolation_matrix(int(L), int(m))
+
+
+def residual_variance(length: float, L: int, m: int) -> float:
+    """Largest prior residual variance of the anchor model on a line of ``length`` lengthscales.
+
+    Relative: values to ``s2``, gradient components to ``s2/l²`` (unit s2 and l here).
+    """
+    t = np.linspace(0.0, 1.0, L)
+    P = np.stack([t * length, np.zeros(L)], axis=1)
+    nodes = chebyshev_nodes(m)
+    A = np.stack([nodes * length, np.zeros(m)], axis=1)
+    K = se_joint_prior(np.concatenate([P, A]), 1.0, 1.0)  # (3(L+m), 3(L+m))
+    idx_p = np.concatenate([np.arange(L) + c * (L + m) for c in range(3)])
+    idx_a = np.concatenate([L + np.arange(m) + c * (L + m) for c in range(3)])
+    Kpp = K[np.ix_(idx_p, idx_p)]
+    Kpa = K[np.ix_(idx_p, idx_a)]
+    Kaa = K[np.ix_(idx_a, idx_a)]
+    T = np.kron(np.eye(3), interpolation_matrix(L, m))  # (3L, 3m)
+    R = Kpp - Kpa @ T.T - T @ Kpa.T + T @ Kaa @ T.T
+    return float(np.max(np.abs(np.diag(R))))
+
+
+@lru_cache(maxsize=1024)
+def _anchor_count(length_key: float, L: int, rtol: float) -> int:
+    for m in ANCHOR_COUNTS:
+        if m >= L:
+            break
+        if residual_variance(length_key, L, m) <= rtol:
+            return m
+    return L
+
+
+def anchor_count(length: float, L: int, rtol: float = DEFAULT_ANCHOR_RTOL) -> int:
+    """Smallest anchor count whose residual meets ``rtol`` on a line of ``length`` lengthscales.
+
+    Lengths are rounded up to the next 1/8 so the answer is cached; returns ``L``
+    when no count below L is enough (the route then uses every line point).
+    """
+    key = float(np.ceil(max(length, 1e-3) * 8.0) / 8.0)
+    return _anchor_count(key, int(L), float(rtol))
