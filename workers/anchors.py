@@ -36,7 +36,7 @@ __all__ = [
 #: Anchor counts tried, smallest first (a line that needs more uses its L points).
 ANCHOR_COUNTS = (6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40)
 #: Largest prior residual variance dropped, relative to ``s2`` (values) and ``s2/l²``.
-DEFAULT_ANCHOR_RTOL = 1e-12
+DEFAULT_ANCHOR_RTOL = 1e-10
 
 
 def chebyshev_nodes(m: int) -> np.ndarray:

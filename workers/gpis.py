@@ -19,9 +19,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import optimize
+from scipy import linalg, optimize
+from scipy.linalg import lapack
 
-from graspbandit.workers.errors import LimitExceeded, ValidationError
+from graspbandit.workers.errors import LimitExceeded, NumericalError, ValidationError
 from graspbandit.workers.kernel import se_joint_prior, se_kernel, se_value_gradient_cross
 from graspbandit.workers.linalg import PSDFactor, psd_factor
 from graspbandit.workers.lowrank import PosteriorBasis, exact_basis, lowrank_basis
@@ -36,6 +37,12 @@ log = logging.getLogger(__name__)
 #: and ``exact``, the reference.
 SETUP_ROUTES = ("lowrank", "exact")
 DEFAULT_SETUP = "lowrank"
+#: Stage 1 of the hyperparameter fit uses at most this many (evenly strided) points.
+COARSE_FIT_POINTS = 200
+#: L-BFGS-B iterations of stage 2 (the whole fitting set), from stage 1's optimum.
+POLISH_ITERATIONS = 6
+#: Deterministic lengthscale starts tried on the coarse subset.
+LADDER_STEPS = 8
 #: Peak memory a GPIS may plan for; requests above it are refused before any work.
 MEMORY_LIMIT_BYTES = 2 * 1024**3
 _GiB = 1024**3
@@ -145,7 +152,7 @@ class GPIS:
         lengthscale: float | None = None,
         noise_floor: float | None = None,
         *,
-        n_restarts: int = 2,
+        n_restarts: int = 0,
         max_fit_points: int = 800,
         seed: int = 0,
         lengthscale_bounds: tuple[float, float] = (0.5, 1.0),
@@ -185,10 +192,11 @@ class GPIS:
         self.workspace_: Workspace = observations.workspace
         mean = self.mean
         if mean.kind == "radial" and not mean.is_complete:
-            center, radius = estimate_radial(X, y)
+            # The radius is estimated about the centre the model uses, given or not.
+            center, radius = estimate_radial(X, y, mean.center)
             mean = PriorMean(
                 kind="radial",
-                center=center if mean.center is None else mean.center,
+                center=center,
                 radius=radius if mean.radius is None else mean.radius,
             )
         free = [
@@ -283,7 +291,8 @@ class GPIS:
             if route == "lowrank":
                 built = self._lowrank()
                 if built is None:
-                    basis = self.basis("exact")
+                    factor, alpha, _ = self._exact_factor()
+                    basis = exact_basis(self.X_train_, factor, alpha, dense=True)
                 else:
                     basis = built
             else:
@@ -363,18 +372,50 @@ class GPIS:
         log_bounds = [tuple(np.log(bounds[name])) for name in free]
         if fit_constant:
             log_bounds.append(c_bounds)
-        starts = [self._initial(free, bounds, fit_constant, yf)]
-        for _ in range(self.n_restarts):
-            starts.append(np.array([rng.uniform(lo, hi) for lo, hi in log_bounds]))
-        best = None
-        for x0 in starts:
+
+        def minimise(fun: Any, x0: np.ndarray, maxiter: int = 15000) -> Any:
             try:
-                res = optimize.minimize(neg_lml, x0, jac=True, method="L-BFGS-B", bounds=log_bounds)
+                return optimize.minimize(
+                    fun,
+                    x0,
+                    jac=True,
+                    method="L-BFGS-B",
+                    bounds=log_bounds,
+                    options={"maxiter": maxiter},
+                )
             except (np.linalg.LinAlgError, FloatingPointError) as exc:  # pragma: no cover
-                log.warning("GPIS restart failed: %s", exc)
-                continue
-            if best is None or res.fun < best.fun:
+                log.warning("GPIS optimisation failed: %s", exc)
+                return None
+
+        # Stage 1, on an evenly strided coarse subset: the best of a few
+        # deterministic starts (a lengthscale ladder), then one local optimisation.
+        stride = max(1, -(-Xf.shape[0] // COARSE_FIT_POINTS))
+        Xc, yc, nc = Xf[::stride], yf[::stride], nf[::stride]
+        D2c = D2[::stride, ::stride]
+
+        def neg_lml_coarse(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            vals, c = unpack(theta)
+            m = PriorMean(kind="constant", value=c) if fit_constant else mean
+            lml, grad = _lml_and_grad(D2c, yc - m(Xc), nc, vals, free, fit_constant)
+            return -lml, -grad
+
+        starts = self._initial_ladder(free, bounds, fit_constant, yf)
+        x0 = min(starts, key=lambda th: neg_lml_coarse(th)[0])
+        res = minimise(neg_lml_coarse, x0)
+        if res is not None:
+            x0 = res.x
+        # Stage 2: polish on the whole fitting set (a few iterations from a near start).
+        best = minimise(neg_lml, x0, POLISH_ITERATIONS) if stride > 1 else res
+        # Optional random restarts on the whole fitting set, for users who want more.
+        for _ in range(self.n_restarts):
+            start = np.array([rng.uniform(lo, hi) for lo, hi in log_bounds])
+            res = minimise(neg_lml, start)
+            if res is not None and (best is None or res.fun < best.fun):
                 best = res
+        if best is None:  # pragma: no cover - every start failed
+            raise NumericalError(
+                "the hyperparameter fit failed from every start; give gp.lengthscale"
+            )
         vals, c = unpack(best.x)
         if fit_constant:
             mean = PriorMean(kind="constant", value=c)
@@ -384,6 +425,27 @@ class GPIS:
             lengthscale=vals["lengthscale"],
             noise_floor=vals["noise_floor"],
         )
+
+    def _initial_ladder(
+        self,
+        free: list[str],
+        bounds: dict[str, tuple[float, float]],
+        fit_constant: bool,
+        y: np.ndarray,
+    ) -> list[np.ndarray]:
+        """Deterministic starts: the heuristic one with a ladder of lengthscales."""
+        base = self._initial(free, bounds, fit_constant, y)
+        if "lengthscale" not in free:
+            return [base]
+        i = free.index("lengthscale")
+        lo, hi = np.log(bounds["lengthscale"])
+        hi = min(hi, np.log(self.workspace_.diagonal / 2)) if hi > lo else hi
+        out = []
+        for v in np.linspace(lo, max(hi, lo), LADDER_STEPS):
+            th = base.copy()
+            th[i] = v
+            out.append(th)
+        return out
 
     def _initial(
         self,
@@ -500,26 +562,40 @@ def _lml_and_grad(
         Per-point measurement variances, without the noise floor.
     """
     s2, l, nf = vals["variance"], vals["lengthscale"], vals["noise_floor"]
-    Kf = s2 * np.exp(-0.5 * D2 / l**2)
+    Kf = np.exp(D2 * (-0.5 / l**2))
+    Kf *= s2
     K = Kf.copy()
     K[np.diag_indices_from(K)] += noise + nf
-    F = psd_factor(K)
-    alpha = F.solve(resid)
     n = resid.shape[0]
-    lml = -0.5 * resid @ alpha - 0.5 * F.logdet() - 0.5 * n * math.log(2 * math.pi)
+    # LAPACK directly: a Cholesky, then the inverse from it (potri), about N³ flops in all.
+    c, info = lapack.dpotrf(K, lower=1, clean=1, overwrite_a=1)
+    if info == 0 and np.all(np.diag(c) > 0):
+        alpha = linalg.cho_solve((c, True), resid, check_finite=False)
+        logdet = 2.0 * float(np.sum(np.log(np.diag(c))))
+        need_inv = bool(free or fit_constant)
+        if need_inv:
+            Kinv, info = lapack.dpotri(c, lower=1)
+            Kinv = np.tril(Kinv) + np.tril(Kinv, -1).T
+    else:  # numerically singular: the jitter / eigen fallbacks of psd_factor
+        K = Kf.copy()
+        K[np.diag_indices_from(K)] += noise + nf
+        F = psd_factor(K)
+        alpha = F.solve(resid)
+        logdet = F.logdet()
+        Kinv = F.solve(np.eye(n))
+    lml = -0.5 * resid @ alpha - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)
     grad: list[float] = []
     if free or fit_constant:
-        # d lml / d θ = ½ tr((ααᵀ - K⁻¹) dK/dθ)
-        inner = np.outer(alpha, alpha) - F.solve(np.eye(n))
+        # d lml / d θ = ½ (αᵀ dK α - tr(K⁻¹ dK))
         for name in free:
             if name == "variance":
                 dK = Kf
-                grad.append(0.5 * float(np.sum(inner * dK)))
             elif name == "lengthscale":
                 dK = Kf * (D2 / l**2)
-                grad.append(0.5 * float(np.sum(inner * dK)))
             else:
-                grad.append(0.5 * nf * float(np.trace(inner)))
+                grad.append(0.5 * nf * (float(alpha @ alpha) - float(np.trace(Kinv))))
+                continue
+            grad.append(0.5 * (float(alpha @ dK @ alpha) - float(np.einsum("ij,ij->", Kinv, dK))))
         if fit_constant:
             grad.append(float(np.sum(alpha)))
     return float(lml), np.asarray(grad)

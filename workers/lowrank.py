@@ -112,9 +112,26 @@ class _DenseWhitener:
         return self.W @ C
 
 
-def exact_basis(X: np.ndarray, factor: PSDFactor, alpha: np.ndarray) -> PosteriorBasis:
-    """The exact route: the training points, ``K⁻¹ (y - m)`` and the training factor."""
-    return PosteriorBasis(route="exact", points=X, alpha=alpha, whitener=factor)
+#: Up to this many training points an exact basis used by the fast route keeps
+#: ``L⁻¹`` explicitly: one GEMM per batch of columns runs about twice the rate
+#: of a triangular solve.
+DENSE_INVERSE_MAX_POINTS = 2048
+
+
+def exact_basis(
+    X: np.ndarray, factor: PSDFactor, alpha: np.ndarray, *, dense: bool = False
+) -> PosteriorBasis:
+    """The exact route: the training points, ``K⁻¹ (y - m)`` and the training factor.
+
+    ``dense`` stores the whitener as an explicit ``L⁻¹`` (same numbers to rounding).
+    """
+    whitener: object = factor
+    if dense and factor.method == "cholesky" and X.shape[0] <= DENSE_INVERSE_MAX_POINTS:
+        eye = np.eye(X.shape[0])
+        whitener = _DenseWhitener(
+            linalg.solve_triangular(factor.factor, eye, lower=True, check_finite=False)
+        )
+    return PosteriorBasis(route="exact", points=X, alpha=alpha, whitener=whitener)
 
 
 def covering_grid(

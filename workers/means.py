@@ -103,18 +103,24 @@ class PriorMean:
         )
 
 
-def estimate_radial(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+def estimate_radial(
+    X: np.ndarray, y: np.ndarray, center: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
     """SPEC §2 estimate of the radial mean from the training set.
 
-    ``center`` is the mean of the points with negative value (all points if
-    none); ``radius`` is the median of ``|x_i - center| - y_i``.
+    ``center`` (unless given) is the mean of the points with negative value
+    (all points if none); ``radius`` is the median of ``|x_i - center| - y_i``
+    about that centre, the given one included.
 
     Parameters
     ----------
     X : ndarray of shape (N, 2)
     y : ndarray of shape (N,)
+    center : ndarray of shape (2,), optional
     """
-    inside = y < 0
-    center = X[inside].mean(axis=0) if inside.any() else X.mean(axis=0)
+    if center is None:
+        inside = y < 0
+        center = X[inside].mean(axis=0) if inside.any() else X.mean(axis=0)
+    center = np.asarray(center, dtype=float)
     radius = float(np.median(np.linalg.norm(X - center, axis=1) - y))
     return center, radius
