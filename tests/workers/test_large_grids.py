@@ -1,0 +1,78 @@
+"""128×128 workspaces on the low-rank route, and the memory bound refused up front."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.workers.errors import LimitExceeded, ValidationError
+from graspbandit.workers.gpis import GPIS, MEMORY_LIMIT_BYTES
+from graspbandit.workers.lines import build_line_distributions
+from graspbandit.workers.mass import mass_properties
+from graspbandit.workers.objects import make_object
+
+
+@pytest.mark.slow
+def test_128_grid_conditions_and_sets_up_within_the_memory_bound() -> None:
+    coarse = make_object("tape_roll", 64).observations
+    ref = GPIS(seed=0, setup="exact").fit(coarse)
+    obs = make_object("tape_roll", 128).observations
+    tracemalloc.start()
+    try:
+        gp = GPIS.from_params(ref.params_).fit(obs)
+        mp = mass_properties(gp)
+        plans = random_grasp_plans(
+            mp.center_of_mass, mp.torque_scale, 100, np.random.default_rng(0)
+        )
+        dist = build_line_distributions(gp, np.concatenate(plans))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < MEMORY_LIMIT_BYTES
+    N = gp.X_train_.shape[0]
+    assert N > 10_000 and gp.route_ == "lowrank"
+    assert gp.basis_.size < N / 10
+    # The neglected prior covariance is tiny against the measurement noise.
+    assert gp.basis_.error_bound <= 1e-8 * gp.params_.variance
+    assert N * gp.basis_.error_bound / gp.noise_.min() <= 1e-4
+    assert len(dist) == 200 and np.all(dist.rank >= 1)
+    # The posterior mean reproduces the observations to within their noise.
+    X, y, noise = obs.training_set()
+    idx = np.random.default_rng(1).choice(N, 500, replace=False)
+    z = (gp.predict(X[idx]) - y[idx]) / np.sqrt(noise[idx] + gp.params_.noise_floor)
+    assert np.sqrt(np.mean(z**2)) < 1.5
+    # Same object, same model, twice the resolution: the same centre of mass and torque scale.
+    mp64 = mass_properties(ref)
+    h = coarse.workspace.resolution
+    assert np.linalg.norm(mp.center_of_mass - mp64.center_of_mass) < 2.5 * h
+    assert mp.torque_scale == pytest.approx(mp64.torque_scale, abs=1.5 * h)
+
+
+def test_exact_route_over_the_memory_limit_is_refused_up_front() -> None:
+    obs = make_object("loofa", 25).observations
+    gp = GPIS(variance=4e-4, lengthscale=0.1, noise_floor=1e-6, setup="exact", memory_limit=10**6)
+    with pytest.raises(LimitExceeded) as err:
+        gp.fit(obs)
+    assert err.value.field == "setup"
+    assert "memory limit of 0.0 GiB" in err.value.reason and "lowrank" in err.value.reason
+    assert isinstance(err.value, ValidationError)  # so the API answers it with a 4xx
+
+
+def test_setup_route_is_validated() -> None:
+    with pytest.raises(ValidationError) as err:
+        GPIS(setup="fast")
+    assert err.value.field == "setup"
+
+
+def test_lowrank_route_falls_back_to_exact_where_the_basis_is_not_smaller() -> None:
+    # A lengthscale of one cell needs about a basis point per cell: no gain, so exact.
+    obs = make_object("loofa", 16).observations
+    h = obs.workspace.resolution
+    gp = GPIS(variance=4e-4, lengthscale=h, noise_floor=1e-6).fit(obs)
+    assert gp.route_ == "exact"
+    ex = GPIS(variance=4e-4, lengthscale=h, noise_floor=1e-6, setup="exact").fit(obs)
+    P = obs.workspace.cell_centers()[::7]
+    np.testing.assert_allclose(gp.predict(P), ex.predict(P), rtol=1e-10, atol=1e-12)
