@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from graspbandit.workers.errors import ValidationError
-from graspbandit.workers.gpis import GPIS, GPParams
+from graspbandit.workers.gpis import GPIS, SETUP_ROUTES, GPParams
 from graspbandit.workers.lines import (
     DEFAULT_LINE_POINTS,
     LineDistributions,
@@ -113,6 +113,9 @@ class GraspEvaluator:
         Override of ρ.
     rank_rtol : float
         Eigen truncation of the line covariance (see :mod:`graspbandit.workers.lines`).
+    setup : {"lowrank", "exact"} or None
+        Set-up route of the line distributions (SPEC §3); default the GPIS's own
+        ``setup`` (``lowrank``). :attr:`setup` holds the resolved name.
     """
 
     def __init__(
@@ -125,7 +128,10 @@ class GraspEvaluator:
         center_of_mass: np.ndarray | None = None,
         torque_scale: float | None = None,
         rank_rtol: float = 1e-10,
+        setup: str | None = None,
     ) -> None:
+        if setup is not None and setup not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {setup!r}")
         if not np.isfinite(friction) or friction < 0:
             raise ValidationError("friction", f"must be a finite value >= 0, got {friction}")
         if line_points < 2:
@@ -135,6 +141,7 @@ class GraspEvaluator:
         self.friction = float(friction)
         self.line_points = int(line_points)
         self.rank_rtol = rank_rtol
+        self.setup = gpis.setup if setup is None else setup
         if center_of_mass is None or torque_scale is None:
             mp = mass_properties(gpis)
             center_of_mass = mp.center_of_mass if center_of_mass is None else center_of_mass
@@ -179,6 +186,7 @@ class GraspEvaluator:
                 self.lines[missing],
                 line_points=self.line_points,
                 rank_rtol=self.rank_rtol,
+                setup=self.setup,
             )
             self.cache.add(missing, dist)
         return int(missing.size)
@@ -286,6 +294,7 @@ def build_evaluator(
     center_of_mass: Any = None,
     torque_scale: float | None = None,
     seed: int = 0,
+    setup: str | None = None,
     **gpis_kwargs: Any,
 ) -> GraspEvaluator:
     """Fit a GPIS to ``observations`` (unless ``gp`` fixes it) and wrap ``plans`` as arms."""
@@ -310,6 +319,7 @@ def build_evaluator(
         line_points=line_points,
         center_of_mass=center_of_mass,
         torque_scale=torque_scale,
+        setup=setup,
     )
 
 

@@ -40,7 +40,7 @@ DEFAULT_SETUP = "lowrank"
 #: Stage 1 of the hyperparameter fit uses at most this many (evenly strided) points.
 COARSE_FIT_POINTS = 200
 #: L-BFGS-B iterations of stage 2 (the whole fitting set), from stage 1's optimum.
-POLISH_ITERATIONS = 6
+POLISH_ITERATIONS = 12
 #: Deterministic lengthscale starts tried on the coarse subset.
 LADDER_STEPS = 8
 #: Peak memory a GPIS may plan for; requests above it are refused before any work.

@@ -347,10 +347,9 @@ def _anchor_posterior(
     S = _anchor_joint_prior(anchors, s2, ell) - np.matmul(V.transpose(0, 2, 1), V)
     S = 0.5 * (S + S.transpose(0, 2, 1))  # (n, 3m, 3m): [f, ∂xf, ∂yf] at the anchors
     flat = points.reshape(n * L, 2)
-    mean_f = p.mean(flat).reshape(n, L) + corr[0] @ B.T
-    mean_g = p.mean.gradient(flat).reshape(n, L, 2) + np.stack(
-        [corr[1] @ B.T, corr[2] @ B.T], axis=-1
-    )  # (n, L, 2)
+    # einsum, not a GEMM over the chunk: a line's numbers must not depend on its chunk.
+    mean_f = p.mean(flat).reshape(n, L) + np.einsum("nm,lm->nl", corr[0], B)
+    mean_g = p.mean.gradient(flat).reshape(n, L, 2) + np.einsum("cnm,lm->nlc", corr[1:], B)
     return mean_f, mean_g, S, B
 
 
