@@ -1,30 +1,27 @@
-"""Set-up cost per grasp plan, and the one-off GPIS fit and centre-of-mass times.
+"""Set-up cost per grasp plan, the GPIS fit, conditioning and centre of mass: both routes.
 
 Run from the repository root::
 
     .venv/bin/python bench/bench_setup.py            # full size
     .venv/bin/python bench/bench_setup.py --quick    # a few seconds
 
-Before an arm can be pulled, its two lines of action need their joint
-value/gradient posterior factored (``GraspEvaluator.prepare`` →
-``build_line_distributions``, SPEC §3). That is the per-plan set-up cost; it is
-paid once per arm and excluded from the sampling throughput in
-``bench_sampling.py``. Per workspace size n×n this script times, on each object:
+Before an arm can be pulled, its lines of action need their distributions
+built (``GraspEvaluator.prepare`` → ``build_line_distributions``, SPEC §3).
+For each object and workspace size n×n this script times, in the same run,
+the default ``lowrank`` route and the ``exact`` reference route (SPEC §3):
 
-* the GPIS fit with hyperparameters (``GPIS(seed=0).fit``: L-BFGS-B on at most
-  800 points, then conditioning on every observed cell);
-* conditioning alone (``GPIS.from_params(params).fit``: one N×N Cholesky);
+* the hyperparameter fit (``GPIS(seed=0)._optimise``, the likelihood
+  optimisation alone) and the whole ``fit`` on the default route;
+* conditioning alone (``GPIS.from_params(params, setup=route).fit``; the exact
+  route's N×N Cholesky, the low-rank route's pivoted Cholesky and Nyström
+  factor);
 * the centre of mass and torque scale (``mass_properties``, SPEC §4);
-* ``prepare`` over ``--plans`` plans, reported per plan, with the share of it
-  spent in triangular solves against the N training points (``whiten`` on the
-  GPIS's training factor, timed through a thin proxy so that the figure does
-  not depend on how ``workers/lines.py`` arranges its solves), the columns
-  solved per line of action, and the solves' achieved GFLOP/s (N² flops per
-  column).
+* ``prepare`` over ``--plans`` plans, reported per plan;
 
-Every figure is the best of ``--repeats`` runs (the least disturbed by the
-other jobs on the machine). Writes a markdown table to stdout and
-``bench/results/setup.md`` and a plot to ``bench/results/setup.png``.
+with the basis size M (N on the exact route) and the same-run ratio exact /
+lowrank of each figure. Every figure is the best of ``--repeats`` runs (the
+least disturbed by the other jobs on the machine). Writes a markdown table to
+stdout and ``bench/results/setup.md`` and a plot to ``bench/results/setup.png``.
 """
 
 from __future__ import annotations
@@ -70,23 +67,7 @@ SEED = 20150824
 
 
 # -------------------------------------------------------------- benchmark
-class TimedFactor:
-    """Proxy of a GPIS training factor that times ``whiten`` and counts its columns."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.seconds = 0.0
-        self.columns = 0
-
-    def whiten(self, B: np.ndarray) -> np.ndarray:
-        start = now()
-        out = self.inner.whiten(B)
-        self.seconds += now() - start
-        self.columns += B.shape[1] if B.ndim == 2 else 1
-        return out
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)
+ROUTES = ("lowrank", "exact")
 
 
 @dataclass(frozen=True)
@@ -94,83 +75,107 @@ class Row:
     obj: str
     n: int
     train: int  # N, observed cells the GPIS conditions on
-    fit_s: float
-    condition_s: float
-    mass_s: float
-    plan_ms: float
-    solve_ms: float  # per plan, in triangular solves against the training factor
-    columns_per_line: float
-    mean_rank: float
-
-    @property
-    def solve_gflops(self) -> float:
-        """Achieved rate of the triangular solves (N² flops per column), GFLOP/s."""
-        flops = self.train**2 * self.columns_per_line * 2  # two lines per plan
-        return flops / (self.solve_ms * 1e-3) / 1e9
+    optimise_s: float  # the likelihood optimisation alone
+    fit_s: float  # the whole default fit (optimisation + conditioning)
+    basis: dict[str, int]  # M per route (N on the exact one)
+    condition_s: dict[str, float]
+    mass_s: dict[str, float]
+    plan_ms: dict[str, float]
 
 
 LINE_POINTS = 50
 
 
-def bench(obj: str, n: int, plans_count: int, repeats: int) -> Row:
+def _optimise_time(obs: Any, repeats: int) -> float:
+    """CPU time of the hyperparameter optimisation alone (best of ``repeats``)."""
+    times = []
+    original = GPIS._optimise
+
+    def timed(self: GPIS, *a: Any, **k: Any) -> Any:
+        start = now()
+        out = original(self, *a, **k)
+        times.append(now() - start)
+        return out
+
+    GPIS._optimise = timed  # type: ignore[method-assign]
+    try:
+        for _ in range(repeats):
+            GPIS(seed=0).fit(obs)
+    finally:
+        GPIS._optimise = original  # type: ignore[method-assign]
+    return min(times)
+
+
+def bench(obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, ...]) -> Row:
     obs = make_object(obj, n).observations
+    optimise_s = _optimise_time(obs, repeats)
     fit_s = best_time(lambda: GPIS(seed=0).fit(obs), repeats)
-    gp = GPIS(seed=0).fit(obs)
-    condition_s = best_time(lambda: GPIS.from_params(gp.params_).fit(obs), repeats)
-    mass_s = best_time(lambda: mass_properties(gp), repeats)
-    mp = mass_properties(gp)
+    params = GPIS(seed=0).fit(obs).params_
+    basis, condition_s, mass_s, plan_ms = {}, {}, {}, {}
+    # The plans come from the exact route's centre of mass, the same for both routes.
+    mp = mass_properties(GPIS.from_params(params, setup="exact").fit(obs))
     plans = random_grasp_plans(
         mp.center_of_mass, mp.torque_scale, plans_count, np.random.default_rng(SEED)
     )
     arms = np.arange(plans_count)
-    runs = []
-    for _ in range(repeats):
-        # A fresh evaluator each time: prepare builds only lines not yet cached.
-        ev = GraspEvaluator(
-            gp,
-            list(plans),
-            center_of_mass=mp.center_of_mass,
-            torque_scale=mp.torque_scale,
-            line_points=LINE_POINTS,
+    for route in routes:
+        condition_s[route] = best_time(
+            lambda route=route: GPIS.from_params(params, setup=route).fit(obs), repeats
         )
-        inner = gp.factor_
-        timed = gp.factor_ = TimedFactor(inner)
-        try:
-            start = now()
-            ev.prepare(arms)
-            runs.append(
-                (now() - start, timed.seconds, timed.columns, float(np.mean(ev.cache.dist.rank)))
+        gp = GPIS.from_params(params, setup=route).fit(obs)
+        basis[route] = gp.basis_.size
+        mass_s[route] = best_time(lambda gp=gp: mass_properties(gp), repeats)
+
+        def prepare(gp: GPIS = gp, route: str = route) -> None:
+            # A fresh evaluator each time: prepare builds only lines not yet cached.
+            ev = GraspEvaluator(
+                gp,
+                list(plans),
+                center_of_mass=mp.center_of_mass,
+                torque_scale=mp.torque_scale,
+                line_points=LINE_POINTS,
+                setup=route,
             )
-        finally:
-            gp.factor_ = inner
-    prepare_s, solve_s, columns, rank = min(runs)
+            ev.prepare(arms)
+
+        plan_ms[route] = 1e3 * best_time(prepare, repeats) / plans_count
     return Row(
         obj,
         n,
-        gp.X_train_.shape[0],
+        obs.training_set()[0].shape[0],
+        optimise_s,
         fit_s,
+        basis,
         condition_s,
         mass_s,
-        1e3 * prepare_s / plans_count,
-        1e3 * solve_s / plans_count,
-        columns / (2 * plans_count),
-        rank,
+        plan_ms,
     )
+
+
+def _ratio(d: dict[str, float]) -> str:
+    if "exact" in d and "lowrank" in d and d["lowrank"] > 0:
+        return f"{d['exact'] / d['lowrank']:.1f}×"
+    return "–"
+
+
+def _pair(d: dict[str, float], scale: float, fmt: str) -> str:
+    return " / ".join(format(scale * d[r], fmt) if r in d else "–" for r in ROUTES)
 
 
 def markdown(rows: list[Row]) -> str:
     lines = [
-        "| object | n×n | N observed | GPIS fit (s) | condition only (s) | COM + ρ (ms) "
-        "| set-up per plan (ms) | of which triangular solves (ms) | solve columns per line "
-        "| solve GFLOP/s | mean rank r |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| object | n×n | N observed | M (lowrank) | likelihood fit (ms) | whole fit (ms) "
+        "| conditioning (ms) lowrank / exact | × | COM + ρ (ms) lowrank / exact | × "
+        "| set-up per plan (ms) lowrank / exact | × |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r.obj} | {r.n}×{r.n} | {r.train:,} | {r.fit_s:.2f} "
-            f"| {r.condition_s:.3f} | {1e3 * r.mass_s:.1f} | {r.plan_ms:.1f} "
-            f"| {r.solve_ms:.1f} | {r.columns_per_line:.0f} | {r.solve_gflops:.1f} "
-            f"| {r.mean_rank:.1f} |"
+            f"| {r.obj} | {r.n}×{r.n} | {r.train:,} | {r.basis.get('lowrank', 0):,} "
+            f"| {1e3 * r.optimise_s:.0f} | {1e3 * r.fit_s:.0f} "
+            f"| {_pair(r.condition_s, 1e3, '.0f')} | {_ratio(r.condition_s)} "
+            f"| {_pair(r.mass_s, 1e3, '.0f')} | {_ratio(r.mass_s)} "
+            f"| {_pair(r.plan_ms, 1.0, '.2f')} | {_ratio(r.plan_ms)} |"
         )
     return "\n".join(lines)
 
@@ -183,37 +188,40 @@ def plot(rows: list[Row], path: Path) -> None:
         rs = [r for r in rows if r.obj == obj]
         ns = [r.n for r in rs]
         ls = styles[j % len(styles)]
+        for route, marker in (("lowrank", "o"), ("exact", "x")):
+            if route not in rs[0].plan_ms:
+                continue
+            ax.plot(
+                ns,
+                [r.plan_ms[route] for r in rs],
+                ls,
+                marker=marker,
+                color="tab:blue" if route == "lowrank" else "tab:gray",
+                label=f"set-up per plan, {route} ({obj})",
+            )
         ax.plot(
             ns,
-            [r.plan_ms for r in rs],
-            ls,
-            marker="o",
-            color="tab:blue",
-            label=f"set-up per plan ({obj})",
-        )
-        ax.plot(
-            ns,
-            [1e3 * r.fit_s for r in rs],
+            [1e3 * r.optimise_s for r in rs],
             ls,
             marker="s",
             color="tab:red",
-            label=f"GPIS fit, once ({obj})",
+            label=f"likelihood fit, once ({obj})",
         )
         ax.plot(
             ns,
-            [1e3 * r.condition_s for r in rs],
+            [1e3 * r.condition_s.get("lowrank", np.nan) for r in rs],
             ls,
             marker="^",
             color="tab:orange",
-            label=f"condition only, once ({obj})",
+            label=f"conditioning lowrank, once ({obj})",
         )
         ax.plot(
             ns,
-            [1e3 * r.mass_s for r in rs],
+            [1e3 * r.mass_s.get("lowrank", np.nan) for r in rs],
             ls,
             marker="v",
             color="tab:green",
-            label=f"COM + ρ, once ({obj})",
+            label=f"COM + ρ lowrank, once ({obj})",
         )
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -224,7 +232,7 @@ def plot(rows: list[Row], path: Path) -> None:
     ax.set_ylabel(f"{clock_label()} (ms, log scale)")
     ax.set_title(f"Set-up costs vs grid size (L = {LINE_POINTS}, one core)")
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(fontsize=7, ncol=1 if len(objects) == 1 else 2)
+    ax.legend(fontsize=6, ncol=1 if len(objects) == 1 else 2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -233,6 +241,12 @@ def plot(rows: list[Row], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="16,25,32,48,64", help="grid sizes n, comma-separated")
+    ap.add_argument(
+        "--routes",
+        default="lowrank,exact",
+        help="set-up routes timed (exact is skipped above --exact-max n)",
+    )
+    ap.add_argument("--exact-max", type=int, default=64, help="largest n timed on the exact route")
     ap.add_argument("--objects", default="tape_roll,loofa", help="bundled objects")
     ap.add_argument("--plans", type=int, default=50, help="grasp plans prepared per size")
     ap.add_argument("--repeats", type=int, default=3, help="best of this many runs")
@@ -249,11 +263,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for obj in objects:
         for n in sizes:
-            rows.append(bench(obj, n, args.plans, args.repeats))
+            routes = tuple(r for r in args.routes.split(",") if r != "exact" or n <= args.exact_max)
+            rows.append(bench(obj, n, args.plans, args.repeats, routes))
             print(f"  {obj} {n}×{n} done (load {load()})", file=sys.stderr, flush=True)
     report = (
         f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; "
-        f"{args.plans} plans of 2 lines, L = {LINE_POINTS}, best of {args.repeats}.\n\n"
+        f"{args.plans} plans of 2 lines, L = {LINE_POINTS}, best of {args.repeats}; "
+        f"× = exact / lowrank in the same run.\n\n"
         f"{markdown(rows)}\n"
     )
     write_results(args.out, report, lambda path: plot(rows, path))

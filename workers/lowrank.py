@@ -62,6 +62,8 @@ log = logging.getLogger(__name__)
 #: Pivoted Cholesky stops when no covered point has more than ``rtol · s2`` of
 #: prior variance left unexplained.
 DEFAULT_LOWRANK_RTOL = 1e-12
+#: Largest basis tried, as a share of the training set.
+PIVOT_SHARE = 0.75
 #: Candidate inducing points per lengthscale along each axis.
 GRID_PER_LENGTHSCALE = 2.5
 #: The covered box is the data's and the workspace's, widened by this many
@@ -254,7 +256,8 @@ def lowrank_basis(
     N = X.shape[0]
     tol = rtol * variance
     C = covering_grid(X, box, lengthscale)
-    rank_cap = min(max_rank, N, C.shape[0])
+    # A basis of more than PIVOT_SHARE · N points would not pay for itself: stop there.
+    rank_cap = min(max_rank, math.ceil(PIVOT_SHARE * N), C.shape[0])
     # Pivot rows (c, M), k(Z, X) and G (2 N M), W and its work copies (4 M²).
     need = 8 * rank_cap * (C.shape[0] + 2 * N + 4 * rank_cap)
     if need > memory_limit:
@@ -262,7 +265,7 @@ def lowrank_basis(
         return None
     piv, L_B, grid_resid = pivoted_cholesky(C, variance, lengthscale, tol, rank_cap)
     M = piv.size
-    if M >= N or grid_resid > tol:
+    if grid_resid > tol:
         return None
     Z = C[piv]
     # Nyström factor of the training covariance, K ≈ G Gᵀ with G = k(X, Z) L_B⁻ᵀ.
