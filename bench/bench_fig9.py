@@ -193,7 +193,13 @@ def best_of(runs: list[dict[str, float]]) -> dict[str, float]:
 
 
 def bench(
-    obj: str, sizes: list[int], plans_count: int, samples: int, repeats: int, independent_max_n: int
+    obj: str,
+    sizes: list[int],
+    plans_count: int,
+    samples: int,
+    repeats: int,
+    independent_max_n: int,
+    shape_max_n: int = 64,
 ) -> tuple[list[Row], dict[str, Any]]:
     base = GPIS(seed=0).fit(make_object(obj, FIT_N).observations)
     params = base.params_.to_dict()
@@ -210,13 +216,15 @@ def bench(
         grasp, shared, indep = [], [], []
         for rep in range(repeats):  # interleaved, so both routes see the same load
             grasp.append(grasp_route(gp, plans, com, rho, samples, rng))
+            if n > shape_max_n:  # an n²×n² grid covariance: beyond memory and patience
+                continue
             s, i, row.rank = shape_routes(
                 gp, plans, com, rho, samples, rng, independent=n <= independent_max_n and rep == 0
             )
             shared.append(s)
             indep += [i] if i else []
         row.grasp = best_of(grasp)
-        row.shared = best_of(shared)
+        row.shared = best_of(shared) if shared else {}
         row.independent = indep[0] if indep else {}
         rows.append(row)
         print(
@@ -246,12 +254,16 @@ def markdown(rows: list[Row]) -> str:
             f"| **{r.independent_total:.2f}** "
             f"| {r.independent_total / r.grasp_total:.1f}× |"
         )
+        shared_cells = (
+            "| — | — | — | — | — | — "
+            if not r.shared
+            else f"| {r.shared[SHAPE[0]]:.3f} | {r.shared[SHAPE[1]]:.3f} "
+            f"| {r.shared[SHAPE[2]]:.3f} | {r.shared[SHAPE[3]]:.3f} "
+            f"| **{r.shared_total:.3f}** | {r.shared_total / r.grasp_total:.2f}× "
+        )
         lines.append(
             f"| {r.n}×{r.n} | {r.train:,} | {r.grasp[GRASP[0]]:.3f} "
-            f"| {r.grasp[GRASP[1]]:.3f} | **{r.grasp_total:.3f}** "
-            f"| {r.shared[SHAPE[0]]:.3f} | {r.shared[SHAPE[1]]:.3f} "
-            f"| {r.shared[SHAPE[2]]:.3f} | {r.shared[SHAPE[3]]:.3f} "
-            f"| **{r.shared_total:.3f}** | {r.shared_total / r.grasp_total:.2f}× " + ind_cells
+            f"| {r.grasp[GRASP[1]]:.3f} | **{r.grasp_total:.3f}** " + shared_cells + ind_cells
         )
     return "\n".join(lines)
 
@@ -261,9 +273,10 @@ def plot(rows: list[Row], obj: str, plans: int, samples: int, path: Path) -> Non
     ns = [r.n for r in rows]
     ax = axes[0]
     ax.plot(ns, [r.grasp_total for r in rows], "o-", color="tab:blue", label="grasp route")
+    sh = [r for r in rows if r.shared]
     ax.plot(
-        ns,
-        [r.shared_total for r in rows],
+        [r.n for r in sh],
+        [r.shared_total for r in sh],
         "s-",
         color="tab:red",
         label="shape route, fields shared by all plans",
@@ -304,10 +317,11 @@ def plot(rows: list[Row], obj: str, plans: int, samples: int, path: Path) -> Non
         SHAPE[3]: "#67000d",
     }
     for offset, parts, route in ((-width / 2, GRASP, "grasp"), (width / 2, SHAPE, "shared")):
-        totals = np.array([sum(getattr(r, route).values()) for r in rows])
+        totals = np.array([sum(getattr(r, route).values()) or np.nan for r in rows])
         bottom = np.zeros(len(rows))
         for name in parts:
-            share = 100 * np.array([getattr(r, route)[name] for r in rows]) / totals
+            share = 100 * np.array([getattr(r, route).get(name, 0.0) for r in rows]) / totals
+            share = np.nan_to_num(share)
             ax.bar(
                 x + offset,
                 share,
@@ -343,6 +357,12 @@ def main(argv: list[str] | None = None) -> int:
         default=64,
         help="largest n for the independent-fields shape route (it is slow)",
     )
+    ap.add_argument(
+        "--shape-max-n",
+        type=int,
+        default=64,
+        help="largest n for the shape routes (an n²×n² covariance); above it grasp route only",
+    )
     ap.add_argument("--quick", action="store_true", help="sizes 16,24; 20 plans; 1 repeat")
     ap.add_argument("--out", default="fig9", help="results name (bench/results/<out>.md)")
     add_clock_option(ap)
@@ -353,7 +373,13 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     run = RunInfo.start()
     rows, params = bench(
-        args.object, sizes, args.plans, args.samples, args.repeats, args.independent_max_n
+        args.object,
+        sizes,
+        args.plans,
+        args.samples,
+        args.repeats,
+        args.independent_max_n,
+        args.shape_max_n,
     )
     cond = ", ".join(f"{r.n}: {r.condition_s:.3f}" for r in rows)
     ranks = ", ".join(f"{r.n}: {r.rank}" for r in rows)
