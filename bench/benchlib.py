@@ -215,7 +215,7 @@ def command_line(script: str, argv: list[str] | None) -> str:
 
 
 # ---------------------------------------------------------------- results
-def write_results(out: str, report: str, draw: Callable[[Path], None]) -> None:
+def write_results(out: str, report: str, draw: Callable[[Path], None] | None) -> None:
     """Write ``report`` to ``bench/results/<out>.md``, the plot to ``<out>.png``, and to stdout.
 
     Parameters
@@ -224,10 +224,11 @@ def write_results(out: str, report: str, draw: Callable[[Path], None]) -> None:
         The results name (``--out``).
     report : str
         The markdown report.
-    draw : callable
-        Saves the plot to the path it is given.
+    draw : callable or None
+        Saves the plot to the path it is given (None: a table only).
     """
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{out}.md").write_text(report)
-    draw(RESULTS / f"{out}.png")
+    if draw is not None:
+        draw(RESULTS / f"{out}.png")
     sys.stdout.write(report)
