@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     run = RunInfo.start()
     lines = [
         "| object | n×n | N | basis route | M | anchors m | max Δμ/σ values "
-        "| max Δμ/σ gradients | Frobenius values | Frobenius gradients | Frobenius value–gradient |",
+        "| max Δμ/σ gradients | Frobenius values | Frobenius gradients "
+        "| Frobenius value–gradient |",
         "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n in [int(s) for s in args.sizes.split(",")]:
