@@ -41,6 +41,8 @@ DEFAULT_SETUP = "lowrank"
 COARSE_FIT_POINTS = 200
 #: L-BFGS-B iterations of stage 2 (the whole fitting set), from stage 1's optimum.
 POLISH_ITERATIONS = 12
+#: Stage 2 stops when an iteration gains less than this many nats.
+POLISH_NATS = 0.01
 #: Deterministic lengthscale starts tried on the coarse subset.
 LADDER_STEPS = 8
 #: Peak memory a GPIS may plan for; requests above it are refused before any work.
@@ -373,7 +375,7 @@ class GPIS:
         if fit_constant:
             log_bounds.append(c_bounds)
 
-        def minimise(fun: Any, x0: np.ndarray, maxiter: int = 15000) -> Any:
+        def minimise(fun: Any, x0: np.ndarray, maxiter: int = 15000, ftol: float = 2.2e-9) -> Any:
             try:
                 return optimize.minimize(
                     fun,
@@ -381,7 +383,7 @@ class GPIS:
                     jac=True,
                     method="L-BFGS-B",
                     bounds=log_bounds,
-                    options={"maxiter": maxiter},
+                    options={"maxiter": maxiter, "ftol": ftol},
                 )
             except (np.linalg.LinAlgError, FloatingPointError) as exc:  # pragma: no cover
                 log.warning("GPIS optimisation failed: %s", exc)
@@ -405,7 +407,11 @@ class GPIS:
         if res is not None:
             x0 = res.x
         # Stage 2: polish on the whole fitting set (a few iterations from a near start).
-        best = minimise(neg_lml, x0, POLISH_ITERATIONS) if stride > 1 else res
+        # Its stopping rule is in nats: an iteration that gains less than
+        # POLISH_NATS ends it (L-BFGS-B's ftol is relative to |f|).
+        scale = abs(res.fun) * Xf.shape[0] / Xc.shape[0] if res is not None else 1.0
+        ftol = POLISH_NATS / max(scale, 1.0)
+        best = minimise(neg_lml, x0, POLISH_ITERATIONS, ftol) if stride > 1 else res
         # Optional random restarts on the whole fitting set, for users who want more.
         for _ in range(self.n_restarts):
             start = np.array([rng.uniform(lo, hi) for lo, hi in log_bounds])
@@ -574,9 +580,11 @@ def _lml_and_grad(
         logdet = 2.0 * float(np.sum(np.log(np.diag(c))))
         need_inv = bool(free or fit_constant)
         if need_inv:
+            # The lower triangle of K⁻¹ (potri leaves the cleaned upper triangle 0).
             Kinv, info = lapack.dpotri(c, lower=1)
-            Kinv = np.tril(Kinv) + np.tril(Kinv, -1).T
+            lower_only = True
     else:  # numerically singular: the jitter / eigen fallbacks of psd_factor
+        lower_only = False
         K = Kf.copy()
         K[np.diag_indices_from(K)] += noise + nf
         F = psd_factor(K)
@@ -595,7 +603,10 @@ def _lml_and_grad(
             else:
                 grad.append(0.5 * nf * (float(alpha @ alpha) - float(np.trace(Kinv))))
                 continue
-            grad.append(0.5 * (float(alpha @ dK @ alpha) - float(np.einsum("ij,ij->", Kinv, dK))))
+            tr = float(np.einsum("ij,ij->", Kinv, dK))
+            if lower_only:  # tr(K⁻¹ dK) = 2 Σ_lower - Σ_diag for symmetric K⁻¹, dK
+                tr = 2.0 * tr - float(np.einsum("i,i->", np.diagonal(Kinv), np.diagonal(dK)))
+            grad.append(0.5 * (float(alpha @ dK @ alpha) - tr))
         if fit_constant:
             grad.append(float(np.sum(alpha)))
     return float(lml), np.asarray(grad)
