@@ -112,8 +112,9 @@ def bench(obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, .
     fit_s = best_time(lambda: GPIS(seed=0).fit(obs), repeats)
     params = GPIS(seed=0).fit(obs).params_
     basis, condition_s, mass_s, plan_ms = {}, {}, {}, {}
-    # The plans come from the exact route's centre of mass, the same for both routes.
-    mp = mass_properties(GPIS.from_params(params, setup="exact").fit(obs))
+    # The plans come from one route's centre of mass (the exact one's where it is
+    # timed), the same plans for both routes.
+    mp = mass_properties(GPIS.from_params(params, setup=routes[-1]).fit(obs))
     plans = random_grasp_plans(
         mp.center_of_mass, mp.torque_scale, plans_count, np.random.default_rng(SEED)
     )
