@@ -57,7 +57,7 @@ from benchlib import (
     write_results,
 )
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.evaluator import GraspEvaluator
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
@@ -115,7 +115,7 @@ def bench(obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, .
     # The plans come from one route's centre of mass (the exact one's where it is
     # timed), the same plans for both routes.
     mp = mass_properties(GPIS.from_params(params, setup=routes[-1]).fit(obs))
-    plans = random_grasp_plans(
+    plans = random_grasps(
         mp.center_of_mass, mp.torque_scale, plans_count, np.random.default_rng(SEED)
     )
     arms = np.arange(plans_count)

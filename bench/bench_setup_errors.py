@@ -28,8 +28,8 @@ import sys
 import numpy as np
 from benchlib import RunInfo, command_line, write_results
 
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.anchors import anchor_count
-from graspbandit.workers.candidates import random_grasp_plans
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.lines import discretise_lines, line_joint_posterior
 from graspbandit.workers.mass import mass_properties
@@ -45,7 +45,7 @@ def row(name: str, n: int, plans: int) -> str:
     fast = GPIS.from_params(params).fit(obs)
     mp = mass_properties(exact)
     lines = np.concatenate(
-        random_grasp_plans(mp.center_of_mass, mp.torque_scale, plans, np.random.default_rng(7))
+        random_grasps(mp.center_of_mass, mp.torque_scale, plans, np.random.default_rng(7))
     )
     pts = discretise_lines(lines, L)
     me, ce = line_joint_posterior(exact, pts)

@@ -7,7 +7,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.errors import LimitExceeded, ValidationError
 from graspbandit.workers.gpis import GPIS, MEMORY_LIMIT_BYTES
 from graspbandit.workers.lines import build_line_distributions
@@ -24,9 +24,7 @@ def test_128_grid_conditions_and_sets_up_within_the_memory_bound() -> None:
     try:
         gp = GPIS.from_params(ref.params_).fit(obs)
         mp = mass_properties(gp)
-        plans = random_grasp_plans(
-            mp.center_of_mass, mp.torque_scale, 100, np.random.default_rng(0)
-        )
+        plans = random_grasps(mp.center_of_mass, mp.torque_scale, 100, np.random.default_rng(0))
         dist = build_line_distributions(gp, np.concatenate(plans))
         _, peak = tracemalloc.get_traced_memory()
     finally:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.errors import ValidationError
 from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
 from graspbandit.workers.gpis import GPIS
@@ -17,7 +17,7 @@ from graspbandit.workers.objects import make_object
 def model() -> tuple[GPIS, list[np.ndarray]]:
     gp = GPIS(seed=0).fit(make_object("stapler", 25).observations)
     mp = mass_properties(gp)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 6, np.random.default_rng(3))
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, 6, np.random.default_rng(3))
     return gp, validate_plans(plans)
 
 

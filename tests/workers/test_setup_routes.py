@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from scipy import linalg, stats
 
-from graspbandit.workers.candidates import random_grasp_plans
+from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.lines import (
     apply_contact_rule,
@@ -49,7 +49,7 @@ class Case:
         self.fast = GPIS.from_params(fitted.params_, setup="lowrank").fit(obs)
         mp = mass_properties(self.exact)
         self.com, self.rho = mp.center_of_mass, mp.torque_scale
-        self.plans = random_grasp_plans(self.com, self.rho, plans, np.random.default_rng(7))
+        self.plans = random_grasps(self.com, self.rho, plans, np.random.default_rng(7))
         self.lines = np.concatenate(self.plans)
         self.points = discretise_lines(self.lines, L)
         self.mean_e, self.cov_e = line_joint_posterior(self.exact, self.points)
