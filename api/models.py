@@ -264,6 +264,10 @@ class JobCreate(_Model):
     generate: GenerateSpec | None = None
     friction: Annotated[float, Field(ge=0)] = 0.5
     line_points: Annotated[int, Field(ge=2)] = 50
+    setup: Literal["lowrank", "exact"] = Field(
+        default="lowrank",
+        description="line set-up route (SPEC §3): 'lowrank' (default) or the 'exact' reference",
+    )
     center_of_mass: Point | None = None
     torque_scale: Annotated[float, Field(gt=0)] | None = None
     policy: str | None = Field(default=None, description="bandit policy (default: the server's)")

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from graspbandit.api import JobCreate
+from graspbandit.api.models import ShapeRef
 from graspbandit.service.faults import (
     InvalidRequest,
     LimitExceeded,
@@ -48,6 +49,7 @@ from graspbandit.service.policies import DEFAULT_POLICY, get_policy_class, make_
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import canonical_json
 from graspbandit.workers.errors import ValidationError
+from graspbandit.workers.gpis import MEMORY_LIMIT_BYTES
 from graspbandit.workers.quality import quality_upper_bound
 
 __all__ = [
@@ -165,6 +167,19 @@ def check_job_limits(settings: Settings, body: JobCreate) -> None:
             "body.line_points",
             f"{body.line_points} exceeds the limit of {settings.max_line_points}",
         )
+    if body.setup == "exact" and not isinstance(body.shape, ShapeRef):
+        # The exact route's N×N factor, refused before any work (the core's bound).
+        obs = body.shape.observations
+        n = len(obs.points) if hasattr(obs, "points") else obs.cells
+        if getattr(obs, "observed", None) is not None:
+            n = sum(sum(r) for r in obs.observed)
+        need = 24 * n * n
+        if need > MEMORY_LIMIT_BYTES:
+            raise LimitExceeded(
+                "body.setup",
+                f"the exact route for {n:,} training points needs about {need / 2**30:.1f} GiB, "
+                f"over the memory limit of {MEMORY_LIMIT_BYTES / 2**30:.1f} GiB; use 'lowrank'",
+            )
     if body.budget.samples is not None and body.budget.samples > settings.max_budget_samples:
         raise LimitExceeded(
             "body.budget.samples",
@@ -310,6 +325,7 @@ def job_settings(
         "policy_params": params,
         "friction": body.friction,
         "line_points": body.line_points,
+        "setup": body.setup,
         "center_of_mass": body.center_of_mass,
         "torque_scale": body.torque_scale,
         "budget": {"samples": body.budget.samples, "deadline_s": deadline},

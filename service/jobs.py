@@ -406,6 +406,7 @@ class JobManager:
             fitted.id,
             _plans_digest(plans),
             body.line_points,
+            body.setup,
             body.friction,
             tuple(float(c) for c in com),
             float(rho),
@@ -421,6 +422,7 @@ class JobManager:
             line_points=body.line_points,
             center_of_mass=com,
             torque_scale=rho,
+            setup=body.setup,
         )
         if self.settings.evaluator_cache_size > 0:
             self._evaluators[key] = ev

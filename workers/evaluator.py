@@ -142,6 +142,7 @@ class GraspEvaluator:
         self.line_points = int(line_points)
         self.rank_rtol = rank_rtol
         self.setup = gpis.setup if setup is None else setup
+        gpis.check_setup(self.setup)  # an exact route over the memory bound: refused now
         if center_of_mass is None or torque_scale is None:
             mp = mass_properties(gpis)
             center_of_mass = mp.center_of_mass if center_of_mass is None else center_of_mass

@@ -229,6 +229,13 @@ class GPIS:
         self.basis_ = self.basis(self.setup)
         self.route_ = self.basis_.route
 
+    def check_setup(self, route: str) -> None:
+        """Raise before any work if ``route`` is unknown or would exceed the memory limit."""
+        if route not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {route!r}")
+        if route == "exact" and self._exact is None:
+            self._check_exact_memory()
+
     def _check_exact_memory(self) -> None:
         N = self.X_train_.shape[0]
         need = 3 * 8 * N * N  # K, its factor and a work copy

@@ -37,6 +37,10 @@ def test_128_grid_conditions_and_sets_up_within_the_memory_bound() -> None:
     assert gp.basis_.error_bound <= 1e-8 * gp.params_.variance
     assert N * gp.basis_.error_bound / gp.noise_.min() <= 1e-4
     assert len(dist) == 200 and np.all(dist.rank >= 1)
+    # The exact route is refused up front here: about 3.6 GiB for its N×N factor.
+    with pytest.raises(LimitExceeded) as err:
+        gp.check_setup("exact")
+    assert "memory limit of 2.0 GiB" in err.value.reason
     # The posterior mean reproduces the observations to within their noise.
     X, y, noise = obs.training_set()
     idx = np.random.default_rng(1).choice(N, 500, replace=False)
@@ -74,3 +78,18 @@ def test_lowrank_route_falls_back_to_exact_where_the_basis_is_not_smaller() -> N
     ex = GPIS(variance=4e-4, lengthscale=h, noise_floor=1e-6, setup="exact").fit(obs)
     P = obs.workspace.cell_centers()[::7]
     np.testing.assert_allclose(gp.predict(P), ex.predict(P), rtol=1e-10, atol=1e-12)
+
+
+def test_evaluator_refuses_an_exact_route_over_the_memory_limit_before_any_work() -> None:
+    from graspbandit.workers.evaluator import GraspEvaluator
+
+    obs = make_object("loofa", 25).observations
+    gp = GPIS(variance=4e-4, lengthscale=0.1, noise_floor=1e-6).fit(obs)
+    assert gp.route_ == "lowrank"
+    gp.memory_limit = 10**6  # about 5 MB would be needed for the exact factor
+    plans = random_grasps(np.array([0.15, 0.15]), 0.08, 2, np.random.default_rng(0))
+    with pytest.raises(LimitExceeded) as err:
+        GraspEvaluator(
+            gp, list(plans), center_of_mass=[0.15, 0.15], torque_scale=0.1, setup="exact"
+        )
+    assert err.value.field == "setup"

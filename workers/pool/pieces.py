@@ -79,6 +79,8 @@ class JobSpec:
     center_of_mass : ndarray of shape (2,)
     torque_scale : float
     rank_rtol : float
+    setup : {"lowrank", "exact"}
+        Line set-up route (SPEC §3); part of the job's reward definition.
     block_arms : int
         Arms per block (affinity unit); part of the job's reward definition.
     piece_samples : int
@@ -94,6 +96,7 @@ class JobSpec:
     rank_rtol: float
     block_arms: int
     piece_samples: int
+    setup: str = "lowrank"
 
     def __post_init__(self) -> None:
         if self.block_arms < 1:
@@ -121,6 +124,7 @@ class JobSpec:
             center_of_mass=np.asarray(evaluator.center_of_mass, dtype=float),
             torque_scale=evaluator.torque_scale,
             rank_rtol=evaluator.rank_rtol,
+            setup=evaluator.setup,
             block_arms=int(block_arms),
             piece_samples=int(piece_samples),
         )
@@ -156,6 +160,7 @@ class JobSpec:
                     "friction": self.friction,
                     "line_points": self.line_points,
                     "rank_rtol": self.rank_rtol,
+                    "setup": self.setup,
                     "torque_scale": self.torque_scale,
                 },
                 sort_keys=True,
@@ -178,6 +183,7 @@ class JobSpec:
             center_of_mass=self.center_of_mass,
             torque_scale=self.torque_scale,
             rank_rtol=self.rank_rtol,
+            setup=self.setup,
         )
 
 

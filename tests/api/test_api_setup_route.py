@@ -1,0 +1,29 @@
+"""The job's set-up route on the wire: default, named in the settings, validated (issue #14)."""
+
+from __future__ import annotations
+
+import httpx
+from api_helpers import job_body, wait_for
+
+
+async def test_default_route_is_lowrank_and_named_in_the_settings(
+    api: httpx.AsyncClient, shape: dict
+) -> None:
+    job = (
+        await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"samples": 200}))
+    ).json()
+    done = await wait_for(api, job["id"])
+    assert done["status"] == "done" and done["settings"]["setup"] == "lowrank"
+
+
+async def test_exact_route_can_be_chosen(api: httpx.AsyncClient, shape: dict) -> None:
+    body = job_body({"id": shape["id"]}, budget={"samples": 200}, setup="exact")
+    job = (await api.post("/v1/jobs", json=body)).json()
+    done = await wait_for(api, job["id"])
+    assert done["status"] == "done" and done["settings"]["setup"] == "exact"
+
+
+async def test_unknown_route_is_a_4xx_naming_the_field(api: httpx.AsyncClient, shape: dict) -> None:
+    r = await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, setup="local"))
+    assert 400 <= r.status_code < 500
+    assert "setup" in r.text
