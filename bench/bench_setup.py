@@ -266,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in sizes:
             routes = tuple(r for r in args.routes.split(",") if r != "exact" or n <= args.exact_max)
             rows.append(bench(obj, n, args.plans, args.repeats, routes))
+            print(markdown(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
             print(f"  {obj} {n}×{n} done (load {load()})", file=sys.stderr, flush=True)
     report = (
         f"{run.header()}\n\nCommand: `{command_line(__file__, argv)}`; "
