@@ -190,11 +190,12 @@ def plot(rows: list[Row], path: Path) -> None:
         ns = [r.n for r in rs]
         ls = styles[j % len(styles)]
         for route, marker in (("lowrank", "o"), ("exact", "x")):
-            if route not in rs[0].plan_ms:
+            timed = [r for r in rs if route in r.plan_ms]
+            if not timed:
                 continue
             ax.plot(
-                ns,
-                [r.plan_ms[route] for r in rs],
+                [r.n for r in timed],
+                [r.plan_ms[route] for r in timed],
                 ls,
                 marker=marker,
                 color="tab:blue" if route == "lowrank" else "tab:gray",
