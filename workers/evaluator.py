@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from graspbandit.workers.errors import ValidationError
-from graspbandit.workers.gpis import GPIS, GPParams
+from graspbandit.workers.gpis import GPIS, SETUP_ROUTES, GPParams
 from graspbandit.workers.lines import (
     DEFAULT_LINE_POINTS,
     LineDistributions,
@@ -117,6 +117,9 @@ class GraspEvaluator:
     perturbation : Perturbation or None
         Pose and finger noise: K perturbed copies of every plan are built and
         each sample draws one (see :mod:`graspbandit.workers.uncertainty`).
+    setup : {"lowrank", "exact"} or None
+        Set-up route of the line distributions (SPEC §3); default the GPIS's own
+        ``setup`` (``lowrank``). :attr:`setup` holds the resolved name.
     """
 
     def __init__(
@@ -130,7 +133,10 @@ class GraspEvaluator:
         torque_scale: float | None = None,
         rank_rtol: float = 1e-10,
         perturbation: Perturbation | None = None,
+        setup: str | None = None,
     ) -> None:
+        if setup is not None and setup not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {setup!r}")
         self.friction_dist = FrictionDist.of(friction)
         if line_points < 2:
             raise ValidationError("line_points", f"must be at least 2, got {line_points}")
@@ -141,6 +147,8 @@ class GraspEvaluator:
         self.perturbation = perturbation
         self.line_points = int(line_points)
         self.rank_rtol = rank_rtol
+        self.setup = gpis.setup if setup is None else setup
+        gpis.check_setup(self.setup)  # an exact route over the memory bound: refused now
         if center_of_mass is None or torque_scale is None:
             mp = mass_properties(gpis)
             center_of_mass = mp.center_of_mass if center_of_mass is None else center_of_mass
@@ -194,6 +202,7 @@ class GraspEvaluator:
                 self.setup_lines[missing],
                 line_points=self.line_points,
                 rank_rtol=self.rank_rtol,
+                setup=self.setup,
             )
             self.cache.add(missing, dist)
         return int(missing.size)
@@ -310,6 +319,7 @@ def build_evaluator(
     torque_scale: float | None = None,
     seed: int = 0,
     perturbation: Perturbation | None = None,
+    setup: str | None = None,
     **gpis_kwargs: Any,
 ) -> GraspEvaluator:
     """Fit a GPIS to ``observations`` (unless ``gp`` fixes it) and wrap ``plans`` as arms."""
@@ -335,6 +345,7 @@ def build_evaluator(
         center_of_mass=center_of_mass,
         torque_scale=torque_scale,
         perturbation=perturbation,
+        setup=setup,
     )
 
 

@@ -19,17 +19,35 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import optimize
+from scipy import linalg, optimize
+from scipy.linalg import lapack
 
-from graspbandit.workers.errors import ValidationError
+from graspbandit.workers.errors import LimitExceeded, NumericalError, ValidationError
 from graspbandit.workers.kernel import se_joint_prior, se_kernel, se_value_gradient_cross
 from graspbandit.workers.linalg import PSDFactor, psd_factor
+from graspbandit.workers.lowrank import PosteriorBasis, exact_basis, lowrank_basis
 from graspbandit.workers.means import PriorMean, estimate_radial
 from graspbandit.workers.observations import GridObservations, PointObservations, Workspace
 
-__all__ = ["GPIS", "GPParams"]
+__all__ = ["DEFAULT_SETUP", "GPIS", "MEMORY_LIMIT_BYTES", "SETUP_ROUTES", "GPParams"]
 
 log = logging.getLogger(__name__)
+
+#: Set-up routes (SPEC §3): ``lowrank`` (the default, see :mod:`graspbandit.workers.lowrank`)
+#: and ``exact``, the reference.
+SETUP_ROUTES = ("lowrank", "exact")
+DEFAULT_SETUP = "lowrank"
+#: Stage 1 of the hyperparameter fit uses at most this many (evenly strided) points.
+COARSE_FIT_POINTS = 200
+#: L-BFGS-B iterations of stage 2 (the whole fitting set), from stage 1's optimum.
+POLISH_ITERATIONS = 12
+#: Stage 2 stops when an iteration gains less than this many nats.
+POLISH_NATS = 0.01
+#: Deterministic lengthscale starts tried on the coarse subset.
+LADDER_STEPS = 8
+#: Peak memory a GPIS may plan for; requests above it are refused before any work.
+MEMORY_LIMIT_BYTES = 2 * 1024**3
+_GiB = 1024**3
 
 
 @dataclass(frozen=True)
@@ -102,6 +120,13 @@ class GPIS:
         Seeds the restarts and the subset.
     lengthscale_bounds : tuple of float
         Bounds as multiples of the workspace resolution (lower) and diagonal (upper).
+    setup : {"lowrank", "exact"}, default "lowrank"
+        Route of the posterior basis every prediction uses (SPEC §3 and
+        :mod:`graspbandit.workers.lowrank`). ``lowrank`` falls back to ``exact``
+        where it would not be smaller or not be exact to its bound; :attr:`route_`
+        says which was used.
+    memory_limit : int, default 2 GiB
+        Conditioning that would need more memory raises :class:`LimitExceeded`.
 
     Attributes
     ----------
@@ -115,6 +140,9 @@ class GPIS:
         Factor of ``K(X, X) + diag(noise_)``.
     alpha_ : ndarray of shape (N,)
         ``K⁻¹ (y - m(X))``.
+    basis_ : PosteriorBasis
+        What predictions are computed from (route ``route_``).
+    route_ : {"lowrank", "exact"}
     workspace_ : Workspace
     log_marginal_likelihood_value_ : float
     """
@@ -126,10 +154,12 @@ class GPIS:
         lengthscale: float | None = None,
         noise_floor: float | None = None,
         *,
-        n_restarts: int = 2,
+        n_restarts: int = 0,
         max_fit_points: int = 800,
         seed: int = 0,
         lengthscale_bounds: tuple[float, float] = (0.5, 1.0),
+        setup: str = DEFAULT_SETUP,
+        memory_limit: int = MEMORY_LIMIT_BYTES,
     ) -> None:
         self.mean = PriorMean.from_dict(mean)
         self.variance = _positive(variance, "gp.variance")
@@ -139,6 +169,10 @@ class GPIS:
         self.max_fit_points = int(max_fit_points)
         self.seed = int(seed)
         self.lengthscale_bounds = lengthscale_bounds
+        if setup not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {setup!r}")
+        self.setup = setup
+        self.memory_limit = int(memory_limit)
 
     @classmethod
     def from_params(cls, params: GPParams | dict[str, Any], **kwargs: Any) -> GPIS:
@@ -160,10 +194,11 @@ class GPIS:
         self.workspace_: Workspace = observations.workspace
         mean = self.mean
         if mean.kind == "radial" and not mean.is_complete:
-            center, radius = estimate_radial(X, y)
+            # The radius is estimated about the centre the model uses, given or not.
+            center, radius = estimate_radial(X, y, mean.center)
             mean = PriorMean(
                 kind="radial",
-                center=center if mean.center is None else mean.center,
+                center=center,
                 radius=radius if mean.radius is None else mean.radius,
             )
         free = [
@@ -189,20 +224,107 @@ class GPIS:
         self.X_train_ = X
         self.y_train_ = y
         self.noise_ = noise + params.noise_floor
-        K = se_kernel(X, X, params.variance, params.lengthscale)
-        K[np.diag_indices_from(K)] += self.noise_
-        self.factor_: PSDFactor = psd_factor(K)
-        resid = y - params.mean(X)
-        self.alpha_ = self.factor_.solve(resid)
-        self.log_marginal_likelihood_value_ = float(
-            -0.5 * resid @ self.alpha_
-            - 0.5 * self.factor_.logdet()
-            - 0.5 * len(y) * math.log(2 * math.pi)
-        )
-        if self.factor_.method != "cholesky" or self.factor_.jitter > 0:
-            log.info(
-                "GPIS covariance needed %s (jitter %.3g)", self.factor_.method, self.factor_.jitter
+        self._bases: dict[str, PosteriorBasis] = {}
+        self._exact: tuple[PSDFactor, np.ndarray, float] | None = None
+        self.basis_ = self.basis(self.setup)
+        self.route_ = self.basis_.route
+
+    def check_setup(self, route: str) -> None:
+        """Raise before any work if ``route`` is unknown or would exceed the memory limit."""
+        if route not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {route!r}")
+        if route == "exact" and self._exact is None:
+            self._check_exact_memory()
+
+    def _check_exact_memory(self) -> None:
+        N = self.X_train_.shape[0]
+        need = 3 * 8 * N * N  # K, its factor and a work copy
+        if need > self.memory_limit:
+            raise LimitExceeded(
+                "setup",
+                f"the exact route for {N:,} training points needs about {need / _GiB:.1f} GiB, "
+                f"over the memory limit of {self.memory_limit / _GiB:.1f} GiB; use setup "
+                "'lowrank' or fewer observed cells",
             )
+
+    def _exact_factor(self) -> tuple[PSDFactor, np.ndarray, float]:
+        if self._exact is None:
+            self._check_exact_memory()
+            X, p = self.X_train_, self.params_
+            K = se_kernel(X, X, p.variance, p.lengthscale)
+            K[np.diag_indices_from(K)] += self.noise_
+            factor = psd_factor(K)
+            del K
+            resid = self.y_train_ - p.mean(X)
+            alpha = factor.solve(resid)
+            lml = float(
+                -0.5 * resid @ alpha
+                - 0.5 * factor.logdet()
+                - 0.5 * len(resid) * math.log(2 * math.pi)
+            )
+            if factor.method != "cholesky" or factor.jitter > 0:
+                log.info("GPIS covariance needed %s (jitter %.3g)", factor.method, factor.jitter)
+            self._exact = (factor, alpha, lml)
+        return self._exact
+
+    @property
+    def factor_(self) -> PSDFactor:
+        """Factor of ``K + D`` (built on first use when the route is ``lowrank``)."""
+        self._check_fitted()
+        return self._exact_factor()[0]
+
+    @property
+    def alpha_(self) -> np.ndarray:
+        """``K⁻¹ (y - m(X))`` (built on first use when the route is ``lowrank``)."""
+        self._check_fitted()
+        return self._exact_factor()[1]
+
+    @property
+    def log_marginal_likelihood_value_(self) -> float:
+        """Log marginal likelihood of the conditioned model on the route used, nats."""
+        self._check_fitted()
+        if self.route_ == "lowrank":
+            return self._lowrank_lml
+        return self._exact_factor()[2]
+
+    def basis(self, route: str) -> PosteriorBasis:
+        """The posterior basis of ``route`` (built once, then cached).
+
+        ``lowrank`` gives the exact basis where a low-rank one would not be
+        smaller than the training set or not meet its error bound.
+        """
+        self._check_fitted()
+        if route not in SETUP_ROUTES:
+            raise ValidationError("setup", f"must be one of {list(SETUP_ROUTES)}, got {route!r}")
+        if route not in self._bases:
+            if route == "lowrank":
+                built = self._lowrank()
+                if built is None:
+                    factor, alpha, _ = self._exact_factor()
+                    basis = exact_basis(self.X_train_, factor, alpha, dense=True)
+                else:
+                    basis = built
+            else:
+                factor, alpha, _ = self._exact_factor()
+                basis = exact_basis(self.X_train_, factor, alpha)
+            self._bases[route] = basis
+        return self._bases[route]
+
+    def _lowrank(self) -> PosteriorBasis | None:
+        X, p = self.X_train_, self.params_
+        built = lowrank_basis(
+            X,
+            self.y_train_ - p.mean(X),
+            self.noise_,
+            p.variance,
+            p.lengthscale,
+            self.workspace_.extent,
+            memory_limit=self.memory_limit,
+        )
+        if built is None:
+            return None
+        self._lowrank_lml = built.log_marginal_likelihood
+        return built.basis
 
     # --------------------------------------------------- marginal likelihood
     def _bounds(self, X: np.ndarray, y_scale: float) -> dict[str, tuple[float, float]]:
@@ -259,18 +381,54 @@ class GPIS:
         log_bounds = [tuple(np.log(bounds[name])) for name in free]
         if fit_constant:
             log_bounds.append(c_bounds)
-        starts = [self._initial(free, bounds, fit_constant, yf)]
-        for _ in range(self.n_restarts):
-            starts.append(np.array([rng.uniform(lo, hi) for lo, hi in log_bounds]))
-        best = None
-        for x0 in starts:
+
+        def minimise(fun: Any, x0: np.ndarray, maxiter: int = 15000, ftol: float = 2.2e-9) -> Any:
             try:
-                res = optimize.minimize(neg_lml, x0, jac=True, method="L-BFGS-B", bounds=log_bounds)
+                return optimize.minimize(
+                    fun,
+                    x0,
+                    jac=True,
+                    method="L-BFGS-B",
+                    bounds=log_bounds,
+                    options={"maxiter": maxiter, "ftol": ftol},
+                )
             except (np.linalg.LinAlgError, FloatingPointError) as exc:  # pragma: no cover
-                log.warning("GPIS restart failed: %s", exc)
-                continue
-            if best is None or res.fun < best.fun:
+                log.warning("GPIS optimisation failed: %s", exc)
+                return None
+
+        # Stage 1, on an evenly strided coarse subset: the best of a few
+        # deterministic starts (a lengthscale ladder), then one local optimisation.
+        stride = max(1, -(-Xf.shape[0] // COARSE_FIT_POINTS))
+        Xc, yc, nc = Xf[::stride], yf[::stride], nf[::stride]
+        D2c = D2[::stride, ::stride]
+
+        def neg_lml_coarse(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            vals, c = unpack(theta)
+            m = PriorMean(kind="constant", value=c) if fit_constant else mean
+            lml, grad = _lml_and_grad(D2c, yc - m(Xc), nc, vals, free, fit_constant)
+            return -lml, -grad
+
+        starts = self._initial_ladder(free, bounds, fit_constant, yf)
+        x0 = min(starts, key=lambda th: neg_lml_coarse(th)[0])
+        res = minimise(neg_lml_coarse, x0)
+        if res is not None:
+            x0 = res.x
+        # Stage 2: polish on the whole fitting set (a few iterations from a near start).
+        # Its stopping rule is in nats: an iteration that gains less than
+        # POLISH_NATS ends it (L-BFGS-B's ftol is relative to |f|).
+        scale = abs(res.fun) * Xf.shape[0] / Xc.shape[0] if res is not None else 1.0
+        ftol = POLISH_NATS / max(scale, 1.0)
+        best = minimise(neg_lml, x0, POLISH_ITERATIONS, ftol) if stride > 1 else res
+        # Optional random restarts on the whole fitting set, for users who want more.
+        for _ in range(self.n_restarts):
+            start = np.array([rng.uniform(lo, hi) for lo, hi in log_bounds])
+            res = minimise(neg_lml, start)
+            if res is not None and (best is None or res.fun < best.fun):
                 best = res
+        if best is None:  # pragma: no cover - every start failed
+            raise NumericalError(
+                "the hyperparameter fit failed from every start; give gp.lengthscale"
+            )
         vals, c = unpack(best.x)
         if fit_constant:
             mean = PriorMean(kind="constant", value=c)
@@ -280,6 +438,27 @@ class GPIS:
             lengthscale=vals["lengthscale"],
             noise_floor=vals["noise_floor"],
         )
+
+    def _initial_ladder(
+        self,
+        free: list[str],
+        bounds: dict[str, tuple[float, float]],
+        fit_constant: bool,
+        y: np.ndarray,
+    ) -> list[np.ndarray]:
+        """Deterministic starts: the heuristic one with a ladder of lengthscales."""
+        base = self._initial(free, bounds, fit_constant, y)
+        if "lengthscale" not in free:
+            return [base]
+        i = free.index("lengthscale")
+        lo, hi = np.log(bounds["lengthscale"])
+        hi = min(hi, np.log(self.workspace_.diagonal / 2)) if hi > lo else hi
+        out = []
+        for v in np.linspace(lo, max(hi, lo), LADDER_STEPS):
+            th = base.copy()
+            th[i] = v
+            out.append(th)
+        return out
 
     def _initial(
         self,
@@ -335,11 +514,12 @@ class GPIS:
         self._check_fitted()
         p = self.params_
         P = np.asarray(P, dtype=float)
-        Ks = se_kernel(P, self.X_train_, p.variance, p.lengthscale)  # (n, N)
-        mu = p.mean(P) + Ks @ self.alpha_
+        b = self.basis_
+        Ks = se_kernel(P, b.points, p.variance, p.lengthscale)  # (n, M)
+        mu = p.mean(P) + Ks @ b.alpha
         if not (return_std or return_cov):
             return mu
-        V = self.factor_.whiten(Ks.T)  # (r, n)
+        V = b.whiten(Ks.T)  # (r, n)
         out: list[np.ndarray] = [mu]
         if return_std:
             var = p.variance - np.einsum("ij,ij->j", V, V)
@@ -365,11 +545,12 @@ class GPIS:
         p = self.params_
         P = np.asarray(P, dtype=float)
         L = P.shape[0]
-        cross = se_value_gradient_cross(P, self.X_train_, p.variance, p.lengthscale)
-        cross = cross.reshape(3 * L, -1)  # (3L, N)
+        b = self.basis_
+        cross = se_value_gradient_cross(P, b.points, p.variance, p.lengthscale)
+        cross = cross.reshape(3 * L, -1)  # (3L, M)
         prior_mean = np.concatenate([p.mean(P), p.mean.gradient(P).T.ravel()])
-        mu = prior_mean + cross @ self.alpha_
-        V = self.factor_.whiten(cross.T)  # (r, 3L)
+        mu = prior_mean + cross @ b.alpha
+        V = b.whiten(cross.T)  # (r, 3L)
         cov = se_joint_prior(P, p.variance, p.lengthscale) - V.T @ V
         return mu, cov
 
@@ -394,26 +575,45 @@ def _lml_and_grad(
         Per-point measurement variances, without the noise floor.
     """
     s2, l, nf = vals["variance"], vals["lengthscale"], vals["noise_floor"]
-    Kf = s2 * np.exp(-0.5 * D2 / l**2)
+    Kf = np.exp(D2 * (-0.5 / l**2))
+    Kf *= s2
     K = Kf.copy()
     K[np.diag_indices_from(K)] += noise + nf
-    F = psd_factor(K)
-    alpha = F.solve(resid)
     n = resid.shape[0]
-    lml = -0.5 * resid @ alpha - 0.5 * F.logdet() - 0.5 * n * math.log(2 * math.pi)
+    # LAPACK directly: a Cholesky, then the inverse from it (potri), about N³ flops in all.
+    c, info = lapack.dpotrf(K, lower=1, clean=1, overwrite_a=1)
+    if info == 0 and np.all(np.diag(c) > 0):
+        alpha = linalg.cho_solve((c, True), resid, check_finite=False)
+        logdet = 2.0 * float(np.sum(np.log(np.diag(c))))
+        need_inv = bool(free or fit_constant)
+        if need_inv:
+            # The lower triangle of K⁻¹ (potri leaves the cleaned upper triangle 0).
+            Kinv, info = lapack.dpotri(c, lower=1)
+            lower_only = True
+    else:  # numerically singular: the jitter / eigen fallbacks of psd_factor
+        lower_only = False
+        K = Kf.copy()
+        K[np.diag_indices_from(K)] += noise + nf
+        F = psd_factor(K)
+        alpha = F.solve(resid)
+        logdet = F.logdet()
+        Kinv = F.solve(np.eye(n))
+    lml = -0.5 * resid @ alpha - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)
     grad: list[float] = []
     if free or fit_constant:
-        # d lml / d θ = ½ tr((ααᵀ - K⁻¹) dK/dθ)
-        inner = np.outer(alpha, alpha) - F.solve(np.eye(n))
+        # d lml / d θ = ½ (αᵀ dK α - tr(K⁻¹ dK))
         for name in free:
             if name == "variance":
                 dK = Kf
-                grad.append(0.5 * float(np.sum(inner * dK)))
             elif name == "lengthscale":
                 dK = Kf * (D2 / l**2)
-                grad.append(0.5 * float(np.sum(inner * dK)))
             else:
-                grad.append(0.5 * nf * float(np.trace(inner)))
+                grad.append(0.5 * nf * (float(alpha @ alpha) - float(np.trace(Kinv))))
+                continue
+            tr = float(np.einsum("ij,ij->", Kinv, dK))
+            if lower_only:  # tr(K⁻¹ dK) = 2 Σ_lower - Σ_diag for symmetric K⁻¹, dK
+                tr = 2.0 * tr - float(np.einsum("i,i->", np.diagonal(Kinv), np.diagonal(dK)))
+            grad.append(0.5 * (float(alpha @ dK @ alpha) - tr))
         if fit_constant:
             grad.append(float(np.sum(alpha)))
     return float(lml), np.asarray(grad)

@@ -80,6 +80,8 @@ class JobSpec:
     center_of_mass : ndarray of shape (2,)
     torque_scale : float
     rank_rtol : float
+    setup : {"lowrank", "exact"}
+        Line set-up route (SPEC §3); part of the job's reward definition.
     block_arms : int
         Arms per block (affinity unit); part of the job's reward definition.
     piece_samples : int
@@ -98,6 +100,7 @@ class JobSpec:
     block_arms: int
     piece_samples: int
     perturbation: Perturbation | None = None
+    setup: str = "lowrank"
 
     def __post_init__(self) -> None:
         if self.block_arms < 1:
@@ -125,6 +128,7 @@ class JobSpec:
             center_of_mass=np.asarray(evaluator.center_of_mass, dtype=float),
             torque_scale=evaluator.torque_scale,
             rank_rtol=evaluator.rank_rtol,
+            setup=evaluator.setup,
             block_arms=int(block_arms),
             piece_samples=int(piece_samples),
             perturbation=evaluator.perturbation,
@@ -164,6 +168,7 @@ class JobSpec:
                     else self.perturbation.to_dict(),
                     "line_points": self.line_points,
                     "rank_rtol": self.rank_rtol,
+                    "setup": self.setup,
                     "torque_scale": self.torque_scale,
                 },
                 sort_keys=True,
@@ -187,6 +192,7 @@ class JobSpec:
             torque_scale=self.torque_scale,
             rank_rtol=self.rank_rtol,
             perturbation=self.perturbation,
+            setup=self.setup,
         )
 
 
