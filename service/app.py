@@ -29,6 +29,7 @@ from graspbandit.service.metrics import Metrics, MetricsMiddleware
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
 from graspbandit.service.store import StoreThread, open_store
+from graspbandit.service.ui import install_ui, operation_id
 
 __all__ = ["VERSION", "BodyLimitMiddleware", "create_app", "run_server"]
 
@@ -177,6 +178,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "reason. With API keys configured every `/v1` call needs "
         "`Authorization: Bearer <key>`. See docs/api.md.",
         lifespan=lifespan,
+        docs_url=None,  # /docs and /redoc come from packaged assets (service/ui)
+        redoc_url=None,
+        generate_unique_id_function=operation_id,
     )
     app.state.settings = settings
     metrics = Metrics()
@@ -189,6 +193,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     for module in (routes.shapes, routes.jobs, routes.plan, routes.health):
         app.include_router(module.router)
+    install_ui(app)
     return app
 
 

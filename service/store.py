@@ -152,6 +152,10 @@ class Store(ABC):
     def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
         """The shape, if it exists (and ``owner``, when given, may see it)."""
 
+    @abstractmethod
+    def list_shape_ids(self, owner: str, limit: int = 100) -> list[str]:
+        """The ids of the shapes ``owner`` may see, newest first (at most ``limit``)."""
+
     # jobs
     @abstractmethod
     def create_job(self, row: JobRow, idempotency: tuple[str, str] | None = None) -> JobRow:
@@ -321,6 +325,14 @@ class SQLiteStore(Store):
                 return False
             self._db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (shape_id, owner))
             return True
+
+    def list_shape_ids(self, owner: str, limit: int = 100) -> list[str]:
+        rows = self._tx(
+            "SELECT s.id FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
+            "WHERE o.owner = ? ORDER BY s.created_at DESC, s.id LIMIT ?",
+            (owner, limit),
+        )
+        return [r["id"] for r in rows]
 
     def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
         if owner is None:
