@@ -52,9 +52,10 @@ const GPIS = (() => {
     const ch = (k) => Math.round(a[k] + u * (b[k] - a[k]));
     return `rgb(${ch(0)}, ${ch(1)}, ${ch(2)})`;
   }
-  /* Diverging blue (inside, < 0) – white – red (outside, > 0) for the mean SDF. */
+  /* Diverging blue (inside, < 0) – white – red (outside, > 0) for the mean SDF; each side
+   * scaled to its own extreme, so a thin object's inside is as visible as the far outside. */
   function diverging(v, lim) {
-    const t = Math.max(-1, Math.min(1, v / lim));
+    const t = Math.max(-1, Math.min(1, v / (v < 0 ? lim[0] : lim[1])));
     const w = 1 - Math.abs(t);
     const [r, g, b] = t < 0 ? [33, 102, 172] : [178, 24, 43];
     const mix = (x) => Math.round(x + (255 - x) * w);
@@ -86,9 +87,15 @@ const GPIS = (() => {
       el("line", { x1: 0, y1: 0, x2: 0, y2: 6, stroke: "#666", "stroke-width": 1.2 })));
     svg.append(defs);
 
-    let lim = 0;
-    for (const row of field.mean) for (const v of row) lim = Math.max(lim, Math.abs(v));
-    lim = lim || 1;
+    const lim = [0, 0];
+    for (const row of field.mean) {
+      for (const v of row) {
+        if (v < 0) lim[0] = Math.max(lim[0], -v);
+        else lim[1] = Math.max(lim[1], v);
+      }
+    }
+    lim[0] = lim[0] || 1;
+    lim[1] = lim[1] || 1;
     const cells = el("g", { id: "mean-field", opacity: 0.6 });
     for (let r = 0; r < rows; r++) {
       for (let c = 0; c < cols; c++) {

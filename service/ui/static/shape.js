@@ -20,7 +20,8 @@
       ["centre of mass", `(${s.center_of_mass[0].toFixed(4)}, ${s.center_of_mass[1].toFixed(4)}) m`],
       ["torque scale ρ", `${s.torque_scale.toFixed(4)} m`],
       ["workspace", `${s.workspace.size[0]}×${s.workspace.size[1]} cells of `
-        + `${s.workspace.resolution} m, origin (${s.workspace.origin.join(", ")})`],
+        + `${+s.workspace.resolution.toPrecision(6)} m, origin `
+        + `(${s.workspace.origin.map((v) => +v.toPrecision(6)).join(", ")}) m`],
       ["training points", fmt.int(s.training_points)],
       ["log marginal likelihood", s.log_marginal_likelihood === null
         || s.log_marginal_likelihood === undefined ? "–" : s.log_marginal_likelihood.toFixed(2)],
