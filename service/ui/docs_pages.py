@@ -26,6 +26,20 @@ __all__ = ["ASSETS_URL", "assets_dir", "install_docs"]
 ASSETS_URL = "/docs/assets"
 router = APIRouter(include_in_schema=False)
 
+# Only this server: ReDoc's sidebar would still load its vendor's logo from a CDN (an
+# <img> hard-coded in redoc.standalone.js); the policy stops it before any request.
+# FastAPI's pages start Swagger UI and ReDoc with an inline script.
+DOCS_CSP = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data:; font-src 'self' data:; worker-src 'self' blob:; "
+    "connect-src 'self'; frame-ancestors 'none'"
+)
+
+
+def _offline(page: HTMLResponse) -> HTMLResponse:
+    page.headers["Content-Security-Policy"] = DOCS_CSP
+    return page
+
 
 def assets_dir() -> Path:
     """The folder of ``swagger-ui-bundle.js``, ``swagger-ui.css``, ``redoc.standalone.js``."""
@@ -40,13 +54,15 @@ def _root(request: Request) -> str:
 async def swagger_ui(request: Request) -> HTMLResponse:
     root = _root(request)
     app = request.app
-    return get_swagger_ui_html(
-        openapi_url=root + app.openapi_url,
-        title=f"{app.title} - Swagger UI",
-        oauth2_redirect_url=root + "/docs/oauth2-redirect",
-        swagger_js_url=f"{root}{ASSETS_URL}/swagger-ui-bundle.js",
-        swagger_css_url=f"{root}{ASSETS_URL}/swagger-ui.css",
-        swagger_favicon_url=f"{root}{ASSETS_URL}/favicon.png",
+    return _offline(
+        get_swagger_ui_html(
+            openapi_url=root + app.openapi_url,
+            title=f"{app.title} - Swagger UI",
+            oauth2_redirect_url=root + "/docs/oauth2-redirect",
+            swagger_js_url=f"{root}{ASSETS_URL}/swagger-ui-bundle.js",
+            swagger_css_url=f"{root}{ASSETS_URL}/swagger-ui.css",
+            swagger_favicon_url=f"{root}{ASSETS_URL}/favicon.png",
+        )
     )
 
 
@@ -59,12 +75,14 @@ async def swagger_ui_redirect() -> HTMLResponse:
 async def redoc(request: Request) -> HTMLResponse:
     root = _root(request)
     app = request.app
-    return get_redoc_html(
-        openapi_url=root + app.openapi_url,
-        title=f"{app.title} - ReDoc",
-        redoc_js_url=f"{root}{ASSETS_URL}/redoc.standalone.js",
-        redoc_favicon_url=f"{root}{ASSETS_URL}/favicon.png",
-        with_google_fonts=False,
+    return _offline(
+        get_redoc_html(
+            openapi_url=root + app.openapi_url,
+            title=f"{app.title} - ReDoc",
+            redoc_js_url=f"{root}{ASSETS_URL}/redoc.standalone.js",
+            redoc_favicon_url=f"{root}{ASSETS_URL}/favicon.png",
+            with_google_fonts=False,
+        )
     )
 
 

@@ -26,13 +26,19 @@ def operation_id(route: APIRoute) -> str:
 
 
 def without_item_schema(doc: dict[str, Any]) -> dict[str, Any]:
-    """``doc`` with every media type's ``itemSchema`` moved to ``x-item-schema`` (in place)."""
+    """``doc`` with every media type's ``itemSchema`` moved to ``x-item-schema`` (in place).
+
+    Binary media types declared without a schema (``image/png``) get the binary string
+    schema, so generators know the body is bytes.
+    """
     for path_item in doc.get("paths", {}).values():
         for operation in path_item.values():
             if not isinstance(operation, dict):
                 continue
             for response in operation.get("responses", {}).values():
-                for media in response.get("content", {}).values():
+                for kind, media in response.get("content", {}).items():
+                    if kind.startswith("image/") and "schema" not in media:
+                        media["schema"] = {"type": "string", "format": "binary"}
                     if "itemSchema" in media:
                         media["x-item-schema"] = media.pop("itemSchema")
                         media.setdefault(
