@@ -273,7 +273,11 @@ def serve(args: argparse.Namespace) -> int:
         overrides["ray_address"] = args.ray_address
     if args.db is not None:
         overrides["db"] = args.db
-    run_server(Settings(**overrides), args.host, args.port)
+    settings = Settings(**overrides)
+    from graspbandit.service.ui import ui_url
+
+    print(f"operator page: {ui_url(args.host, args.port)}  (API docs: /docs)", flush=True)
+    run_server(settings, args.host, args.port)
     return 0
 
 
@@ -374,6 +378,8 @@ def demo(args: argparse.Namespace) -> int:
             bar.update(snap)
         final = job.status()
         picture = client.shape_image(shape.id, job=job, top=5)
+        # --keep-serving: the server (and its store) outlive this block until Ctrl-C.
+        held = stack.pop_all() if args.keep_serving else contextlib.ExitStack()
 
     best = final.best
     if best is None:
@@ -382,6 +388,7 @@ def demo(args: argparse.Namespace) -> int:
             f"({final.error or final.stop_reason})",
             file=sys.stderr,
         )
+        held.close()
         return 1
     (out / "demo.png").write_bytes(picture)
     _interval_plot(history, best.index, out / "interval.png")
@@ -411,7 +418,26 @@ def demo(args: argparse.Namespace) -> int:
         f"picture:  {out / 'demo.png'}\ninterval: {out / 'interval.png'}\n"
         f"result:   {out / 'demo.json'}"
     )
+    if args.keep_serving:
+        _keep_serving(held, f"{url}/ui/jobs/{final.id}")
     return 0
+
+
+def _keep_serving(held: contextlib.ExitStack, page: str) -> None:
+    """Leave the demo's service up for its job page until Ctrl-C (or SIGTERM)."""
+    import signal
+
+    print(f"job page: {page}\nthe service keeps running: Ctrl-C stops it", flush=True)
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        held.close()
 
 
 # --------------------------------------------------------------------- planning
@@ -483,6 +509,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument(
         "--samples", type=int, default=500, help="--offline only: samples per grasp plan"
+    )
+    d.add_argument(
+        "--keep-serving",
+        action="store_true",
+        help="leave the service running after the job and print its page (/ui/jobs/ID) "
+        "until Ctrl-C",
     )
     d.set_defaults(func=demo)
 

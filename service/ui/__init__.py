@@ -17,7 +17,14 @@ from graspbandit.service.ui.pages import install_pages
 from graspbandit.service.ui.pool_usage import install_pool_usage
 from graspbandit.service.ui.shape_api import router as shape_router
 
-__all__ = ["install_ui", "operation_id"]
+__all__ = ["install_ui", "operation_id", "ui_url"]
+
+
+def ui_url(host: str, port: int) -> str:
+    """The operator page's URL on ``host:port`` (IPv6 literals bracketed)."""
+    if ":" in host and not host.startswith("["):
+        host = f"[{host}]"
+    return f"http://{host}:{port}/ui/"
 
 
 def install_ui(app: FastAPI) -> None:
