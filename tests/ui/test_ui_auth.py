@@ -7,6 +7,7 @@ not-found page); no key material reaches a URL, a cookie, the HTML or the server
 
 from __future__ import annotations
 
+import httpx
 import numpy as np
 import pytest
 from conftest import KEY, OTHER_KEY, Served, Tab
@@ -54,7 +55,13 @@ def test_key_prompt_then_only_the_keys_own_jobs_and_no_key_material(
     page.wait_for_selector(f"#shapes tr[data-shape='{shape_a.id}']")
     jobs = page.eval_on_selector_all("#jobs tbody tr", "rs => rs.map(r => r.dataset.job)")
     shapes = page.eval_on_selector_all("#shapes tbody tr", "rs => rs.map(r => r.dataset.shape)")
-    assert jobs == [job_a.id] and shapes == [shape_a.id]
+    # Exactly the key's own (other tests may use the same key on this server).
+    with Client(url, api_key=KEY) as a:
+        assert jobs == [j.id for j in a.list_jobs(limit=50).items]
+    own = httpx.get(f"{url}/v1/shapes", headers={"Authorization": f"Bearer {KEY}"}).json()
+    assert shapes == [s["id"] for s in own["items"]]
+    assert job_a.id in jobs and shape_a.id in shapes
+    assert job_b.id not in jobs and shape_b.id not in shapes
     page.wait_for_selector("#state-sampler")  # /metrics needs the key too: it was sent
 
     # The key stays for the tab's session: a reload does not ask again.

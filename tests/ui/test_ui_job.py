@@ -32,8 +32,12 @@ def test_job_page_draws_updates_and_ends_with_the_api_answer(
 ) -> None:
     page = tab.page
     with open_server.client() as c:
+        # Successive elimination drops arms from the active set: the page must fade them.
         job = c.submit(
-            shape=open_shape, grasps=grasps_for(open_shape, GRASPS), budget={"deadline_s": 8.0}
+            shape=open_shape,
+            grasps=grasps_for(open_shape, GRASPS),
+            policy="successive_elimination",
+            budget={"deadline_s": 8.0},
         )
         page.goto(f"{open_server.url}/ui/jobs/{job.id}")
 
@@ -81,9 +85,10 @@ def test_job_page_draws_updates_and_ends_with_the_api_answer(
             f"() => document.querySelector('#grasps g.best')?.dataset.index === '{best.index}'"
         )
         assert page.text_content("#grasps g.best text") == f"#{best.index}"
-        # Eliminated arms (if the policy dropped any) are the faded ones.
+        # The arms the policy eliminated are exactly the faded ones.
         arms = c.get_arms(job.id)
         inactive = sorted(a.index for a in arms.arms if not a.active and a.index != best.index)
+        assert inactive, "successive elimination dropped no arm: nothing to fade"
         faded = page.evaluate(
             "() => [...document.querySelectorAll('#grasps g.grasp')]"
             ".filter(g => g.style.opacity !== '1').map(g => Number(g.dataset.index))"
@@ -126,7 +131,7 @@ def test_a_finished_job_opens_on_its_final_answer(
     tab.page.wait_for_selector("#final:not([hidden])")
     assert int(tab.page.get_attribute("#final-best-index", "data-index") or -1) == out.best.index
     assert tab.page.text_content("#final-stop") == out.stop_reason
-    assert tab.page.locator("#grasps g.grasp").count() == 10
+    tab.page.wait_for_function("() => document.querySelectorAll('#grasps g.grasp').length === 10")
 
 
 def test_unknown_job_page_says_not_found(tab: Tab, open_server: Served) -> None:
