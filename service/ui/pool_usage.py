@@ -13,7 +13,6 @@ import collections
 import logging
 import math
 import threading
-import time
 from typing import Any
 
 from fastapi import FastAPI
@@ -49,7 +48,7 @@ class PoolUsage:
         except Exception:  # a scrape must not fail because the pool is going away
             log.debug("pool stats unavailable", exc_info=True)
             return math.nan
-        now = time.monotonic()
+        now = stats.wall_s  # the pool's own clock: the window and the busy times agree
         with self._lock:
             self._seen.append((now, stats))
             # Keep the newest snapshot at least window_s old as the baseline.

@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
 from conftest import Served, Tab, grasps_for
@@ -80,6 +81,13 @@ def test_job_page_draws_updates_and_ends_with_the_api_answer(
         assert page.text_content("#final-stop") == final.stop_reason
         samples, status = _samples_and_status(tab)
         assert (samples, status) == (final.samples, "done")
+        # P(force closure) of the best grasp, shown whenever the server's arm JSON has it.
+        raw_best = httpx.get(f"{open_server.url}/v1/jobs/{job.id}").json()["best"]
+        shown = page.locator("#final-best-pfc")
+        if "p_force_closure" in raw_best:
+            assert shown.text_content() == f"{100 * raw_best['p_force_closure']:.1f} %"
+        else:
+            assert shown.count() == 0
         # The best grasp is highlighted and labelled with its number.
         page.wait_for_function(
             f"() => document.querySelector('#grasps g.best')?.dataset.index === '{best.index}'"

@@ -28,15 +28,15 @@
         || "not ready") + ")"}`],
       ["pool workers", "state-pool-size", fmt.int(v("graspbandit_pool_size"))],
       ["pool utilisation", "state-utilisation",
-        util === null || Number.isNaN(util) ? "not measured (local sampler)" : fmt.p(util)],
+        util === null || Number.isNaN(util) ? "not measured" : fmt.p(util)],
       ["jobs running", "state-running", fmt.int(v("graspbandit_jobs_running"))],
       ["jobs queued", "state-queued", fmt.int(v("graspbandit_jobs_queued"))],
       ["samples per second", "state-rate",
         fmt.int(Math.round(v("graspbandit_samples_per_second") || 0))],
       ["jobs accepted", "state-submitted", fmt.int(v("graspbandit_jobs_submitted_total"))],
-      ["refused: would start too late (503)", "state-rejected-late",
+      ["refused late (503)", "state-rejected-late",
         fmt.int(v("graspbandit_jobs_rejected_late_total"))],
-      ["answers 503 (saturated) / 429 (per-key limit)", "state-rejected",
+      ["503 saturated / 429 per key", "state-rejected",
         `${fmt.int(byStatus("503"))} / ${fmt.int(byStatus("429"))}`],
     ];
     $("#state").replaceChildren(...rows.flatMap(([k, id, val]) =>
