@@ -121,13 +121,14 @@ async def list_shapes(
     shapes: ShapesDep,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> ShapeList:
-    ids = await shapes.db(shapes.store.list_shape_ids, caller.owner, limit)
-    items = []
-    for sid in ids:
-        row = shapes.store.get_shape(sid, caller.owner)
-        if row is not None:
-            items.append(shapes.to_out(row, cached=True))
-    return ShapeList(items=items)
+    def read() -> list[ShapeOut]:  # one trip to the store thread
+        rows = (
+            shapes.store.get_shape(sid, caller.owner)
+            for sid in shapes.store.list_shape_ids(caller.owner, limit)
+        )
+        return [shapes.to_out(row, cached=True) for row in rows if row is not None]
+
+    return ShapeList(items=await shapes.db(read))
 
 
 @router.get(
