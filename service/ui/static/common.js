@@ -209,8 +209,9 @@ const GB = (() => {
     return () => { stopped = true; };
   }
 
-  /* A sortable table: columns [{key, label, num, value(row), cell(row)}]. */
-  function sortableTable(table, columns, initial) {
+  /* A sortable table: columns [{key, label, num, value(row), cell(row)}]; at most maxRows
+   * rows are shown (the first ones in the chosen order), with a caption saying so. */
+  function sortableTable(table, columns, initial, maxRows = 500) {
     let state = { ...initial };
     let rows = [];
     const head = el("tr");
@@ -243,8 +244,13 @@ const GB = (() => {
           th.setAttribute("aria-sort", state.desc ? "descending" : "ascending");
         }
       }
-      tbody.replaceChildren(...sorted.map((r) => el("tr", { "data-index": r.index },
+      tbody.replaceChildren(...sorted.slice(0, maxRows).map((r) => el("tr",
+        { "data-index": r.index },
         ...columns.map((c) => el("td", { class: c.num ? "num" : "" }, c.cell(r))))));
+      const note = sorted.length > maxRows
+        ? `the first ${maxRows} of ${sorted.length} rows in this order` : null;
+      table.querySelector("caption")?.remove();
+      if (note) table.prepend(el("caption", { class: "note" }, note));
     }
     return { set(r) { rows = r; render(); } };
   }
