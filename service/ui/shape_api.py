@@ -16,9 +16,10 @@ from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, Path, Query, Request
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from graspbandit.client.models import ShapeOut, WorkspaceIn
+from graspbandit.client.models import ErrorBody, ShapeOut, WorkspaceIn
 from graspbandit.service.errors import ERROR_RESPONSES
 from graspbandit.service.routes.deps import CallerDep, SettingsDep, ShapesDep
 from graspbandit.service.shapes import FittedShape
@@ -115,6 +116,13 @@ def _cache_for(request: Request) -> _FieldCache:
     return state.shape_fields
 
 
+def _shape_not_found(shape_id: str) -> JSONResponse:
+    # The API's 404 body for a shape (as GET /v1/shapes/{id} answers), built here from the
+    # wire model so this router does not depend on how the service raises it.
+    body = ErrorBody(code="shape_not_found", message=f"no shape {shape_id!r}")
+    return JSONResponse(body.model_dump(mode="json"), status_code=404)
+
+
 @router.get("", response_model=ShapeList, summary="The caller's shapes, newest first")
 async def list_shapes(
     caller: CallerDep,
@@ -143,8 +151,9 @@ async def shape_field(
     shapes: ShapesDep,
     settings: SettingsDep,
     samples: Annotated[int, Query(ge=0, le=MAX_SAMPLED_FIELDS, description="sampled fields")] = 12,
-) -> ShapeField:
-    shapes.get(shape_id, caller.owner)  # 404 for another key's shape
+) -> ShapeField | JSONResponse:
+    if await shapes.db(shapes.store.get_shape, shape_id, caller.owner) is None:
+        return _shape_not_found(shape_id)  # also another key's shape
     cache = _cache_for(request)
     hit = cache.get((shape_id, samples))
     if hit is not None:
