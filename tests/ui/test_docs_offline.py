@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from conftest import Served, Tab
+from ui_helpers import Served, Tab
 
 pytestmark = pytest.mark.slow
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import KEY, Served
 from openapi_spec_validator import validate
+from ui_helpers import KEY, Served, disk
 
 from graspbandit.client import Client
 from graspbandit.service.app import create_app
@@ -112,8 +112,6 @@ def test_a_generated_client_completes_a_plan(
         models = importlib.import_module("gb_generated.models")
     finally:
         sys.path.remove(str(tmp_path))
-
-    from test_ui_auth import disk
 
     shape_body = disk(6.5)
     body = {

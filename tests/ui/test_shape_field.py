@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import httpx
 import numpy as np
-from conftest import KEY, OTHER_KEY, Served
+from ui_helpers import KEY, OTHER_KEY, Served
 
 from graspbandit.client import Client, observations_from_mask
 

@@ -8,21 +8,12 @@ not-found page); no key material reaches a URL, a cookie, the HTML or the server
 from __future__ import annotations
 
 import httpx
-import numpy as np
 import pytest
-from conftest import KEY, OTHER_KEY, Served, Tab
+from ui_helpers import KEY, OTHER_KEY, Served, Tab, disk
 
-from graspbandit.client import Client, observations_from_mask
+from graspbandit.client import Client
 
 pytestmark = pytest.mark.slow
-
-GP = {"variance": 5e-6, "lengthscale": 0.045, "noise_floor": 1e-6}
-
-
-def disk(cx: float) -> dict:
-    yy, xx = np.mgrid[0:16, 0:16]
-    obs = observations_from_mask((xx - cx) ** 2 + (yy - 7.5) ** 2 < 25, 0.01, noise=1e-6)
-    return {"observations": obs, "gp": GP}
 
 
 def test_key_prompt_then_only_the_keys_own_jobs_and_no_key_material(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from conftest import Served, Tab, grasps_for
+from ui_helpers import Served, Tab, grasps_for
 
 from graspbandit.client import ShapeOut
 

@@ -12,7 +12,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from conftest import Served, Tab, grasps_for
+from ui_helpers import Served, Tab, grasps_for
 
 from graspbandit.client import ShapeOut
 
