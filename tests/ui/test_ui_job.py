@@ -34,10 +34,12 @@ def test_job_page_draws_updates_and_ends_with_the_api_answer(
     page = tab.page
     with open_server.client() as c:
         # Successive elimination drops arms from the active set: the page must fade them.
+        # Wide intervals (z = 4) keep the leading arms in the race until the deadline.
         job = c.submit(
             shape=open_shape,
             grasps=grasps_for(open_shape, GRASPS),
             policy="successive_elimination",
+            policy_params={"z": 4.0},
             budget={"deadline_s": 8.0},
         )
         page.goto(f"{open_server.url}/ui/jobs/{job.id}")
@@ -72,6 +74,7 @@ def test_job_page_draws_updates_and_ends_with_the_api_answer(
 
         # The end: the final answer, the same best grasp as the API.
         page.wait_for_selector("#final:not([hidden])", timeout=60_000)
+        page.wait_for_selector("body[data-state=final]")  # the arms re-read after the end
         final = c.get_job(job.id)
         assert final.status == "done" and final.best is not None
         best = final.best
@@ -136,7 +139,7 @@ def test_a_finished_job_opens_on_its_final_answer(
         )
     assert out.status == "done" and out.best is not None
     tab.page.goto(f"{open_server.url}/ui/jobs/{out.id}")
-    tab.page.wait_for_selector("#final:not([hidden])")
+    tab.page.wait_for_selector("body[data-state=final]")
     assert int(tab.page.get_attribute("#final-best-index", "data-index") or -1) == out.best.index
     assert tab.page.text_content("#final-stop") == out.stop_reason
     tab.page.wait_for_function("() => document.querySelectorAll('#grasps g.grasp').length === 10")

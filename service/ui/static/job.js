@@ -184,6 +184,7 @@
     await follow();
     await refreshArms(true);
     onSnapshot(state.job);
+    document.body.dataset.state = "final";  // the job ended and every view shows its end
   }
 
   GB.start(main);
