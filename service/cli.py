@@ -34,20 +34,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from graspbandit.client import JobOut
+    from graspbandit.api import JobOut
     from graspbandit.service.settings import Settings
 
 __all__ = ["background_server", "build_parser", "main"]
 
 log = logging.getLogger("graspbandit")
-
-
-def _progress(done: int, total: int, width: int = 30) -> None:
-    filled = int(width * done / max(total, 1))
-    sys.stderr.write(f"\r  sampling [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
-    sys.stderr.flush()
-    if done >= total:
-        sys.stderr.write("\n")
 
 
 class ProgressBar:
@@ -73,11 +65,12 @@ class ProgressBar:
             parts.append(snap.elapsed_s / self.deadline_s)
         return 1.0 if snap.done else min(1.0, max(parts))
 
-    def line(self, snap: JobOut) -> str:
-        f = self.fraction(snap)
+    def bar(self, f: float) -> str:
         filled = round(self.width * f)
-        text = (
-            f"  [{'#' * filled}{'.' * (self.width - filled)}] {100 * f:3.0f}%  "
+        return f"  [{'#' * filled}{'.' * (self.width - filled)}] {100 * f:3.0f}%  "
+
+    def line(self, snap: JobOut) -> str:
+        text = self.bar(self.fraction(snap)) + (
             f"{snap.samples:>9,} samples  {snap.elapsed_s:5.1f} s  {snap.status:<9}"
         )
         if snap.active is not None:
@@ -88,20 +81,29 @@ class ProgressBar:
         return text
 
     def update(self, snap: JobOut) -> None:
+        """Draw a job's anytime answer."""
+        self.draw(self.fraction(snap), self.line(snap), snap.done)
+
+    def advance(self, done: int, total: int) -> None:
+        """Draw ``done`` of ``total`` samples (``demo --offline``, no job)."""
+        f = min(1.0, done / max(total, 1))
+        self.draw(f, self.bar(f) + f"{done:>9,} / {total:,} samples", done >= total)
+
+    def draw(self, fraction: float, line: str, done: bool) -> None:
         if self.tty:
-            self.stream.write("\r" + self.line(snap) + ("\n" if snap.done else ""))
+            self.stream.write("\r" + line + ("\n" if done else ""))
         else:
-            tenth = int(10 * self.fraction(snap))
-            if tenth == self._tenth and not snap.done:
+            tenth = int(10 * fraction)
+            if tenth == self._tenth and not done:
                 return
             self._tenth = tenth
-            self.stream.write(self.line(snap) + "\n")
+            self.stream.write(line + "\n")
         self.stream.flush()
 
 
 def demo_offline(args: argparse.Namespace) -> int:
     """``demo --offline``: fit, sample and rank one bundled object with the core alone."""
-    from graspbandit.workers.candidates import random_grasp_plans
+    from graspbandit.api.grasps import random_grasps
     from graspbandit.workers.evaluator import GraspEvaluator
     from graspbandit.workers.gpis import GPIS
     from graspbandit.workers.mass import mass_properties
@@ -118,7 +120,7 @@ def demo_offline(args: argparse.Namespace) -> int:
         f"object {obj.name} ({args.n}x{args.n}, {int(obj.observations.observed.sum())} "
         f"observed cells): GPIS fitted in {t_fit:.2f} s"
     )
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, args.grasps, rng)
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, args.grasps, rng)
     ev = GraspEvaluator(
         gpis,
         list(plans),
@@ -131,6 +133,7 @@ def demo_offline(args: argparse.Namespace) -> int:
     sq = np.zeros(args.grasps)
     step = max(1, args.samples // 20)
     done = 0
+    bar = ProgressBar(args.samples, None)
     t1 = time.perf_counter()
     while done < args.samples:
         k = min(step, args.samples - done)
@@ -138,7 +141,7 @@ def demo_offline(args: argparse.Namespace) -> int:
         sums += q.sum(1)
         sq += (q**2).sum(1)
         done += k
-        _progress(done, args.samples)
+        bar.advance(done, args.samples)
     t_sample = time.perf_counter() - t1
     mean = sums / done
     se = np.sqrt(np.maximum(sq / done - mean**2, 0) / done)
@@ -257,9 +260,9 @@ def _embedded_settings(db: Path) -> Settings:
 def serve(args: argparse.Namespace) -> int:
     """``graspbandit serve``: the API server in the foreground until interrupted.
 
-    Pulls run on a Ray pool (a local Ray, or ``--ray-address``), unless
-    ``--sampler local`` or ``GRASPBANDIT_SAMPLER`` says otherwise; the other
-    settings come from the environment (``GRASPBANDIT_*``).
+    Pulls run on a Ray pool (a local Ray, or ``--ray-address``), the default of
+    ``Settings.sampler``, unless ``--sampler local`` or ``GRASPBANDIT_SAMPLER``
+    says otherwise; the other settings come from the environment (``GRASPBANDIT_*``).
     """
     from graspbandit.service.app import run_server
     from graspbandit.service.settings import Settings
@@ -267,7 +270,7 @@ def serve(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {}
     if args.sampler is not None:
         overrides["sampler"] = args.sampler
-    elif args.ray_address is not None or "GRASPBANDIT_SAMPLER" not in os.environ:
+    elif args.ray_address is not None:  # joining a cluster means sampling on it
         overrides["sampler"] = "ray"
     if args.ray_address is not None:
         overrides["ray_address"] = args.ray_address
@@ -443,14 +446,15 @@ def _keep_serving(held: contextlib.ExitStack, page: str) -> None:
 # --------------------------------------------------------------------- planning
 def plan(args: argparse.Namespace) -> int:
     """``graspbandit plan FILE``: POST a JobCreate JSON to ``/v1/plan``; print the result."""
-    from graspbandit.client import Client, JobCreate
+    from graspbandit.api import JobCreate, JobStatus
+    from graspbandit.client import Client
 
     text = sys.stdin.read() if args.file == "-" else Path(args.file).read_text()
     body = JobCreate.model_validate_json(text)
     with Client(args.url, api_key=args.api_key, retries=args.retries) as client:
         result = client.plan(body, **({} if args.timeout is None else {"timeout": args.timeout}))
     print(result.model_dump_json(indent=2))
-    return 0 if result.status == "done" else 1
+    return 0 if result.status == JobStatus.DONE else 1
 
 
 def build_parser() -> argparse.ArgumentParser:

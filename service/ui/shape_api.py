@@ -19,7 +19,7 @@ from fastapi import APIRouter, Path, Query, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from graspbandit.client.models import ErrorBody, ShapeOut, WorkspaceIn
+from graspbandit.api.models import ErrorBody, ShapeOut, WorkspaceIn
 from graspbandit.service.errors import ERROR_RESPONSES
 from graspbandit.service.routes.deps import CallerDep, SettingsDep, ShapesDep
 from graspbandit.service.shapes import FittedShape

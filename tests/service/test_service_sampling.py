@@ -114,7 +114,7 @@ def test_reward_table_replays_stored_samples(tmp_path) -> None:
 @pytest.fixture(scope="module")
 def grasp_evaluator():
     """A small real evaluator over the numerical core (GPIS + Ferrari–Canny)."""
-    from graspbandit.workers.candidates import random_grasp_plans
+    from graspbandit.api.grasps import random_grasps
     from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
     from graspbandit.workers.gpis import GPIS
     from graspbandit.workers.mass import mass_properties
@@ -123,7 +123,7 @@ def grasp_evaluator():
     obj = make_object("tape_roll", n=15)
     gpis = GPIS(seed=0).fit(obj.observations)
     mp = mass_properties(gpis)
-    plans = random_grasp_plans(mp.center_of_mass, mp.torque_scale, 6, np.random.default_rng(0))
+    plans = random_grasps(mp.center_of_mass, mp.torque_scale, 6, np.random.default_rng(0))
     return GraspEvaluator(gpis, validate_plans(plans), line_points=20)
 
 
@@ -141,8 +141,9 @@ async def test_local_sampler_over_the_numerical_core(grasp_evaluator) -> None:
 async def test_the_local_backend_fixes_its_heap_thresholds_unless_told_not_to() -> None:
     import ctypes.util
 
-    from graspbandit.service.jobs import LocalBackend
+    from graspbandit.service.backends import LocalBackend
     from graspbandit.service.settings import Settings
+    from graspbandit.workers.pool.settings import PoolSettings
 
     libc = ctypes.util.find_library("c")
     glibc = libc is not None and hasattr(ctypes.CDLL(libc), "gnu_get_libc_version")
@@ -153,7 +154,7 @@ async def test_the_local_backend_fixes_its_heap_thresholds_unless_told_not_to() 
         assert backend.heap_kept is glibc
     finally:
         await backend.close()
-    off = LocalBackend(Settings(db=":memory:", heap_trim_mb=0))
+    off = LocalBackend(Settings(db=":memory:", pool=PoolSettings(heap_trim_mb=0)))
     await off.start()
     try:
         assert off.heap_mb is None and off.heap_kept is False

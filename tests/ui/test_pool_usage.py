@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import pytest
 
 from graspbandit.service.ui.pool_usage import PoolUsage
-from graspbandit.workers.pool.pool import ActorStats, PoolStats
+from graspbandit.workers.pool.stats import ActorStats, PoolStats
 
 
 def stats(wall_s: float, busy: list[float]) -> PoolStats:
