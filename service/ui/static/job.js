@@ -136,7 +136,10 @@
   }
 
   function onSnapshot(j) {
+    const before = state.job && state.job.best ? state.job.best.index : null;
     state.job = j;
+    // A new recommendation is highlighted at once, not at the next re-read of the arms.
+    if (j.best && j.best.index !== before) drawGrasps();
     if (j.top && j.top.length) {
       const prev = state.history[state.history.length - 1];
       const point = { t: j.elapsed_s, arms: j.top.map((a) => ({ index: a.index, mean: a.mean,
