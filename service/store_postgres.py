@@ -1,0 +1,410 @@
+"""The shared store: :class:`PostgresStore` on PostgreSQL, for API replicas.
+
+Access layer: psycopg 3 with ``psycopg_pool.ConnectionPool``, synchronous, on
+the server's :class:`~graspbandit.service.store.StoreThread`. The store's
+interface is synchronous and one short transaction per call, so the same
+callers drive SQLite and PostgreSQL; the SQL is a dozen statements whose
+PostgreSQL forms (``FOR UPDATE SKIP LOCKED``, advisory locks, ``ON CONFLICT``,
+``RETURNING``) an ORM would only hide. The pool checks each connection before
+lending it, so a restarted PostgreSQL is reconnected to on the next call; while
+it is down calls fail within ``connect_timeout_s`` as :class:`StoreError` 503,
+and a full disk (SQLSTATE 53100) as 507.
+
+Leases expire by the database's clock (``clock_timestamp()``), so replicas on
+hosts whose clocks disagree still agree on who holds a job.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import time
+from collections.abc import Callable, Iterable
+from typing import Any, TypeVar
+
+import psycopg
+from psycopg import errors as pg_errors
+from psycopg.rows import dict_row
+from psycopg_pool import ConnectionPool, PoolTimeout
+
+from graspbandit.service.migrations import SchemaTooNew
+from graspbandit.service.migrations.postgres import MIGRATIONS
+from graspbandit.service.store import (
+    ACTIVE_STATUSES,
+    JOB_COLUMNS,
+    JSON_COLUMNS,
+    LIGHT_COLUMNS,
+    UPDATABLE_COLUMNS,
+    ActiveJobLimit,
+    Fence,
+    IdempotencyConflict,
+    JobRow,
+    ShapeRow,
+    Store,
+    StoreError,
+)
+
+__all__ = ["PostgresStore"]
+
+log = logging.getLogger(__name__)
+F = TypeVar("F", bound=Callable[..., Any])
+
+_ACTIVE = f"status IN ({', '.join(repr(s) for s in ACTIVE_STATUSES)})"
+_NOW = "extract(epoch FROM clock_timestamp())"
+# Advisory lock keys (pg_advisory_xact_lock): the migrations, and one per owner's key.
+_MIGRATION_LOCK = 0x67726173  # "gras"
+
+
+def _dumps(value: Any) -> str | None:
+    return None if value is None else json.dumps(value, separators=(",", ":"))
+
+
+def _redact(url: str) -> str:
+    """The URL without its password, for messages."""
+    try:
+        info = psycopg.conninfo.conninfo_to_dict(url)
+    except psycopg.ProgrammingError:
+        return "postgresql://…"
+    host, db = info.get("host", "localhost"), info.get("dbname", "")
+    return f"postgresql://{host}:{info.get('port', 5432)}/{db}"
+
+
+def _guard(fn: F) -> F:
+    """Turn driver failures into :class:`StoreError` (507 when the disk is full, else 503)."""
+
+    @functools.wraps(fn)
+    def wrapper(self: PostgresStore, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(self, *args, **kwargs)
+        except pg_errors.DiskFull as exc:
+            raise StoreError(507, f"the job store is full ({exc}); free disk space") from exc
+        except (psycopg.OperationalError, psycopg.InterfaceError, PoolTimeout) as exc:
+            text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise StoreError(
+                503, f"the job store is unavailable ({type(exc).__name__}: {text})"
+            ) from exc
+
+    return wrapper  # type: ignore[return-value]
+
+
+class PostgresStore(Store):
+    """:class:`Store` on a PostgreSQL database shared by every API replica.
+
+    Parameters
+    ----------
+    url : str
+        ``postgresql://user:password@host:port/dbname`` (libpq conninfo).
+    min_size, max_size : int, default=1, 4
+        Connections kept open, and the most at once.
+    connect_timeout_s : float, default=2.0
+        How long a call waits for a connection before it fails with 503.
+    open_timeout_s : float, default=30.0
+        How long opening waits for the database (a replica that starts
+        before PostgreSQL is up).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        min_size: int = 1,
+        max_size: int = 4,
+        connect_timeout_s: float = 2.0,
+        open_timeout_s: float = 30.0,
+    ) -> None:
+        self.url = url
+        self.connect_timeout_s = connect_timeout_s
+        self._pool = ConnectionPool(
+            url,
+            min_size=min_size,
+            max_size=max_size,
+            timeout=connect_timeout_s,
+            kwargs={"autocommit": True, "row_factory": dict_row, "connect_timeout": 5},
+            check=ConnectionPool.check_connection,
+            reconnect_timeout=0,  # keep trying while the database is down (0: forever)
+            open=False,
+            name="graspbandit-store",
+        )
+        self._pool.open(wait=False)
+        try:
+            self._pool.wait(timeout=open_timeout_s)
+        except PoolTimeout as exc:
+            self._pool.close()
+            raise StoreError(
+                503, f"the job store at {_redact(url)} did not answer in {open_timeout_s} s"
+            ) from exc
+        self.schema_version = self._migrate()
+
+    # ------------------------------------------------------------ helpers
+    def _migrate(self) -> int:
+        """Apply missing migrations in one transaction, serialised across replicas."""
+        known = MIGRATIONS[-1].version
+        with self._pool.connection() as conn, conn.transaction():
+            conn.execute("SELECT pg_advisory_xact_lock(%s)", (_MIGRATION_LOCK,))
+            conn.execute(
+                "CREATE TABLE IF NOT EXISTS schema_migrations (version INTEGER PRIMARY KEY, "
+                "name TEXT NOT NULL, applied_at DOUBLE PRECISION NOT NULL)"
+            )
+            found = conn.execute("SELECT MAX(version) AS v FROM schema_migrations").fetchone()
+            have = (found or {}).get("v") or 0
+            if have > known:
+                raise SchemaTooNew(have, known)
+            for m in MIGRATIONS:
+                if m.version > have:
+                    for sql in m.statements:
+                        conn.execute(sql)
+                    conn.execute(
+                        "INSERT INTO schema_migrations VALUES (%s, %s, %s)",
+                        (m.version, m.name, time.time()),
+                    )
+                    log.info("job store migrated to version %d: %s", m.version, m.name)
+        return known
+
+    @staticmethod
+    def _job(row: dict[str, Any]) -> JobRow:
+        d = dict(row)
+        for col in JSON_COLUMNS:
+            if d.get(col) is not None:
+                d[col] = json.loads(d[col])
+        d.setdefault("request", {})
+        return JobRow(**d)
+
+    def _rows(self, sql: str, args: tuple[Any, ...] = ()) -> list[dict[str, Any]]:
+        with self._pool.connection() as conn:
+            return conn.execute(sql, args).fetchall()
+
+    # --------------------------------------------------------------- keys
+    @_guard
+    def set_api_key_hashes(self, hashes: Iterable[str]) -> None:
+        now = time.time()
+        keep = sorted(set(hashes))
+        with self._pool.connection() as conn, conn.transaction():
+            conn.execute("DELETE FROM api_keys WHERE NOT (hash = ANY(%s))", (keep,))
+            with conn.cursor() as cur:
+                cur.executemany(
+                    "INSERT INTO api_keys (hash, created_at) VALUES (%s, %s) "
+                    "ON CONFLICT DO NOTHING",
+                    [(h, now) for h in keep],
+                )
+
+    @_guard
+    def api_key_hashes(self) -> set[str]:
+        return {r["hash"] for r in self._rows("SELECT hash FROM api_keys")}
+
+    # ------------------------------------------------------------- shapes
+    @_guard
+    def put_shape(self, row: ShapeRow, owner: str) -> None:
+        with self._pool.connection() as conn, conn.transaction():
+            conn.execute(
+                "INSERT INTO shapes (id, request, record, created_at) VALUES (%s, %s, %s, %s) "
+                "ON CONFLICT DO NOTHING",
+                (row.id, _dumps(row.request), _dumps(row.record), row.created_at),
+            )
+            conn.execute(
+                "INSERT INTO shape_owners VALUES (%s, %s) ON CONFLICT DO NOTHING", (row.id, owner)
+            )
+
+    @_guard
+    def add_shape_owner(self, shape_id: str, owner: str) -> bool:
+        with self._pool.connection() as conn:
+            cur = conn.execute(
+                "INSERT INTO shape_owners SELECT id, %s FROM shapes WHERE id = %s "
+                "ON CONFLICT DO NOTHING",
+                (owner, shape_id),
+            )
+            if cur.rowcount == 1:
+                return True
+            return (
+                conn.execute("SELECT 1 FROM shapes WHERE id = %s", (shape_id,)).fetchone()
+                is not None
+            )
+
+    @_guard
+    def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
+        if owner is None:
+            rows = self._rows("SELECT * FROM shapes WHERE id = %s", (shape_id,))
+        else:
+            rows = self._rows(
+                "SELECT s.* FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
+                "WHERE s.id = %s AND o.owner = %s",
+                (shape_id, owner),
+            )
+        if not rows:
+            return None
+        r = rows[0]
+        return ShapeRow(
+            id=r["id"],
+            request=json.loads(r["request"]),
+            record=json.loads(r["record"]),
+            created_at=r["created_at"],
+        )
+
+    # --------------------------------------------------------------- jobs
+    def _idempotent(
+        self, conn: psycopg.Connection, owner: str, key: str, request_hash: str
+    ) -> JobRow | None:
+        hit = conn.execute(
+            "SELECT request_hash, job_id FROM idempotency WHERE owner = %s AND key = %s",
+            (owner, key),
+        ).fetchone()
+        if hit is None:
+            return None
+        if hit["request_hash"] != request_hash:
+            raise IdempotencyConflict(hit["job_id"])
+        row = conn.execute("SELECT * FROM jobs WHERE id = %s", (hit["job_id"],)).fetchone()
+        return None if row is None else self._job(row)
+
+    @_guard
+    def find_idempotent(self, owner: str, key: str, request_hash: str) -> JobRow | None:
+        with self._pool.connection() as conn:
+            return self._idempotent(conn, owner, key, request_hash)
+
+    @_guard
+    def create_job(
+        self,
+        row: JobRow,
+        idempotency: tuple[str, str] | None = None,
+        *,
+        max_active: int | None = None,
+        lease_ttl_s: float | None = None,
+    ) -> JobRow:
+        cols = [c for c in JOB_COLUMNS if c not in ("lease_expires", "lease_epoch")]
+        values: list[Any] = [
+            _dumps(getattr(row, c)) if c in JSON_COLUMNS else getattr(row, c) for c in cols
+        ]
+        marks = ["%s"] * len(cols)
+        if lease_ttl_s is not None:
+            cols += ["lease_expires", "lease_epoch"]
+            marks += [f"{_NOW} + %s", "1"]
+            values.append(lease_ttl_s)
+        with self._pool.connection() as conn, conn.transaction():
+            # One owner's creations are serialised (the idempotency key and the
+            # per-key limit are then exact across replicas); other owners' are not.
+            conn.execute("SELECT pg_advisory_xact_lock(hashtext(%s))", (f"owner:{row.owner}",))
+            if idempotency is not None:
+                existing = self._idempotent(conn, row.owner, *idempotency)
+                if existing is not None:
+                    return existing
+            if max_active is not None:
+                active = conn.execute(
+                    f"SELECT COUNT(*) AS n FROM jobs WHERE owner = %s AND {_ACTIVE}", (row.owner,)
+                ).fetchone()["n"]
+                if active >= max_active:
+                    raise ActiveJobLimit(active, max_active)
+            got = conn.execute(
+                f"INSERT INTO jobs ({', '.join(cols)}) VALUES ({', '.join(marks)}) "
+                "RETURNING seq, lease_expires, lease_epoch",
+                tuple(values),
+            ).fetchone()
+            row.seq, row.lease_expires, row.lease_epoch = (
+                got["seq"],
+                got["lease_expires"],
+                got["lease_epoch"],
+            )
+            if idempotency is not None:
+                conn.execute(
+                    "INSERT INTO idempotency VALUES (%s, %s, %s, %s, %s)",
+                    (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
+                )
+        return row
+
+    @_guard
+    def get_job(self, job_id: str, *, light: bool = False) -> JobRow | None:
+        cols = ", ".join(LIGHT_COLUMNS) if light else "*"
+        rows = self._rows(f"SELECT {cols} FROM jobs WHERE id = %s", (job_id,))
+        return self._job(rows[0]) if rows else None
+
+    @_guard
+    def update_job(self, job_id: str, *, fence: Fence | None = None, **fields: Any) -> bool:
+        unknown = set(fields) - set(UPDATABLE_COLUMNS)
+        if unknown:
+            raise KeyError(f"unknown job columns {sorted(unknown)}")
+        fields.setdefault("updated_at", time.time())
+        cols = list(fields)
+        args: tuple[Any, ...] = tuple(
+            _dumps(fields[c]) if c in JSON_COLUMNS else fields[c] for c in cols
+        )
+        sql = f"UPDATE jobs SET {', '.join(f'{c} = %s' for c in cols)} WHERE id = %s"
+        args += (job_id,)
+        if fence is not None:
+            sql += " AND lease_owner = %s AND lease_epoch = %s"
+            args += tuple(fence)
+        with self._pool.connection() as conn:
+            return conn.execute(sql, args).rowcount == 1
+
+    @_guard
+    def list_jobs(
+        self, owner: str, *, limit: int, before: int | None = None, status: str | None = None
+    ) -> list[JobRow]:
+        sql = f"SELECT {', '.join(LIGHT_COLUMNS)} FROM jobs WHERE owner = %s"
+        args: list[Any] = [owner]
+        if before is not None:
+            sql += " AND seq < %s"
+            args.append(before)
+        if status is not None:
+            sql += " AND status = %s"
+            args.append(status)
+        sql += " ORDER BY seq DESC LIMIT %s"
+        args.append(limit)
+        return [self._job(r) for r in self._rows(sql, tuple(args))]
+
+    @_guard
+    def jobs_with_status(self, statuses: Iterable[str]) -> list[JobRow]:
+        rows = self._rows(
+            "SELECT * FROM jobs WHERE status = ANY(%s) ORDER BY seq", (list(statuses),)
+        )
+        return [self._job(r) for r in rows]
+
+    @_guard
+    def count_jobs_by_status(self) -> dict[str, int]:
+        return {
+            r["status"]: r["n"]
+            for r in self._rows("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
+        }
+
+    @_guard
+    def count_active_jobs(self, owner: str) -> int:
+        return self._rows(
+            f"SELECT COUNT(*) AS n FROM jobs WHERE owner = %s AND {_ACTIVE}", (owner,)
+        )[0]["n"]
+
+    # ------------------------------------------------------------- leases
+    @_guard
+    def now(self) -> float:
+        return float(self._rows(f"SELECT {_NOW} AS t")[0]["t"])
+
+    @_guard
+    def claim_jobs(self, owner: str, ttl_s: float, *, limit: int = 100) -> list[JobRow]:
+        rows = self._rows(
+            f"UPDATE jobs SET lease_owner = %s, lease_expires = {_NOW} + %s, "
+            "lease_epoch = lease_epoch + 1 WHERE id IN ("
+            f"  SELECT id FROM jobs WHERE {_ACTIVE} AND (lease_owner IS NULL OR "
+            f"  lease_expires IS NULL OR lease_expires < {_NOW}) "
+            "  ORDER BY seq LIMIT %s FOR UPDATE SKIP LOCKED"
+            ") RETURNING *",
+            (owner, ttl_s, limit),
+        )
+        return sorted((self._job(r) for r in rows), key=lambda r: r.seq or 0)
+
+    @_guard
+    def renew_leases(self, owner: str, ttl_s: float) -> set[str]:
+        rows = self._rows(
+            f"UPDATE jobs SET lease_expires = {_NOW} + %s WHERE lease_owner = %s AND {_ACTIVE} "
+            "RETURNING id",
+            (ttl_s, owner),
+        )
+        return {r["id"] for r in rows}
+
+    @_guard
+    def release_leases(self, owner: str, job_ids: Iterable[str] | None = None) -> int:
+        sql = "UPDATE jobs SET lease_owner = NULL, lease_expires = NULL WHERE lease_owner = %s"
+        args: tuple[Any, ...] = (owner,)
+        if job_ids is not None:
+            sql += " AND id = ANY(%s)"
+            args += (list(job_ids),)
+        with self._pool.connection() as conn:
+            return conn.execute(sql, args).rowcount
+
+    def close(self) -> None:
+        self._pool.close()

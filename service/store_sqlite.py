@@ -1,0 +1,365 @@
+"""The embedded store: :class:`SQLiteStore` on the standard library's ``sqlite3``.
+
+WAL mode, ``synchronous=NORMAL``; one connection shared by the event loop and
+worker threads, serialised by a lock; every method is one short transaction.
+Writers take ``BEGIN IMMEDIATE``, so a check and the write it guards (the
+idempotency key, the per-key limit, a lease) are one atomic step.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from graspbandit.service.migrations import SchemaTooNew
+from graspbandit.service.migrations.sqlite import MIGRATIONS
+from graspbandit.service.store import (
+    ACTIVE_STATUSES,
+    JOB_COLUMNS,
+    JSON_COLUMNS,
+    LIGHT_COLUMNS,
+    UPDATABLE_COLUMNS,
+    ActiveJobLimit,
+    Fence,
+    IdempotencyConflict,
+    JobRow,
+    ShapeRow,
+    Store,
+)
+
+__all__ = ["SQLiteStore"]
+
+_ACTIVE = f"status IN ({', '.join(repr(s) for s in ACTIVE_STATUSES)})"
+
+
+def _dumps(value: Any) -> str | None:
+    return None if value is None else json.dumps(value, separators=(",", ":"))
+
+
+def _qs(n: int) -> str:
+    return ", ".join("?" * n)
+
+
+class SQLiteStore(Store):
+    """:class:`Store` on one SQLite file (WAL, ``synchronous=NORMAL``).
+
+    Parameters
+    ----------
+    path : str or Path or None
+        Database file; None (or ``":memory:"``) for a private in-memory store.
+        A file written by an older release is migrated in place at open.
+    """
+
+    def __init__(self, path: str | Path | None) -> None:
+        target = ":memory:" if path in (None, ":memory:") else str(path)
+        if target != ":memory:":
+            Path(target).parent.mkdir(parents=True, exist_ok=True)
+        self.path = target
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(
+            target, check_same_thread=False, isolation_level=None, timeout=30.0
+        )
+        self._db.row_factory = sqlite3.Row
+        with self._lock:
+            if target != ":memory:":
+                self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self.schema_version = self._migrate()
+
+    # ------------------------------------------------------------ helpers
+    def _migrate(self) -> int:
+        """Apply the migrations this file lacks, each in its own transaction."""
+        self._db.execute(
+            "CREATE TABLE IF NOT EXISTS schema_migrations ("
+            "version INTEGER PRIMARY KEY, name TEXT NOT NULL, applied_at REAL NOT NULL)"
+        )
+        found = self._db.execute("SELECT MAX(version) FROM schema_migrations").fetchone()[0] or 0
+        known = MIGRATIONS[-1].version
+        if found > known:
+            raise SchemaTooNew(found, known)
+        for m in MIGRATIONS:
+            if m.version <= found:
+                continue
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                done = self._db.execute(
+                    "SELECT 1 FROM schema_migrations WHERE version = ?", (m.version,)
+                ).fetchone()
+                if done is None:  # another process may have just applied it
+                    for sql in m.statements:
+                        self._db.execute(sql)
+                    self._db.execute(
+                        "INSERT INTO schema_migrations VALUES (?, ?, ?)",
+                        (m.version, m.name, time.time()),
+                    )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._rollback()
+                raise
+        return known
+
+    def _rollback(self) -> None:
+        # SQLite may have rolled back already (SQLITE_FULL on COMMIT does): a second
+        # ROLLBACK would replace the real error with "no transaction is active".
+        if self._db.in_transaction:
+            self._db.execute("ROLLBACK")
+
+    def _tx(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            return self._db.execute(sql, args).fetchall()
+
+    @staticmethod
+    def _job(row: sqlite3.Row) -> JobRow:
+        d = dict(row)
+        for col in JSON_COLUMNS:
+            if d.get(col) is not None:
+                d[col] = json.loads(d[col])
+        d.setdefault("request", {})
+        return JobRow(**d)
+
+    # --------------------------------------------------------------- keys
+    def set_api_key_hashes(self, hashes: Iterable[str]) -> None:
+        now = time.time()
+        keep = sorted(set(hashes))
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute(
+                    f"DELETE FROM api_keys WHERE hash NOT IN ({_qs(len(keep))})", tuple(keep)
+                )
+                self._db.executemany(
+                    "INSERT OR IGNORE INTO api_keys (hash, created_at) VALUES (?, ?)",
+                    [(h, now) for h in keep],
+                )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._rollback()
+                raise
+
+    def api_key_hashes(self) -> set[str]:
+        return {r["hash"] for r in self._tx("SELECT hash FROM api_keys")}
+
+    # ------------------------------------------------------------- shapes
+    def put_shape(self, row: ShapeRow, owner: str) -> None:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute(
+                    "INSERT OR IGNORE INTO shapes (id, request, record, created_at) "
+                    "VALUES (?, ?, ?, ?)",
+                    (row.id, _dumps(row.request), _dumps(row.record), row.created_at),
+                )
+                self._db.execute(
+                    "INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (row.id, owner)
+                )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._rollback()
+                raise
+
+    def add_shape_owner(self, shape_id: str, owner: str) -> bool:
+        with self._lock:
+            if (
+                self._db.execute("SELECT 1 FROM shapes WHERE id = ?", (shape_id,)).fetchone()
+                is None
+            ):
+                return False
+            self._db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (shape_id, owner))
+            return True
+
+    def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
+        if owner is None:
+            rows = self._tx("SELECT * FROM shapes WHERE id = ?", (shape_id,))
+        else:
+            rows = self._tx(
+                "SELECT s.* FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
+                "WHERE s.id = ? AND o.owner = ?",
+                (shape_id, owner),
+            )
+        if not rows:
+            return None
+        r = rows[0]
+        return ShapeRow(
+            id=r["id"],
+            request=json.loads(r["request"]),
+            record=json.loads(r["record"]),
+            created_at=r["created_at"],
+        )
+
+    # --------------------------------------------------------------- jobs
+    def _idempotent_locked(self, owner: str, key: str, request_hash: str) -> JobRow | None:
+        hit = self._db.execute(
+            "SELECT request_hash, job_id FROM idempotency WHERE owner = ? AND key = ?", (owner, key)
+        ).fetchone()
+        if hit is None:
+            return None
+        if hit["request_hash"] != request_hash:
+            raise IdempotencyConflict(hit["job_id"])
+        row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (hit["job_id"],)).fetchone()
+        return None if row is None else self._job(row)
+
+    def find_idempotent(self, owner: str, key: str, request_hash: str) -> JobRow | None:
+        with self._lock:
+            return self._idempotent_locked(owner, key, request_hash)
+
+    def create_job(
+        self,
+        row: JobRow,
+        idempotency: tuple[str, str] | None = None,
+        *,
+        max_active: int | None = None,
+        lease_ttl_s: float | None = None,
+    ) -> JobRow:
+        if lease_ttl_s is not None:
+            row.lease_expires, row.lease_epoch = time.time() + lease_ttl_s, 1
+        values = tuple(
+            _dumps(getattr(row, c)) if c in JSON_COLUMNS else getattr(row, c) for c in JOB_COLUMNS
+        )
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                if idempotency is not None:
+                    existing = self._idempotent_locked(row.owner, *idempotency)
+                    if existing is not None:
+                        self._db.execute("COMMIT")
+                        return existing
+                if max_active is not None:
+                    active = self._db.execute(
+                        f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {_ACTIVE}", (row.owner,)
+                    ).fetchone()[0]
+                    if active >= max_active:
+                        raise ActiveJobLimit(active, max_active)
+                cur = self._db.execute(
+                    f"INSERT INTO jobs ({', '.join(JOB_COLUMNS)}) VALUES ({_qs(len(JOB_COLUMNS))})",
+                    values,
+                )
+                row.seq = cur.lastrowid
+                if idempotency is not None:
+                    self._db.execute(
+                        "INSERT INTO idempotency VALUES (?, ?, ?, ?, ?)",
+                        (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
+                    )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._rollback()
+                raise
+        return row
+
+    def get_job(self, job_id: str, *, light: bool = False) -> JobRow | None:
+        cols = ", ".join(LIGHT_COLUMNS) if light else "*"
+        rows = self._tx(f"SELECT {cols} FROM jobs WHERE id = ?", (job_id,))
+        return self._job(rows[0]) if rows else None
+
+    def update_job(self, job_id: str, *, fence: Fence | None = None, **fields: Any) -> bool:
+        unknown = set(fields) - set(UPDATABLE_COLUMNS)
+        if unknown:
+            raise KeyError(f"unknown job columns {sorted(unknown)}")
+        fields.setdefault("updated_at", time.time())
+        cols = list(fields)
+        args = tuple(_dumps(fields[c]) if c in JSON_COLUMNS else fields[c] for c in cols)
+        sql = f"UPDATE jobs SET {', '.join(f'{c} = ?' for c in cols)} WHERE id = ?"
+        if fence is not None:
+            sql += " AND lease_owner = ? AND lease_epoch = ?"
+            args += (job_id, *fence)
+        else:
+            args += (job_id,)
+        with self._lock:
+            return self._db.execute(sql, args).rowcount == 1
+
+    def list_jobs(
+        self, owner: str, *, limit: int, before: int | None = None, status: str | None = None
+    ) -> list[JobRow]:
+        sql = f"SELECT {', '.join(LIGHT_COLUMNS)} FROM jobs WHERE owner = ?"
+        args: list[Any] = [owner]
+        if before is not None:
+            sql += " AND seq < ?"
+            args.append(before)
+        if status is not None:
+            sql += " AND status = ?"
+            args.append(status)
+        sql += " ORDER BY seq DESC LIMIT ?"
+        args.append(limit)
+        return [self._job(r) for r in self._tx(sql, tuple(args))]
+
+    def jobs_with_status(self, statuses: Iterable[str]) -> list[JobRow]:
+        st = list(statuses)
+        rows = self._tx(
+            f"SELECT * FROM jobs WHERE status IN ({_qs(len(st))}) ORDER BY seq", tuple(st)
+        )
+        return [self._job(r) for r in rows]
+
+    def count_jobs_by_status(self) -> dict[str, int]:
+        return {
+            r["status"]: r["n"]
+            for r in self._tx("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
+        }
+
+    def count_active_jobs(self, owner: str) -> int:
+        return self._tx(f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {_ACTIVE}", (owner,))[0][0]
+
+    # ------------------------------------------------------------- leases
+    def now(self) -> float:
+        return time.time()
+
+    def claim_jobs(self, owner: str, ttl_s: float, *, limit: int = 100) -> list[JobRow]:
+        now = time.time()
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                ids = [
+                    r[0]
+                    for r in self._db.execute(
+                        f"SELECT id FROM jobs WHERE {_ACTIVE} AND "
+                        "(lease_owner IS NULL OR lease_expires IS NULL OR lease_expires < ?) "
+                        "ORDER BY seq LIMIT ?",
+                        (now, limit),
+                    )
+                ]
+                rows = []
+                for job_id in ids:
+                    self._db.execute(
+                        "UPDATE jobs SET lease_owner = ?, lease_expires = ?, "
+                        "lease_epoch = lease_epoch + 1 WHERE id = ?",
+                        (owner, now + ttl_s, job_id),
+                    )
+                    rows.append(
+                        self._job(
+                            self._db.execute(
+                                "SELECT * FROM jobs WHERE id = ?", (job_id,)
+                            ).fetchone()
+                        )
+                    )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._rollback()
+                raise
+        return rows
+
+    def renew_leases(self, owner: str, ttl_s: float) -> set[str]:
+        with self._lock:
+            rows = self._db.execute(
+                f"UPDATE jobs SET lease_expires = ? WHERE lease_owner = ? AND {_ACTIVE} "
+                "RETURNING id",
+                (time.time() + ttl_s, owner),
+            ).fetchall()
+        return {r[0] for r in rows}
+
+    def release_leases(self, owner: str, job_ids: Iterable[str] | None = None) -> int:
+        sql = "UPDATE jobs SET lease_owner = NULL, lease_expires = NULL WHERE lease_owner = ?"
+        args: tuple[Any, ...] = (owner,)
+        if job_ids is not None:
+            ids = list(job_ids)
+            sql += f" AND id IN ({_qs(len(ids))})"
+            args += tuple(ids)
+        with self._lock:
+            return self._db.execute(sql, args).rowcount
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
