@@ -6,8 +6,8 @@ One handler set maps
 * the core's :class:`ValidationError`  → 422 ``invalid_input``, naming the field;
 * :class:`ApiError` (limits, auth, ids) → its own status, code and details;
 * Starlette's ``HTTPException``         → its status (404 unknown route, 405, ...);
-* a store failure (``sqlite3.Error``)    → 507 ``store_unavailable`` when the disk is full,
-  else 503, with ``Retry-After``;
+* a store failure (``sqlite3.Error``, ``StoreError``) → 507 ``store_unavailable`` when
+  the disk is full, else 503, with ``Retry-After``;
 * anything else                        → 500 ``internal_error`` (logged, never bad input).
 
 Field names are dotted request paths with list indices in brackets, e.g.
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import sqlite3
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -28,7 +27,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from graspbandit.client.models import ErrorBody, ErrorDetail
-from graspbandit.service.store import store_unavailable
+from graspbandit.service.store import STORE_ERRORS, store_unavailable
 from graspbandit.workers.errors import ValidationError
 
 __all__ = ["ERROR_RESPONSES", "ApiError", "field_prefix", "format_loc", "install_handlers"]
@@ -171,7 +170,7 @@ async def _http_exception(_: Request, exc: StarletteHTTPException) -> JSONRespon
     )
 
 
-async def _store_error(request: Request, exc: sqlite3.Error) -> JSONResponse:
+async def _store_error(request: Request, exc: Exception) -> JSONResponse:
     status, message = store_unavailable(exc)
     log.error("store error on %s %s: %s", request.method, request.url.path, exc)
     return _response(
@@ -192,7 +191,8 @@ def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ValidationError, _core_validation)
     app.add_exception_handler(ApiError, _api_error)
     app.add_exception_handler(StarletteHTTPException, _http_exception)
-    app.add_exception_handler(sqlite3.Error, _store_error)
+    for store_error in STORE_ERRORS:
+        app.add_exception_handler(store_error, _store_error)
     app.add_exception_handler(Exception, _unhandled)
 
 
