@@ -3,7 +3,8 @@
 ``create_app(settings)`` builds the FastAPI app; its ``lifespan`` opens the
 store, loads the API-key hashes, starts the sampler backend and resumes the
 jobs the store lists as queued or running, and at shutdown checkpoints every
-live job so the next start resumes it. ``run_server(settings, host, port)``
+live job so the next start resumes it, then stops the embedded Ray (if it
+started one) and every process that Ray started. ``run_server(settings, host, port)``
 serves it with uvicorn, refusing a non-loopback address without an API key.
 """
 
@@ -28,6 +29,7 @@ from graspbandit.service.jobs import JobManager, load_backend
 from graspbandit.service.metrics import Metrics, MetricsMiddleware
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
+from graspbandit.service.shutdown import embedded_ray_running, stop_embedded_ray
 from graspbandit.service.store import StoreThread, open_store
 
 __all__ = ["VERSION", "BodyLimitMiddleware", "create_app", "run_server"]
@@ -128,6 +130,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.key_hashes = frozenset(store.api_key_hashes())
     app.state.store = store
     backend = load_backend(settings)
+    # A Ray this process starts now is ours to stop, with every process it starts;
+    # one it joined (an address, or a Ray already connected: tests) is not.
+    embedded_ray = (
+        settings.sampler == "ray" and not settings.ray_address and not embedded_ray_running()
+    )
     app.state.backend = backend
     app.state.backend_error = None
     metrics.pool_size.set_function(lambda: backend.size if backend.ready else 0)
@@ -161,6 +168,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await jobs.close()
         with contextlib.suppress(Exception):
             await backend.close()
+        if embedded_ray:  # also after a failed start: its half-started processes
+            await asyncio.to_thread(stop_embedded_ray)
         db.close()
         store.close()
 

@@ -39,8 +39,29 @@ class Settings(BaseSettings):
     # ------------------------------------------------------------ storage
     db: str = Field(
         default="graspbandit.db",
-        description="SQLite file of jobs, shapes and keys (WAL); ':memory:' "
-        "keeps nothing across restarts",
+        description="the store: a SQLite file of jobs, shapes and keys (WAL; ':memory:' "
+        "keeps nothing across restarts), or postgresql://user:password@host:port/dbname, "
+        "a PostgreSQL database shared by API replicas",
+    )
+    replica_id: str = Field(
+        default="",
+        description="this API replica's name in job leases (default: host name, pid and a "
+        "random suffix; must differ between replicas)",
+    )
+    lease_s: float = Field(
+        default=5.0,
+        gt=0,
+        description="a running job's lease: another replica takes it over this long "
+        "after its owner's last heartbeat",
+    )
+    heartbeat_s: float = Field(
+        default=1.0, gt=0, description="how often a replica renews its leases (< lease_s)"
+    )
+    drain_s: float = Field(
+        default=0.0,
+        ge=0,
+        description="after SIGTERM/SIGINT, answer /readyz 503 'draining' this long before "
+        "closing (a load balancer stops routing here first); 0 on a laptop",
     )
 
     # --------------------------------------------------------------- auth
@@ -191,8 +212,10 @@ class Settings(BaseSettings):
 
     @property
     def db_path(self) -> Path | None:
-        """The store file, or None for an in-memory store."""
-        return None if self.db == ":memory:" else Path(self.db)
+        """The store file, or None for an in-memory or PostgreSQL store."""
+        if self.db == ":memory:" or self.db.startswith(("postgresql://", "postgres://")):
+            return None
+        return Path(self.db)
 
     @property
     def auth_enabled(self) -> bool:

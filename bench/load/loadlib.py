@@ -106,14 +106,16 @@ class Server:
 
     def __init__(
         self,
-        db: Path,
+        db: Path | str,
         log: Path,
         sampler: str = "local",
         env: dict[str, str] | None = None,
         port: int | None = None,
         keys: list[str] | None = None,
     ) -> None:
-        self.db, self.log, self.sampler = Path(db), Path(log), sampler
+        # a PostgreSQL URL stays a string (Path would fold its "//")
+        self.db = db if str(db).startswith("postgres") else Path(db)
+        self.log, self.sampler = Path(log), sampler
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.keys = KEYS if keys is None else keys
