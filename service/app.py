@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 from collections.abc import AsyncIterator
 from importlib import metadata
 from typing import Any
@@ -162,6 +163,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     try:
         yield
     finally:
+        app.state.draining = True
         up.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await up
@@ -188,6 +190,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.draining = False
     metrics = Metrics()
     app.state.metrics = metrics
     metrics.watch_store(
@@ -223,4 +226,42 @@ def run_server(
         "log_level": "info",
     }
     options.update(uvicorn_options)
-    uvicorn.run(create_app(settings), host=host, port=port, **options)
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=host, port=port, **options)
+    _draining_server(config, app, settings.drain_s).run()
+
+
+def _draining_server_class() -> type:
+    import uvicorn
+
+    class DrainingServer(uvicorn.Server):
+        """uvicorn's server, with a drain: on the first SIGTERM/SIGINT ``/readyz`` answers
+        503 "draining" for ``drain_s`` seconds while requests are still served (a load
+        balancer stops routing here), then the graceful shutdown starts. A second
+        signal starts it at once."""
+
+        def __init__(self, config: Any, app: FastAPI, drain_s: float) -> None:
+            super().__init__(config)
+            self.app_state = app.state
+            self.drain_s = drain_s
+            self._drain_timer: threading.Timer | None = None
+
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            self.app_state.draining = True
+            if self.drain_s > 0 and self._drain_timer is None and not self.should_exit:
+                log.info("draining for %.1f s before shutting down", self.drain_s)
+                self._captured_signals.append(sig)
+                self._drain_timer = threading.Timer(self.drain_s, self._end_drain)
+                self._drain_timer.daemon = True
+                self._drain_timer.start()
+                return
+            super().handle_exit(sig, frame)
+
+        def _end_drain(self) -> None:
+            self.should_exit = True
+
+    return DrainingServer
+
+
+def _draining_server(config: Any, app: FastAPI, drain_s: float) -> Any:
+    return _draining_server_class()(config, app, drain_s)

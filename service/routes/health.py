@@ -29,12 +29,14 @@ async def healthz() -> HealthOut:
 async def readyz(request: Request) -> Response:
     backend = getattr(request.app.state, "backend", None)
     error = getattr(request.app.state, "backend_error", None)
-    ready = backend is not None and backend.ready and error is None
+    draining = getattr(request.app.state, "draining", False)
+    ready = backend is not None and backend.ready and error is None and not draining
+    detail = "draining" if draining else error if error else None if ready else "sampler starting"
     out = ReadyOut(
         ready=ready,
         sampler=request.app.state.settings.sampler,
         pool_size=backend.size if backend is not None and ready else 0,
-        detail=error if error else (None if ready else "sampler starting"),
+        detail=detail,
     )
     return JSONResponse(out.model_dump(mode="json"), status_code=200 if ready else 503)
 

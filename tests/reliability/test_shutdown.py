@@ -78,3 +78,21 @@ def test_serve_stops_ray_and_every_process_it_started(tmp_path: Path, sig: signa
     ).fetchone()
     con.close()
     assert status in ("queued", "running") and checkpoint is not None  # resumable
+
+
+def test_a_draining_replica_answers_readyz_503_then_exits(tmp_path: Path) -> None:
+    server = Server(
+        tmp_path / "store.db", tmp_path / "server.log", env={"GRASPBANDIT_DRAIN_S": "3"}
+    )
+    try:
+        server.start()
+        assert httpx.get(f"{server.url}/readyz", timeout=5).status_code == 200
+        t0 = time.monotonic()
+        server.proc.send_signal(signal.SIGTERM)
+        r = httpx.get(f"{server.url}/readyz", timeout=5)
+        assert r.status_code == 503 and r.json()["detail"] == "draining", r.text
+        assert httpx.get(f"{server.url}/healthz", timeout=5).status_code == 200  # still serving
+        server.proc.wait(15)
+        assert 3.0 <= time.monotonic() - t0 < 13.0
+    finally:
+        server.kill()
