@@ -13,6 +13,7 @@ Run from the repository root (loopback only; every drill stops by itself)::
 | ``kill_api`` | SIGKILL the API process, restart it on the same SQLite store |
 | ``disk_full`` | the store on a 4 MiB tmpfs filled with a junk file, then freed |
 | ``fuzz`` | malformed and oversized requests while robots run |
+| ``replica_kill``, ``pg_restart``, ``pg_disk_full`` | two replicas on PostgreSQL (drills_pg.py) |
 
 Each reports jobs affected (plans in flight at the fault or answered slower
 than the bound after it), jobs lost (a plan or job that never came back
@@ -48,6 +49,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import drills_pg
 import fuzz as fuzzing
 from loadlib import (
     BOUND_S,
@@ -580,6 +582,7 @@ DRILLS = {
     "kill_api": kill_api,
     "disk_full": disk_full,
     "fuzz": fuzz,
+    **drills_pg.DRILLS,  # replica_kill, pg_restart, pg_disk_full: a real PostgreSQL
 }
 
 
