@@ -1,8 +1,14 @@
-# A Ray head, a Ray worker and the API, on one Docker host.
+# PostgreSQL, a Ray head, a Ray worker and two API replicas, on one Docker host.
 #
-#   GRASPBANDIT_API_KEYS=change-me-please docker compose -f deploy/compose.yaml up --build
+#   GRASPBANDIT_API_KEYS=change-me-please POSTGRES_PASSWORD=change-me \
+#     docker compose -f deploy/compose.yaml up --build
 #
-# The API container joins the cluster as a Ray node with no CPUs of its own
+# The replicas (api on :8000, api-2 on :8001) share the PostgreSQL store: any
+# replica answers for any job, and when one dies the other takes its running
+# jobs over from their last checkpoint (docs/reliability.md). Put a load
+# balancer in front of both ports, as the drills do.
+#
+# Each API container joins the cluster as a Ray node with no CPUs of its own
 # (`ray start --address=ray-head:6379 --num-cpus=0`) and then connects with
 # GRASPBANDIT_RAY_ADDRESS=auto, so it talks to Ray as a cluster node does
 # rather than through the slow Ray Client.
@@ -38,23 +44,41 @@ services:
     deploy:
       replicas: 1
 
-  api:
+  postgres:
+    image: postgres:15
+    shm_size: "256mb"
+    environment:
+      POSTGRES_USER: graspbandit
+      POSTGRES_DB: graspbandit
+      POSTGRES_PASSWORD: "${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}"
+    volumes:
+      - graspbandit-db:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD", "pg_isready", "-U", "graspbandit", "-d", "graspbandit"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
+
+  api: &api
     <<: *image
     entrypoint: ["sh", "-c"]
     command:
       - "ray start --address=ray-head:6379 --num-cpus=0 && exec graspbandit serve --host 0.0.0.0 --port 8000"
-    environment:
+    environment: &api-env
       <<: *ray-env
       GRASPBANDIT_SAMPLER: "ray"
       GRASPBANDIT_RAY_ADDRESS: "auto"
-      GRASPBANDIT_DB: "/var/lib/graspbandit/graspbandit.db"
+      GRASPBANDIT_DB: "postgresql://graspbandit:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/graspbandit"
+      GRASPBANDIT_REPLICA_ID: "api-1"
+      GRASPBANDIT_DRAIN_S: "2"
       GRASPBANDIT_API_KEYS: "${GRASPBANDIT_API_KEYS:?set GRASPBANDIT_API_KEYS}"
     ports:
       - "8000:8000"
-    volumes:
-      - graspbandit-data:/var/lib/graspbandit
+    stop_grace_period: 20s
     depends_on:
       ray-head:
+        condition: service_healthy
+      postgres:
         condition: service_healthy
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=2)"]
@@ -62,5 +86,13 @@ services:
       timeout: 5s
       retries: 8
 
+  api-2:
+    <<: *api
+    environment:
+      <<: *api-env
+      GRASPBANDIT_REPLICA_ID: "api-2"
+    ports:
+      - "8001:8000"
+
 volumes:
-  graspbandit-data:
+  graspbandit-db:

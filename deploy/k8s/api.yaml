@@ -1,7 +1,16 @@
-# The graspbandit API beside the RayCluster: a Deployment, its Service and the
-# Secret with the API keys. Each API pod joins the cluster as a Ray node with
-# no CPUs (`ray start --address=graspbandit-head-svc:6379 --num-cpus=0`) and
-# connects with GRASPBANDIT_RAY_ADDRESS=auto, not through the Ray Client.
+# The graspbandit API beside the RayCluster: two stateless replicas (a
+# Deployment with RollingUpdate and a PodDisruptionBudget), their Service and
+# the Secrets with the API keys and the PostgreSQL URL. The replicas share the
+# PostgreSQL store (postgres.yaml, or a managed database): a running job is
+# leased to one replica, and another takes it over from its last checkpoint
+# within GRASPBANDIT_LEASE_S + 1 s if that replica dies (docs/reliability.md).
+# On SIGTERM a replica answers /readyz 503 "draining" for GRASPBANDIT_DRAIN_S
+# (the Service stops routing to it), checkpoints its jobs, hands their leases
+# back and exits.
+#
+# Each API pod joins the cluster as a Ray node with no CPUs
+# (`ray start --address=graspbandit-head-svc:6379 --num-cpus=0`) and connects
+# with GRASPBANDIT_RAY_ADDRESS=auto, not through the Ray Client.
 apiVersion: v1
 kind: Secret
 metadata:
@@ -14,6 +23,17 @@ stringData:
   # (hex SHA-256 of each key) so raw keys never sit in the cluster.
   api-keys: "change-me-please-0123456789"
 ---
+apiVersion: v1
+kind: Secret
+metadata:
+  name: graspbandit-db
+  labels:
+    app.kubernetes.io/name: graspbandit
+type: Opaque
+stringData:
+  # Replace before applying: the database of postgres.yaml, or a managed one.
+  url: "postgresql://graspbandit:change-me@graspbandit-postgres:5432/graspbandit"
+---
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -22,9 +42,12 @@ metadata:
     app.kubernetes.io/name: graspbandit
     app.kubernetes.io/component: api
 spec:
-  replicas: 1
+  replicas: 2
   strategy:
-    type: Recreate  # one writer of the SQLite store
+    type: RollingUpdate
+    rollingUpdate:
+      maxUnavailable: 0  # a new replica is ready before an old one drains
+      maxSurge: 1
   selector:
     matchLabels:
       app.kubernetes.io/name: graspbandit
@@ -35,6 +58,7 @@ spec:
         app.kubernetes.io/name: graspbandit
         app.kubernetes.io/component: api
     spec:
+      terminationGracePeriodSeconds: 30  # drain 5 s + graceful shutdown + checkpoints
       securityContext:
         runAsNonRoot: true
         runAsUser: 10001
@@ -52,7 +76,18 @@ spec:
             - name: GRASPBANDIT_RAY_ADDRESS
               value: "auto"
             - name: GRASPBANDIT_DB
-              value: "/var/lib/graspbandit/graspbandit.db"
+              valueFrom:
+                secretKeyRef:
+                  name: graspbandit-db
+                  key: url
+            - name: GRASPBANDIT_REPLICA_ID
+              valueFrom:
+                fieldRef:
+                  fieldPath: metadata.name
+            - name: GRASPBANDIT_LEASE_S
+              value: "5"
+            - name: GRASPBANDIT_DRAIN_S
+              value: "5"
             - name: OPENBLAS_NUM_THREADS
               value: "1"
             - name: GRASPBANDIT_API_KEYS
@@ -74,34 +109,30 @@ spec:
           readinessProbe:
             httpGet: {path: /readyz, port: http}
             initialDelaySeconds: 5
-            periodSeconds: 5
-            timeoutSeconds: 3
-            failureThreshold: 6
+            periodSeconds: 2
+            timeoutSeconds: 2
+            failureThreshold: 1  # "draining" takes the replica out at once
           volumeMounts:
-            - name: data
-              mountPath: /var/lib/graspbandit
             - name: shm
               mountPath: /dev/shm
       volumes:
-        - name: data
-          persistentVolumeClaim:
-            claimName: graspbandit-data
         - name: shm
           emptyDir:
             medium: Memory
             sizeLimit: 512Mi
 ---
-apiVersion: v1
-kind: PersistentVolumeClaim
+apiVersion: policy/v1
+kind: PodDisruptionBudget
 metadata:
-  name: graspbandit-data
+  name: graspbandit-api
   labels:
     app.kubernetes.io/name: graspbandit
 spec:
-  accessModes: ["ReadWriteOnce"]
-  resources:
-    requests:
-      storage: 5Gi
+  minAvailable: 1
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: graspbandit
+      app.kubernetes.io/component: api
 ---
 apiVersion: v1
 kind: Service

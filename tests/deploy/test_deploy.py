@@ -55,7 +55,7 @@ def test_standard_kubernetes_objects_match_the_kubernetes_schemas() -> None:
             continue
         kubernetes_validate.validate(doc, K8S_VERSION, strict=True)
         kinds.append(doc["kind"])
-    assert {"Deployment", "Service", "Secret", "PersistentVolumeClaim"} <= set(kinds)
+    assert {"Deployment", "Service", "Secret", "PodDisruptionBudget", "StatefulSet"} <= set(kinds)
 
 
 def test_raycluster_matches_its_schema_and_its_pod_templates_are_valid() -> None:
@@ -118,10 +118,58 @@ def test_api_deployment_has_probes_secrets_and_joins_ray_as_a_node() -> None:
     assert f"{cluster['metadata']['name']}-head-svc:6379" in " ".join(container["args"])
 
 
-def test_compose_file_has_head_worker_and_api() -> None:
+def test_api_replicas_roll_keep_one_up_and_share_the_database_from_a_secret() -> None:
+    docs = _k8s_documents()
+    dep = next(d for d in docs if d["kind"] == "Deployment")
+    spec = dep["spec"]
+    assert spec["replicas"] == 2
+    assert spec["strategy"]["type"] == "RollingUpdate"
+    assert spec["strategy"]["rollingUpdate"]["maxUnavailable"] == 0
+    labels = spec["template"]["metadata"]["labels"]
+    pdb = next(d for d in docs if d["kind"] == "PodDisruptionBudget")
+    assert pdb["spec"]["selector"]["matchLabels"].items() <= labels.items()
+    assert 1 <= pdb["spec"]["minAvailable"] < spec["replicas"]
+    container = spec["template"]["spec"]["containers"][0]
+    env = {e["name"]: e for e in container["env"]}
+    ref = env["GRASPBANDIT_DB"]["valueFrom"]["secretKeyRef"]
+    secrets = {d["metadata"]["name"]: d for d in docs if d["kind"] == "Secret"}
+    url = secrets[ref["name"]]["stringData"][ref["key"]]
+    assert url.startswith("postgresql://")
+    # the URL names the PostgreSQL Service of postgres.yaml, with its Secret's password
+    services = {d["metadata"]["name"] for d in docs if d["kind"] == "Service"}
+    host = url.split("@", 1)[1].split(":", 1)[0]
+    assert host in services
+    assert (
+        url.split("://", 1)[1].split("@")[0].split(":")[1]
+        == (secrets["graspbandit-postgres"]["stringData"]["password"])
+    )
+    # every replica has its own lease owner name: the pod's
+    assert env["GRASPBANDIT_REPLICA_ID"]["valueFrom"]["fieldRef"]["fieldPath"] == "metadata.name"
+    assert "volumeMounts" not in container or all(
+        m["mountPath"] == "/dev/shm" for m in container["volumeMounts"]
+    )  # no SQLite volume: the replicas are stateless
+    # a draining replica leaves the Service before it stops serving
+    drain = float(env["GRASPBANDIT_DRAIN_S"]["value"])
+    probe = container["readinessProbe"]
+    assert probe["httpGet"]["path"] == "/readyz"
+    assert probe["periodSeconds"] * probe["failureThreshold"] < drain
+    assert spec["template"]["spec"]["terminationGracePeriodSeconds"] > drain + 10
+
+
+def test_compose_file_has_postgres_head_worker_and_two_api_replicas() -> None:
     compose = yaml.safe_load((DEPLOY / "compose.yaml").read_text())
     services = compose["services"]
-    assert {"ray-head", "ray-worker", "api"} <= set(services)
+    assert {"postgres", "ray-head", "ray-worker", "api", "api-2"} <= set(services)
+    one, two = services["api"]["environment"], services["api-2"]["environment"]
+    assert one["GRASPBANDIT_DB"] == two["GRASPBANDIT_DB"]
+    assert (
+        one["GRASPBANDIT_DB"].startswith("postgresql://")
+        and "@postgres:5432/" in (one["GRASPBANDIT_DB"])
+    )
+    assert one["GRASPBANDIT_REPLICA_ID"] != two["GRASPBANDIT_REPLICA_ID"]
+    assert services["api"]["ports"] != services["api-2"]["ports"]
+    for api in ("api", "api-2"):
+        assert services[api]["depends_on"]["postgres"]["condition"] == "service_healthy"
     assert "--head" in services["ray-head"]["command"]
     assert "--address=ray-head:6379" in services["ray-worker"]["command"]
     api = services["api"]
