@@ -257,9 +257,20 @@ class Store(ABC):
         """The store's clock (seconds since the epoch), the one leases expire by."""
 
     @abstractmethod
-    def claim_jobs(self, owner: str, ttl_s: float, *, limit: int = 100) -> list[JobRow]:
+    def claim_jobs(
+        self,
+        owner: str,
+        ttl_s: float,
+        *,
+        limit: int = 100,
+        include_own: bool = False,
+        steal: bool = False,
+    ) -> list[JobRow]:
         """Lease to ``owner`` the active jobs nobody holds or whose lease lapsed.
 
+        ``include_own``: also those still leased to ``owner`` (a replica restarted under
+        the same name takes its jobs back at once); ``steal``: every active job (a
+        single-process SQLite store at start: nobody else can be running them).
         Each claimed row comes back in full with its epoch raised; oldest first.
         Concurrent claimers never get the same job.
         """

@@ -375,15 +375,31 @@ class PostgresStore(Store):
         return float(self._rows(f"SELECT {_NOW} AS t")[0]["t"])
 
     @_guard
-    def claim_jobs(self, owner: str, ttl_s: float, *, limit: int = 100) -> list[JobRow]:
+    def claim_jobs(
+        self,
+        owner: str,
+        ttl_s: float,
+        *,
+        limit: int = 100,
+        include_own: bool = False,
+        steal: bool = False,
+    ) -> list[JobRow]:
+        free = (
+            "TRUE"
+            if steal
+            else (
+                f"(lease_owner IS NULL OR lease_expires IS NULL OR lease_expires < {_NOW}"
+                + (" OR lease_owner = %s)" if include_own else ")")
+            )
+        )
+        args: tuple[Any, ...] = (owner, ttl_s) + ((owner,) if include_own and not steal else ())
         rows = self._rows(
             f"UPDATE jobs SET lease_owner = %s, lease_expires = {_NOW} + %s, "
             "lease_epoch = lease_epoch + 1 WHERE id IN ("
-            f"  SELECT id FROM jobs WHERE {_ACTIVE} AND (lease_owner IS NULL OR "
-            f"  lease_expires IS NULL OR lease_expires < {_NOW}) "
+            f"  SELECT id FROM jobs WHERE {_ACTIVE} AND {free} "
             "  ORDER BY seq LIMIT %s FOR UPDATE SKIP LOCKED"
             ") RETURNING *",
-            (owner, ttl_s, limit),
+            (*args, limit),
         )
         return sorted((self._job(r) for r in rows), key=lambda r: r.seq or 0)
 

@@ -307,18 +307,33 @@ class SQLiteStore(Store):
     def now(self) -> float:
         return time.time()
 
-    def claim_jobs(self, owner: str, ttl_s: float, *, limit: int = 100) -> list[JobRow]:
+    def claim_jobs(
+        self,
+        owner: str,
+        ttl_s: float,
+        *,
+        limit: int = 100,
+        include_own: bool = False,
+        steal: bool = False,
+    ) -> list[JobRow]:
         now = time.time()
+        free = (
+            "1"
+            if steal
+            else (
+                "(lease_owner IS NULL OR lease_expires IS NULL OR lease_expires < ?"
+                + (" OR lease_owner = ?)" if include_own else ")")
+            )
+        )
+        args: tuple[Any, ...] = () if steal else (now, owner) if include_own else (now,)
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 ids = [
                     r[0]
                     for r in self._db.execute(
-                        f"SELECT id FROM jobs WHERE {_ACTIVE} AND "
-                        "(lease_owner IS NULL OR lease_expires IS NULL OR lease_expires < ?) "
-                        "ORDER BY seq LIMIT ?",
-                        (now, limit),
+                        f"SELECT id FROM jobs WHERE {_ACTIVE} AND {free} ORDER BY seq LIMIT ?",
+                        (*args, limit),
                     )
                 ]
                 rows = []
