@@ -27,11 +27,13 @@ from graspbandit.service import routes
 from graspbandit.service.auth import check_bind, hash_key
 from graspbandit.service.errors import ApiError, install_handlers
 from graspbandit.service.jobs import JobManager, load_backend
+from graspbandit.service.leases import LeaseKeeper
 from graspbandit.service.metrics import Metrics, MetricsMiddleware
+from graspbandit.service.replicas import ReplicaStore
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
 from graspbandit.service.shutdown import embedded_ray_running, stop_embedded_ray
-from graspbandit.service.store import StoreThread, open_store
+from graspbandit.service.store import JobRow, StoreThread, is_postgres_url, open_store
 
 __all__ = ["VERSION", "BodyLimitMiddleware", "create_app", "run_server"]
 
@@ -126,7 +128,17 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     metrics: Metrics = app.state.metrics
     db = StoreThread()
-    store = await db(open_store, settings.db)
+    shared = await db(open_store, settings.db)
+    leases = LeaseKeeper(
+        shared, db, settings.replica_id or None, settings.lease_s, settings.heartbeat_s
+    )
+    store = ReplicaStore(
+        shared,
+        leases,
+        max_active=settings.max_jobs_per_key,
+        single_writer=not is_postgres_url(settings.db),
+    )
+    app.state.leases = leases
     await db(store.set_api_key_hashes, _key_hashes(settings))
     app.state.key_hashes = frozenset(store.api_key_hashes())
     app.state.store = store
@@ -144,9 +156,23 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     jobs = JobManager(settings, store, shapes, backend, metrics, db)
     app.state.shapes = shapes
     app.state.jobs = jobs
+    loop = asyncio.get_running_loop()
+    # A fenced write refused on the store thread: stop that job on the loop.
+    store.on_lost = lambda job_id: loop.call_soon_threadsafe(jobs.abandon, job_id)
     resumed = await jobs.start()
     if resumed:
         log.info("resuming %d job(s) from the store", resumed)
+
+    async def lost(job_id: str) -> None:
+        jobs.abandon(job_id)
+
+    async def claimed(row: JobRow) -> None:
+        jobs.resume(row)
+
+    def room() -> int:
+        return settings.max_running_jobs + settings.max_queued_jobs - len(jobs._live)
+
+    leases.start(lost, claimed, room)
 
     async def bring_up() -> None:
         try:
@@ -167,7 +193,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         up.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await up
-        await jobs.close()
+        await leases.stop_beating()  # claim nothing more
+        await jobs.close()  # checkpoints, fenced
+        handed = await leases.close()  # another replica may take them over at once
+        if handed:
+            log.info("handed %d job lease(s) back", handed)
         with contextlib.suppress(Exception):
             await backend.close()
         if embedded_ray:  # also after a failed start: its half-started processes

@@ -27,7 +27,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from graspbandit.client.models import ErrorBody, ErrorDetail
-from graspbandit.service.store import STORE_ERRORS, store_unavailable
+from graspbandit.service.store import STORE_ERRORS, ActiveJobLimit, store_unavailable
 from graspbandit.workers.errors import ValidationError
 
 __all__ = ["ERROR_RESPONSES", "ApiError", "field_prefix", "format_loc", "install_handlers"]
@@ -178,6 +178,16 @@ async def _store_error(request: Request, exc: Exception) -> JSONResponse:
     )
 
 
+async def _active_limit(request: Request, exc: ActiveJobLimit) -> JSONResponse:
+    # The per-key limit as the store counts it: every replica's jobs of the key.
+    retry = str(request.app.state.settings.retry_after_s)
+    message = (
+        f"this key already has {exc.active} queued or running jobs (the limit is "
+        f"{exc.limit}); wait for one to finish"
+    )
+    return _response(429, ErrorBody(code="too_many_jobs", message=message), {"Retry-After": retry})
+
+
 async def _unhandled(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path)
     return _response(
@@ -191,6 +201,7 @@ def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ValidationError, _core_validation)
     app.add_exception_handler(ApiError, _api_error)
     app.add_exception_handler(StarletteHTTPException, _http_exception)
+    app.add_exception_handler(ActiveJobLimit, _active_limit)
     for store_error in STORE_ERRORS:
         app.add_exception_handler(store_error, _store_error)
     app.add_exception_handler(Exception, _unhandled)

@@ -1042,10 +1042,31 @@ class JobManager:
         return self.job_out(job_id, owner)
 
     async def wait(self, job_id: str) -> None:
-        """Until the job stops (returns at once for a finished job)."""
+        """Until the job stops (returns at once for a finished job).
+
+        A job running on another replica (or waiting for one to take it over) is
+        followed through the store, every ``snapshot_interval_s``."""
+        while True:
+            live = self._live.get(job_id)
+            if live is not None:
+                await live.done.wait()
+                return
+            row = await self.db(self.store.get_job, job_id, light=True)
+            if row is None or row.status not in ACTIVE_STATUSES:
+                return
+            await asyncio.sleep(self.settings.snapshot_interval_s)
+
+    def abandon(self, job_id: str) -> None:
+        """Stop a job another replica took over, without writing it (the fence refuses)."""
         live = self._live.get(job_id)
-        if live is not None:
-            await live.done.wait()
+        if live is not None and live.task is not None and not live.done.is_set():
+            live.task.cancel()
+
+    def resume(self, row: JobRow) -> None:
+        """Run a job this replica just took over (from its checkpoint)."""
+        if row.id not in self._live:
+            log.info("resuming job %s taken over from another replica", row.id)
+            self._launch(row)
 
     # ---------------------------------------------------------------- views
     def job_out(self, job_id: str, owner: str) -> JobOut:

@@ -56,7 +56,7 @@ def test_serve_stops_ray_and_every_process_it_started(tmp_path: Path, sig: signa
         before = me.children(recursive=True)
         names = {p.name() for p in before}
         assert {"raylet", "gcs_server", "ray::DashboardAgent", "ray::RuntimeEnvAgent"} <= names
-        assert "ray::SamplerActor" in names
+        assert any(n.startswith("ray::SamplerActor") for n in names)
 
         t0 = time.monotonic()
         server.proc.send_signal(sig)
