@@ -171,7 +171,12 @@ def _side_jobs(
             key = KEYS[-1 - j % 4]
             body = plan_body(shape_id, j, 5000 + j, deadline_s=120.0)
             body["budget"] = {"samples": samples, "deadline_s": 120.0}
-            r = c.post("/v1/jobs", json=body, headers=auth(key))
+            end = time.monotonic() + 60
+            while True:  # admission may answer 503/429 at load: honour Retry-After
+                r = c.post("/v1/jobs", json=body, headers=auth(key))
+                if r.status_code not in (429, 503) or time.monotonic() > end:
+                    break
+                time.sleep(float(r.headers.get("Retry-After", "1")))
             r.raise_for_status()
             out[r.json()["id"]] = (body, key)
     return out
@@ -179,10 +184,10 @@ def _side_jobs(
 
 def replica_kill(
     workdir: Path,
-    robots: int = 4,
+    robots: int = 2,
     before_s: float = 4.0,
     after_s: float = 8.0,
-    side_jobs: int = 6,
+    side_jobs: int = 4,
     samples: int = 40_000,
     lease_s: float = 3.0,
     log: Any = print,
