@@ -172,7 +172,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     def room() -> int:
         return settings.max_running_jobs + settings.max_queued_jobs - len(jobs._live)
 
-    leases.start(lost, claimed, room)
+    leases.start(lost, claimed, room, lambda: set(jobs._live))
 
     async def bring_up() -> None:
         try:

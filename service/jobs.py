@@ -33,7 +33,6 @@ import logging
 import math
 import os
 import secrets
-import sqlite3
 import threading
 import time
 import weakref
@@ -62,6 +61,7 @@ from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import FittedShape, ShapeService, canonical_json
 from graspbandit.service.store import (
     ACTIVE_STATUSES,
+    STORE_ERRORS,
     IdempotencyConflict,
     JobRow,
     Store,
@@ -962,7 +962,7 @@ class JobManager:
                 await self.db(
                     self.store.update_job, live.id, snapshot=fields, checkpoint=ckpt, updated_at=now
                 )
-            except sqlite3.Error as exc:  # e.g. a full disk: keep sampling, retry next time
+            except STORE_ERRORS as exc:  # e.g. a full disk: keep sampling, retry next time
                 log.warning("could not checkpoint job %s: %s", live.id, exc)
 
     async def _finish(self, live: _Live, coord: Coordinator, final: Snapshot) -> None:
@@ -979,7 +979,7 @@ class JobManager:
                 error=final.error,
                 finished_at=time.time(),
             )
-        except sqlite3.Error as exc:
+        except STORE_ERRORS as exc:
             # The answer is in the live row for callers waiting now; the store keeps
             # the job running with its last checkpoint, so a restart finishes it again.
             log.error("could not record the result of job %s: %s", live.id, exc)
@@ -999,7 +999,7 @@ class JobManager:
             update["result"] = {"job": update["snapshot"], "arms": _arms_table(coord.policy)}
         try:
             await self._set(live, **update)
-        except sqlite3.Error as exc:  # the answer stays in memory for waiting callers
+        except STORE_ERRORS as exc:  # the answer stays in memory for waiting callers
             log.error("could not record the end of job %s: %s", live.id, exc)
         self.metrics.jobs_finished.labels(status, status).inc()
 

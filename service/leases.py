@@ -66,6 +66,7 @@ class LeaseKeeper:
         self._task: asyncio.Task[None] | None = None
         self.claims = 0
         self.losses = 0
+        self._idle: set[str] = set()  # held but not running here at the last beat
 
     # ---------------------------------------------------------------- held
     def hold(self, row: JobRow) -> None:
@@ -107,14 +108,30 @@ class LeaseKeeper:
         on_lost: Callable[[str], Awaitable[None]],
         on_claimed: Callable[[JobRow], Awaitable[None]],
         capacity: Callable[[], int] | None = None,
+        running: Callable[[], set[str]] | None = None,
     ) -> None:
-        """One heartbeat: renew, report lost jobs, claim orphaned ones."""
+        """One heartbeat: renew, report lost jobs, hand back idle ones, claim orphans.
+
+        ``running``: the jobs running here. A job whose lease this replica holds
+        but which stopped here without its final write (the store was down then)
+        is handed back after two beats, so it is resumed from its checkpoint
+        rather than left ``running`` in the store for ever.
+        """
         renewed = await self.db(self.store.renew_leases, self.replica_id, self.lease_s)
         for job_id in self.held - renewed:
-            # Finished here just now (drop() pending), cancelled elsewhere, or taken over.
+            # Cancelled elsewhere, or taken over after a stall.
             self._epochs.pop(job_id, None)
             self.losses += 1
             await on_lost(job_id)
+        if running is not None:
+            idle = renewed - running()
+            stale = idle & self._idle  # two beats in a row: not a job being launched now
+            self._idle = idle - stale
+            if stale:
+                log.warning("handing back %d job(s) that stopped here unwritten", len(stale))
+                for job_id in stale:
+                    self._epochs.pop(job_id, None)
+                await self.db(self.store.release_leases, self.replica_id, stale)
         room = 100 if capacity is None else capacity()
         if room > 0:
             for row in await self.claim(limit=room):
@@ -126,6 +143,7 @@ class LeaseKeeper:
         on_lost: Callable[[str], Awaitable[None]],
         on_claimed: Callable[[JobRow], Awaitable[None]],
         capacity: Callable[[], int] | None = None,
+        running: Callable[[], set[str]] | None = None,
     ) -> None:
         """Run :meth:`beat` every ``heartbeat_s`` until :meth:`close`."""
 
@@ -133,7 +151,7 @@ class LeaseKeeper:
             while True:
                 await asyncio.sleep(self.heartbeat_s)
                 try:
-                    await self.beat(on_lost, on_claimed, capacity)
+                    await self.beat(on_lost, on_claimed, capacity, running)
                 except STORE_ERRORS as exc:  # the store is down: the fence guards the writes
                     log.warning("lease heartbeat failed: %s", exc)
                 except Exception:

@@ -95,3 +95,27 @@ async def test_a_restarted_replica_takes_its_own_jobs_back(
 def test_the_heartbeat_must_be_shorter_than_the_lease(store: Store) -> None:
     with pytest.raises(ValueError, match="heartbeat_s"):
         LeaseKeeper(store, StoreThread(), "A", lease_s=1.0, heartbeat_s=1.0)
+
+
+async def test_a_job_that_stopped_here_unwritten_is_handed_back_after_two_beats(
+    open_replica: Callable[[], Store],
+) -> None:
+    s, other = open_replica(), open_replica()
+    d = StoreThread()
+    a = LeaseKeeper(s, d, "A", lease_s=60.0, heartbeat_s=1.0)
+    for i in (1, 2):
+        row = _job(i)
+        row.lease_owner = "A"
+        a.hold(s.create_job(row, lease_ttl_s=60.0))
+
+    async def nothing(_: object) -> None:
+        return None
+
+    running = {"job_1"}  # job_2's final write failed: it ended here, the store says running
+    await a.beat(nothing, nothing, capacity=lambda: 0, running=lambda: running)
+    assert a.held == {"job_1", "job_2"}  # one beat: it may be a job being launched
+    await a.beat(nothing, nothing, capacity=lambda: 0, running=lambda: running)
+    assert a.held == {"job_1"}
+    got = other.claim_jobs("B", 60.0)
+    assert [r.id for r in got] == ["job_2"]  # resumable from its checkpoint, at once
+    d.close()
