@@ -1039,6 +1039,8 @@ class JobManager:
                 live.task.cancel()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(live.done.wait(), timeout=5.0)
+        elif hasattr(self.store, "cancel_elsewhere"):  # running on another replica
+            await self.db(self.store.cancel_elsewhere, job_id)
         return self.job_out(job_id, owner)
 
     async def wait(self, job_id: str) -> None:
@@ -1195,9 +1197,17 @@ class JobManager:
         """``("snapshot", job)`` while the job runs, then one ``("end", job)``."""
         self._row(job_id, owner)
         live = self._live.get(job_id)
-        if live is None:
-            yield "end", self.job_out(job_id, owner)
-            return
+        seen = None
+        while live is None:  # not running here: follow the store (another replica runs it)
+            out = self.job_out(job_id, owner)
+            if out.status not in ACTIVE_STATUSES:
+                yield "end", out
+                return
+            if out.updated_at != seen:
+                seen = out.updated_at
+                yield "snapshot", out
+            await asyncio.sleep(self.settings.snapshot_interval_s)
+            live = self._live.get(job_id)  # taken over by this replica meanwhile
         yield "snapshot", self.job_out(job_id, owner)
         if not live.started.is_set():
             await live.started.wait()

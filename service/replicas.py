@@ -20,6 +20,7 @@ The heartbeat, takeover and hand-back are :class:`~graspbandit.service.leases.Le
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -106,6 +107,23 @@ class ReplicaStore(Store):
         elif fields.get("status") not in (None, *ACTIVE_STATUSES):
             self.keeper.drop(job_id)  # its last write
         return written
+
+    def cancel_elsewhere(self, job_id: str) -> bool:
+        """Cancel an active job another replica runs (or none yet): its owner's next
+        heartbeat finds the job no longer active and stops it unwritten."""
+        for _ in range(3):  # the lease may change hands between the read and the write
+            row = self.inner.get_job(job_id, light=True)
+            if row is None or row.status not in ACTIVE_STATUSES:
+                return False
+            fence = None if row.lease_owner is None else (row.lease_owner, row.lease_epoch)
+            fields: dict[str, Any] = {
+                "status": "cancelled",
+                "finished_at": time.time(),
+                "checkpoint": None,
+            }
+            if self.inner.update_job(job_id, fence=fence, **fields):
+                return True
+        return False
 
     def jobs_with_status(self, statuses: Iterable[str]) -> list[JobRow]:
         statuses = list(statuses)
