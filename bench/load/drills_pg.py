@@ -315,6 +315,12 @@ def pg_restart(
                 finals = {jid: _wait_done(c, jid, key, 120) for jid, (_, key) in side.items()}
                 dc = _double_counted(c, side)
             alive = all(x.proc is not None and x.proc.poll() is None for x in (a, b))
+            from loadlib import check_jobs
+
+            # Every plan a robot was answered must end done in the store (a plan that
+            # ended while PostgreSQL was down is finished again from its checkpoint).
+            chk = check_jobs(lb.url, dict(res.job_keys))
+            fleet_lost = chk["checked"] - chk["by_status"].get("done", 0)
             return {
                 "drill": "pg_restart",
                 "down_s": down_s,
@@ -323,7 +329,9 @@ def pg_restart(
                 "replicas_alive": alive,
                 "fleet": s,
                 "side_jobs_done": sum(1 for v in finals.values() if v == "done"),
-                "jobs_lost": sum(1 for v in finals.values() if v != "done"),
+                "fleet_jobs_checked": chk["checked"],
+                "fleet_failures": [k for _, k in res.fail_times],
+                "jobs_lost": fleet_lost + sum(1 for v in finals.values() if v != "done"),
                 **dc,
             }
         finally:

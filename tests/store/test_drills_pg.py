@@ -42,7 +42,11 @@ def test_a_postgres_restart_answers_503_with_retry_after_then_recovers(tmp_path:
     assert r["recover_s_after_start"] is not None and r["recover_s_after_start"] < 30
     assert r["replicas_alive"]
     assert r["jobs_lost"] == 0 and r["double_counted"] == 0, r
-    assert r["fleet"]["errors"] == 0 and r["fleet"]["retry_after_missing"] == 0, r["fleet"]
+    fleet = r["fleet"]
+    # A robot's follow-up GET may meet the outage (503, or a reset through the
+    # balancer): that is the clear error wanted, not a lost job (jobs_lost checks them).
+    assert fleet["errors"] - fleet["poll_errors"] == 0, fleet
+    assert fleet["retry_after_missing"] == 0, fleet
 
 
 @pytest.mark.skipif(
