@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from graspbandit.workers.pool.settings import PoolSettings
 
 __all__ = ["Settings"]
 
@@ -81,7 +82,9 @@ class Settings(BaseSettings):
 
     # ----------------------------------------------------------- sampling
     sampler: Literal["local", "ray"] = Field(
-        default="local", description="where pulls run: in-process threads or the Ray pool"
+        default="ray",
+        description="where pulls run: the Ray pool (a local Ray unless ray_address is set) "
+        "or in-process threads ('local': the demo's and the tests' choice)",
     )
     ray_address: str | None = Field(
         default=None, description="Ray cluster to join (None: start a local one)"
@@ -92,17 +95,10 @@ class Settings(BaseSettings):
     local_workers: int | None = Field(
         default=None, ge=1, description="sampling threads of the local backend (None: one per CPU)"
     )
-    heap_trim_mb: float = Field(
-        default=64.0,
-        ge=0,
-        description="free heap the local backend's process keeps, MiB "
-        "(glibc; 0 keeps glibc's adaptive threshold)",
-    )
-    heap_mmap_mb: float = Field(
-        default=32.0,
-        ge=0,
-        description="blocks this large get pages of their own, MiB "
-        "(glibc; 0 keeps glibc's adaptive threshold)",
+    pool: PoolSettings = Field(
+        default_factory=PoolSettings,
+        description="the Ray pool's settings (env GRASPBANDIT_RAY_*); its glibc heap "
+        "thresholds (heap_trim_mb, heap_mmap_mb) hold for the local backend's process too",
     )
     default_policy: str | None = Field(
         default=None, description="policy of jobs that name none (None: the engine's default)"
@@ -209,13 +205,6 @@ class Settings(BaseSettings):
         if any(len(k.get_secret_value()) < 8 for k in value):
             raise ValueError("API keys need at least 8 characters")
         return value
-
-    @property
-    def db_path(self) -> Path | None:
-        """The store file, or None for an in-memory or PostgreSQL store."""
-        if self.db == ":memory:" or self.db.startswith(("postgresql://", "postgres://")):
-            return None
-        return Path(self.db)
 
     @property
     def auth_enabled(self) -> bool:
