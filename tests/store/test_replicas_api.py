@@ -36,13 +36,13 @@ def replicas(pg_server: PgServer, tmp_path_factory: pytest.TempPathFactory) -> I
             s.stop()
 
 
-def _submit(server: Server, shape_id: str, key: str, deadline_s: float, seed: int = 1) -> str:
-    r = httpx.post(
-        f"{server.url}/v1/jobs",
-        json=plan_body(shape_id, seed, seed, deadline_s=deadline_s),
-        headers=auth(key),
-        timeout=30,
-    )
+def _submit(
+    server: Server, shape_id: str, key: str, deadline_s: float, seed: int = 1, samples: int = 0
+) -> str:
+    body = plan_body(shape_id, seed, seed, deadline_s=deadline_s)
+    if samples:
+        body["budget"] = {"samples": samples, "deadline_s": deadline_s}
+    r = httpx.post(f"{server.url}/v1/jobs", json=body, headers=auth(key), timeout=30)
     assert r.status_code == 202, r.text
     return r.json()["id"]
 
@@ -50,7 +50,7 @@ def _submit(server: Server, shape_id: str, key: str, deadline_s: float, seed: in
 def test_the_other_replica_reads_streams_and_cancels_a_job(replicas: tuple) -> None:
     a, b, shape_id = replicas
     key = KEYS[3]
-    job = _submit(a, shape_id, key, deadline_s=3.0)
+    job = _submit(a, shape_id, key, deadline_s=60.0, samples=60_000)
     # b streams the job a runs: snapshots with growing samples, then the end
     events = []
     with httpx.stream("GET", f"{b.url}/v1/jobs/{job}/events", headers=auth(key), timeout=60) as r:
