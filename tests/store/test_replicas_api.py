@@ -22,7 +22,12 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 def replicas(pg_server: PgServer, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple]:
     url = pg_server.create_database("replicas_api")
     work = tmp_path_factory.mktemp("replicas")
-    env = {"GRASPBANDIT_MAX_JOBS_PER_KEY": "2", "GRASPBANDIT_CHECKPOINT_INTERVAL_S": "0.3"}
+    env = {
+        "GRASPBANDIT_MAX_JOBS_PER_KEY": "2",
+        "GRASPBANDIT_CHECKPOINT_INTERVAL_S": "0.3",
+        # Long leases: a job can only change hands quickly if its lease is handed back.
+        "GRASPBANDIT_LEASE_S": "30",
+    }
     servers = [
         Server(url, work / f"{n}.log", env={**env, "GRASPBANDIT_REPLICA_ID": n}) for n in "ab"
     ]
@@ -102,3 +107,33 @@ def test_the_per_key_limit_counts_every_replicas_jobs(replicas: tuple) -> None:
     assert r.headers.get("retry-after")
     for job, server in ((first, b), (second, a)):  # cancel across, too
         httpx.delete(f"{server.url}/v1/jobs/{job}", headers=auth(key), timeout=30)
+
+
+def test_a_replica_that_shuts_down_hands_its_jobs_over_at_once(
+    replicas: tuple, pg_server: PgServer
+) -> None:
+    import psycopg
+
+    a, b, shape_id = replicas
+    key = KEYS[9]
+    job = _submit(a, shape_id, key, deadline_s=120.0, seed=21, samples=2_000_000)
+    url = a.db
+    end = time.monotonic() + 30
+    while httpx.get(f"{a.url}/v1/jobs/{job}", headers=auth(key), timeout=10).json()["samples"] == 0:
+        assert time.monotonic() < end
+        time.sleep(0.2)
+    t0 = time.monotonic()
+    a.stop()  # SIGTERM: checkpoint, hand the lease back, exit
+    owner = None
+    while time.monotonic() - t0 < 25:  # far below the 30-s lease
+        with psycopg.connect(url) as con:
+            owner = con.execute("SELECT lease_owner FROM jobs WHERE id = %s", (job,)).fetchone()[0]
+        if owner == "b":
+            break
+        time.sleep(0.1)
+    moved_s = time.monotonic() - t0
+    assert owner == "b", owner
+    assert moved_s < 15.0, moved_s  # shutdown + one heartbeat, not the 30-s lease
+    got = httpx.get(f"{b.url}/v1/jobs/{job}", headers=auth(key), timeout=10).json()
+    assert got["status"] == "running" and got["samples"] > 0  # resumed from the checkpoint
+    httpx.delete(f"{b.url}/v1/jobs/{job}", headers=auth(key), timeout=30)
