@@ -3,7 +3,8 @@
 ``create_app(settings)`` builds the FastAPI app; its ``lifespan`` opens the
 store, loads the API-key hashes, starts the sampler backend and resumes the
 jobs the store lists as queued or running, and at shutdown checkpoints every
-live job so the next start resumes it. ``run_server(settings, host, port)``
+live job so the next start resumes it, then stops the embedded Ray (if it
+started one) and every process that Ray started. ``run_server(settings, host, port)``
 serves it with uvicorn, refusing a non-loopback address without an API key.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 from collections.abc import AsyncIterator
 from importlib import metadata
 from typing import Any
@@ -27,11 +29,14 @@ from graspbandit.service.backends import load_backend
 from graspbandit.service.errors import HTTPProblem, install_handlers
 from graspbandit.service.faults import LimitExceeded
 from graspbandit.service.jobs import JobManager
+from graspbandit.service.leases import LeaseKeeper
 from graspbandit.service.metrics import Metrics, MetricsMiddleware
 from graspbandit.service.reads import JobReads
+from graspbandit.service.replicas import ReplicaStore
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
-from graspbandit.service.store import StoreThread, open_store
+from graspbandit.service.shutdown import embedded_ray_running, stop_embedded_ray
+from graspbandit.service.store import JobRow, StoreThread, is_postgres_url, open_store
 from graspbandit.service.ui import install_ui, operation_id
 
 __all__ = ["VERSION", "BodyLimitMiddleware", "create_app", "run_server"]
@@ -129,11 +134,26 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     metrics: Metrics = app.state.metrics
     db = StoreThread()
-    store = await db(open_store, settings.db)
+    shared = await db(open_store, settings.db)
+    leases = LeaseKeeper(
+        shared, db, settings.replica_id or None, settings.lease_s, settings.heartbeat_s
+    )
+    store = ReplicaStore(
+        shared,
+        leases,
+        max_active=settings.max_jobs_per_key,
+        single_writer=not is_postgres_url(settings.db),
+    )
+    app.state.leases = leases
     await db(store.set_api_key_hashes, _key_hashes(settings))
     app.state.key_hashes = frozenset(store.api_key_hashes())
     app.state.store = store
     backend = load_backend(settings)
+    # A Ray this process starts now is ours to stop, with every process it starts;
+    # one it joined (an address, or a Ray already connected: tests) is not.
+    embedded_ray = (
+        settings.sampler == "ray" and not settings.ray_address and not embedded_ray_running()
+    )
     app.state.backend = backend
     app.state.backend_error = None
     metrics.pool_size.set_function(lambda: backend.size if backend.ready else 0)
@@ -144,9 +164,23 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.jobs = jobs
     app.state.reads = JobReads(jobs, store, db)
     app.state.db = db
+    loop = asyncio.get_running_loop()
+    # A fenced write refused on the store thread: stop that job on the loop.
+    store.on_lost = lambda job_id: loop.call_soon_threadsafe(jobs.abandon, job_id)
     resumed = await jobs.start()
     if resumed:
         log.info("resuming %d job(s) from the store", resumed)
+
+    async def lost(job_id: str) -> None:
+        jobs.abandon(job_id)
+
+    async def claimed(row: JobRow) -> None:
+        jobs.resume(row)
+
+    def room() -> int:
+        return settings.max_running_jobs + settings.max_queued_jobs - len(jobs.live)
+
+    leases.start(lost, claimed, room, lambda: set(jobs.live))
 
     async def bring_up() -> None:
         try:
@@ -163,14 +197,21 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     try:
         yield
     finally:
+        app.state.draining = True
         up.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await up
-        await jobs.close()
+        await leases.stop_beating()  # claim nothing more
+        await jobs.close()  # checkpoints, fenced
+        handed = await leases.close()  # another replica may take them over at once
+        if handed:
+            log.info("handed %d job lease(s) back", handed)
         try:
             await backend.close()
         except Exception:  # shutting down either way; say what did not close
             log.exception("the %s sampler did not close cleanly", backend.name)
+        if embedded_ray:  # also after a failed start: its half-started processes
+            await asyncio.to_thread(stop_embedded_ray)
         db.close()
         store.close()
 
@@ -192,6 +233,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         generate_unique_id_function=operation_id,
     )
     app.state.settings = settings
+    app.state.draining = False
     metrics = Metrics()
     app.state.metrics = metrics
     # /metrics counts the stored jobs on the store's thread before each render.
@@ -227,4 +269,42 @@ def run_server(
         "log_level": "info",
     }
     options.update(uvicorn_options)
-    uvicorn.run(create_app(settings), host=host, port=port, **options)
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=host, port=port, **options)
+    _draining_server(config, app, settings.drain_s).run()
+
+
+def _draining_server_class() -> type:
+    import uvicorn
+
+    class DrainingServer(uvicorn.Server):
+        """uvicorn's server, with a drain: on the first SIGTERM/SIGINT ``/readyz`` answers
+        503 "draining" for ``drain_s`` seconds while requests are still served (a load
+        balancer stops routing here), then the graceful shutdown starts. A second
+        signal starts it at once."""
+
+        def __init__(self, config: Any, app: FastAPI, drain_s: float) -> None:
+            super().__init__(config)
+            self.app_state = app.state
+            self.drain_s = drain_s
+            self._drain_timer: threading.Timer | None = None
+
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            self.app_state.draining = True
+            if self.drain_s > 0 and self._drain_timer is None and not self.should_exit:
+                log.info("draining for %.1f s before shutting down", self.drain_s)
+                self._captured_signals.append(sig)
+                self._drain_timer = threading.Timer(self.drain_s, self._end_drain)
+                self._drain_timer.daemon = True
+                self._drain_timer.start()
+                return
+            super().handle_exit(sig, frame)
+
+        def _end_drain(self) -> None:
+            self.should_exit = True
+
+    return DrainingServer
+
+
+def _draining_server(config: Any, app: FastAPI, drain_s: float) -> Any:
+    return _draining_server_class()(config, app, drain_s)

@@ -8,8 +8,8 @@ One handler set maps
   401, 404, 409, 429 and 503 with ``Retry-After`` (:func:`status_of`);
 * :class:`HTTPProblem` (raised at the edge: routes, middleware) → its own status;
 * Starlette's ``HTTPException``         → its status (404 unknown route, 405, ...);
-* a store failure (``sqlite3.Error``)    → 507 ``store_unavailable`` when the disk is full,
-  else 503, with ``Retry-After``;
+* a store failure (``sqlite3.Error``, ``StoreError``) → 507 ``store_unavailable`` when
+  the disk is full, else 503, with ``Retry-After``;
 * anything else                        → 500 ``internal_error`` (logged, never bad input).
 
 Field names are dotted request paths with list indices in brackets, e.g.
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import sqlite3
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -42,7 +41,7 @@ from graspbandit.service.faults import (
     TooManyJobs,
     Unauthorized,
 )
-from graspbandit.service.store import store_unavailable
+from graspbandit.service.store import STORE_ERRORS, ActiveJobLimit, store_unavailable
 from graspbandit.workers.errors import ValidationError
 
 __all__ = [
@@ -227,12 +226,22 @@ async def _http_exception(_: Request, exc: StarletteHTTPException) -> JSONRespon
     )
 
 
-async def _store_error(request: Request, exc: sqlite3.Error) -> JSONResponse:
+async def _store_error(request: Request, exc: Exception) -> JSONResponse:
     status, message = store_unavailable(exc)
     log.error("store error on %s %s: %s", request.method, request.url.path, exc)
     return _response(
         status, ErrorBody(code="store_unavailable", message=message), {"Retry-After": "5"}
     )
+
+
+async def _active_limit(request: Request, exc: ActiveJobLimit) -> JSONResponse:
+    # The per-key limit as the store counts it: every replica's jobs of the key.
+    retry = str(request.app.state.settings.retry_after_s)
+    message = (
+        f"this key already has {exc.active} queued or running jobs (the limit is "
+        f"{exc.limit}); wait for one to finish"
+    )
+    return _response(429, ErrorBody(code="too_many_jobs", message=message), {"Retry-After": retry})
 
 
 async def _unhandled(request: Request, exc: Exception) -> JSONResponse:
@@ -249,7 +258,9 @@ def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(HTTPProblem, _problem)
     app.add_exception_handler(ServiceFault, _fault)
     app.add_exception_handler(StarletteHTTPException, _http_exception)
-    app.add_exception_handler(sqlite3.Error, _store_error)
+    app.add_exception_handler(ActiveJobLimit, _active_limit)
+    for store_error in STORE_ERRORS:
+        app.add_exception_handler(store_error, _store_error)
     app.add_exception_handler(Exception, _unhandled)
 
 

@@ -28,7 +28,6 @@ import contextlib
 import hashlib
 import logging
 import secrets
-import sqlite3
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -54,6 +53,7 @@ from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import FittedShape, ShapeService
 from graspbandit.service.store import (
     ACTIVE_STATUSES,
+    STORE_ERRORS,
     IdempotencyConflict,
     JobRow,
     Store,
@@ -448,7 +448,7 @@ class JobManager:
                 await self.db(
                     self.store.update_job, live.id, snapshot=fields, checkpoint=ckpt, updated_at=now
                 )
-            except sqlite3.Error as exc:  # e.g. a full disk: keep sampling, retry next time
+            except STORE_ERRORS as exc:  # e.g. a full disk: keep sampling, retry next time
                 log.warning("could not checkpoint job %s: %s", live.id, exc)
 
     async def _finish(self, live: LiveJob, coord: Coordinator, final: Answer) -> None:
@@ -465,7 +465,7 @@ class JobManager:
                 error=final.error,
                 finished_at=time.time(),
             )
-        except sqlite3.Error as exc:
+        except STORE_ERRORS as exc:
             # The answer is in the live row for callers waiting now; the store keeps
             # the job running with its last checkpoint, so a restart finishes it again.
             log.error("could not record the result of job %s: %s", live.id, exc)
@@ -485,7 +485,7 @@ class JobManager:
             update["result"] = {"job": update["snapshot"], "arms": arms_table(coord.policy)}
         try:
             await self._set(live, **update)
-        except sqlite3.Error as exc:  # the answer stays in memory for waiting callers
+        except STORE_ERRORS as exc:  # the answer stays in memory for waiting callers
             log.error("could not record the end of job %s: %s", live.id, exc)
         self.metrics.jobs_finished.labels(status, status).inc()
 
@@ -525,9 +525,32 @@ class JobManager:
                 live.task.cancel()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(live.done.wait(), timeout=5.0)
+        elif hasattr(self.store, "cancel_elsewhere"):  # running on another replica
+            await self.db(self.store.cancel_elsewhere, job_id)
 
     async def wait(self, job_id: str) -> None:
-        """Until the job stops (returns at once for a finished job)."""
+        """Until the job stops (returns at once for a finished job).
+
+        A job running on another replica (or waiting for one to take it over) is
+        followed through the store, every ``snapshot_interval_s``."""
+        while True:
+            live = self.live.get(job_id)
+            if live is not None:
+                await live.done.wait()
+                return
+            row = await self.db(self.store.get_job, job_id, light=True)
+            if row is None or row.status not in ACTIVE_STATUSES:
+                return
+            await asyncio.sleep(self.settings.snapshot_interval_s)
+
+    def abandon(self, job_id: str) -> None:
+        """Stop a job another replica took over, without writing it (the fence refuses)."""
         live = self.live.get(job_id)
-        if live is not None:
-            await live.done.wait()
+        if live is not None and live.task is not None and not live.done.is_set():
+            live.task.cancel()
+
+    def resume(self, row: JobRow) -> None:
+        """Run a job this replica just took over (from its checkpoint)."""
+        if row.id not in self.live:
+            log.info("resuming job %s taken over from another replica", row.id)
+            self._launch(row)

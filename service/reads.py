@@ -8,6 +8,7 @@ the store; every store call goes through the
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -16,7 +17,7 @@ import numpy as np
 from graspbandit.api import ArmsOut, JobOut
 from graspbandit.service.faults import InvalidRequest, NotFound
 from graspbandit.service.jobs import JobManager
-from graspbandit.service.store import JobRow, Store, StoreThread
+from graspbandit.service.store import ACTIVE_STATUSES, JobRow, Store, StoreThread
 from graspbandit.service.views import (
     answer_fields,
     arms_out,
@@ -108,9 +109,17 @@ class JobReads:
         """``("snapshot", job)`` while the job runs, then one ``("end", job)``."""
         first = await self.job_out(job_id, owner)
         live = self.jobs.live.get(job_id)
-        if live is None:
-            yield "end", first
-            return
+        seen = None
+        while live is None:  # not running here: follow the store (another replica runs it)
+            if first.status not in ACTIVE_STATUSES:
+                yield "end", first
+                return
+            if first.updated_at != seen:
+                seen = first.updated_at
+                yield "snapshot", first
+            await asyncio.sleep(self.jobs.settings.snapshot_interval_s)
+            live = self.jobs.live.get(job_id)  # taken over by this replica meanwhile
+            first = await self.job_out(job_id, owner)
         yield "snapshot", first
         if not live.started.is_set():
             await live.started.wait()

@@ -106,7 +106,7 @@ class Server:
 
     def __init__(
         self,
-        db: Path,
+        db: Path | str,
         log: Path,
         sampler: str | None = "local",
         env: dict[str, str] | None = None,
@@ -115,7 +115,9 @@ class Server:
     ) -> None:
         """``sampler`` None: no ``--sampler`` flag and no ``GRASPBANDIT_SAMPLER``, so
         ``serve`` runs its own default (the Ray backend)."""
-        self.db, self.log, self.sampler = Path(db), Path(log), sampler
+        # a PostgreSQL URL stays a string (Path would fold its "//")
+        self.db = db if str(db).startswith("postgres") else Path(db)
+        self.log, self.sampler = Path(log), sampler
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.keys = KEYS if keys is None else keys
