@@ -316,6 +316,9 @@ class JobOut(_Out):
     error: str | None = None
     batches: int = 0
     retries: int = 0
+    timings: dict[str, float | None] | None = None
+    """Where the job's seconds went: ``queued_s``, ``fit_s`` (the shape), ``setup_s``
+    (the arms' line distributions, overlapping the sampling), ``sampling_s``."""
     settings: dict[str, Any] = Field(default_factory=dict)
     shape_id: str | None = None
     created_at: float | None = None

@@ -12,11 +12,13 @@ evaluator through :class:`SamplerWrapper`, which passes on ``num_arms``,
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib
 import logging
 import os
 import threading
 import weakref
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol, runtime_checkable
 
@@ -95,12 +97,22 @@ class SamplerWrapper:
         # Every Sampler states it; an Evaluator or an older sampler may not.
         return getattr(self.inner, "preferred_batch_size", None)
 
+    @property
+    def prepare(self) -> Any:
+        """``inner``'s set-up coroutine ``prepare(order, ready)``, or None
+        (:mod:`~graspbandit.service.availability`)."""
+        return getattr(self.inner, "prepare", None)
+
 
 class _SerialEvaluator(SamplerWrapper):
     """An evaluator shared by several jobs, one pull at a time (its line cache grows)."""
 
     PREPARE_CHUNK = 8
     """Arms whose line distributions are built between two looks at ``abandoned``."""
+    SETUP_CHUNKS = (8, 128)
+    """A job's set-up (:meth:`build`): the first chunk of arms, and the largest (each
+    chunk doubles the last, so the first arms are ready soon and the cache is
+    concatenated only a few times)."""
 
     def __init__(self, inner: GraspEvaluator, lock: threading.Lock) -> None:
         super().__init__(inner)
@@ -121,6 +133,22 @@ class _SerialEvaluator(SamplerWrapper):
             with self.lock:
                 self.inner.prepare(todo[i : i + self.PREPARE_CHUNK])
         return not abandoned.is_set()
+
+    def build(
+        self, order: Any, ready: Callable[[np.ndarray], None], abandoned: threading.Event
+    ) -> None:
+        """Build the arms in ``order`` in growing chunks, calling ``ready(chunk)`` after each
+        (from this thread); stops between chunks once ``abandoned``."""
+        order = np.asarray(order, dtype=np.intp)
+        chunk, top = self.SETUP_CHUNKS
+        i = 0
+        while i < order.size and not abandoned.is_set():
+            part = order[i : i + chunk]
+            with self.lock:
+                self.inner.prepare(part)
+            ready(part)
+            i += part.size
+            chunk = min(2 * chunk, top)
 
     def pull(self, arms: Any, counts: Any, rng: np.random.Generator) -> list[np.ndarray]:
         with self.lock:
@@ -172,6 +200,26 @@ class _LocalJobSampler(SamplerWrapper):
         if out is None:  # pragma: no cover - only after a cancellation
             raise asyncio.CancelledError
         return out
+
+    async def prepare(self, order: Any, ready: Callable[[np.ndarray], None]) -> None:
+        """Build the job's arms in ``order`` on one of the backend's threads, in chunks,
+        calling ``ready(arms)`` on the event loop as each chunk is built; the other
+        threads sample the arms ready meanwhile. Cancelled, it stops after the chunk
+        in progress."""
+        loop = asyncio.get_running_loop()
+        abandoned = threading.Event()
+
+        def tell(arms: np.ndarray) -> None:
+            if not abandoned.is_set():
+                with contextlib.suppress(RuntimeError):  # the loop closed
+                    loop.call_soon_threadsafe(ready, arms.astype(np.int64))
+
+        fut = loop.run_in_executor(self.executor, self.evaluator.build, order, tell, abandoned)
+        try:
+            await fut
+        except asyncio.CancelledError:
+            abandoned.set()
+            raise
 
 
 class LocalBackend:

@@ -20,6 +20,11 @@ Batch ``i`` is always sampled with ``batch_seed(job_seed, i)``, so a retried
 batch returns the same rewards, and a job resumed from :meth:`Coordinator.checkpoint`
 re-dispatches its unfinished batches with their original seeds.
 
+A sampler with a ``prepare(order, ready)`` coroutine (the local backend, the
+Ray pool) builds its arms' line distributions while the job samples: the
+coordinator sends pulls only for the arms built so far and parks the others'
+(:mod:`~graspbandit.service.availability`).
+
 Subscribers (:meth:`Coordinator.subscribe`) receive :class:`Answer` objects —
 the anytime answer — at most every ``snapshot_interval_s`` and always at the
 end; :meth:`Coordinator.answer` gives the answer now. Each subscriber holds
@@ -43,6 +48,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from graspbandit.service.availability import ArmSetup
 from graspbandit.service.policies import (
     REWARD_SLACK,
     Policy,
@@ -299,6 +305,9 @@ class Coordinator:
     config : JobConfig
     clock : callable
         Monotonic seconds (injectable for tests).
+    elapsed_s : float
+        Seconds the job already spent before this coordinator runs (the queue,
+        the shape fit): counted against ``deadline_s`` and in ``elapsed_s``.
     """
 
     def __init__(
@@ -308,6 +317,7 @@ class Coordinator:
         config: JobConfig | None = None,
         *,
         clock: Callable[[], float] = time.monotonic,
+        elapsed_s: float = 0.0,
     ) -> None:
         config = JobConfig() if config is None else config
         if sampler.num_arms != policy.num_arms:
@@ -336,8 +346,10 @@ class Coordinator:
         self._samples = 0
         self._batches = 0
         self._retries = 0
-        self._elapsed_before = 0.0
+        self._elapsed_before = float(elapsed_s)
         self._started: float | None = None
+        self.setup = ArmSetup(policy.num_arms, lambda: self.elapsed_s)
+        self.first_batch_s: float | None = None  # elapsed_s when the first batch went out
         self._subscribers: list[Subscription] = []
         self._seq = 0
         self._last_publish = -math.inf
@@ -405,39 +417,47 @@ class Coordinator:
         reason: StopReason | None = None
         error: SamplerError | None = None
         try:
+            self.setup.start(self.sampler, self.policy)
             self._publish(force=True)
             while True:
                 reason = self._stop_reason()
                 if reason is not None:
                     break
                 self._fill()
-                if not self._pending:
+                if not self._pending and not self.setup.running:
                     reason = StopReason.EXHAUSTED
                     break
                 timeout = None
                 if self.config.deadline_s is not None:
                     timeout = max(0.0, self.config.deadline_s - self.elapsed_s)
+                setup = self.setup.waiters()  # an arm became ready, the set-up ended
                 done, _ = await asyncio.wait(
-                    [*self._pending, waker], timeout=timeout, return_when=asyncio.FIRST_COMPLETED
+                    [*self._pending, waker, *setup],
+                    timeout=timeout,
+                    return_when=asyncio.FIRST_COMPLETED,
                 )
+                self.setup.after_wait(setup)
                 for fut in done:
-                    if fut is not waker:
+                    if fut in self._pending:
                         self._complete(fut)
                 self._publish()
         except SamplerError as exc:
             reason, error = StopReason.FAILED, exc
         except Exception as exc:  # a bug in a policy or sampler: report it, then re-raise
             await self._abandon()
+            await self.setup.stop()
             waker.cancel()
             self._finish(StopReason.FAILED, SamplerError(f"{type(exc).__name__}: {exc}"))
             raise
         except asyncio.CancelledError:
             reason = StopReason.CANCELLED
             await self._abandon()
+            await self.setup.stop()
             waker.cancel()
             self._finish(reason, None)
             raise
         await self._abandon()
+        await self.setup.stop()
         waker.cancel()
         final = self._finish(reason, error)
         if error is not None:
@@ -452,11 +472,16 @@ class Coordinator:
         them in flight.
         """
         unfinished = sorted([*self._queued, *self._pending.values()], key=lambda b: b.index)
+        next_batch = self._next_batch
+        parked = self.setup.peek()
+        if parked is not None:  # pulls parked for set-up: one more batch, re-sent on resume
+            unfinished.append(_Batch(next_batch, *parked))
+            next_batch += 1
         return {
             "version": CHECKPOINT_VERSION,
             "config": self.config.to_dict(),
             "policy": self.policy.checkpoint(),
-            "next_batch": self._next_batch,
+            "next_batch": next_batch,
             "unfinished": [b.to_dict() for b in unfinished],
             "samples": self._samples,
             "batches": self._batches,
@@ -523,29 +548,32 @@ class Coordinator:
             if self._queued:
                 self._launch(self._queued.pop(0))
                 continue
-            room = self._batch_size()
+            size = self._batch_size()
+            ready = self.setup.take(size)  # parked pulls of arms now ready
+            if ready is not None:
+                self._launch(_Batch(self._next_batch, *ready))
+                self._next_batch += 1
+                continue
+            if self.setup.saturated(size):
+                return
+            room = size
             if cfg.budget is not None:
-                room = min(room, cfg.budget - self._samples - self._out())
+                room = min(room, cfg.budget - self._samples - self._out() - self.setup.parked_pulls)
             if room <= 0:
                 return
             acts = self.policy.actions(room)
             if acts.shape[0] == 0:
                 return
-            batch = _Batch(self._next_batch, acts[:, 0].copy(), acts[:, 1].copy())
+            arms, pulls = self.setup.park(acts[:, 0].copy(), acts[:, 1].copy())
+            if arms.size == 0:
+                continue  # all parked; saturated() ends this
+            batch = _Batch(self._next_batch, arms, pulls)
             self._next_batch += 1
             self._launch(batch)
 
-    def _batch_size(self) -> int:
-        """Pulls of the next batch (``batch_size``, or the sampler's preferred size)."""
-        cfg = self.config
-        if cfg.max_batch_size is None:
-            return cfg.batch_size
-        preferred = self.sampler.preferred_batch_size
-        if preferred is None:
-            return cfg.batch_size
-        return min(cfg.max_batch_size, max(cfg.batch_size, int(preferred)))
-
     def _launch(self, batch: _Batch) -> None:
+        if self.first_batch_s is None:
+            self.first_batch_s = self.elapsed_s
         seed = batch_seed(self.config.seed, batch.index)
         fut = asyncio.ensure_future(self.sampler.sample(batch.arms, batch.pulls, seed))
         self._pending[fut] = batch
@@ -653,6 +681,10 @@ class Coordinator:
 
     def _finish(self, reason: StopReason, error: SamplerError | None) -> Answer:
         # The pending map is now the set of abandoned batches: keep them for checkpoint().
+        parked = self.setup.drain()
+        if parked is not None:  # pulls that waited for set-up: unfinished too
+            self._queued.append(_Batch(self._next_batch, *parked))
+            self._next_batch += 1
         self._queued = sorted([*self._queued, *self._pending.values()], key=lambda b: b.index)
         self._pending = {}
         self._elapsed_before = self.elapsed_s

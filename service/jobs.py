@@ -9,6 +9,12 @@ numpy work happens in worker threads (the local sampler) or on the Ray pool;
 the loop only schedules, and every store call runs on the
 :class:`~graspbandit.service.store.StoreThread`.
 
+A job's ``deadline_s`` counts from the request's arrival: the wait for a
+slot, the fit of an inline shape and the arms' set-up are inside it, and the
+coordinator starts with that time already spent. The set-up overlaps the
+sampling (:mod:`~graspbandit.service.availability`); a stopped job's answer
+carries ``timings`` (``fit_s``, ``setup_s``, ``sampling_s``, ``queued_s``).
+
 Every ``checkpoint_interval_s`` a running job's latest answer and
 ``Coordinator.checkpoint()`` are written to the store, and again at shutdown.
 On start-up, jobs the store lists as ``queued`` or ``running`` are resumed —
@@ -88,6 +94,8 @@ class LiveJob:
     plans: list[np.ndarray] | None = None
     sampler: Sampler | None = None
     running_since: float | None = None  # time.monotonic() when it took a slot
+    arrived: float | None = None  # time.monotonic() of the request (None: resumed)
+    fit_s: float | None = None  # seconds spent fitting (or finding) the shape
     started: asyncio.Event = field(default_factory=asyncio.Event)
     done: asyncio.Event = field(default_factory=asyncio.Event)
     cancel_requested: bool = False
@@ -111,9 +119,25 @@ class LiveJob:
         if coord is None or coord.latest is None:
             return None
         fields = answer_fields(coord.latest, self.plans, coord.policy.active_)
+        fields["timings"] = self.timings()
         if self.row.status in ACTIVE_STATUSES:
             fields["stop_reason"] = None
         return fields
+
+    def timings(self) -> dict[str, float | None]:
+        """Where the job's time went so far: ``queued_s`` (arrival to a slot), ``fit_s``
+        (the shape), ``setup_s`` (the arms' line distributions, overlapping the sampling;
+        None while it runs), ``sampling_s`` (first batch sent to the stop)."""
+        coord = self.coordinator
+        queued = None
+        if self.arrived is not None and self.running_since is not None:
+            queued = self.running_since - self.arrived
+        out: dict[str, float | None] = {"queued_s": queued, "fit_s": self.fit_s}
+        out["setup_s"] = None if coord is None else coord.setup.setup_s()
+        out["sampling_s"] = None
+        if coord is not None and coord.first_batch_s is not None:
+            out["sampling_s"] = coord.elapsed_s - coord.first_batch_s
+        return out
 
 
 class JobManager:
@@ -183,14 +207,23 @@ class JobManager:
 
     # ---------------------------------------------------------- admission
     async def submit(
-        self, owner: str, body: JobCreate, idempotency_key: str | None = None
+        self,
+        owner: str,
+        body: JobCreate,
+        idempotency_key: str | None = None,
+        *,
+        arrived: float | None = None,
     ) -> JobRow:
         """Validate, admit and start a job; returns its row at once (status ``queued``).
+
+        ``arrived`` (``time.monotonic()``, default now): when the request came; the
+        job's deadline counts from it.
 
         Raises the domain errors of :mod:`~graspbandit.service.admission`,
         :class:`NotFound` for an unknown shape and :class:`JobConflict` for a
         reused ``Idempotency-Key``.
         """
+        arrived = time.monotonic() if arrived is None else arrived
         st = self.settings
         admission.check_ready(st, self.backend.name, self.backend.ready)
         admission.check_job_limits(st, body)
@@ -239,7 +272,7 @@ class JobManager:
             if stored.id != row.id:  # a concurrent retry under the same key won the race
                 return stored
             self.metrics.jobs_submitted.inc()
-            self._launch(stored, plans)
+            self._launch(stored, plans, arrived)
             return stored
         except IdempotencyConflict as exc:
             raise JobConflict(exc.job_id) from None
@@ -259,8 +292,10 @@ class JobManager:
         queued = [j.deadline_s for j in self.live.values() if j.running_since is None]
         return self._waits.expected_wait_s(running, queued + self._reserving)
 
-    def _launch(self, row: JobRow, plans: list[np.ndarray] | None = None) -> LiveJob:
-        live = LiveJob(row=row, plans=plans)
+    def _launch(
+        self, row: JobRow, plans: list[np.ndarray] | None = None, arrived: float | None = None
+    ) -> LiveJob:
+        live = LiveJob(row=row, plans=plans, arrived=arrived)
         self.live[row.id] = live
         live.task = asyncio.create_task(self._run(live), name=f"job {row.id}")
         return live
@@ -343,10 +378,12 @@ class JobManager:
             assert full is not None
             row.request, row.plans, row.checkpoint = full.request, full.plans, full.checkpoint
         body = JobCreate.model_validate(row.request)
+        t0 = time.monotonic()
         if not isinstance(body.shape, ShapeRef):
             await self.shapes.ensure(row.owner, body.shape, "shape")
         assert row.shape_id is not None
         fitted = await self.shapes.fitted(row.shape_id)
+        live.fit_s = time.monotonic() - t0
         com = (
             np.asarray(body.center_of_mass, dtype=float)
             if body.center_of_mass is not None
@@ -391,7 +428,10 @@ class JobManager:
         if row.checkpoint:
             return Coordinator.from_checkpoint(row.checkpoint, sampler, config)
         name, params = admission.policy_args(self.settings, body)
-        return Coordinator(make_job_policy(name, sampler, config, **params), sampler, config)
+        policy = make_job_policy(name, sampler, config, **params)
+        # The deadline counts from the request's arrival: the queue and the fit are spent.
+        spent = 0.0 if live.arrived is None else time.monotonic() - live.arrived
+        return Coordinator(policy, sampler, config, elapsed_s=spent)
 
     def _evaluator(
         self,
@@ -449,6 +489,7 @@ class JobManager:
     async def _finish(self, live: LiveJob, coord: Coordinator, final: Answer) -> None:
         status = _STATUS_OF_STOP.get(final.stop_reason, JobStatus.DONE)
         fields = answer_fields(final, live.plans, coord.policy.active_)
+        fields["timings"] = live.timings()
         result = {"job": fields, "arms": arms_table(coord.policy)}
         try:
             await self._set(
@@ -477,6 +518,7 @@ class JobManager:
         }
         if coord is not None and coord.latest is not None:
             update["snapshot"] = answer_fields(coord.latest, live.plans, coord.policy.active_)
+            update["snapshot"]["timings"] = live.timings()
             update["result"] = {"job": update["snapshot"], "arms": arms_table(coord.policy)}
         try:
             await self._set(live, **update)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 from fastapi import APIRouter
 
 from graspbandit.api import ErrorBody, JobCreate, JobOut
@@ -29,7 +31,12 @@ async def plan(
     idempotency_key: IdempotencyKey,
 ) -> JobOut:
     """The same body as ``POST /v1/jobs``; blocks until the job stops (its
-    deadline, budget or confidence target) and returns the final result."""
-    row = await jobs.submit(caller.owner, body, idempotency_key)
+    deadline, budget or confidence target) and returns the final result.
+
+    The robot's normal call: the observations inline (identical ones reuse the
+    cached fit), and ``deadline_s`` counting from the request's arrival, the
+    fit and the arms' set-up included."""
+    arrived = time.monotonic()
+    row = await jobs.submit(caller.owner, body, idempotency_key, arrived=arrived)
     await jobs.wait(row.id)
     return await reads.job_out(row.id, caller.owner)

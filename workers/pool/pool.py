@@ -33,6 +33,7 @@ import contextlib
 import logging
 import math
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +48,7 @@ from graspbandit.workers.pool.ledger import Ledger
 from graspbandit.workers.pool.pieces import (
     DEFAULT_PIECE_SAMPLES,
     JobSpec,
+    Piece,
     assemble,
     piece_seed_key,
     plan_pieces,
@@ -360,6 +362,43 @@ class SamplerPool:
         pieces = plan_pieces(a, c, spec.block_arms, spec.piece_samples)
         if not pieces:
             return [np.empty(0) for _ in range(a.size)]
+        return await self._request(job_id, a, pieces, seed)
+
+    async def prepare(
+        self, job_id: str, order: ArrayLike, ready: Callable[[NDArray[np.int64]], None]
+    ) -> None:
+        """Build the line distributions of job ``job_id``'s arms in the actors, a block at a
+        time in the order of the blocks of ``order``, on every healthy actor at once;
+        ``ready(arms)`` is called as each block is built (what :meth:`RaySampler.prepare`
+        calls). Each block is a piece without samples, sent where its later pieces go."""
+        spec = self._job_to_spec.get(job_id)
+        if spec is None or self._closed:
+            raise PoolError(f"job {job_id} is not open in this pool")
+        o = np.asarray(order, dtype=np.int64).ravel()
+        blocks = list(dict.fromkeys((o // spec.block_arms).tolist()))
+        blocks += [b for b in range(spec.num_blocks) if b not in set(blocks)]
+        width = asyncio.Semaphore(max(1, len(self.scheduler.healthy())))
+        seed = np.random.SeedSequence(0)  # no draws: a piece without samples uses none
+
+        async def build(block: int) -> None:
+            arms = np.arange(
+                block * spec.block_arms, min((block + 1) * spec.block_arms, spec.num_arms)
+            )
+            piece = Piece(block, 0, np.arange(arms.size), np.zeros(arms.size, dtype=np.int64))
+            async with width:
+                await self._request(job_id, arms, [piece], seed)
+            ready(arms)
+
+        await asyncio.gather(*(build(b) for b in blocks))
+
+    async def _request(
+        self,
+        job_id: str,
+        a: NDArray[np.int64],
+        pieces: list[Piece],
+        seed: np.random.SeedSequence,
+    ) -> list[NDArray[np.float64]]:
+        """Send ``pieces`` of a batch over arms ``a`` and wait for their rewards."""
         future: asyncio.Future[list[NDArray[np.float64]]] = (
             asyncio.get_running_loop().create_future()
         )
@@ -570,6 +609,11 @@ class RaySampler:
     ) -> list[NDArray[np.float64]]:
         """Rewards of one batch: a list of A arrays, the i-th of shape (counts[i],)."""
         return await self.pool.sample(self.job_id, arms, counts, seed)
+
+    async def prepare(self, order: ArrayLike, ready: Callable[[NDArray[np.int64]], None]) -> None:
+        """Build the arms' line distributions in the actors, blocks in ``order``'s order,
+        calling ``ready(arms)`` per block built (:meth:`SamplerPool.prepare`)."""
+        await self.pool.prepare(self.job_id, order, ready)
 
     def stats(self) -> JobStats:
         return self.pool.job_stats(self.job_id)
