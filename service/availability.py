@@ -105,7 +105,9 @@ class ArmSetup:
         if task is None or not task.done() or self.available is None:
             return
         if not task.cancelled() and task.exception() is not None:
-            log.warning("set-up of the arms failed (%r): they build in their pulls", task.exception())
+            log.warning(
+                "set-up of the arms failed (%r): they build in their pulls", task.exception()
+            )
         if not self.available.all():
             self.ready(np.flatnonzero(~self.available))
 

@@ -57,6 +57,7 @@ from graspbandit.service.policies import (
     restore_policy,
 )
 from graspbandit.service.sampling import Sampler, SamplerError, batch_seed, policy_seed
+from graspbandit.service.subscriptions import Subscription
 from graspbandit.workers.errors import ValidationError
 
 __all__ = [
@@ -231,37 +232,6 @@ class Answer:
         d["stop_reason"] = None if self.stop_reason is None else self.stop_reason.value
         d["done"] = self.done
         return d
-
-
-class Subscription:
-    """A subscriber's view of a job: an async iterator over answers, latest only.
-
-    Holds at most one answer: publishing replaces an unread one, so the
-    producer never waits. Iteration ends after the final answer.
-    """
-
-    def __init__(self) -> None:
-        self._queue: asyncio.Queue[Answer] = asyncio.Queue(maxsize=1)
-        self._finished = False
-        self.dropped = 0
-
-    def offer(self, answer: Answer) -> None:
-        """Make ``answer`` the next one read, dropping an unread older one."""
-        if self._queue.full():
-            self._queue.get_nowait()
-            self.dropped += 1
-        self._queue.put_nowait(answer)
-
-    def __aiter__(self) -> Subscription:
-        return self
-
-    async def __anext__(self) -> Answer:
-        if self._finished:
-            raise StopAsyncIteration
-        answer = await self._queue.get()
-        if answer.done:
-            self._finished = True
-        return answer
 
 
 @dataclass
@@ -570,6 +540,16 @@ class Coordinator:
             batch = _Batch(self._next_batch, arms, pulls)
             self._next_batch += 1
             self._launch(batch)
+
+    def _batch_size(self) -> int:
+        """Pulls of the next batch (``batch_size``, or the sampler's preferred size)."""
+        cfg = self.config
+        if cfg.max_batch_size is None:
+            return cfg.batch_size
+        preferred = self.sampler.preferred_batch_size
+        if preferred is None:
+            return cfg.batch_size
+        return min(cfg.max_batch_size, max(cfg.batch_size, int(preferred)))
 
     def _launch(self, batch: _Batch) -> None:
         if self.first_batch_s is None:

@@ -79,6 +79,10 @@ log = logging.getLogger(__name__)
 
 _PROBE_BACKOFF_S = (0.05, 2.0)
 
+PREPARE_ARMS = 8
+"""Most arms of one set-up piece (:meth:`SamplerPool.prepare`): the first arms of a job
+are ready after a few arms' set-up, not a whole block's."""
+
 
 class PoolError(GraspBanditError, RuntimeError):
     """A batch the pool cannot sample (the job ended, the pool closed, a worker error)."""
@@ -367,29 +371,42 @@ class SamplerPool:
     async def prepare(
         self, job_id: str, order: ArrayLike, ready: Callable[[NDArray[np.int64]], None]
     ) -> None:
-        """Build the line distributions of job ``job_id``'s arms in the actors, a block at a
-        time in the order of the blocks of ``order``, on every healthy actor at once;
-        ``ready(arms)`` is called as each block is built (what :meth:`RaySampler.prepare`
-        calls). Each block is a piece without samples, sent where its later pieces go."""
+        """Build the line distributions of job ``job_id``'s arms in the actors ahead of their
+        pulls (what :meth:`RaySampler.prepare` calls); ``ready(arms)`` is called as each
+        chunk is built.
+
+        The arms of ``order`` (then any it leaves out) are cut into chunks of at most
+        :data:`PREPARE_ARMS` arms of one block, taken round-robin over the blocks in the
+        order they first appear, one chunk per healthy actor at a time. Each chunk is a
+        piece without samples, so it runs on its block's home actor, where the block's
+        later pieces go, and the actors build in parallel.
+        """
         spec = self._job_to_spec.get(job_id)
         if spec is None or self._closed:
             raise PoolError(f"job {job_id} is not open in this pool")
         o = np.asarray(order, dtype=np.int64).ravel()
-        blocks = list(dict.fromkeys((o // spec.block_arms).tolist()))
-        blocks += [b for b in range(spec.num_blocks) if b not in set(blocks)]
+        o = np.concatenate([o, np.setdiff1d(np.arange(spec.num_arms), o)])
+        o = o[np.sort(np.unique(o, return_index=True)[1])]  # each arm once, first place kept
+        by_block: dict[int, list[NDArray[np.int64]]] = {}
+        for b in dict.fromkeys((o // spec.block_arms).tolist()):
+            arms = o[o // spec.block_arms == b]
+            by_block[b] = [arms[i : i + PREPARE_ARMS] for i in range(0, arms.size, PREPARE_ARMS)]
+        chunks = [
+            (b, c[j])
+            for j in range(max(map(len, by_block.values())))
+            for b, c in by_block.items()
+            if j < len(c)
+        ]
         width = asyncio.Semaphore(max(1, len(self.scheduler.healthy())))
-        seed = np.random.SeedSequence(0)  # no draws: a piece without samples uses none
+        seed = np.random.SeedSequence(0)  # a piece without samples draws nothing
 
-        async def build(block: int) -> None:
-            arms = np.arange(
-                block * spec.block_arms, min((block + 1) * spec.block_arms, spec.num_arms)
-            )
+        async def build(block: int, arms: NDArray[np.int64]) -> None:
             piece = Piece(block, 0, np.arange(arms.size), np.zeros(arms.size, dtype=np.int64))
             async with width:
                 await self._request(job_id, arms, [piece], seed)
             ready(arms)
 
-        await asyncio.gather(*(build(b) for b in blocks))
+        await asyncio.gather(*(build(b, arms) for b, arms in chunks))
 
     async def _request(
         self,

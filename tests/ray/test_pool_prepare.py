@@ -1,0 +1,61 @@
+"""The pool builds a job's arms in the actors ahead of their pulls (#15 item 2): every block
+once, on every actor at once, in the order asked for; later pulls build nothing again and
+their rewards are the in-process reference's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspbandit.service.coordinator import Coordinator, JobConfig, StopReason, make_job_policy
+from graspbandit.workers.evaluator import GraspEvaluator
+from graspbandit.workers.pool import JobSpec, PieceSampler, SamplerPool
+
+pytestmark = pytest.mark.timeout(120)
+
+SEED = np.random.SeedSequence(33, spawn_key=(1, 0))
+
+
+async def test_prepare_builds_each_block_once_in_the_order_asked(
+    pool: SamplerPool, evaluator: GraspEvaluator
+) -> None:
+    spec = JobSpec.from_evaluator(evaluator, block_arms=6, piece_samples=4096)  # 8 blocks
+    order = np.arange(spec.num_arms)[::-1].copy()
+    seen: list[np.ndarray] = []
+    with pool.open_job(spec) as sampler:
+        await sampler.prepare(order, seen.append)
+        built = sampler.stats()
+        arms = np.arange(spec.num_arms)
+        counts = np.full(spec.num_arms, 50)
+        got = await sampler.sample(arms, counts, SEED)
+        after = sampler.stats()
+    # Every arm reported ready once; the first blocks out are the last ones (the order).
+    ready = np.concatenate(seen)
+    assert np.array_equal(np.sort(ready), arms)
+    assert len(seen) == spec.num_blocks
+    first_two = {int(b[0]) // 6 for b in seen[: pool.num_actors]}
+    assert first_two <= {7, 6, 5}  # each actor took the next block of the order
+    assert built.arms_built == spec.num_arms and built.samples == 0
+    # Sampling afterwards built nothing again, and its rewards are the reference's.
+    assert after.builds == built.builds == spec.num_arms
+    want = PieceSampler(spec).pull_now(arms, counts, SEED)
+    for x, y in zip(got, want, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.slow
+async def test_a_coordinator_samples_while_the_actors_build(
+    pool: SamplerPool, evaluator: GraspEvaluator
+) -> None:
+    spec = JobSpec.from_evaluator(evaluator, block_arms=3, piece_samples=4096)  # 16 blocks
+    config = JobConfig(seed=2, budget=20_000, batch_size=1024, max_in_flight=2)
+    with pool.open_job(spec) as sampler:
+        policy = make_job_policy("uniform", sampler, config)
+        coord = Coordinator(policy, sampler, config)
+        final = await coord.run()
+        stats = sampler.stats()
+    assert final.stop_reason is StopReason.BUDGET and final.samples == 20_000
+    assert int(coord.policy.pulls_.sum()) == 20_000 and coord.policy.total_in_flight == 0
+    assert coord.setup.setup_s() is not None
+    assert coord.first_batch_s < coord.setup.ended_at  # sampling began before set-up ended
+    assert stats.duplicate_build_ratio == pytest.approx(1.0, abs=0.25)

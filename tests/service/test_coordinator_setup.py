@@ -1,0 +1,154 @@
+"""Arms that become available while a job samples (#15 item 2): the coordinator sends pulls
+only for arms whose set-up is done, parks the rest, and loses none of them."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from graspbandit.service.coordinator import Coordinator, JobConfig, StopReason, make_job_policy
+from graspbandit.service.rewards import ZeroInflatedArms
+from graspbandit.service.sampling import LocalSampler
+
+
+class StagedSampler:
+    """Rewards of ``inner``; its arms become ready ``chunk`` at a time, ``step`` s apart.
+
+    Records each batch (and whether every arm of it was ready when it was sent) and
+    counts the pulls it served per arm, independently of the policy."""
+
+    def __init__(self, inner: LocalSampler, chunk: int, step: float, fail: bool = False):
+        self.inner, self.chunk, self.step, self.fail = inner, chunk, step, fail
+        self.ready_arms = np.zeros(inner.num_arms, dtype=bool)
+        self.served = np.zeros(inner.num_arms, dtype=np.int64)
+        self.batches: list[tuple[np.ndarray, bool, bool]] = []  # arms, all ready, set-up done
+        self.orders: list[np.ndarray] = []
+        self.setup_done = False
+
+    num_arms = property(lambda self: self.inner.num_arms)
+    reward_bound = property(lambda self: self.inner.reward_bound)
+    preferred_batch_size = None
+
+    async def prepare(self, order, ready) -> None:
+        self.orders.append(np.asarray(order).copy())
+        for i in range(0, len(order), self.chunk):
+            await asyncio.sleep(self.step)
+            if self.fail and i > 0:
+                raise RuntimeError("set-up broke")
+            part = np.asarray(order[i : i + self.chunk])
+            self.ready_arms[part] = True
+            ready(part)
+        self.setup_done = True
+
+    async def sample(self, arms, counts, seed):
+        arms = np.asarray(arms)
+        self.batches.append((arms.copy(), bool(self.ready_arms[arms].all()), self.setup_done))
+        await asyncio.sleep(0.002)
+        out = self.inner.pull_now(arms, counts, seed)
+        np.add.at(self.served, arms, np.asarray(counts))
+        return out
+
+
+@pytest.fixture
+def arms40() -> ZeroInflatedArms:
+    return ZeroInflatedArms.random(40, np.random.default_rng(3), best_gap=0.3)
+
+
+def job(sampler, policy: str = "top_two_thompson", **cfg) -> Coordinator:
+    config = JobConfig(seed=5, batch_size=32, max_in_flight=3, **cfg)
+    return Coordinator(make_job_policy(policy, sampler, config), sampler, config)
+
+
+@pytest.mark.parametrize(
+    "policy", ["top_two_thompson", "uniform", "lucb", "successive_elimination"]
+)
+async def test_pulls_wait_for_their_arms_and_none_is_lost(arms40, policy) -> None:
+    s = StagedSampler(LocalSampler(arms40), chunk=8, step=0.02)
+    coord = job(s, policy, budget=2000, stop_on_confidence=False)
+    final = await coord.run()
+    assert final.stop_reason in (StopReason.BUDGET, StopReason.SINGLE_ARM)
+    # No batch asked for an arm before its set-up was done.
+    assert all(ok for _, ok, _ in s.batches)
+    # Sampling ran during the set-up, not after it.
+    assert any(not done for _, _, done in s.batches)
+    # The policy's pulls are exactly what the sampler served: nothing parked is lost.
+    assert np.array_equal(coord.policy.pulls_, s.served)
+    assert coord.policy.total_in_flight == 0 or final.stop_reason is StopReason.SINGLE_ARM
+    if final.stop_reason is StopReason.BUDGET:
+        assert final.samples == 2000 == int(s.served.sum())
+    assert np.array_equal(s.orders[0], np.arange(40))  # no policy preference: index order
+    assert coord.setup.setup_s() is not None and coord.first_batch_s is not None
+    assert coord.first_batch_s < coord.setup.ended_at
+
+
+async def test_a_deadline_shorter_than_the_setup_answers_from_the_ready_arms(arms40) -> None:
+    s = StagedSampler(LocalSampler(arms40), chunk=4, step=0.1)  # 1 s of set-up in all
+    coord = job(s, deadline_s=0.35)
+    final = await coord.run()
+    assert final.stop_reason is StopReason.DEADLINE
+    ready = np.flatnonzero(s.ready_arms)
+    assert 0 < ready.size < 40
+    assert final.samples > 0 and final.samples == int(s.served.sum())
+    assert set(np.flatnonzero(coord.policy.pulls_)) <= set(ready.tolist())
+    assert final.recommendation.arm in set(ready.tolist())  # a sampled arm, not arm 0 by default
+    assert final.recommendation.pulls > 0
+    # Pulls parked for the arms still being built are unfinished: a resume sends them.
+    ckpt = coord.checkpoint()
+    parked = sum(sum(b["pulls"]) for b in ckpt["unfinished"])
+    assert parked == coord.policy.total_in_flight > 0
+
+
+async def test_a_resumed_job_sends_its_parked_pulls_and_spends_the_budget_exactly(arms40) -> None:
+    s = StagedSampler(LocalSampler(arms40), chunk=4, step=0.05)
+    config = JobConfig(seed=5, batch_size=32, max_in_flight=3, budget=3000)
+    coord = Coordinator(make_job_policy("uniform", s, config), s, config)
+    task = asyncio.ensure_future(coord.run())
+    await asyncio.sleep(0.12)
+    ckpt = coord.checkpoint()
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+    assert ckpt["unfinished"]
+    s2 = StagedSampler(LocalSampler(arms40), chunk=40, step=0.0)
+    resumed = Coordinator.from_checkpoint(ckpt, s2, config)
+    final = await resumed.run()
+    assert final.stop_reason is StopReason.BUDGET
+    assert final.samples == 3000
+    assert resumed.policy.total_in_flight == 0
+    assert int(resumed.policy.pulls_.sum()) == 3000
+
+
+async def test_a_failed_setup_leaves_the_arms_to_their_pulls(arms40) -> None:
+    s = StagedSampler(LocalSampler(arms40), chunk=8, step=0.01, fail=True)
+    coord = job(s, "uniform", budget=800)
+    final = await coord.run()
+    assert final.stop_reason is StopReason.BUDGET and final.samples == 800
+    assert np.all(coord.policy.pulls_ > 0)  # the arms never built were pulled all the same
+
+
+async def test_time_spent_before_the_coordinator_counts_against_the_deadline(arms40) -> None:
+    s = StagedSampler(LocalSampler(arms40), chunk=40, step=0.0)
+    config = JobConfig(seed=5, batch_size=32, deadline_s=1.0)
+    policy = make_job_policy("uniform", s, config)
+    coord = Coordinator(policy, s, config, elapsed_s=1.25)  # a fit that took longer
+    final = await coord.run()
+    assert final.stop_reason is StopReason.DEADLINE
+    assert final.samples == 0 and not s.batches
+    assert final.elapsed_s >= 1.25
+
+
+async def test_the_setup_follows_the_policys_order(arms40) -> None:
+    s = StagedSampler(LocalSampler(arms40), chunk=5, step=0.01)
+    config = JobConfig(seed=1, batch_size=16, budget=400)
+    policy = make_job_policy("uniform", s, config)
+    order = np.arange(40)[::-1].copy()
+    told: list[np.ndarray] = []
+    policy.setup_order = lambda: order  # type: ignore[attr-defined]
+    policy.make_available = told.append  # type: ignore[attr-defined]
+    coord = Coordinator(policy, s, config)
+    await coord.run()
+    assert np.array_equal(s.orders[0], order)
+    assert np.array_equal(np.concatenate(told), order)  # told once per arm, in order
+    first = s.batches[0][0]
+    assert set(first.tolist()) <= set(order[:5].tolist())
