@@ -17,6 +17,7 @@ import importlib
 import logging
 import os
 import threading
+import time
 import weakref
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -109,10 +110,10 @@ class _SerialEvaluator(SamplerWrapper):
 
     PREPARE_CHUNK = 8
     """Arms whose line distributions are built between two looks at ``abandoned``."""
-    SETUP_CHUNKS = (8, 128)
-    """A job's set-up (:meth:`build`): the first chunk of arms, and the largest (each
-    chunk doubles the last, so the first arms are ready soon and the cache is
-    concatenated only a few times)."""
+    SETUP_CHUNK_S = 0.04
+    """A job's set-up (:meth:`build`) builds its arms in chunks of about this many seconds
+    (at least 8 arms, the first chunk 8): the first arms are ready soon, a stopped job's
+    set-up ends within a chunk, and the line cache is concatenated only so often."""
 
     def __init__(self, inner: GraspEvaluator, lock: threading.Lock) -> None:
         super().__init__(inner)
@@ -140,15 +141,17 @@ class _SerialEvaluator(SamplerWrapper):
         """Build the arms in ``order`` in growing chunks, calling ``ready(chunk)`` after each
         (from this thread); stops between chunks once ``abandoned``."""
         order = np.asarray(order, dtype=np.intp)
-        chunk, top = self.SETUP_CHUNKS
-        i = 0
+        chunk, i = self.PREPARE_CHUNK, 0
         while i < order.size and not abandoned.is_set():
             part = order[i : i + chunk]
+            t0 = time.perf_counter()
             with self.lock:
                 self.inner.prepare(part)
+            per_arm = (time.perf_counter() - t0) / part.size
             ready(part)
             i += part.size
-            chunk = min(2 * chunk, top)
+            fit = int(self.SETUP_CHUNK_S / per_arm) if per_arm > 0 else 2 * chunk
+            chunk = max(self.PREPARE_CHUNK, min(2 * chunk, fit))
 
     def pull(self, arms: Any, counts: Any, rng: np.random.Generator) -> list[np.ndarray]:
         with self.lock:

@@ -174,6 +174,8 @@ class MetricsMiddleware:
             return
         start = time.perf_counter()
         status = 500
+        # The request's arrival, before its body is read: a plan's deadline counts from here.
+        scope.setdefault("state", {})["arrived"] = time.monotonic()
 
         async def send_wrapper(message: Message) -> None:
             nonlocal status

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from graspbandit.api import ErrorBody, JobCreate, JobOut
 from graspbandit.service.errors import ERROR_RESPONSES
@@ -24,6 +24,7 @@ router = APIRouter(prefix="/v1", tags=["plan"], responses=ERROR_RESPONSES)
     },
 )
 async def plan(
+    request: Request,
     body: JobCreate,
     caller: CallerDep,
     jobs: JobsDep,
@@ -36,7 +37,7 @@ async def plan(
     The robot's normal call: the observations inline (identical ones reuse the
     cached fit), and ``deadline_s`` counting from the request's arrival, the
     fit and the arms' set-up included."""
-    arrived = time.monotonic()
+    arrived = getattr(request.state, "arrived", None) or time.monotonic()  # MetricsMiddleware
     row = await jobs.submit(caller.owner, body, idempotency_key, arrived=arrived)
     await jobs.wait(row.id)
     return await reads.job_out(row.id, caller.owner)

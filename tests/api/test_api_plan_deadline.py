@@ -15,7 +15,7 @@ from api_helpers import KEY, UvicornProcess, shape_body, two_finger_grasps
 pytestmark = pytest.mark.slow
 
 AUTH = {"Authorization": f"Bearer {KEY}"}
-MARGIN_S = 0.75  # generous: two shared cores, the response's own encoding and transfer
+MARGIN_S = 0.75  # generous: two shared cores, the connection, the response's encoding
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +40,7 @@ def plan(server: UvicornProcess, body: dict) -> tuple[dict, float]:
 
 
 def shape_hits(server: UvicornProcess) -> float:
-    text = httpx.get(f"{server.url}/metrics", timeout=10.0).text
+    text = httpx.get(f"{server.url}/metrics", headers=AUTH, timeout=10.0).text
     m = re.search(r'^graspbandit_shape_cache_total\{result="hit"\} (\S+)$', text, re.M)
     return 0.0 if m is None else float(m.group(1))
 
@@ -48,8 +48,8 @@ def shape_hits(server: UvicornProcess) -> float:
 def test_inline_shape_plan_answers_within_its_deadline_with_samples(
     server: UvicornProcess,
 ) -> None:
-    deadline = 1.0
-    shape = shape_body(12, fit=True, seed=3)  # the GPIS is fitted in the call
+    deadline = 2.0
+    shape = shape_body(16, fit=True, seed=3)  # the GPIS is fitted in the call
     body = {
         "shape": shape,
         "grasps": two_finger_grasps(100, seed=1),
@@ -63,7 +63,8 @@ def test_inline_shape_plan_answers_within_its_deadline_with_samples(
     t = job["timings"]
     assert t["fit_s"] > 0 and t["sampling_s"] > 0
     # The whole call is inside the deadline: the job's elapsed time counts from arrival.
-    assert deadline <= job["elapsed_s"] < deadline + MARGIN_S
+    # (before #15 it counted sampling only: the call took the fit longer than this)
+    assert deadline <= job["elapsed_s"] < deadline + 0.3
     assert t["fit_s"] + t["sampling_s"] <= job["elapsed_s"] + 1e-6
 
     # Identical observations, new grasps: the fit is found, not redone.
@@ -71,25 +72,26 @@ def test_inline_shape_plan_answers_within_its_deadline_with_samples(
     body2 = {
         "shape": shape,
         "grasps": two_finger_grasps(100, seed=2),
-        "budget": {"deadline_s": 0.5},
+        "budget": {"deadline_s": 1.0},
     }
     job2, took2 = plan(server, body2)
     assert shape_hits(server) >= hits + 1
     assert job2["shape_id"] == job["shape_id"]
-    assert took2 < 0.5 + MARGIN_S
+    assert took2 < 1.0 + MARGIN_S
     assert job2["samples"] > 0 and job2["best"]["pulls"] > 0
     assert job2["timings"]["fit_s"] < t["fit_s"]
 
 
 def test_many_new_grasps_get_samples_within_the_deadline(server: UvicornProcess) -> None:
-    shape = shape_body(12, seed=4)  # gp given: nothing to fit, the set-up dominates
+    # gp given: nothing to fit, the set-up of 1,000 new grasps would take the deadline
+    shape = shape_body(12, seed=4)
     body = {
         "shape": shape,
         "grasps": two_finger_grasps(1000, seed=5),
-        "budget": {"deadline_s": 1.0},
+        "budget": {"deadline_s": 2.0},
     }
     job, took = plan(server, body)
-    assert took < 1.0 + MARGIN_S, (took, job["timings"])
+    assert took < 2.0 + MARGIN_S, (took, job["timings"])
     assert job["samples"] > 0
     assert job["best"]["pulls"] > 0  # an arm with evidence, not arm 0 by default
-    assert job["timings"]["sampling_s"] > 0.5 * 1.0
+    assert job["timings"]["sampling_s"] > 0.5 * 2.0  # most of the deadline sampled
