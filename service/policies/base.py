@@ -14,6 +14,10 @@ State kept per arm (all arrays of shape (K,)):
                 merge);
 ``in_flight_``  pulls handed out by :meth:`actions` and not yet returned;
 ``active_``     the active set;
+``available_``  arms that may be pulled now (all by default; see
+                :meth:`Policy.withhold` and :meth:`Policy.make_available`):
+                ``actions`` only hands out arms that are active *and*
+                available, and the recommendation is among available arms;
 ``lower_``, ``upper_``  the policy's confidence interval of each arm, from
                 :attr:`Policy.bound` (a running intersection when
                 ``valid_bounds``).
@@ -251,6 +255,7 @@ class Policy(ABC):
         self.stats_ = ArmStats(K)
         self.in_flight_: IntArray = np.zeros(K, dtype=np.int64)
         self.active_: NDArray[np.bool_] = np.ones(K, dtype=bool)
+        self.available_: NDArray[np.bool_] = np.ones(K, dtype=bool)
         self.lower_: FloatArray = np.zeros(K)
         self.upper_: FloatArray = np.full(K, self.reward_bound)
         self.certified_: int | None = None
@@ -283,7 +288,7 @@ class Policy(ABC):
             sequential-halving round).
         """
         max_pulls = check_int(max_pulls, "max_pulls", 0)
-        if max_pulls == 0:
+        if max_pulls == 0 or not (self.active_ & self.available_).any():
             return np.empty((0, 2), dtype=np.int64)
         arms, counts = self._select(max_pulls)
         if arms.size > 1:
@@ -293,11 +298,37 @@ class Policy(ABC):
                 raise AssertionError(f"{self.name}: _select broke its contract")
         elif arms.size == 1 and not 0 < counts[0] <= max_pulls:
             raise AssertionError(f"{self.name}: _select broke its contract")
+        if arms.size and not self.available_[arms].all():
+            raise AssertionError(f"{self.name}: _select chose an arm that is not available")
         self.in_flight_[arms] += counts
         out = np.empty((arms.size, 2), dtype=np.int64)
         out[:, 0] = arms
         out[:, 1] = counts
         return out
+
+    def withhold(self, arms: ArrayLike) -> None:
+        """Mark ``arms`` not yet pullable (e.g. their line set-up is still running).
+
+        Pulls of them already in flight still count when they return, and their
+        statistics are kept; :meth:`actions` hands out none until
+        :meth:`make_available`, and no recommendation names them meanwhile.
+        """
+        idx = self._check_arms(arms)
+        self.available_[idx] = False
+        self._availability_changed()
+
+    def make_available(self, arms: ArrayLike) -> None:
+        """Mark ``arms`` pullable from now on (idempotent; every arm is by default)."""
+        idx = self._check_arms(arms)
+        self.available_[idx] = True
+        self._availability_changed()
+
+    def _availability_changed(self) -> None:  # noqa: B027 - optional hook
+        """Called after :attr:`available_` changed (cached candidate sets)."""
+
+    def _pullable(self) -> IntArray:
+        """Arms that are active and available, ascending, shape (A,)."""
+        return np.flatnonzero(self.active_ & self.available_)
 
     def release(self, arm: int, count: int) -> None:
         """Forget ``count`` in-flight pulls of ``arm`` that will never return."""
@@ -385,8 +416,8 @@ class Policy(ABC):
     def scores(self, rule: str | None = None) -> FloatArray:
         """Ranking score of every arm under a recommendation rule, shape (K,).
 
-        Inactive arms score ``-inf``; active arms never pulled score -1 under
-        ``mean`` (below any reward).
+        Inactive and unavailable arms score ``-inf``; active arms never pulled
+        score -1 under ``mean`` (below any reward).
         """
         rule = self.recommend if rule is None else rule
         if rule == "mean":
@@ -397,7 +428,7 @@ class Policy(ABC):
             s = self.pulls_ + 0.5 * self.means_ / self.reward_bound
         else:
             raise ValidationError("recommend", f"unknown rule {rule!r}")
-        return np.where(self.active_, s, -np.inf)
+        return np.where(self.active_ & self.available_, s, -np.inf)
 
     def recommendation(self, rule: str | None = None) -> int:
         """The arm named now: the certified arm once the confidence target is met, else
@@ -528,6 +559,7 @@ class Policy(ABC):
             "means": self.means_.tolist(),
             "m2": self.m2_.tolist(),
             "active": self.active_.tolist(),
+            "available": self.available_.tolist(),
             "lower": self.lower_.tolist(),
             "upper": self.upper_.tolist(),
             "certified": self.certified_,
@@ -569,6 +601,8 @@ class Policy(ABC):
             obj.stats_.means = _array(st["means"], np.float64, K, "means")
             obj.stats_.m2 = _array(st["m2"], np.float64, K, "m2")
             obj.active_ = _array(st["active"], bool, K, "active")
+            if st.get("available") is not None:  # absent before availability (all available)
+                obj.available_ = _array(st["available"], bool, K, "available")
             obj.lower_ = _array(st["lower"], np.float64, K, "lower")
             obj.upper_ = _array(st["upper"], np.float64, K, "upper")
             obj.certified_ = None if st["certified"] is None else int(st["certified"])
@@ -583,6 +617,16 @@ class Policy(ABC):
         return obj
 
     # ---------------------------------------------------------------- helpers
+    def _check_arms(self, arms: ArrayLike) -> IntArray:
+        idx = np.asarray(arms).ravel()
+        if idx.size == 0:
+            return idx.astype(np.int64)
+        if idx.dtype == bool or not np.issubdtype(idx.dtype, np.integer):
+            raise ValidationError("arms", "must be integer arm indices")
+        if idx.min() < 0 or idx.max() >= self.num_arms:
+            raise ValidationError("arms", f"arm indices must lie in [0, {self.num_arms})")
+        return idx.astype(np.int64)
+
     def _check_arm(self, arm: Any) -> int:
         if (
             isinstance(arm, bool)

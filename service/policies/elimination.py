@@ -59,7 +59,7 @@ class SuccessiveElimination(Policy):
         self.initialised_ = False
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        return self._spread(np.flatnonzero(self.active_), max_pulls)
+        return self._spread(self._pullable(), max_pulls)
 
     def _after_update(self, arms: IntArray) -> None:
         if not self.initialised_:
@@ -100,7 +100,7 @@ class AnytimeElimination(Policy):
     name = "anytime_elimination"
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        return self._spread(np.flatnonzero(self.active_), max_pulls)
+        return self._spread(self._pullable(), max_pulls)
 
     def _after_update(self, arms: IntArray) -> None:
         self._eliminate_dominated(arms)

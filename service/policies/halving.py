@@ -82,7 +82,7 @@ class SequentialHalving(Policy):
             max_pulls = min(max_pulls, self.budget - self.total_pulls - self.total_in_flight)
             if max_pulls <= 0:
                 return np.empty(0, np.int64), np.empty(0, np.int64)
-        act = np.flatnonzero(self.active_)
+        act = self._pullable()
         v = self._virtual(act)
         short = act[v < self.target_]
         if short.size:

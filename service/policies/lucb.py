@@ -49,7 +49,7 @@ class LUCB(Policy):
         self._eliminate_dominated(arms)
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        act = np.flatnonzero(self.active_)
+        act = self._pullable()
         picks: list[IntArray] = []
         arms, counts = self._initial_pulls(act, max_pulls)
         if arms.size:

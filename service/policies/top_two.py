@@ -122,6 +122,9 @@ class TopTwoThompson(Policy):
         ):
             self.candidates_ = None  # an outsider moved, or a candidate left the active set
 
+    def _availability_changed(self) -> None:
+        self.candidates_ = None
+
     def update(self, arm: int, rewards: Any) -> None:
         super().update(arm, rewards)
         u = self._u()
@@ -173,9 +176,9 @@ class TopTwoThompson(Policy):
         """Active arms that can win a posterior draw (see the class docstring)."""
         self._posterior_terms()
         if self.candidate_refresh == 0:
-            return np.flatnonzero(self.active_)
+            return self._pullable()
         if self.candidates_ is None or self.candidate_age_ >= self.candidate_refresh:
-            act = np.flatnonzero(self.active_)
+            act = self._pullable()
             m, sd = self._post_m[act], self._post_sd0[act]
             threshold = float((m - _Z * sd).max())
             self.candidates_ = act[m + _Z * sd >= threshold]
@@ -217,7 +220,7 @@ class TopTwoThompson(Policy):
                 theta2[lead] = -np.inf
                 pick = int(np.argmax(theta2))
             return act[pick : pick + 1], np.ones(1, dtype=np.int64)
-        act = np.flatnonzero(self.active_)
+        act = self._pullable()
         picks: list[IntArray] = []
         if not self.initialised_:
             self.initialised_ = int(self.pulls_.min()) >= self.n_init

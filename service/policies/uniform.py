@@ -32,4 +32,5 @@ class Uniform(Policy):
         self._all = np.arange(self.num_arms, dtype=np.int64)
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        return self._spread(self._all, max_pulls)
+        arms = self._all if self.available_.all() else self._pullable()
+        return self._spread(arms, max_pulls)
