@@ -54,7 +54,7 @@ from benchlib import RunInfo, command_line, write_results
 from graspbandit.workers.objects import make_object
 
 REPO = Path(__file__).resolve().parents[1]
-OBJECTS = ("measuring_cup", "spray_bottle", "mug", "stapler")
+OBJECTS = ("measuring_cup", "squirt_bottle", "stapler", "tape_roll")
 N = 25
 CASES = (  # name, new observations?, grasps, deadline
     ("fit 100 @0.5", True, 100, 0.5),

@@ -11,7 +11,9 @@ and keeps what the coordinator needs to send pulls only for ready arms:
 * pulls the policy asks for on an arm not ready yet are *parked*: the policy
   keeps them in flight (so its next pulls spread elsewhere) and they go out,
   as batches of their own, once the arm is ready;
-* a policy with ``make_available(arms)`` is told as arms come.
+* a policy with ``withhold(arms)`` / ``make_available(arms)`` (docs/policies.md)
+  has every arm withheld at the start and made available as it is built: it
+  then asks for, and recommends, built arms only, and nothing is parked.
 
 Rewards never depend on this: an arm pulled before its set-up ends (a
 resumed batch, a failed set-up) builds its lines in the pull.
@@ -66,6 +68,9 @@ class ArmSetup:
         if order_of is not None:
             order = np.asarray(order_of(), dtype=np.int64)
         self._tell = getattr(policy, "make_available", None)
+        withhold = getattr(policy, "withhold", None)
+        if withhold is not None:  # the policy hands out, and names, only arms made available
+            withhold(np.arange(self.num_arms))
         self.available = np.zeros(self.num_arms, dtype=bool)
         self.started_at = self._elapsed()
         self._task = asyncio.ensure_future(prepare(order, self.ready))

@@ -56,17 +56,23 @@ def arms40() -> ZeroInflatedArms:
     return ZeroInflatedArms.random(40, np.random.default_rng(3), best_gap=0.3)
 
 
-def job(sampler, policy: str = "top_two_thompson", **cfg) -> Coordinator:
+def job(sampler, policy: str = "top_two_thompson", interface: bool = True, **cfg) -> Coordinator:
+    """A job; ``interface=False``: a policy without ``withhold``/``make_available`` (an older
+    or third-party one), whose pulls of arms not built yet the coordinator parks."""
     config = JobConfig(seed=5, batch_size=32, max_in_flight=3, **cfg)
-    return Coordinator(make_job_policy(policy, sampler, config), sampler, config)
+    p = make_job_policy(policy, sampler, config)
+    if not interface:
+        p.withhold = p.make_available = None  # type: ignore[assignment,method-assign]
+    return Coordinator(p, sampler, config)
 
 
+@pytest.mark.parametrize("interface", [True, False])
 @pytest.mark.parametrize(
     "policy", ["top_two_thompson", "uniform", "lucb", "successive_elimination"]
 )
-async def test_pulls_wait_for_their_arms_and_none_is_lost(arms40, policy) -> None:
+async def test_pulls_wait_for_their_arms_and_none_is_lost(arms40, policy, interface) -> None:
     s = StagedSampler(LocalSampler(arms40), chunk=8, step=0.02)
-    coord = job(s, policy, budget=2000, stop_on_confidence=False)
+    coord = job(s, policy, interface, budget=2000, stop_on_confidence=False)
     final = await coord.run()
     assert final.stop_reason in (StopReason.BUDGET, StopReason.SINGLE_ARM)
     # No batch asked for an arm before its set-up was done.
@@ -83,9 +89,12 @@ async def test_pulls_wait_for_their_arms_and_none_is_lost(arms40, policy) -> Non
     assert coord.first_batch_s < coord.setup.ended_at
 
 
-async def test_a_deadline_shorter_than_the_setup_answers_from_the_ready_arms(arms40) -> None:
+@pytest.mark.parametrize("interface", [True, False])
+async def test_a_deadline_shorter_than_the_setup_answers_from_the_ready_arms(
+    arms40, interface
+) -> None:
     s = StagedSampler(LocalSampler(arms40), chunk=4, step=0.1)  # 1 s of set-up in all
-    coord = job(s, deadline_s=0.35)
+    coord = job(s, interface=interface, deadline_s=0.35)
     final = await coord.run()
     assert final.stop_reason is StopReason.DEADLINE
     ready = np.flatnonzero(s.ready_arms)
@@ -94,16 +103,20 @@ async def test_a_deadline_shorter_than_the_setup_answers_from_the_ready_arms(arm
     assert set(np.flatnonzero(coord.policy.pulls_)) <= set(ready.tolist())
     assert final.recommendation.arm in set(ready.tolist())  # a sampled arm, not arm 0 by default
     assert final.recommendation.pulls > 0
-    # Pulls parked for the arms still being built are unfinished: a resume sends them.
+    # Pulls out or parked at the stop are unfinished: a resume sends them.
     ckpt = coord.checkpoint()
-    parked = sum(sum(b["pulls"]) for b in ckpt["unfinished"])
-    assert parked == coord.policy.total_in_flight > 0
+    unfinished = sum(sum(b["pulls"]) for b in ckpt["unfinished"])
+    assert unfinished == coord.policy.total_in_flight
+    if not interface:  # pulls of the arms still being built were parked
+        assert unfinished > 0
 
 
 async def test_a_resumed_job_sends_its_parked_pulls_and_spends_the_budget_exactly(arms40) -> None:
     s = StagedSampler(LocalSampler(arms40), chunk=4, step=0.05)
     config = JobConfig(seed=5, batch_size=32, max_in_flight=3, budget=3000)
-    coord = Coordinator(make_job_policy("uniform", s, config), s, config)
+    policy = make_job_policy("uniform", s, config)
+    policy.withhold = policy.make_available = None  # parks: the checkpoint holds parked pulls
+    coord = Coordinator(policy, s, config)
     task = asyncio.ensure_future(coord.run())
     await asyncio.sleep(0.12)
     ckpt = coord.checkpoint()
@@ -145,7 +158,13 @@ async def test_the_setup_follows_the_policys_order(arms40) -> None:
     order = np.arange(40)[::-1].copy()
     told: list[np.ndarray] = []
     policy.setup_order = lambda: order  # type: ignore[attr-defined]
-    policy.make_available = told.append  # type: ignore[attr-defined]
+    tell = policy.make_available
+
+    def make_available(arms):
+        told.append(np.asarray(arms))
+        tell(arms)
+
+    policy.make_available = make_available  # type: ignore[method-assign]
     coord = Coordinator(policy, s, config)
     await coord.run()
     assert np.array_equal(s.orders[0], order)
