@@ -112,8 +112,10 @@ class _SerialEvaluator(SamplerWrapper):
     """Arms whose line distributions are built between two looks at ``abandoned``."""
     SETUP_CHUNK_S = 0.04
     """A job's set-up (:meth:`build`) builds its arms in chunks of about this many seconds
-    (at least 8 arms, the first chunk 8): the first arms are ready soon, a stopped job's
-    set-up ends within a chunk, and the line cache is concatenated only so often."""
+    (the first of ``SETUP_FIRST`` arms, each at most twice the last): the first arms are
+    ready soon, a stopped job's set-up ends within a chunk, and the line cache is
+    concatenated only so often."""
+    SETUP_FIRST = 2
 
     def __init__(self, inner: GraspEvaluator, lock: threading.Lock) -> None:
         super().__init__(inner)
@@ -141,7 +143,7 @@ class _SerialEvaluator(SamplerWrapper):
         """Build the arms in ``order`` in growing chunks, calling ``ready(chunk)`` after each
         (from this thread); stops between chunks once ``abandoned``."""
         order = np.asarray(order, dtype=np.intp)
-        chunk, i = self.PREPARE_CHUNK, 0
+        chunk, i = self.SETUP_FIRST, 0
         while i < order.size and not abandoned.is_set():
             part = order[i : i + chunk]
             t0 = time.perf_counter()
@@ -151,7 +153,7 @@ class _SerialEvaluator(SamplerWrapper):
             ready(part)
             i += part.size
             fit = int(self.SETUP_CHUNK_S / per_arm) if per_arm > 0 else 2 * chunk
-            chunk = max(self.PREPARE_CHUNK, min(2 * chunk, fit))
+            chunk = max(self.SETUP_FIRST, min(2 * chunk, fit))
 
     def pull(self, arms: Any, counts: Any, rng: np.random.Generator) -> list[np.ndarray]:
         with self.lock:

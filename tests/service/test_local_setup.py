@@ -60,7 +60,7 @@ async def test_local_setup_overlaps_sampling_and_rewards_match_a_built_evaluator
     assert coord.first_batch_s < coord.setup.ended_at
     # The first batch only asked for arms of the first chunk.
     first_arms = sampler.sent[0][0]
-    assert first_arms.max() < 8
+    assert first_arms.max() < 2
     # Rewards do not depend on what was built when: replay every batch on a fresh
     # evaluator that builds all arms first, and the policy's statistics come out equal.
     ref = evaluator(ellipse_gpis, 60)
