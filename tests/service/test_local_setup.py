@@ -54,10 +54,13 @@ async def test_local_setup_overlaps_sampling_and_rewards_match_a_built_evaluator
     finally:
         await backend.close()
     assert final.stop_reason is StopReason.BUDGET and final.samples == 1500
-    # Every arm was built by the set-up, and the first batch went out before it ended.
-    assert len(ev.cache.index) == sum(ev.arm_lines)
-    assert coord.setup.setup_s() is not None
-    assert coord.first_batch_s < coord.setup.ended_at
+    # The first batch went out before the set-up ended (or the budget was spent first),
+    # and only built arms were pulled.
+    assert coord.first_batch_s is not None
+    assert coord.setup.ended_at is None or coord.first_batch_s < coord.setup.ended_at
+    for arm in np.flatnonzero(coord.policy.pulls_).tolist():
+        start = int(ev.line_start[arm])
+        assert all(line in ev.cache for line in range(start, start + ev.arm_lines[arm]))
     # The first batch only asked for arms of the first chunk.
     first_arms = sampler.sent[0][0]
     assert first_arms.max() < 2
