@@ -413,7 +413,10 @@ class JobManager:
             shared=self.settings.evaluator_cache_size > 0,
             deadline_s=live.deadline_s,
         )
-        sampler = CountingSampler(live.sampler, self.metrics)
+        # Set-up overlaps sampling for a job that asked for a deadline (the robot's call);
+        # without one, arms build in their pulls and a seeded job is reproducible.
+        overlap = body.budget.deadline_s is not None
+        sampler = CountingSampler(live.sampler, self.metrics, overlap=overlap)
         s = row.settings
         config = JobConfig(
             seed=body.seed,
