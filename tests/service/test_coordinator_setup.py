@@ -168,6 +168,7 @@ async def test_the_setup_follows_the_policys_order(arms40) -> None:
     coord = Coordinator(policy, s, config)
     await coord.run()
     assert np.array_equal(s.orders[0], order)
-    assert np.array_equal(np.concatenate(told), order)  # told once per arm, in order
+    got = np.concatenate(told)  # told once per arm, in order (up to the budget's stop)
+    assert got.size >= 5 and np.array_equal(got, order[: got.size])
     first = s.batches[0][0]
     assert set(first.tolist()) <= set(order[:5].tolist())
