@@ -12,11 +12,14 @@ evaluator through :class:`SamplerWrapper`, which passes on ``num_arms``,
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib
 import logging
 import os
 import threading
+import time
 import weakref
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol, runtime_checkable
 
@@ -95,12 +98,24 @@ class SamplerWrapper:
         # Every Sampler states it; an Evaluator or an older sampler may not.
         return getattr(self.inner, "preferred_batch_size", None)
 
+    @property
+    def prepare(self) -> Any:
+        """``inner``'s set-up coroutine ``prepare(order, ready)``, or None
+        (:mod:`~graspbandit.service.availability`)."""
+        return getattr(self.inner, "prepare", None)
+
 
 class _SerialEvaluator(SamplerWrapper):
     """An evaluator shared by several jobs, one pull at a time (its line cache grows)."""
 
     PREPARE_CHUNK = 8
     """Arms whose line distributions are built between two looks at ``abandoned``."""
+    SETUP_CHUNK_S = 0.04
+    """A job's set-up (:meth:`build`) builds its arms in chunks of about this many seconds
+    (the first of ``SETUP_FIRST`` arms, each at most twice the last): the first arms are
+    ready soon, a stopped job's set-up ends within a chunk, and the line cache is
+    concatenated only so often."""
+    SETUP_FIRST = 2
 
     def __init__(self, inner: GraspEvaluator, lock: threading.Lock) -> None:
         super().__init__(inner)
@@ -121,6 +136,24 @@ class _SerialEvaluator(SamplerWrapper):
             with self.lock:
                 self.inner.prepare(todo[i : i + self.PREPARE_CHUNK])
         return not abandoned.is_set()
+
+    def build(
+        self, order: Any, ready: Callable[[np.ndarray], None], abandoned: threading.Event
+    ) -> None:
+        """Build the arms in ``order`` in growing chunks, calling ``ready(chunk)`` after each
+        (from this thread); stops between chunks once ``abandoned``."""
+        order = np.asarray(order, dtype=np.intp)
+        chunk, i = self.SETUP_FIRST, 0
+        while i < order.size and not abandoned.is_set():
+            part = order[i : i + chunk]
+            t0 = time.perf_counter()
+            with self.lock:
+                self.inner.prepare(part)
+            per_arm = (time.perf_counter() - t0) / part.size
+            ready(part)
+            i += part.size
+            fit = int(self.SETUP_CHUNK_S / per_arm) if per_arm > 0 else 2 * chunk
+            chunk = max(self.SETUP_FIRST, min(2 * chunk, fit))
 
     def pull(self, arms: Any, counts: Any, rng: np.random.Generator) -> list[np.ndarray]:
         with self.lock:
@@ -172,6 +205,26 @@ class _LocalJobSampler(SamplerWrapper):
         if out is None:  # pragma: no cover - only after a cancellation
             raise asyncio.CancelledError
         return out
+
+    async def prepare(self, order: Any, ready: Callable[[np.ndarray], None]) -> None:
+        """Build the job's arms in ``order`` on one of the backend's threads, in chunks,
+        calling ``ready(arms)`` on the event loop as each chunk is built; the other
+        threads sample the arms ready meanwhile. Cancelled, it stops after the chunk
+        in progress."""
+        loop = asyncio.get_running_loop()
+        abandoned = threading.Event()
+
+        def tell(arms: np.ndarray) -> None:
+            if not abandoned.is_set():
+                with contextlib.suppress(RuntimeError):  # the loop closed
+                    loop.call_soon_threadsafe(ready, arms.astype(np.int64))
+
+        fut = loop.run_in_executor(self.executor, self.evaluator.build, order, tell, abandoned)
+        try:
+            await fut
+        except asyncio.CancelledError:
+            abandoned.set()
+            raise
 
 
 class LocalBackend:
@@ -304,11 +357,18 @@ def load_backend(settings: Settings) -> SamplerBackend:
 
 
 class CountingSampler(SamplerWrapper):
-    """Counts each completed batch's pulls into the metrics."""
+    """Counts each completed batch's pulls into the metrics; ``overlap=False`` hides the
+    inner sampler's ``prepare`` (arms then build in their pulls, and a seeded job's
+    pulls do not depend on when which arm was built)."""
 
-    def __init__(self, inner: Sampler, metrics: Metrics) -> None:
+    def __init__(self, inner: Sampler, metrics: Metrics, *, overlap: bool = True) -> None:
         super().__init__(inner)
         self.metrics = metrics
+        self.overlap = overlap
+
+    @property
+    def prepare(self) -> Any:
+        return super().prepare if self.overlap else None
 
     async def sample(
         self, arms: Any, counts: Any, seed: np.random.SeedSequence

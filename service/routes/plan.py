@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+import time
+
+from fastapi import APIRouter, Request
 
 from graspbandit.api import ErrorBody, JobCreate, JobOut
 from graspbandit.service.errors import ERROR_RESPONSES
@@ -22,6 +24,7 @@ router = APIRouter(prefix="/v1", tags=["plan"], responses=ERROR_RESPONSES)
     },
 )
 async def plan(
+    request: Request,
     body: JobCreate,
     caller: CallerDep,
     jobs: JobsDep,
@@ -29,7 +32,12 @@ async def plan(
     idempotency_key: IdempotencyKey,
 ) -> JobOut:
     """The same body as ``POST /v1/jobs``; blocks until the job stops (its
-    deadline, budget or confidence target) and returns the final result."""
-    row = await jobs.submit(caller.owner, body, idempotency_key)
+    deadline, budget or confidence target) and returns the final result.
+
+    The robot's normal call: the observations inline (identical ones reuse the
+    cached fit), and ``deadline_s`` counting from the request's arrival, the
+    fit and the arms' set-up included."""
+    arrived = getattr(request.state, "arrived", None) or time.monotonic()  # MetricsMiddleware
+    row = await jobs.submit(caller.owner, body, idempotency_key, arrived=arrived)
     await jobs.wait(row.id)
     return await reads.job_out(row.id, caller.owner)

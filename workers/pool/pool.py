@@ -33,6 +33,7 @@ import contextlib
 import logging
 import math
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +48,7 @@ from graspbandit.workers.pool.ledger import Ledger
 from graspbandit.workers.pool.pieces import (
     DEFAULT_PIECE_SAMPLES,
     JobSpec,
+    Piece,
     assemble,
     piece_seed_key,
     plan_pieces,
@@ -76,6 +78,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _PROBE_BACKOFF_S = (0.05, 2.0)
+
+PREPARE_ARMS = 8
+"""Most arms of one set-up piece (:meth:`SamplerPool.prepare`): the first arms of a job
+are ready after a few arms' set-up, not a whole block's."""
 
 
 class PoolError(GraspBanditError, RuntimeError):
@@ -360,6 +366,56 @@ class SamplerPool:
         pieces = plan_pieces(a, c, spec.block_arms, spec.piece_samples)
         if not pieces:
             return [np.empty(0) for _ in range(a.size)]
+        return await self._request(job_id, a, pieces, seed)
+
+    async def prepare(
+        self, job_id: str, order: ArrayLike, ready: Callable[[NDArray[np.int64]], None]
+    ) -> None:
+        """Build the line distributions of job ``job_id``'s arms in the actors ahead of their
+        pulls (what :meth:`RaySampler.prepare` calls); ``ready(arms)`` is called as each
+        chunk is built.
+
+        The arms of ``order`` (then any it leaves out) are cut into chunks of at most
+        :data:`PREPARE_ARMS` arms of one block, taken round-robin over the blocks in the
+        order they first appear, one chunk per healthy actor at a time. Each chunk is a
+        piece without samples, so it runs on its block's home actor, where the block's
+        later pieces go, and the actors build in parallel.
+        """
+        spec = self._job_to_spec.get(job_id)
+        if spec is None or self._closed:
+            raise PoolError(f"job {job_id} is not open in this pool")
+        o = np.asarray(order, dtype=np.int64).ravel()
+        o = np.concatenate([o, np.setdiff1d(np.arange(spec.num_arms), o)])
+        o = o[np.sort(np.unique(o, return_index=True)[1])]  # each arm once, first place kept
+        by_block: dict[int, list[NDArray[np.int64]]] = {}
+        for b in dict.fromkeys((o // spec.block_arms).tolist()):
+            arms = o[o // spec.block_arms == b]
+            by_block[b] = [arms[i : i + PREPARE_ARMS] for i in range(0, arms.size, PREPARE_ARMS)]
+        chunks = [
+            (b, c[j])
+            for j in range(max(map(len, by_block.values())))
+            for b, c in by_block.items()
+            if j < len(c)
+        ]
+        width = asyncio.Semaphore(max(1, len(self.scheduler.healthy())))
+        seed = np.random.SeedSequence(0)  # a piece without samples draws nothing
+
+        async def build(block: int, arms: NDArray[np.int64]) -> None:
+            piece = Piece(block, 0, np.arange(arms.size), np.zeros(arms.size, dtype=np.int64))
+            async with width:
+                await self._request(job_id, arms, [piece], seed)
+            ready(arms)
+
+        await asyncio.gather(*(build(b, arms) for b, arms in chunks))
+
+    async def _request(
+        self,
+        job_id: str,
+        a: NDArray[np.int64],
+        pieces: list[Piece],
+        seed: np.random.SeedSequence,
+    ) -> list[NDArray[np.float64]]:
+        """Send ``pieces`` of a batch over arms ``a`` and wait for their rewards."""
         future: asyncio.Future[list[NDArray[np.float64]]] = (
             asyncio.get_running_loop().create_future()
         )
@@ -570,6 +626,11 @@ class RaySampler:
     ) -> list[NDArray[np.float64]]:
         """Rewards of one batch: a list of A arrays, the i-th of shape (counts[i],)."""
         return await self.pool.sample(self.job_id, arms, counts, seed)
+
+    async def prepare(self, order: ArrayLike, ready: Callable[[NDArray[np.int64]], None]) -> None:
+        """Build the arms' line distributions in the actors, blocks in ``order``'s order,
+        calling ``ready(arms)`` per block built (:meth:`SamplerPool.prepare`)."""
+        await self.pool.prepare(self.job_id, order, ready)
 
     def stats(self) -> JobStats:
         return self.pool.job_stats(self.job_id)
