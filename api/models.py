@@ -287,11 +287,16 @@ class JobCreate(_Model):
 
 
 class ArmOut(_Out):
+    """One arm: mean quality, its interval, pulls, and P(force closure) with its 95 %
+    Wilson interval (None until a pull of the arm has been counted)."""
+
     index: int
     mean: float
     ci: tuple[float, float]
     pulls: int
     active: bool = True
+    p_force_closure: float | None = None
+    p_force_closure_ci: tuple[float, float] | None = None
     lines: list[Line] | None = None
 
 

@@ -160,8 +160,10 @@ class JobConfig:
 
 @dataclass(frozen=True)
 class ArmSummary:
-    """One arm in an answer: its mean reward, interval, completed pulls, and whether it is
-    still in the active set."""
+    """One arm in an answer: its mean reward, interval, completed pulls, whether it is
+    still in the active set, and its force-closure count: ``positives`` of ``fc_pulls``
+    counted pulls had Q > 0 (``fc_pulls`` < ``pulls`` only after restoring a checkpoint
+    from before the count existed)."""
 
     arm: int
     mean: float
@@ -169,6 +171,8 @@ class ArmSummary:
     upper: float
     pulls: int
     active: bool = True
+    positives: int = 0
+    fc_pulls: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -620,6 +624,8 @@ class Coordinator:
                 upper=float(p.upper_[arm]),
                 pulls=int(p.pulls_[arm]),
                 active=bool(p.active_[arm]),
+                positives=int(p.stats_.positives[arm]),
+                fc_pulls=int(p.stats_.fc_pulls[arm]),
             )
 
         if seq is None:

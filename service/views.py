@@ -4,9 +4,9 @@ anytime answer.
 The anytime answer of a running job is its coordinator's latest
 :class:`~graspbandit.service.coordinator.Answer` as :func:`answer_fields`
 (what the store keeps in the row's ``snapshot`` column); a stopped job's is
-the stored one. The per-arm table (``mean``, ``lower``, ``upper``, ``pulls``,
-``active``: lists of K) comes from the live policy, the stored result, the
-checkpoint, or, before the first batch, the prior (:func:`prior_arms`).
+the stored one. The per-arm table (``mean``, ``lower``, ``upper``, ``pulls``, ``active``,
+``positives``, ``fc_pulls``: lists of K) comes from the live policy, the stored result,
+the checkpoint, or, before the first batch, the prior (:func:`prior_arms`).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 from graspbandit.api import ArmOut, ArmsOut, JobOut
 from graspbandit.service.coordinator import Answer, ArmSummary
 from graspbandit.service.policies import arm_table
+from graspbandit.service.policies.stats import force_closure
 from graspbandit.service.store import JobRow
 
 __all__ = [
@@ -30,6 +31,11 @@ __all__ = [
 ]
 
 
+def _fc_fields(positives: int, fc_pulls: int) -> dict[str, Any]:
+    p, ci = force_closure(int(positives), int(fc_pulls))
+    return {"p_force_closure": p, "p_force_closure_ci": None if ci is None else list(ci)}
+
+
 def _arm(a: ArmSummary, plans: list[np.ndarray] | None, active: bool = True) -> dict[str, Any]:
     return {
         "index": a.arm,
@@ -37,6 +43,7 @@ def _arm(a: ArmSummary, plans: list[np.ndarray] | None, active: bool = True) -> 
         "ci": [a.lower, a.upper],
         "pulls": a.pulls,
         "active": active,
+        **_fc_fields(a.positives, a.fc_pulls),
         "lines": None if plans is None else plans[a.arm].tolist(),
     }
 
@@ -104,6 +111,8 @@ def prior_arms(settings: dict[str, Any]) -> dict[str, list[Any]]:
         "upper": [b] * k,
         "pulls": [0] * k,
         "active": [True] * k,
+        "positives": [0] * k,
+        "fc_pulls": [0] * k,
     }
 
 
@@ -115,6 +124,8 @@ def arms_out(
 ) -> ArmsOut:
     """Every arm of the job of ``row`` from its per-arm ``table``; each arm's ``lines``
     from ``plans`` (None: left out)."""
+    k = len(table["pulls"])
+    zeros = [0] * k  # a table from before #15: P(force closure) unknown
     arms = [
         ArmOut(
             index=i,
@@ -122,15 +133,18 @@ def arms_out(
             ci=(lo, hi),
             pulls=n,
             active=a,
+            **_fc_fields(pos, fc),
             lines=None if plans is None else plans[i].tolist(),
         )
-        for i, (m, lo, hi, n, a) in enumerate(
+        for i, (m, lo, hi, n, a, pos, fc) in enumerate(
             zip(
                 table["mean"],
                 table["lower"],
                 table["upper"],
                 table["pulls"],
                 table["active"],
+                table.get("positives", zeros),
+                table.get("fc_pulls", zeros),
                 strict=True,
             )
         )

@@ -78,13 +78,20 @@ __all__ = [
 
 CHECKPOINT_VERSION = 2
 """Version of :meth:`Policy.checkpoint`; 1 (pulls under the key ``counts``) is still read."""
-RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled")
+RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled", "shrunk")
 """How an arm is named at an arbitrary moment (see ``docs/policies.md``):
 
 ``mean``         highest empirical mean among active arms that have been pulled;
 ``lcb``          highest lower confidence bound among active arms;
-``most_pulled``  most completed pulls among active arms (ties: higher mean).
+``most_pulled``  most completed pulls among active arms (ties: higher mean);
+``shrunk``       highest empirical-Bayes score among active pulled arms: the
+                 mean shrunk towards the pooled mean, ``(n μ̂ + n0 μ̄) / (n + n0)``,
+                 less one posterior sd (:meth:`Policy.shrunk_means`), so one
+                 lucky pull does not outrank a well-supported better arm.
 """
+
+SHRINK_WEIGHT_RANGE = (1.0, 1000.0)
+"""Bounds of the prior weight ``n0`` (pseudo-pulls) of the ``shrunk`` rule."""
 
 REWARD_SLACK = 1e-6
 """Rewards may exceed the bound by this fraction of it (float32 rounding of stored tables)."""
@@ -141,15 +148,20 @@ def in_reward_range(rewards: FloatArray, reward_bound: float) -> bool:
 
 
 def arm_table(checkpoint: dict[str, Any]) -> dict[str, list[Any]]:
-    """Every arm's ``mean``, ``lower``, ``upper``, ``pulls`` and ``active`` (lists of K)
-    from a :meth:`Policy.checkpoint` of any version, without rebuilding the policy."""
+    """Every arm's ``mean``, ``lower``, ``upper``, ``pulls``, ``active``, ``positives`` and
+    ``fc_pulls`` (lists of K) from a :meth:`Policy.checkpoint` of any version, without
+    rebuilding the policy."""
     st = checkpoint["state"]
+    pulls = st["pulls"] if "pulls" in st else st["counts"]
+    zeros = [0] * len(pulls)  # checkpoints from before #15: P(force closure) unknown
     return {
         "mean": st["means"],
         "lower": st["lower"],
         "upper": st["upper"],
-        "pulls": st["pulls"] if "pulls" in st else st["counts"],
+        "pulls": pulls,
         "active": st["active"],
+        "positives": st.get("positives", zeros),
+        "fc_pulls": st.get("fc_pulls", zeros),
     }
 
 
@@ -426,9 +438,44 @@ class Policy(ABC):
             s = self.lower_.copy()
         elif rule == "most_pulled":
             s = self.pulls_ + 0.5 * self.means_ / self.reward_bound
+        elif rule == "shrunk":
+            s = self.shrunk_means()
         else:
             raise ValidationError("recommend", f"unknown rule {rule!r}")
         return np.where(self.active_ & self.available_, s, -np.inf)
+
+    def shrunk_means(self) -> FloatArray:
+        """The ``shrunk`` rule's score, shape (K,); arms never pulled get -1.
+
+        An empirical-Bayes normal model of the arms' true means: each pulled
+        arm's mean is pulled towards the pooled mean ``μ̄`` of all rewards with
+        a prior weight ``n0 = σ² / τ²`` pseudo-pulls, and the score is that
+        shrunk mean less one posterior standard deviation
+        ``sqrt(σ² / (n + n0))``. ``σ²`` is the pooled within-arm variance,
+        ``τ²`` the DerSimonian–Laird (pull-weighted, so one lucky pull barely
+        moves it) between-arm variance, ``n0`` clipped to
+        :data:`SHRINK_WEIGHT_RANGE`. An arm with many pulls keeps its own
+        mean; one with a single lucky pull scores near ``μ̄``.
+        """
+        n = self.pulls_.astype(np.float64)
+        seen = n > 0
+        out = np.full(self.num_arms, -1.0)
+        if not seen.any():
+            return out
+        ns, mu = n[seen], self.means_[seen]
+        total = float(ns.sum())
+        pooled = float((ns * mu).sum() / total)
+        dof = float((ns - 1.0).sum())
+        sigma2 = float(self.m2_[seen].sum() / dof) if dof > 0 else self.reward_bound**2 / 4
+        lo, hi = SHRINK_WEIGHT_RANGE
+        n0 = lo
+        spread = total - float((ns * ns).sum()) / total
+        if ns.size > 1 and sigma2 > 0 and spread > 0:
+            q = float((ns * (mu - pooled) ** 2).sum())
+            tau2 = (q - (ns.size - 1) * sigma2) / spread
+            n0 = min(max(sigma2 / max(tau2, sigma2 / hi), lo), hi)
+        out[seen] = (ns * mu + n0 * pooled) / (ns + n0) - np.sqrt(max(sigma2, 0.0) / (ns + n0))
+        return out
 
     def recommendation(self, rule: str | None = None) -> int:
         """The arm named now: the certified arm once the confidence target is met, else
@@ -504,13 +551,16 @@ class Policy(ABC):
         return self.stats_.m2
 
     def arm_table(self) -> dict[str, list[Any]]:
-        """Every arm's ``mean``, ``lower``, ``upper``, ``pulls`` and ``active`` (lists of K)."""
+        """Every arm's ``mean``, ``lower``, ``upper``, ``pulls``, ``active``, ``positives``
+        (pulls with Q > 0) and ``fc_pulls`` (pulls counted there) (lists of K)."""
         return {
             "mean": self.means_.tolist(),
             "lower": self.lower_.tolist(),
             "upper": self.upper_.tolist(),
             "pulls": self.pulls_.tolist(),
             "active": self.active_.tolist(),
+            "positives": self.stats_.positives.tolist(),
+            "fc_pulls": self.stats_.fc_pulls.tolist(),
         }
 
     @property
@@ -558,6 +608,8 @@ class Policy(ABC):
             "in_flight": self.in_flight_.tolist(),
             "means": self.means_.tolist(),
             "m2": self.m2_.tolist(),
+            "positives": self.stats_.positives.tolist(),
+            "fc_pulls": self.stats_.fc_pulls.tolist(),
             "active": self.active_.tolist(),
             "available": self.available_.tolist(),
             "lower": self.lower_.tolist(),
@@ -600,6 +652,9 @@ class Policy(ABC):
             obj.in_flight_ = _array(st["in_flight"], np.int64, K, "in_flight")
             obj.stats_.means = _array(st["means"], np.float64, K, "means")
             obj.stats_.m2 = _array(st["m2"], np.float64, K, "m2")
+            if "positives" in st:  # else (before #15): counted afresh from here on
+                obj.stats_.positives = _array(st["positives"], np.int64, K, "positives")
+                obj.stats_.fc_pulls = _array(st["fc_pulls"], np.int64, K, "fc_pulls")
             obj.active_ = _array(st["active"], bool, K, "active")
             if st.get("available") is not None:  # absent before availability (all available)
                 obj.available_ = _array(st["available"], bool, K, "available")
@@ -668,16 +723,19 @@ class Policy(ABC):
         need = int((self.n_init - self._virtual(short)).sum())
         return self._spread(short, min(max_pulls, need))
 
-    def _spread(self, arms: IntArray, total: int) -> tuple[IntArray, IntArray]:
+    def _spread(
+        self, arms: IntArray, total: int, virtual: IntArray | None = None
+    ) -> tuple[IntArray, IntArray]:
         """Water-fill ``total`` pulls over ``arms``, lowest virtual count first.
 
-        The result makes the virtual counts of ``arms`` as even as possible;
-        ties are broken at random. Returns ``(arms (A,), counts (A,))``.
+        The result makes the virtual counts of ``arms`` (``virtual``, default
+        pulls done and in flight) as even as possible; ties are broken at
+        random. Returns ``(arms (A,), counts (A,))``.
         """
         E = arms.size
         if E == 0 or total <= 0:
             return np.empty(0, np.int64), np.empty(0, np.int64)
-        v = self._virtual(arms)
+        v = self._virtual(arms) if virtual is None else virtual
         if total == 1:
             low = np.flatnonzero(v == v.min())
             pick = int(low[0]) if low.size == 1 else int(low[self.rng_.integers(low.size)])

@@ -23,6 +23,8 @@ __all__ = ["PRIORS", "TopTwoThompson"]
 
 PRIORS = ("bound", "max_reward")
 _Z = 6.0  # candidate-set margin, in posterior standard deviations
+_DRAW_ROWS = 4096  # posterior draws per round of a capped batch
+_CAP_ROUNDS = 64  # rounds of capped draws before the rest is water-filled
 
 
 @register
@@ -60,8 +62,9 @@ class TopTwoThompson(Policy):
     this rule rarely meets it (it does not pull bad arms enough to certify
     them — use ``lucb`` for fixed confidence).
 
-    Recommendation: ``recommend`` rule, default ``mean`` (highest empirical
-    mean among active arms); see ``docs/policies.md`` for the benchmark.
+    Recommendation: ``recommend`` rule, default ``shrunk`` (highest
+    empirical-Bayes shrunk mean among active arms, so an arm with one lucky
+    pull does not outrank a well-supported one); see ``docs/policies.md``.
 
     Parameters
     ----------
@@ -75,11 +78,16 @@ class TopTwoThompson(Policy):
         Its weight ``w`` > 0 (default 0.25, from the benchmark).
     candidate_refresh : int
         Selections between candidate-set rebuilds (default 16; 0: no set).
+    batch_share : float
+        An arm's pulls in flight may not exceed ``max(1, batch_share ·
+        completed pulls)`` (default 1: a batch at most doubles an arm's
+        pulls); see :meth:`_capped_draws` and docs/policies.md "Batching".
     **kwargs
         See :class:`~graspbandit.service.policies.base.Policy`.
     """
 
     name = "top_two_thompson"
+    default_recommend = "shrunk"
 
     def __init__(
         self,
@@ -91,6 +99,7 @@ class TopTwoThompson(Policy):
         prior: str = "max_reward",
         prior_weight: float = 0.25,
         candidate_refresh: int = 16,
+        batch_share: float = 1.0,
         **kwargs: Any,
     ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
@@ -105,6 +114,7 @@ class TopTwoThompson(Policy):
             prior_weight, "policy.prior_weight", 0.0, 1e6, low_open=True
         )
         self.candidate_refresh = check_int(candidate_refresh, "policy.candidate_refresh", 0)
+        self.batch_share = check_float(batch_share, "policy.batch_share", 0.0, 1e6, low_open=True)
         self.candidates_: IntArray | None = None
         self.candidate_age_ = 0
         self._candidate_set: set[int] = set()
@@ -237,19 +247,54 @@ class TopTwoThompson(Policy):
                 extra = np.zeros(self.num_arms, dtype=np.int64)
                 np.add.at(extra, picks[0], 1)
                 pending = extra[act]
-            m, sd = self.posterior(act, pending)
-            theta = m + sd * self.rng_.standard_normal((max_pulls, act.size))
-            leaders = np.argmax(theta, axis=1)
-            chosen = leaders.copy()
-            tails = np.flatnonzero(self.rng_.random(max_pulls) >= self.beta)
-            if tails.size and act.size > 1:
-                theta2 = m + sd * self.rng_.standard_normal((tails.size, act.size))
-                theta2[np.arange(tails.size), leaders[tails]] = -np.inf
-                chosen[tails] = np.argmax(theta2, axis=1)
-            picks.append(act[chosen])
+            picks.append(self._capped_draws(act, max_pulls, pending))
         if not picks:
             return np.empty(0, np.int64), np.empty(0, np.int64)
         return aggregate(np.concatenate(picks))
+
+    def _draw(self, m: FloatArray, sd: FloatArray, n: int) -> IntArray:
+        """``n`` top-two choices (indices into ``m``) from one posterior."""
+        theta = m + sd * self.rng_.standard_normal((n, m.size))
+        leaders = np.argmax(theta, axis=1)
+        chosen = leaders.copy()
+        tails = np.flatnonzero(self.rng_.random(n) >= self.beta)
+        if tails.size and m.size > 1:
+            theta2 = m + sd * self.rng_.standard_normal((tails.size, m.size))
+            theta2[np.arange(tails.size), leaders[tails]] = -np.inf
+            chosen[tails] = np.argmax(theta2, axis=1)
+        return chosen
+
+    def _capped_draws(self, act: IntArray, total: int, pending: IntArray | None) -> IntArray:
+        """``total`` pulls over ``act``, no arm beyond its share of the batch.
+
+        Every pull of a batch is drawn from the same posterior, so without a cap
+        a large batch piles onto the current leader before any of its results
+        can correct it. An arm's pulls in flight (this batch included) may not
+        exceed ``max(1, batch_share · completed pulls)``: draws beyond an arm's
+        cap are drawn again without it; whatever no uncapped arm can take is
+        water-filled over the candidates, lowest virtual count first. At batch
+        size 1 the cap never binds (the sequential rule is unchanged).
+        """
+        m, sd = self.posterior(act, pending)
+        base = self.in_flight_[act] + (0 if pending is None else pending)
+        cap = np.maximum(1, np.floor(self.batch_share * self.pulls_[act]).astype(np.int64))
+        room = np.maximum(cap - base, 0)
+        got = np.zeros(act.size, dtype=np.int64)
+        left = total
+        open_ = np.flatnonzero(room > 0)
+        for _ in range(_CAP_ROUNDS):
+            if left <= 0 or open_.size == 0:
+                break
+            n = min(left, _DRAW_ROWS)
+            counts = np.bincount(self._draw(m[open_], sd[open_], n), minlength=open_.size)
+            take = np.minimum(counts, room[open_] - got[open_])
+            got[open_] += take
+            left -= int(take.sum())
+            open_ = open_[got[open_] < room[open_]]
+        if left > 0:  # more pulls than the caps admit: explore the candidates evenly
+            arms, give = self._spread(act, left, virtual=self.pulls_[act] + base + got)
+            np.add.at(got, np.searchsorted(act, arms), give)
+        return np.repeat(act, got)
 
     def _extra_state(self) -> dict[str, Any]:
         return {

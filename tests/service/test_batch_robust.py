@@ -1,0 +1,89 @@
+"""Batch-robust answers (SPEC §6 "Batching", issue #15 item 1): the real Coordinator at the
+service's batch sizes, two batches in flight, 300 zero-inflated arms, 30 pulls per arm."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from graspbandit.service.coordinator import JobConfig, make_job_policy, run_job
+from graspbandit.service.policies import make_policy
+from graspbandit.service.rewards import ZeroInflatedArms
+from graspbandit.service.sampling import LocalSampler
+
+K = 300
+BUDGET = 30 * K
+
+
+def _instance(seed: int) -> ZeroInflatedArms:
+    return ZeroInflatedArms.random(K, np.random.default_rng(100 + seed), best_gap=0.3)
+
+
+class InlineSampler:
+    """The Sampler protocol over synthetic arms, evaluated inline (no thread hop), so that a
+    9,000-batch job at batch size 1 runs in seconds; rewards depend only on the batch seed."""
+
+    preferred_batch_size = None
+
+    def __init__(self, arms: ZeroInflatedArms) -> None:
+        self.arms = arms
+        self.num_arms = arms.num_arms
+        self.reward_bound = arms.reward_bound
+
+    async def sample(self, arms: np.ndarray, pulls: np.ndarray, seed: int) -> list[np.ndarray]:
+        await asyncio.sleep(0)
+        return self.arms.pull(arms, pulls, np.random.default_rng(seed))
+
+
+def _run(arms: ZeroInflatedArms, batch: int, seed: int, policy: str = "top_two_thompson"):
+    cfg = JobConfig(seed=seed, budget=BUDGET, batch_size=batch, max_in_flight=2)
+    sampler = InlineSampler(arms) if batch < 64 else LocalSampler(arms)
+    return asyncio.run(run_job(make_job_policy(policy, sampler, cfg), sampler, cfg))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("batch", [1, 256, 1024, 4096])
+def test_default_policy_names_a_near_best_well_pulled_arm(batch: int) -> None:
+    regrets, pulls = [], []
+    for seed in range(3 if batch == 1 else 6):  # batch 1 is 9,000 coordinator round trips
+        arms = _instance(seed)
+        final = _run(arms, batch, seed)
+        assert final.samples == BUDGET
+        best = float(arms.means.max())
+        rec = final.recommendation
+        regrets.append((best - float(arms.means[rec.arm])) / best)
+        pulls.append(rec.pulls)
+    # Never a barely pulled arm (before #15, batch 1,024 and 4,096 named arms with 1-43 pulls).
+    assert min(pulls) >= 10, pulls
+    # Near-best: mean simple regret within 10 % of the best E[Q] (uniform: 0-4 % here).
+    assert float(np.mean(regrets)) <= 0.10, regrets
+
+
+def test_a_batch_does_not_pile_onto_the_leader() -> None:
+    arms = _instance(0)
+    rng = np.random.default_rng(0)
+    p = make_policy("top_two_thompson", K, arms.reward_bound, seed=0)
+    acts = p.actions(K)  # the initial pulls
+    p.update_many(acts[:, 0], arms.pull(acts[:, 0], acts[:, 1], rng))
+    first = p.actions(1024)
+    second = p.actions(1024)  # a second batch in flight, nothing back yet
+    assert int(first[:, 1].sum()) == 1024 and int(second[:, 1].sum()) == 1024
+    # Past its cap (in flight <= max(1, completed pulls)) an arm only gets the even
+    # water-filled remainder, so no arm takes more than a few pulls of the 2,048, not ~half.
+    over = p.in_flight_ - np.maximum(1, p.pulls_)
+    assert int(over.max()) <= 2048 // K + 1
+    assert int(p.in_flight_.max()) <= 16
+
+
+def test_shrunk_rule_prefers_the_supported_arm() -> None:
+    p = make_policy("top_two_thompson", 3, float(np.sqrt(1.25)), seed=0)
+    rng = np.random.default_rng(1)
+    p.update(0, np.where(rng.random(400) < 0.5, 0.6, 0.0))  # E ≈ 0.30 over 400 pulls
+    p.update(1, [0.9])  # one lucky pull
+    p.update(2, np.where(rng.random(400) < 0.3, 0.5, 0.0))  # E ≈ 0.15
+    assert p.recommendation("mean") == 1  # the old default names the lucky arm
+    assert p.recommendation() == 0  # the default (shrunk) does not
+    s = p.shrunk_means()
+    assert abs(s[0] - p.means_[0]) < 0.03  # a well-pulled arm keeps (nearly) its own mean
