@@ -1,15 +1,18 @@
 """Batch-robust answers (SPEC §6 "Batching", issue #15 item 1): the real Coordinator at the
-service's batch sizes, two batches in flight, 300 zero-inflated arms, 30 pulls per arm."""
+service's batch sizes, two batches in flight, 300 zero-inflated arms, 30 pulls per arm; and
+the per-arm force-closure count (item 4) against a brute-force count of what the job drew."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 
 import numpy as np
 import pytest
 
 from graspbandit.service.coordinator import JobConfig, make_job_policy, run_job
-from graspbandit.service.policies import make_policy
+from graspbandit.service.policies import arm_table, make_policy, restore_policy
+from graspbandit.service.policies.stats import force_closure
 from graspbandit.service.rewards import ZeroInflatedArms
 from graspbandit.service.sampling import LocalSampler
 
@@ -87,3 +90,48 @@ def test_shrunk_rule_prefers_the_supported_arm() -> None:
     assert p.recommendation() == 0  # the default (shrunk) does not
     s = p.shrunk_means()
     assert abs(s[0] - p.means_[0]) < 0.03  # a well-pulled arm keeps (nearly) its own mean
+
+
+class RecordingSampler(InlineSampler):
+    """Keeps every reward it returns, for a brute-force count."""
+
+    def __init__(self, arms: ZeroInflatedArms) -> None:
+        super().__init__(arms)
+        self.seen: list[tuple[np.ndarray, list[np.ndarray]]] = []
+
+    async def sample(self, arms: np.ndarray, pulls: np.ndarray, seed: int) -> list[np.ndarray]:
+        out = await super().sample(arms, pulls, seed)
+        self.seen.append((np.asarray(arms).copy(), out))
+        return out
+
+
+def test_force_closure_count_is_the_brute_force_count_and_survives_restore() -> None:
+    arms = ZeroInflatedArms.random(12, np.random.default_rng(3))
+    sampler = RecordingSampler(arms)
+    cfg = JobConfig(seed=4, budget=600, batch_size=37, max_in_flight=2)
+    policy = make_job_policy("top_two_thompson", sampler, cfg)
+    final = asyncio.run(run_job(policy, sampler, cfg))
+    positives = np.zeros(12, dtype=np.int64)
+    for batch_arms, rewards in sampler.seen:
+        for a, r in zip(batch_arms.tolist(), rewards, strict=True):
+            positives[a] += int(np.count_nonzero(r > 0))
+    table = policy.arm_table()
+    assert table["positives"] == positives.tolist()
+    assert table["fc_pulls"] == table["pulls"]
+    rec = final.recommendation
+    assert (rec.positives, rec.fc_pulls) == (int(positives[rec.arm]), rec.pulls)
+    ck = json.loads(json.dumps(policy.checkpoint()))
+    again = restore_policy(ck)
+    assert again.stats_.positives.tolist() == positives.tolist()
+    # A checkpoint from before the count: restored as unknown (0 of 0 counted), then counted
+    # afresh from the pulls that follow; the reward statistics are untouched.
+    for key in ("positives", "fc_pulls"):
+        del ck["state"][key]
+    assert arm_table(ck)["fc_pulls"] == [0] * 12
+    old = restore_policy(ck)
+    assert old.stats_.fc_pulls.sum() == 0 and old.pulls_.tolist() == policy.pulls_.tolist()
+    old.update(0, [0.0, 0.3, 0.2])
+    assert (old.stats_.positives[0], old.stats_.fc_pulls[0]) == (2, 3)
+    assert force_closure(0, 0) == (None, None)
+    p, (lo, hi) = force_closure(2, 3)
+    assert p == 2 / 3 and lo < p < hi
