@@ -398,6 +398,10 @@ V1_CHECKPOINTS = json.loads(
 )
 
 
+NEW_PARAMS = {"batch_share"}  # policy parameters added since (#15), absent from v1 checkpoints
+CHANGED_RULES = {"top_two_thompson"}  # its batch allocation changed in #15 (the in-flight cap)
+
+
 @pytest.mark.parametrize("name", sorted(V1_CHECKPOINTS))
 async def test_a_job_checkpointed_by_the_previous_release_resumes(name: str) -> None:
     """Checkpoints written by the release before #13 (version 1: pulls under ``counts``;
@@ -407,17 +411,26 @@ async def test_a_job_checkpointed_by_the_previous_release_resumes(name: str) -> 
     assert ckpt["version"] == 1 and ckpt["policy"]["version"] == 1
     arms = ZeroInflatedArms.random(12, np.random.default_rng(3), best_gap=0.3)
     coord = Coordinator.from_checkpoint(ckpt, LocalSampler(arms))
-    assert coord.policy.params() == ckpt["policy"]["params"]  # read from the constructors now
+    params = coord.policy.params()  # read from the constructors now
+    assert {k: params[k] for k in ckpt["policy"]["params"]} == ckpt["policy"]["params"]
+    assert set(params) - set(ckpt["policy"]["params"]) <= NEW_PARAMS  # at their defaults
     final = await coord.run()
     got = coord.policy.checkpoint()
     st, old = got["state"], want["policy"]["state"]
+    if name in CHANGED_RULES:  # resumes under the new allocation rule: same budget, not bits
+        assert sum(st["pulls"]) == sum(old["counts"]) and final.samples == want["answer"]["samples"]
+        return
     assert st["pulls"] == old["counts"]
     for key in set(old) - {"counts"}:
         assert st[key] == old[key], key
-    assert got["params"] == want["policy"]["params"]
+    assert {k: got["params"][k] for k in want["policy"]["params"]} == want["policy"]["params"]
     answer = json.loads(json.dumps(final.to_dict()))
-    for key in ("recommendation", "samples", "in_flight", "active", "top_k", "stop_reason"):
+    for key in ("samples", "in_flight", "active", "stop_reason"):
         assert answer[key] == want["answer"][key], key
+    # Arms as that release summarised them (#15 added the force-closure count).
+    arms = [answer["recommendation"], *answer["top_k"]]
+    old_arms = [want["answer"]["recommendation"], *want["answer"]["top_k"]]
+    assert [{k: a[k] for k in b} for a, b in zip(arms, old_arms, strict=True)] == old_arms
     assert coord.checkpoint()["version"] == 2 and got["version"] == 2
 
 
