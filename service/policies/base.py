@@ -59,6 +59,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspbandit.service.policies.bounds import DEFAULT_EXPONENT, Bound, EmpiricalBernstein
+from graspbandit.service.policies.checks import (
+    REWARD_SLACK,
+    array_field,
+    check_float,
+    check_int,
+    in_reward_range,
+)
+from graspbandit.service.policies.shrinkage import shrunk_scores
 from graspbandit.service.policies.stats import ArmStats
 from graspbandit.workers.errors import ValidationError
 
@@ -89,12 +97,6 @@ RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled", "shrunk")
                  less one posterior sd (:meth:`Policy.shrunk_means`), so one
                  lucky pull does not outrank a well-supported better arm.
 """
-
-SHRINK_WEIGHT_RANGE = (1.0, 1000.0)
-"""Bounds of the prior weight ``n0`` (pseudo-pulls) of the ``shrunk`` rule."""
-
-REWARD_SLACK = 1e-6
-"""Rewards may exceed the bound by this fraction of it (float32 rounding of stored tables)."""
 
 _REGISTRY: dict[str, type[Policy]] = {}
 
@@ -135,18 +137,6 @@ def restore_policy(checkpoint: dict[str, Any]) -> Policy:
     return Policy.restore(checkpoint)
 
 
-def in_reward_range(rewards: FloatArray, reward_bound: float) -> bool:
-    """Whether all ``rewards`` (any shape) are finite and in ``[0, b]``, up to :data:`REWARD_SLACK`.
-
-    The one reward-range check of the service (the policy's and the coordinator's).
-    """
-    if rewards.size == 0:
-        return True
-    lo, hi = float(rewards.min()), float(rewards.max())
-    slack = REWARD_SLACK * reward_bound
-    return math.isfinite(lo) and math.isfinite(hi) and lo >= -slack and hi <= reward_bound + slack
-
-
 def arm_table(checkpoint: dict[str, Any]) -> dict[str, list[Any]]:
     """Every arm's ``mean``, ``lower``, ``upper``, ``pulls``, ``active``, ``positives`` and
     ``fc_pulls`` (lists of K) from a :meth:`Policy.checkpoint` of any version, without
@@ -163,32 +153,6 @@ def arm_table(checkpoint: dict[str, Any]) -> dict[str, list[Any]]:
         "positives": st.get("positives", zeros),
         "fc_pulls": st.get("fc_pulls", zeros),
     }
-
-
-def check_int(value: Any, field: str, minimum: int) -> int:
-    """``value`` as an int ≥ ``minimum``, or :class:`ValidationError` naming ``field``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValidationError(field, f"must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def check_float(
-    value: Any,
-    field: str,
-    low: float,
-    high: float,
-    *,
-    low_open: bool = False,
-    high_open: bool = False,
-) -> float:
-    """``value`` as a finite float in the given interval, or :class:`ValidationError`."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ValidationError(field, f"must be a finite number, got {value!r}")
-    v = float(value)
-    if v < low or v > high or (low_open and v == low) or (high_open and v == high):
-        lb, hb = "(" if low_open else "[", ")" if high_open else "]"
-        raise ValidationError(field, f"must lie in {lb}{low}, {high}{hb}, got {v}")
-    return v
 
 
 class Policy(ABC):
@@ -445,37 +409,8 @@ class Policy(ABC):
         return np.where(self.active_ & self.available_, s, -np.inf)
 
     def shrunk_means(self) -> FloatArray:
-        """The ``shrunk`` rule's score, shape (K,); arms never pulled get -1.
-
-        An empirical-Bayes normal model of the arms' true means: each pulled
-        arm's mean is pulled towards the pooled mean ``μ̄`` of all rewards with
-        a prior weight ``n0 = σ² / τ²`` pseudo-pulls, and the score is that
-        shrunk mean less one posterior standard deviation
-        ``sqrt(σ² / (n + n0))``. ``σ²`` is the pooled within-arm variance,
-        ``τ²`` the DerSimonian–Laird (pull-weighted, so one lucky pull barely
-        moves it) between-arm variance, ``n0`` clipped to
-        :data:`SHRINK_WEIGHT_RANGE`. An arm with many pulls keeps its own
-        mean; one with a single lucky pull scores near ``μ̄``.
-        """
-        n = self.pulls_.astype(np.float64)
-        seen = n > 0
-        out = np.full(self.num_arms, -1.0)
-        if not seen.any():
-            return out
-        ns, mu = n[seen], self.means_[seen]
-        total = float(ns.sum())
-        pooled = float((ns * mu).sum() / total)
-        dof = float((ns - 1.0).sum())
-        sigma2 = float(self.m2_[seen].sum() / dof) if dof > 0 else self.reward_bound**2 / 4
-        lo, hi = SHRINK_WEIGHT_RANGE
-        n0 = lo
-        spread = total - float((ns * ns).sum()) / total
-        if ns.size > 1 and sigma2 > 0 and spread > 0:
-            q = float((ns * (mu - pooled) ** 2).sum())
-            tau2 = (q - (ns.size - 1) * sigma2) / spread
-            n0 = min(max(sigma2 / max(tau2, sigma2 / hi), lo), hi)
-        out[seen] = (ns * mu + n0 * pooled) / (ns + n0) - np.sqrt(max(sigma2, 0.0) / (ns + n0))
-        return out
+        """The ``shrunk`` rule's score, shape (K,): :func:`~.shrinkage.shrunk_scores`."""
+        return shrunk_scores(self.pulls_, self.means_, self.m2_, self.reward_bound)
 
     def recommendation(self, rule: str | None = None) -> int:
         """The arm named now: the certified arm once the confidence target is met, else
@@ -648,18 +583,18 @@ class Policy(ABC):
             st = checkpoint["state"]
             K = obj.num_arms
             pulls = "pulls" if version == CHECKPOINT_VERSION else "counts"
-            obj.stats_.pulls = _array(st[pulls], np.int64, K, pulls)
-            obj.in_flight_ = _array(st["in_flight"], np.int64, K, "in_flight")
-            obj.stats_.means = _array(st["means"], np.float64, K, "means")
-            obj.stats_.m2 = _array(st["m2"], np.float64, K, "m2")
+            obj.stats_.pulls = array_field(st[pulls], np.int64, K, pulls)
+            obj.in_flight_ = array_field(st["in_flight"], np.int64, K, "in_flight")
+            obj.stats_.means = array_field(st["means"], np.float64, K, "means")
+            obj.stats_.m2 = array_field(st["m2"], np.float64, K, "m2")
             if "positives" in st:  # else (before #15): counted afresh from here on
-                obj.stats_.positives = _array(st["positives"], np.int64, K, "positives")
-                obj.stats_.fc_pulls = _array(st["fc_pulls"], np.int64, K, "fc_pulls")
-            obj.active_ = _array(st["active"], bool, K, "active")
+                obj.stats_.positives = array_field(st["positives"], np.int64, K, "positives")
+                obj.stats_.fc_pulls = array_field(st["fc_pulls"], np.int64, K, "fc_pulls")
+            obj.active_ = array_field(st["active"], bool, K, "active")
             if st.get("available") is not None:  # absent before availability (all available)
-                obj.available_ = _array(st["available"], bool, K, "available")
-            obj.lower_ = _array(st["lower"], np.float64, K, "lower")
-            obj.upper_ = _array(st["upper"], np.float64, K, "upper")
+                obj.available_ = array_field(st["available"], bool, K, "available")
+            obj.lower_ = array_field(st["lower"], np.float64, K, "lower")
+            obj.upper_ = array_field(st["upper"], np.float64, K, "upper")
             obj.certified_ = None if st["certified"] is None else int(st["certified"])
             obj.best_lower_ = float(st["best_lower"])
             rng_state = st["rng"]
@@ -763,18 +698,3 @@ class Policy(ABC):
             drop[touched] = self.active_[touched] & (self.upper_[touched] < self.best_lower_)
         if drop.any():
             self.active_[drop] = False
-
-
-def _array(values: Any, dtype: Any, size: int, field: str) -> np.ndarray:
-    arr = np.asarray(values, dtype=dtype)
-    if arr.shape != (size,):
-        raise ValidationError(f"checkpoint.state.{field}", f"must have {size} entries")
-    return arr
-
-
-def aggregate(picks: IntArray) -> tuple[IntArray, IntArray]:
-    """Distinct arms of a pull list and how often each occurs: ``(arms, counts)``."""
-    if picks.size == 1:
-        return picks.astype(np.int64), np.ones(1, dtype=np.int64)
-    arms, counts = np.unique(picks, return_counts=True)
-    return arms.astype(np.int64), counts.astype(np.int64)

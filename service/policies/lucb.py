@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.service.policies.base import IntArray, Policy, aggregate, check_int, register
+from graspbandit.service.policies.base import IntArray, Policy, check_int, register
+from graspbandit.service.policies.stats import aggregate
 
 __all__ = ["LUCB"]
 

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["WILSON_Z", "ArmStats", "force_closure", "merge", "wilson_interval"]
+__all__ = ["WILSON_Z", "ArmStats", "aggregate", "force_closure", "merge", "wilson_interval"]
 
 WILSON_Z = 1.959963984540054
 """Normal quantile of the 95 % Wilson score interval of P(force closure)."""
@@ -130,3 +130,11 @@ def force_closure(positives: int, fc_pulls: int) -> tuple[float | None, tuple[fl
     if fc_pulls <= 0:
         return None, None
     return positives / fc_pulls, wilson_interval(positives, fc_pulls)
+
+
+def aggregate(picks: IntArray) -> tuple[IntArray, IntArray]:
+    """Distinct arms of a pull list and how often each occurs: ``(arms, counts)``."""
+    if picks.size == 1:
+        return picks.astype(np.int64), np.ones(1, dtype=np.int64)
+    arms, counts = np.unique(picks, return_counts=True)
+    return arms.astype(np.int64), counts.astype(np.int64)

@@ -12,11 +12,11 @@ from graspbandit.service.policies.base import (
     FloatArray,
     IntArray,
     Policy,
-    aggregate,
     check_float,
     check_int,
     register,
 )
+from graspbandit.service.policies.stats import aggregate
 from graspbandit.workers.errors import ValidationError
 
 __all__ = ["PRIORS", "TopTwoThompson"]
