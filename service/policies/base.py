@@ -59,6 +59,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspbandit.service.policies.bounds import DEFAULT_EXPONENT, Bound, EmpiricalBernstein
+from graspbandit.service.policies.checks import (
+    REWARD_SLACK,
+    array_field,
+    check_float,
+    check_int,
+    in_reward_range,
+)
+from graspbandit.service.policies.shrinkage import shrunk_scores
 from graspbandit.service.policies.stats import ArmStats
 from graspbandit.workers.errors import ValidationError
 
@@ -78,16 +86,17 @@ __all__ = [
 
 CHECKPOINT_VERSION = 2
 """Version of :meth:`Policy.checkpoint`; 1 (pulls under the key ``counts``) is still read."""
-RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled")
+RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled", "shrunk")
 """How an arm is named at an arbitrary moment (see ``docs/policies.md``):
 
 ``mean``         highest empirical mean among active arms that have been pulled;
 ``lcb``          highest lower confidence bound among active arms;
-``most_pulled``  most completed pulls among active arms (ties: higher mean).
+``most_pulled``  most completed pulls among active arms (ties: higher mean);
+``shrunk``       highest empirical-Bayes score among active pulled arms: the
+                 mean shrunk towards the pooled mean, ``(n μ̂ + n0 μ̄) / (n + n0)``,
+                 less one posterior sd (:meth:`Policy.shrunk_means`), so one
+                 lucky pull does not outrank a well-supported better arm.
 """
-
-REWARD_SLACK = 1e-6
-"""Rewards may exceed the bound by this fraction of it (float32 rounding of stored tables)."""
 
 _REGISTRY: dict[str, type[Policy]] = {}
 
@@ -128,55 +137,22 @@ def restore_policy(checkpoint: dict[str, Any]) -> Policy:
     return Policy.restore(checkpoint)
 
 
-def in_reward_range(rewards: FloatArray, reward_bound: float) -> bool:
-    """Whether all ``rewards`` (any shape) are finite and in ``[0, b]``, up to :data:`REWARD_SLACK`.
-
-    The one reward-range check of the service (the policy's and the coordinator's).
-    """
-    if rewards.size == 0:
-        return True
-    lo, hi = float(rewards.min()), float(rewards.max())
-    slack = REWARD_SLACK * reward_bound
-    return math.isfinite(lo) and math.isfinite(hi) and lo >= -slack and hi <= reward_bound + slack
-
-
 def arm_table(checkpoint: dict[str, Any]) -> dict[str, list[Any]]:
-    """Every arm's ``mean``, ``lower``, ``upper``, ``pulls`` and ``active`` (lists of K)
-    from a :meth:`Policy.checkpoint` of any version, without rebuilding the policy."""
+    """Every arm's ``mean``, ``lower``, ``upper``, ``pulls``, ``active``, ``positives`` and
+    ``fc_pulls`` (lists of K) from a :meth:`Policy.checkpoint` of any version, without
+    rebuilding the policy."""
     st = checkpoint["state"]
+    pulls = st["pulls"] if "pulls" in st else st["counts"]
+    zeros = [0] * len(pulls)  # checkpoints from before #15: P(force closure) unknown
     return {
         "mean": st["means"],
         "lower": st["lower"],
         "upper": st["upper"],
-        "pulls": st["pulls"] if "pulls" in st else st["counts"],
+        "pulls": pulls,
         "active": st["active"],
+        "positives": st.get("positives", zeros),
+        "fc_pulls": st.get("fc_pulls", zeros),
     }
-
-
-def check_int(value: Any, field: str, minimum: int) -> int:
-    """``value`` as an int ≥ ``minimum``, or :class:`ValidationError` naming ``field``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValidationError(field, f"must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def check_float(
-    value: Any,
-    field: str,
-    low: float,
-    high: float,
-    *,
-    low_open: bool = False,
-    high_open: bool = False,
-) -> float:
-    """``value`` as a finite float in the given interval, or :class:`ValidationError`."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ValidationError(field, f"must be a finite number, got {value!r}")
-    v = float(value)
-    if v < low or v > high or (low_open and v == low) or (high_open and v == high):
-        lb, hb = "(" if low_open else "[", ")" if high_open else "]"
-        raise ValidationError(field, f"must lie in {lb}{low}, {high}{hb}, got {v}")
-    return v
 
 
 class Policy(ABC):
@@ -426,9 +402,15 @@ class Policy(ABC):
             s = self.lower_.copy()
         elif rule == "most_pulled":
             s = self.pulls_ + 0.5 * self.means_ / self.reward_bound
+        elif rule == "shrunk":
+            s = self.shrunk_means()
         else:
             raise ValidationError("recommend", f"unknown rule {rule!r}")
         return np.where(self.active_ & self.available_, s, -np.inf)
+
+    def shrunk_means(self) -> FloatArray:
+        """The ``shrunk`` rule's score, shape (K,): :func:`~.shrinkage.shrunk_scores`."""
+        return shrunk_scores(self.pulls_, self.means_, self.m2_, self.reward_bound)
 
     def recommendation(self, rule: str | None = None) -> int:
         """The arm named now: the certified arm once the confidence target is met, else
@@ -504,13 +486,16 @@ class Policy(ABC):
         return self.stats_.m2
 
     def arm_table(self) -> dict[str, list[Any]]:
-        """Every arm's ``mean``, ``lower``, ``upper``, ``pulls`` and ``active`` (lists of K)."""
+        """Every arm's ``mean``, ``lower``, ``upper``, ``pulls``, ``active``, ``positives``
+        (pulls with Q > 0) and ``fc_pulls`` (pulls counted there) (lists of K)."""
         return {
             "mean": self.means_.tolist(),
             "lower": self.lower_.tolist(),
             "upper": self.upper_.tolist(),
             "pulls": self.pulls_.tolist(),
             "active": self.active_.tolist(),
+            "positives": self.stats_.positives.tolist(),
+            "fc_pulls": self.stats_.fc_pulls.tolist(),
         }
 
     @property
@@ -558,6 +543,8 @@ class Policy(ABC):
             "in_flight": self.in_flight_.tolist(),
             "means": self.means_.tolist(),
             "m2": self.m2_.tolist(),
+            "positives": self.stats_.positives.tolist(),
+            "fc_pulls": self.stats_.fc_pulls.tolist(),
             "active": self.active_.tolist(),
             "available": self.available_.tolist(),
             "lower": self.lower_.tolist(),
@@ -596,15 +583,18 @@ class Policy(ABC):
             st = checkpoint["state"]
             K = obj.num_arms
             pulls = "pulls" if version == CHECKPOINT_VERSION else "counts"
-            obj.stats_.pulls = _array(st[pulls], np.int64, K, pulls)
-            obj.in_flight_ = _array(st["in_flight"], np.int64, K, "in_flight")
-            obj.stats_.means = _array(st["means"], np.float64, K, "means")
-            obj.stats_.m2 = _array(st["m2"], np.float64, K, "m2")
-            obj.active_ = _array(st["active"], bool, K, "active")
+            obj.stats_.pulls = array_field(st[pulls], np.int64, K, pulls)
+            obj.in_flight_ = array_field(st["in_flight"], np.int64, K, "in_flight")
+            obj.stats_.means = array_field(st["means"], np.float64, K, "means")
+            obj.stats_.m2 = array_field(st["m2"], np.float64, K, "m2")
+            if "positives" in st:  # else (before #15): counted afresh from here on
+                obj.stats_.positives = array_field(st["positives"], np.int64, K, "positives")
+                obj.stats_.fc_pulls = array_field(st["fc_pulls"], np.int64, K, "fc_pulls")
+            obj.active_ = array_field(st["active"], bool, K, "active")
             if st.get("available") is not None:  # absent before availability (all available)
-                obj.available_ = _array(st["available"], bool, K, "available")
-            obj.lower_ = _array(st["lower"], np.float64, K, "lower")
-            obj.upper_ = _array(st["upper"], np.float64, K, "upper")
+                obj.available_ = array_field(st["available"], bool, K, "available")
+            obj.lower_ = array_field(st["lower"], np.float64, K, "lower")
+            obj.upper_ = array_field(st["upper"], np.float64, K, "upper")
             obj.certified_ = None if st["certified"] is None else int(st["certified"])
             obj.best_lower_ = float(st["best_lower"])
             rng_state = st["rng"]
@@ -668,16 +658,19 @@ class Policy(ABC):
         need = int((self.n_init - self._virtual(short)).sum())
         return self._spread(short, min(max_pulls, need))
 
-    def _spread(self, arms: IntArray, total: int) -> tuple[IntArray, IntArray]:
+    def _spread(
+        self, arms: IntArray, total: int, virtual: IntArray | None = None
+    ) -> tuple[IntArray, IntArray]:
         """Water-fill ``total`` pulls over ``arms``, lowest virtual count first.
 
-        The result makes the virtual counts of ``arms`` as even as possible;
-        ties are broken at random. Returns ``(arms (A,), counts (A,))``.
+        The result makes the virtual counts of ``arms`` (``virtual``, default
+        pulls done and in flight) as even as possible; ties are broken at
+        random. Returns ``(arms (A,), counts (A,))``.
         """
         E = arms.size
         if E == 0 or total <= 0:
             return np.empty(0, np.int64), np.empty(0, np.int64)
-        v = self._virtual(arms)
+        v = self._virtual(arms) if virtual is None else virtual
         if total == 1:
             low = np.flatnonzero(v == v.min())
             pick = int(low[0]) if low.size == 1 else int(low[self.rng_.integers(low.size)])
@@ -705,18 +698,3 @@ class Policy(ABC):
             drop[touched] = self.active_[touched] & (self.upper_[touched] < self.best_lower_)
         if drop.any():
             self.active_[drop] = False
-
-
-def _array(values: Any, dtype: Any, size: int, field: str) -> np.ndarray:
-    arr = np.asarray(values, dtype=dtype)
-    if arr.shape != (size,):
-        raise ValidationError(f"checkpoint.state.{field}", f"must have {size} entries")
-    return arr
-
-
-def aggregate(picks: IntArray) -> tuple[IntArray, IntArray]:
-    """Distinct arms of a pull list and how often each occurs: ``(arms, counts)``."""
-    if picks.size == 1:
-        return picks.astype(np.int64), np.ones(1, dtype=np.int64)
-    arms, counts = np.unique(picks, return_counts=True)
-    return arms.astype(np.int64), counts.astype(np.int64)
