@@ -41,7 +41,7 @@ from graspbandit.service.faults import (
     TooManyJobs,
     Unauthorized,
 )
-from graspbandit.service.store import STORE_ERRORS, ActiveJobLimit, store_unavailable
+from graspbandit.service.store import STORE_ERRORS, ActiveJobLimit, StoreError
 from graspbandit.workers.errors import ValidationError
 
 __all__ = [
@@ -224,6 +224,16 @@ async def _http_exception(_: Request, exc: StarletteHTTPException) -> JSONRespon
         ErrorBody(code=_CODES.get(exc.status_code, "error"), message=message),
         dict(exc.headers or {}),
     )
+
+
+def store_unavailable(exc: Exception) -> tuple[int, str]:
+    """HTTP status and message for a store failure: 507 when full, else 503."""
+    if isinstance(exc, StoreError):
+        return (507 if exc.full else 503), exc.message
+    text = str(exc)
+    if "full" in text.lower():
+        return 507, f"the job store is full ({text}); free disk space"
+    return 503, f"the job store is unavailable ({type(exc).__name__}: {text})"
 
 
 async def _store_error(request: Request, exc: Exception) -> JSONResponse:

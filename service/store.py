@@ -48,7 +48,6 @@ __all__ = [
     "StoreError",
     "StoreThread",
     "open_store",
-    "store_unavailable",
 ]
 
 ACTIVE_STATUSES = ("queued", "running")
@@ -59,29 +58,19 @@ Fence = tuple[str, int]
 
 
 class StoreError(Exception):
-    """A store backend failed; ``status`` is the HTTP answer (503, or 507 when full).
+    """A store backend failed; ``full``: it is out of space (else unavailable).
 
     SQLite raises :class:`sqlite3.Error` as before; the PostgreSQL store raises
-    this, chained to the driver's error.
+    this, chained to the driver's error. ``service/errors.py`` maps both to HTTP.
     """
 
-    def __init__(self, status: int, message: str) -> None:
+    def __init__(self, message: str, *, full: bool = False) -> None:
         super().__init__(message)
-        self.status, self.message = status, message
+        self.message, self.full = message, full
 
 
 STORE_ERRORS: tuple[type[Exception], ...] = (sqlite3.Error, StoreError)
 """What a caller catches for "the store failed" (any backend)."""
-
-
-def store_unavailable(exc: Exception) -> tuple[int, str]:
-    """HTTP status and message for a store failure: 507 when full, else 503."""
-    if isinstance(exc, StoreError):
-        return exc.status, exc.message
-    text = str(exc)
-    if "full" in text.lower():
-        return 507, f"the job store is full ({text}); free disk space"
-    return 503, f"the job store is unavailable ({type(exc).__name__}: {text})"
 
 
 class IdempotencyConflict(Exception):

@@ -78,11 +78,11 @@ def _guard(fn: F) -> F:
         try:
             return fn(self, *args, **kwargs)
         except pg_errors.DiskFull as exc:
-            raise StoreError(507, f"the job store is full ({exc}); free disk space") from exc
+            raise StoreError(f"the job store is full ({exc}); free disk space", full=True) from exc
         except (psycopg.OperationalError, psycopg.InterfaceError, PoolTimeout) as exc:
             text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             raise StoreError(
-                503, f"the job store is unavailable ({type(exc).__name__}: {text})"
+                f"the job store is unavailable ({type(exc).__name__}: {text})"
             ) from exc
 
     return wrapper  # type: ignore[return-value]
@@ -132,7 +132,7 @@ class PostgresStore(Store):
         except PoolTimeout as exc:
             self._pool.close()
             raise StoreError(
-                503, f"the job store at {_redact(url)} did not answer in {open_timeout_s} s"
+                f"the job store at {_redact(url)} did not answer in {open_timeout_s} s"
             ) from exc
         self.schema_version = self._migrate()
 
