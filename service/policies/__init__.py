@@ -1,7 +1,8 @@
 """Best-arm policies (SPEC §6): see :mod:`.base` for the protocol and ``docs/policies.md``.
 
 Registered API names: ``uniform``, ``successive_elimination``,
-``anytime_elimination``, ``lucb``, ``top_two_thompson``, ``sequential_halving``.
+``anytime_elimination``, ``lucb``, ``lucb_betting``, ``eb_tc``, ``top_two_thompson``,
+``sequential_halving``.
 """
 
 from graspbandit.service.policies.base import (
@@ -20,6 +21,7 @@ from graspbandit.service.policies.bounds import Bound, EmpiricalBernstein, Norma
 from graspbandit.service.policies.elimination import AnytimeElimination, SuccessiveElimination
 from graspbandit.service.policies.halving import SequentialHalving
 from graspbandit.service.policies.lucb import LUCB
+from graspbandit.service.policies.tc import EBTC, LUCBBetting
 from graspbandit.service.policies.top_two import TopTwoThompson
 from graspbandit.service.policies.uniform import Uniform
 
@@ -28,7 +30,9 @@ DEFAULT_POLICY = "top_two_thompson"
 
 __all__ = [
     "DEFAULT_POLICY",
+    "EBTC",
     "LUCB",
+    "LUCBBetting",
     "RECOMMENDATION_RULES",
     "REWARD_SLACK",
     "AnytimeElimination",

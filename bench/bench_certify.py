@@ -1,0 +1,274 @@
+"""Certify sooner (issue #16): interval widths, fixed confidence and fixed budget.
+
+Run from the repository root (CPU time is measured; the host may be shared)::
+
+    nice .venv/bin/python bench/bench_certify.py [--runs 1000] [--lucb-runs 20] [--quick]
+
+Instances are generated zero-inflated arms (:class:`ZeroInflatedArms`), drawn
+from a seeded family nothing was tuned on: K arms, success probability
+U(0.15, 0.42) (58–85 % zero rewards, as on the Fig. 8 objects), quality of a
+success U(0.1, 0.8), Beta concentration 6; E[Q] is exact, so wrong answers are
+judged against the truth, not an estimate.
+
+Writes ``bench/results/certify.md`` and ``bench/results/certify.png``:
+
+* **Widths.** Mean interval width (upper − lower) at n = 10, 100, 1000 pulls of
+  one arm, K = 1000, δ = 0.05: today's anytime empirical Bernstein vs the
+  betting CS; and the CPU cost of one refresh (a batch of 64 rewards).
+* **Fixed confidence.** ε = 10 % relative, δ = 0.05, synchronous batches of
+  64 pulls (and 4 batches of 16 in flight, returned in random order):
+  samples to the certified stop, wrong answers, runs, Clopper–Pearson 95 %
+  upper bound on the error rate.
+* **Fixed budget.** P(ε-good) at budgets of 2 and 10 pulls per arm, without a target.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import beta as beta_dist
+
+from graspbandit.service.policies import make_policy
+from graspbandit.service.policies.betting import BettingCS
+from graspbandit.service.policies.bounds import EmpiricalBernstein
+from graspbandit.service.rewards import ZeroInflatedArms
+
+RESULTS = Path(__file__).resolve().parent / "results"
+B = float(np.sqrt(1.25))
+EPS, DELTA = 0.10, 0.05
+
+
+def instance(K: int, seed: int) -> ZeroInflatedArms:
+    """A generated object: K zero-inflated arms (module docstring)."""
+    rng = np.random.default_rng([seed, K])
+    return ZeroInflatedArms(rng.uniform(0.15, 0.42, K), rng.uniform(0.1, 0.8, K), B, 6.0)
+
+
+def clopper_pearson_upper(k: int, n: int, level: float = 0.95) -> float:
+    """One-sided upper confidence bound on a binomial rate."""
+    return 1.0 if k == n else float(beta_dist.ppf(level, k + 1, n - k))
+
+
+def widths(reps: int = 200) -> dict[str, Any]:
+    arms = ZeroInflatedArms(np.array([0.3]), np.array([0.4]), B, 6.0)  # E[Q] = 0.12, 70 % zeros
+    rng = np.random.default_rng(1)
+    eb = EmpiricalBernstein(1000, B, DELTA)
+    rows = []
+    for n in (10, 100, 1000):
+        w_eb, w_bet = [], []
+        for _ in range(reps):
+            x = arms.pull(np.array([0]), np.array([n]), rng)[0]
+            m2 = float(((x - x.mean()) ** 2).sum())
+            lo, hi = eb.intervals([n], [x.mean()], [m2])
+            w_eb.append(hi[0] - lo[0])
+            cs = BettingCS(1000, B, DELTA)
+            for chunk in np.array_split(x, max(1, n // 16)):  # refreshed every batch
+                cs.add(0, chunk)
+            w_bet.append(cs.upper_[0] - cs.lower_[0])
+        rows.append({"n": n, "eb": float(np.mean(w_eb)), "betting": float(np.mean(w_bet))})
+    cs = BettingCS(1000, B, DELTA)
+    x = arms.pull(np.array([0]), np.array([64 * 200]), rng)[0].reshape(200, 64)
+    t0 = time.process_time()
+    for i in range(200):
+        cs.add(i % 64, x[i])
+    per_batch_one_arm = (time.process_time() - t0) / 200
+    p = make_policy("eb_tc", 1000, B, seed=0, delta=DELTA)
+    acts = np.arange(64)
+    t0 = time.process_time()
+    for i in range(100):
+        p.update_many(acts, list(x[i].reshape(64, 1)))
+    per_batch_64_arms = (time.process_time() - t0) / 100
+    return {
+        "rows": rows,
+        "mean": 0.12,
+        "cpu_ms_64_rewards_one_arm": 1e3 * per_batch_one_arm,
+        "cpu_ms_64_rewards_64_arms": 1e3 * per_batch_64_arms,
+    }
+
+
+def fixed_confidence(args: tuple[str, int, int, int, int, int]) -> dict[str, Any]:
+    """One chunk of runs: samples to the certified stop and whether the answer is ε-good."""
+    policy, K, inst_seed, first, runs, in_flight = args
+    arms = instance(K, inst_seed)
+    mu = arms.means
+    best = float(mu.max())
+    samples, wrong, stopped = [], [], []
+    cap = 3_000 * K
+    cpu0 = time.process_time()
+    for r in range(first, first + runs):
+        rng = np.random.default_rng([r, 99])
+        p = make_policy(policy, K, B, seed=r, delta=DELTA, epsilon_rel=EPS)
+        t = 0
+        pending: list[tuple[np.ndarray, list[np.ndarray]]] = []
+        while t < cap and not p.confidence_reached() and p.num_active > 1:
+            if in_flight:  # 4 batches of 16 out; one returns, in random order, then refill
+                while len(pending) < 4:
+                    acts = p.actions(16)
+                    if acts.size == 0:
+                        break
+                    res = arms.pull(acts[:, 0], acts[:, 1], rng)
+                    pending.append((acts[:, 0], res))
+                    t += int(acts[:, 1].sum())
+                if not pending:
+                    break
+                a, res = pending.pop(int(rng.integers(len(pending))))
+                p.update_many(a, res)
+            else:
+                acts = p.actions(64)
+                res = arms.pull(acts[:, 0], acts[:, 1], rng)
+                p.update_many(acts[:, 0], res)
+                t += int(acts[:, 1].sum())
+        done = p.confidence_reached() or p.num_active == 1
+        stopped.append(done)
+        samples.append(t)
+        wrong.append(bool(done and mu[p.recommendation()] < (1 - EPS) * best))
+    return {
+        "samples": samples,
+        "wrong": wrong,
+        "stopped": stopped,
+        "cpu_s": time.process_time() - cpu0,
+    }
+
+
+def fixed_budget(args: tuple[str, int, int, int, int]) -> dict[str, Any]:
+    policy, K, inst_seed, runs, budget = args
+    arms = instance(K, inst_seed)
+    mu = arms.means
+    best = float(mu.max())
+    good = {0.01: 0, 0.05: 0, 0.10: 0}
+    for r in range(runs):
+        rng = np.random.default_rng([r, 7])
+        p = make_policy(policy, K, B, seed=r, delta=DELTA)
+        t = 0
+        while t < budget and p.num_active > 1:
+            acts = p.actions(min(64, budget - t))
+            if acts.size == 0:
+                break
+            p.update_many(acts[:, 0], arms.pull(acts[:, 0], acts[:, 1], rng))
+            t += int(acts[:, 1].sum())
+        rec = p.recommendation()
+        for e in good:
+            good[e] += bool(mu[rec] >= (1 - e) * best)
+    return {f"{e:g}": good[e] / runs for e in good}
+
+
+def _chunks(policy: str, K: int, inst: int, runs: int, in_flight: int, size: int) -> list:
+    return [(policy, K, inst, s, min(size, runs - s), in_flight) for s in range(0, runs, size)]
+
+
+def _merge(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {k: [] for k in ("samples", "wrong", "stopped")}
+    for p in parts:
+        for k in out:
+            out[k] += p[k]
+    out["cpu_s"] = sum(p["cpu_s"] for p in parts)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=1000, help="runs per new policy and instance")
+    ap.add_argument("--lucb-runs", type=int, default=20, help="runs of today's lucb")
+    ap.add_argument("--arms", type=int, default=300)
+    ap.add_argument("--instances", type=str, default="1,2", help="generated instance seeds")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--budget-runs", type=int, default=200)
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.runs, a.lucb_runs, a.budget_runs, a.arms = 20, 2, 20, 100
+    insts = [int(s) for s in a.instances.split(",")]
+    RESULTS.mkdir(exist_ok=True)
+    out: dict[str, Any] = {"widths": widths(50 if a.quick else 200), "fc": [], "fb": []}
+    jobs = []
+    with ProcessPoolExecutor(a.jobs) as ex:
+        for inst in insts:
+            for pol, runs, fl in (
+                ("lucb", a.lucb_runs, 0),
+                ("lucb_betting", a.runs, 0),
+                ("eb_tc", a.runs, 0),
+                ("eb_tc", max(a.runs // 5, 1), 1),
+            ):
+                futs = [ex.submit(fixed_confidence, c) for c in _chunks(pol, a.arms, inst, runs, fl, 25)]
+                jobs.append(("fc", {"policy": pol, "instance": inst, "in_flight": fl}, futs))
+            for pol in ("eb_tc", "top_two_thompson", "lucb", "uniform"):
+                for per_arm in (2, 10):
+                    fut = ex.submit(fixed_budget, (pol, a.arms, inst, a.budget_runs, per_arm * a.arms))
+                    jobs.append(("fb", {"policy": pol, "instance": inst, "budget": per_arm * a.arms}, [fut]))
+        for kind, key, futs in jobs:
+            res = [f.result() for f in futs]
+            out[kind].append({**key, **(_merge(res) if kind == "fc" else res[0])})
+    out["machine"] = f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared)"
+    out["command"] = " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])])
+    out["arms"] = a.arms
+    (RESULTS / "certify.json").write_text(json.dumps(out))
+    (RESULTS / "certify.md").write_text(report(out))
+    print(report(out))
+    return 0
+
+
+def report(out: dict[str, Any]) -> str:
+    w = out["widths"]
+    lines = [
+        "# Certify sooner (issue #16)",
+        "",
+        f"Command: `{out['command']}`; {out['machine']}. K = {out['arms']} generated arms.",
+        "",
+        f"## Interval width, one arm with E[Q] = {w['mean']} (70 % zeros), K = 1000, δ = 0.05",
+        "",
+        "| n | empirical Bernstein (today) | betting CS | ratio |",
+        "|---|---|---|---|",
+    ]
+    for r in w["rows"]:
+        lines.append(f"| {r['n']} | {r['eb']:.3f} | {r['betting']:.3f} | {r['eb'] / r['betting']:.1f}× |")
+    lines += [
+        "",
+        f"Refresh cost (CPU): {w['cpu_ms_64_rewards_one_arm']:.2f} ms for 64 rewards of one arm, "
+        f"{w['cpu_ms_64_rewards_64_arms']:.2f} ms for a batch of 64 arms × 1 reward (eb_tc update_many).",
+        "",
+        "## Fixed confidence: ε = 10 % relative, δ = 0.05",
+        "",
+        "| instance | policy | pulls in flight | runs | median samples | vs lucb | stopped | wrong | CP 95 % upper |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    base = {
+        r["instance"]: float(np.median(r["samples"])) for r in out["fc"] if r["policy"] == "lucb"
+    }
+    for r in out["fc"]:
+        n, k = len(r["samples"]), int(sum(r["wrong"]))
+        med = float(np.median(r["samples"]))
+        fl = "4×16, random order" if r["in_flight"] else "batches of 64"
+        lines.append(
+            f"| {r['instance']} | `{r['policy']}` | {fl} | {n} | {med:,.0f} | "
+            f"{base[r['instance']] / med:.1f}× | {sum(r['stopped'])}/{n} | {k} | "
+            f"{clopper_pearson_upper(k, n):.4f} |"
+        )
+    lines += [
+        "",
+        "## Fixed budget: P(ε-good) of the recommendation, no target",
+        "",
+        "| instance | budget | policy | ε = 1 % | ε = 5 % | ε = 10 % |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in out["fb"]:
+        lines.append(
+            f"| {r['instance']} | {r['budget']:,} | `{r['policy']}` | {r['0.01']:.2f} | "
+            f"{r['0.05']:.2f} | {r['0.1']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

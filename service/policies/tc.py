@@ -1,0 +1,210 @@
+"""``eb_tc`` (EB-TCε, Jourdan, Degenne & Kaufmann 2023) and ``lucb_betting``, on betting CSs.
+
+Both policies take their intervals from :class:`~.betting.BettingCS` (valid for
+all arms and times, no union over sample counts) instead of the
+empirical-Bernstein :class:`~.bounds.Bound`; :class:`BettingIntervals` is the
+mixin that feeds every reward to the capital processes in arrival order and
+refreshes ``lower_``/``upper_`` from them in both update paths.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from graspbandit.workers.errors import ValidationError
+from graspbandit.service.policies.base import (
+    IntArray,
+    Policy,
+    aggregate,
+    check_float,
+    check_int,
+    register,
+)
+from graspbandit.service.policies.betting import DEFAULT_GRID, BettingCS
+from graspbandit.service.policies.lucb import LUCB
+
+__all__ = ["EBTC", "BettingIntervals", "LUCBBetting"]
+
+
+class BettingIntervals:
+    """Mixin (before a :class:`Policy` in the bases): intervals from betting CSs.
+
+    Parameters
+    ----------
+    grid : int, default=400
+        Grid points of the capital processes (:class:`~.betting.BettingCS`).
+    """
+
+    def __init__(
+        self, num_arms: int, reward_bound: float, *, grid: int = DEFAULT_GRID, **kwargs: Any
+    ) -> None:
+        super().__init__(num_arms, reward_bound, **kwargs)  # type: ignore[call-arg]
+        self.grid = check_int(grid, "policy.grid", 16)
+        self.cs_ = BettingCS(self.num_arms, self.reward_bound, self.delta, self.grid)
+
+    def update(self, arm: int, rewards: ArrayLike) -> None:
+        arm = self._check_arm(arm)
+        r = self._check_rewards(rewards)
+        if r.size:
+            self.cs_.add(arm, r)
+        super().update(arm, r)  # type: ignore[misc]
+
+    def update_many(self, arms: ArrayLike, rewards: Sequence[ArrayLike]) -> None:
+        arms = np.asarray(arms, dtype=np.int64).ravel()
+        if len(rewards) != arms.size:
+            raise ValidationError(
+                "rewards", f"got {len(rewards)} reward arrays for {arms.size} arms"
+            )
+        if arms.size == 0:
+            return
+        if arms.min() < 0 or arms.max() >= self.num_arms:
+            raise ValidationError("arms", f"arm indices must lie in [0, {self.num_arms})")
+        parts = [np.asarray(r, dtype=np.float64).ravel() for r in rewards]
+        flat = self._check_rewards(np.concatenate(parts))  # raises before any state changes
+        parts = np.split(flat, np.cumsum([p.size for p in parts])[:-1])
+        for a, p in zip(arms.tolist(), parts, strict=True):
+            if p.size:
+                self.cs_.add(a, p)
+        super().update_many(arms, parts)  # type: ignore[misc]
+
+    def _refresh_one(self, arm: int) -> None:
+        self.lower_[arm] = self.cs_.lower_[arm]
+        self.upper_[arm] = self.cs_.upper_[arm]
+
+    def _refresh(self, arms: IntArray) -> None:
+        self.lower_[arms] = self.cs_.lower_[arms]
+        self.upper_[arms] = self.cs_.upper_[arms]
+
+    def _extra_state(self) -> dict[str, Any]:
+        st = super()._extra_state()  # type: ignore[misc]
+        st["betting"] = self.cs_.state()
+        return st
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        super()._load_extra_state(state)  # type: ignore[misc]
+        self.cs_.load_state(state["betting"])
+
+
+@register
+class LUCBBetting(BettingIntervals, LUCB):
+    """``lucb`` with betting-CS intervals (isolates the gain of the bound from the rule)."""
+
+    name = "lucb_betting"
+
+
+@register
+class EBTC(BettingIntervals, Policy):
+    """EB-TCε: empirical-best leader, transportation-cost challenger, β-tracking.
+
+    Leader ``l`` = highest mean among pulled active arms. Challenger = the
+    active arm with the smallest Gaussian transportation cost with slack ε,
+
+        TC_j = (μ̂_l − μ̂_j + ε)₊² / (v_l / n_l + v_j / n_j),   v = (b²/4 + m2) / (n + 1),
+
+    on virtual pulls ``n`` (completed + in flight + chosen earlier in the same
+    request, so one request of P pulls spreads over successive challengers);
+    ε is the job's ``epsilon``, or ``epsilon_rel · μ̂_l``, or 0. The leader is
+    pulled when it has been pulled as leader fewer than ``beta`` times the
+    number of times it led (tracking, per leader, as in the paper), else the
+    challenger. Stops when the betting intervals certify the target
+    (``lower_r ≥ max_{j≠r} upper_j − ε``): valid on the 1 − δ event of the
+    CSs, whatever the sampling rule, so no GLR threshold is needed. Arms whose
+    upper bound is below the best lower bound leave the active set.
+
+    Parameters
+    ----------
+    beta : float, default=0.5
+        Target fraction of leader pulls.
+    n_init : int, default=1
+        Pulls per arm before the rule.
+    **kwargs
+        See :class:`BettingIntervals` and :class:`~.base.Policy`.
+    """
+
+    name = "eb_tc"
+
+    def __init__(
+        self,
+        num_arms: int,
+        reward_bound: float,
+        *,
+        beta: float = 0.5,
+        n_init: int = 1,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(num_arms, reward_bound, **kwargs)
+        self.beta = check_float(beta, "policy.beta", 0.0, 1.0, low_open=True, high_open=True)
+        self.n_init = check_int(n_init, "policy.n_init", 1)
+        self.led_ = np.zeros(self.num_arms, dtype=np.int64)  # times each arm was leader
+        self.led_pulls_ = np.zeros(self.num_arms, dtype=np.int64)  # ... and pulled as such
+
+    def _after_update(self, arms: IntArray) -> None:
+        self._eliminate_dominated(arms)
+
+    def _slack(self, leader_mean: float) -> float:
+        if self.epsilon is not None:
+            return self.epsilon
+        if self.epsilon_rel is not None:
+            return self.epsilon_rel * leader_mean
+        return 0.0
+
+    def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
+        act = np.flatnonzero(self.active_)
+        picks: list[IntArray] = []
+        arms, counts = self._initial_pulls(act, max_pulls)
+        if arms.size:
+            max_pulls -= int(counts.sum())
+            picks.append(np.repeat(arms, counts))
+        if max_pulls > 0 and act.size == 1:
+            picks.append(np.full(max_pulls, act[0], dtype=np.int64))
+        elif max_pulls > 0:
+            picks.append(self._top_two(act, max_pulls, picks))
+        if not picks:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        return aggregate(np.concatenate(picks))
+
+    def _top_two(self, act: IntArray, total: int, earlier: list[IntArray]) -> IntArray:
+        n_done = self.pulls_[act]
+        nv = (n_done + self.in_flight_[act]).astype(np.float64)
+        for p in earlier:
+            nv += np.bincount(np.searchsorted(act, p), minlength=act.size)
+        nv = np.maximum(nv, 1.0)
+        mu = self.means_[act]
+        b = self.reward_bound
+        v = (0.25 * b * b + self.m2_[act]) / (n_done + 1.0)
+        h = int(np.argmax(np.where(n_done > 0, mu, -math.inf)))
+        gap = np.maximum(mu[h] - mu + self._slack(float(mu[h])), 0.0)
+        gap2 = gap * gap
+        lead = act[h]
+        out = np.empty(total, dtype=np.int64)
+        w = v / nv
+        for t in range(total):
+            tc = gap2 / (w[h] + w)
+            tc[h] = math.inf
+            c = int(np.argmin(tc))
+            self.led_[lead] += 1
+            if self.led_pulls_[lead] < self.beta * self.led_[lead]:
+                self.led_pulls_[lead] += 1
+                pick = h
+            else:
+                pick = c
+            out[t] = act[pick]
+            nv[pick] += 1.0
+            w[pick] = v[pick] / nv[pick]
+        return out
+
+    def _extra_state(self) -> dict[str, Any]:
+        st = super()._extra_state()
+        st["led"] = self.led_.tolist()
+        st["led_pulls"] = self.led_pulls_.tolist()
+        return st
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        super()._load_extra_state(state)
+        self.led_ = np.asarray(state["led"], dtype=np.int64)
+        self.led_pulls_ = np.asarray(state["led_pulls"], dtype=np.int64)

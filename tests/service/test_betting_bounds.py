@@ -1,0 +1,146 @@
+"""Betting confidence sequences: hand-computed values, grid vs exact root, coverage that can fail."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from graspbandit.service.policies.betting import (
+    TRUNCATION,
+    BettingCS,
+    log_capital,
+    plugin_bets,
+)
+from graspbandit.service.rewards import ZeroInflatedArms
+
+B = float(np.sqrt(1.25))
+
+
+def test_plugin_bets_match_a_hand_computation() -> None:
+    """WSR eq. (26)-(27) written out step by step for x = (0.2, 0, 0.9), log(1/α) = 3."""
+    x = np.array([0.2, 0.0, 0.9])
+    lam, sx, sv = plugin_bets(x, 3.0)
+    # t = 1: σ̂²_0 = 1/4.  μ̂_1 = (0.5 + 0.2)/2 = 0.35, (0.2 - 0.35)² = 0.0225
+    # t = 2: σ̂²_1 = (0.25 + 0.0225)/2.  μ̂_2 = 0.7/3, (0 - 0.7/3)² = 0.0544…
+    # t = 3: σ̂²_2 = (0.25 + 0.0225 + 0.0544…)/3
+    d2 = (0.7 / 3) ** 2
+    expected = [
+        math.sqrt(6.0 / (0.25 * 1 * math.log(2))),
+        math.sqrt(6.0 / ((0.2725 / 2) * 2 * math.log(3))),
+        math.sqrt(6.0 / (((0.2725 + d2) / 3) * 3 * math.log(4))),
+    ]
+    np.testing.assert_allclose(lam, expected, rtol=1e-12)
+    assert lam[0] == pytest.approx(5.8840, abs=1e-4)
+    assert sx == pytest.approx(1.1)
+    d3 = (0.9 - 2.1 / 4) ** 2
+    assert sv == pytest.approx(0.0225 + d2 + d3)
+
+
+def test_log_capital_matches_a_hand_computation() -> None:
+    """Truncated bets: λ⁺ ≤ c/m = 5 and λ⁻ ≤ c/(1 - m) = 0.5/0.9 at m = 0.1."""
+    x = np.array([0.2, 0.0, 0.9])
+    lam, _, _ = plugin_bets(x, 3.0)
+    dp, dm = log_capital(x, lam, np.array([0.1]))
+    lp = np.minimum(lam, 5.0)
+    kp = (1 + lp[0] * 0.1) * (1 - lp[1] * 0.1) * (1 + lp[2] * 0.8)
+    c = 0.5 / 0.9
+    km = (1 - c * 0.1) * (1 + c * 0.1) * (1 - c * 0.8)
+    assert lp[0] == 5.0 and lam[1] < 5.0  # the first bet is truncated, the second is not
+    assert dp[0] == pytest.approx(math.log(kp), rel=1e-12)
+    assert dm[0] == pytest.approx(math.log(km), rel=1e-12)
+
+
+def _exact_root(x: np.ndarray, lam: np.ndarray, thr: float, side: int) -> float:
+    """Boundary of the rejected means of one side, by bisection on the continuous capital."""
+
+    def log_k(m: float) -> float:
+        cap = TRUNCATION / m if side > 0 else TRUNCATION / (1.0 - m)
+        step = np.minimum(lam, cap)
+        return float(np.log1p(side * step * (x - m)).sum())
+
+    lo, hi = 1e-12, 1.0 - 1e-12  # log K⁺ decreases in m; log K⁻ increases
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        rejected = log_k(mid) >= thr
+        if (side > 0) == rejected:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def test_grid_interval_brackets_the_exact_confidence_set() -> None:
+    """The grid's lower (upper) bound lies below (above) the exact root, within one grid step."""
+    rng = np.random.default_rng(3)
+    arms = ZeroInflatedArms(np.array([0.3]), np.array([0.4]), B, 6.0)
+    x = arms.pull(np.array([0]), np.array([400]), rng)[0]
+    cs = BettingCS(10, B, 0.05, grid=400)
+    cs.add(0, x)
+    xs = x / B
+    lam, _, _ = plugin_bets(xs, cs.threshold)
+    lo_exact = _exact_root(xs, lam, cs.threshold, +1) * B
+    hi_exact = _exact_root(xs, lam, cs.threshold, -1) * B
+    assert 0.0 < lo_exact < x.mean() < hi_exact < B
+    step = np.diff(cs.m).max() * B
+    assert lo_exact - step <= cs.lower_[0] <= lo_exact + 1e-12
+    assert hi_exact - 1e-12 <= cs.upper_[0] <= hi_exact + step
+
+
+def test_batches_and_single_rewards_give_the_same_capital() -> None:
+    """Bets are predictable in the arm's own order, however the rewards are grouped."""
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0, B, 50) * (rng.random(50) < 0.4)
+    a, b = BettingCS(3, B, 0.1, grid=64), BettingCS(3, B, 0.1, grid=64)
+    a.add(1, x)
+    for chunk in np.split(x, [1, 7, 8, 30]):
+        b.add(1, chunk)
+    np.testing.assert_allclose(a.log_plus, b.log_plus, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(a.log_minus, b.log_minus, rtol=1e-10, atol=1e-12)
+
+
+def _miss_rate(log_inv_alpha: float, runs: int = 60, K: int = 200, T: int = 300) -> float:
+    """Fraction of runs in which some arm's CS excludes its mean at some time (capital at μ)."""
+    rng = np.random.default_rng(11)
+    success = rng.uniform(0.15, 0.45, K)
+    quality = rng.uniform(0.2, 0.8, K)
+    arms = ZeroInflatedArms(success, quality, B, 6.0)
+    mu = (arms.means / B)[None, :, None]
+    x = np.stack([np.stack(arms.pull(np.arange(K), np.full(K, T), rng)) for _ in range(runs)])
+    x = x / B  # (runs, K, T)
+    lam, _, _ = plugin_bets(x, log_inv_alpha)
+    d = x - mu
+    kp = np.cumsum(np.log1p(np.minimum(lam, TRUNCATION / mu) * d), axis=-1)
+    km = np.cumsum(np.log1p(-np.minimum(lam, TRUNCATION / (1 - mu)) * d), axis=-1)
+    miss = (kp.max(axis=-1) >= log_inv_alpha) | (km.max(axis=-1) >= log_inv_alpha)
+    return float(miss.any(axis=1).mean())
+
+
+DELTA = 0.1
+K_ARMS = 200
+
+
+@pytest.mark.parametrize(
+    "log_inv_alpha",
+    [
+        pytest.param(math.log(2 * K_ARMS / DELTA), id="valid"),
+        pytest.param(
+            math.log(2 / DELTA),
+            id="no-union-over-arms",
+            marks=pytest.mark.xfail(strict=True, reason="weakened bound must miss"),
+        ),
+        pytest.param(
+            math.log(2 * K_ARMS / DELTA) / 4,
+            id="radius-halved",
+            marks=pytest.mark.xfail(strict=True, reason="weakened bound must miss"),
+        ),
+    ],
+)
+def test_betting_cs_covers_every_arm_at_every_time(log_inv_alpha: float) -> None:
+    """60 runs × 200 zero-inflated arms × 300 pulls: some arm's CS misses in ≤ δ of runs.
+
+    The weakened variants (no union over the 200 arms; the threshold cut to a
+    quarter, which halves the width ∝ sqrt(log 1/α)) must fail it.
+    """
+    assert _miss_rate(log_inv_alpha) <= DELTA
