@@ -179,38 +179,50 @@ def _merge(parts: list[dict[str, Any]]) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--runs", type=int, default=1000, help="runs per new policy and instance")
-    ap.add_argument("--lucb-runs", type=int, default=20, help="runs of today's lucb")
+    ap.add_argument("--runs", type=int, default=10, help="runs per new policy, main instance")
+    ap.add_argument("--lucb-runs", type=int, default=3, help="runs of today's lucb")
     ap.add_argument("--arms", type=int, default=300)
-    ap.add_argument("--instances", type=str, default="1,2", help="generated instance seeds")
+    ap.add_argument("--instances", type=str, default="1", help="generated instance seeds")
+    ap.add_argument("--err-arms", type=int, default=10, help="arms of the error-rate instance")
+    ap.add_argument("--err-runs", type=int, default=1000, help="runs on the error-rate instance")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--budget-runs", type=int, default=200)
+    ap.add_argument("--budget-runs", type=int, default=50)
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     if a.quick:
-        a.runs, a.lucb_runs, a.budget_runs, a.arms = 20, 2, 20, 100
+        a.runs, a.lucb_runs, a.budget_runs, a.arms, a.err_runs = 2, 1, 5, 50, 20
     insts = [int(s) for s in a.instances.split(",")]
     RESULTS.mkdir(exist_ok=True)
     out: dict[str, Any] = {"widths": widths(50 if a.quick else 200), "fc": [], "fb": []}
     jobs = []
     with ProcessPoolExecutor(a.jobs) as ex:
+        plan = [
+            (K, inst, pol, runs, fl)
+            for inst in insts
+            for K, pol, runs, fl in (
+                (a.arms, "lucb", a.lucb_runs, 0),
+                (a.arms, "lucb_betting", a.runs, 0),
+                (a.arms, "eb_tc", a.runs, 0),
+                (a.arms, "eb_tc", a.runs, 1),
+            )
+        ]
+        plan += [(a.err_arms, insts[0], pol, a.err_runs, 0) for pol in ("lucb_betting", "eb_tc")]
+        for K, inst, pol, runs, fl in plan:
+            futs = [ex.submit(fixed_confidence, c) for c in _chunks(pol, K, inst, runs, fl, 50)]
+            key = {"policy": pol, "instance": inst, "arms": K, "in_flight": fl}
+            jobs.append(("fc", key, futs))
         for inst in insts:
-            for pol, runs, fl in (
-                ("lucb", a.lucb_runs, 0),
-                ("lucb_betting", a.runs, 0),
-                ("eb_tc", a.runs, 0),
-                ("eb_tc", max(a.runs // 5, 1), 1),
-            ):
-                futs = [ex.submit(fixed_confidence, c) for c in _chunks(pol, a.arms, inst, runs, fl, 25)]
-                jobs.append(("fc", {"policy": pol, "instance": inst, "in_flight": fl}, futs))
             for pol in ("eb_tc", "top_two_thompson", "lucb", "uniform"):
                 for per_arm in (2, 10):
-                    fut = ex.submit(fixed_budget, (pol, a.arms, inst, a.budget_runs, per_arm * a.arms))
-                    jobs.append(("fb", {"policy": pol, "instance": inst, "budget": per_arm * a.arms}, [fut]))
+                    args = (pol, a.arms, inst, a.budget_runs, per_arm * a.arms)
+                    key = {"policy": pol, "instance": inst, "budget": per_arm * a.arms}
+                    jobs.append(("fb", key, [ex.submit(fixed_budget, args)]))
         for kind, key, futs in jobs:
             res = [f.result() for f in futs]
             out[kind].append({**key, **(_merge(res) if kind == "fc" else res[0])})
-    out["machine"] = f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared)"
+    out["machine"] = (
+        f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores (shared with other jobs)"
+    )
     out["command"] = " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])])
     out["arms"] = a.arms
     (RESULTS / "certify.json").write_text(json.dumps(out))
@@ -232,27 +244,35 @@ def report(out: dict[str, Any]) -> str:
         "|---|---|---|---|",
     ]
     for r in w["rows"]:
-        lines.append(f"| {r['n']} | {r['eb']:.3f} | {r['betting']:.3f} | {r['eb'] / r['betting']:.1f}× |")
+        lines.append(
+            f"| {r['n']} | {r['eb']:.3f} | {r['betting']:.3f} | {r['eb'] / r['betting']:.1f}× |"
+        )
     lines += [
         "",
         f"Refresh cost (CPU): {w['cpu_ms_64_rewards_one_arm']:.2f} ms for 64 rewards of one arm, "
-        f"{w['cpu_ms_64_rewards_64_arms']:.2f} ms for a batch of 64 arms × 1 reward (eb_tc update_many).",
+        f"{w['cpu_ms_64_rewards_64_arms']:.2f} ms for a batch of 64 arms × 1 reward "
+        "(eb_tc update_many).",
         "",
         "## Fixed confidence: ε = 10 % relative, δ = 0.05",
         "",
-        "| instance | policy | pulls in flight | runs | median samples | vs lucb | stopped | wrong | CP 95 % upper |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| instance | K | policy | pulls in flight | runs | median samples | vs lucb | stopped "
+        "| wrong | CP 95 % upper |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     base = {
-        r["instance"]: float(np.median(r["samples"])) for r in out["fc"] if r["policy"] == "lucb"
+        (r["instance"], r["arms"]): float(np.median(r["samples"]))
+        for r in out["fc"]
+        if r["policy"] == "lucb"
     }
     for r in out["fc"]:
         n, k = len(r["samples"]), int(sum(r["wrong"]))
         med = float(np.median(r["samples"]))
         fl = "4×16, random order" if r["in_flight"] else "batches of 64"
+        ref = base.get((r["instance"], r["arms"]))
+        ratio = f"{ref / med:.1f}×" if ref else "–"
         lines.append(
-            f"| {r['instance']} | `{r['policy']}` | {fl} | {n} | {med:,.0f} | "
-            f"{base[r['instance']] / med:.1f}× | {sum(r['stopped'])}/{n} | {k} | "
+            f"| {r['instance']} | {r['arms']} | `{r['policy']}` | {fl} | {n} | {med:,.0f} | "
+            f"{ratio} | {sum(r['stopped'])}/{n} | {k} | "
             f"{clopper_pearson_upper(k, n):.4f} |"
         )
     lines += [

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from graspbandit.workers.errors import ValidationError
 from graspbandit.service.policies.base import (
     IntArray,
     Policy,
@@ -27,6 +26,7 @@ from graspbandit.service.policies.base import (
 )
 from graspbandit.service.policies.betting import DEFAULT_GRID, BettingCS
 from graspbandit.service.policies.lucb import LUCB
+from graspbandit.workers.errors import ValidationError
 
 __all__ = ["EBTC", "BettingIntervals", "LUCBBetting"]
 
@@ -103,8 +103,10 @@ class EBTC(BettingIntervals, Policy):
 
     Leader ``l`` = highest mean among pulled active arms. Challenger = the
     active arm with the smallest Gaussian transportation cost with slack ε,
+    taken optimistically (upper bound ``U_j`` for the challenger's mean; ties
+    at 0 go to the fewest virtual pulls),
 
-        TC_j = (μ̂_l − μ̂_j + ε)₊² / (v_l / n_l + v_j / n_j),   v = (b²/4 + m2) / (n + 1),
+        TC_j = (μ̂_l + ε − U_j)₊² / (v_l / n_l + v_j / n_j),   v = (b²/4 + m2) / (n + 1),
 
     on virtual pulls ``n`` (completed + in flight + chosen earlier in the same
     request, so one request of P pulls spreads over successive challengers);
@@ -178,7 +180,10 @@ class EBTC(BettingIntervals, Policy):
         b = self.reward_bound
         v = (0.25 * b * b + self.m2_[act]) / (n_done + 1.0)
         h = int(np.argmax(np.where(n_done > 0, mu, -math.inf)))
-        gap = np.maximum(mu[h] - mu + self._slack(float(mu[h])), 0.0)
+        # Optimistic challenger: an arm's upper bound stands in for its mean, so an
+        # arm whose first pulls were all zero, but whose interval still blocks the
+        # certificate, is not starved (with empirical means it never would be pulled).
+        gap = np.maximum(mu[h] + self._slack(float(mu[h])) - self.upper_[act], 0.0)
         gap2 = gap * gap
         lead = act[h]
         out = np.empty(total, dtype=np.int64)
@@ -187,6 +192,9 @@ class EBTC(BettingIntervals, Policy):
             tc = gap2 / (w[h] + w)
             tc[h] = math.inf
             c = int(np.argmin(tc))
+            if tc[c] == 0.0:  # several blocking arms: the least pulled (virtually) first
+                zero = np.flatnonzero(tc == 0.0)
+                c = int(zero[np.argmin(nv[zero])])
             self.led_[lead] += 1
             if self.led_pulls_[lead] < self.beta * self.led_[lead]:
                 self.led_pulls_[lead] += 1

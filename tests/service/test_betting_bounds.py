@@ -1,4 +1,5 @@
-"""Betting confidence sequences: hand-computed values, grid vs exact root, coverage that can fail."""
+"""Betting confidence sequences: hand-computed values, grid vs exact root, coverage that fails
+when the bound is weakened."""
 
 from __future__ import annotations
 
@@ -32,9 +33,9 @@ def test_plugin_bets_match_a_hand_computation() -> None:
         math.sqrt(6.0 / (((0.2725 + d2) / 3) * 3 * math.log(4))),
     ]
     np.testing.assert_allclose(lam, expected, rtol=1e-12)
-    assert lam[0] == pytest.approx(5.8840, abs=1e-4)
+    assert lam[0] == pytest.approx(5.88427, abs=1e-5)  # sqrt(6 / (0.25 ln 2))
     assert sx == pytest.approx(1.1)
-    d3 = (0.9 - 2.1 / 4) ** 2
+    d3 = (0.9 - 1.6 / 4) ** 2  # μ̂_3 = (0.5 + 1.1)/4
     assert sv == pytest.approx(0.0225 + d2 + d3)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -90,3 +92,63 @@ def test_anytime_bounds_cover_all_arms_at_all_times_normal_bounds_do_not() -> No
     normal_miss = np.any((nlo > mu) | (nhi < mu), axis=(1, 2))
     assert anytime_miss.mean() <= delta
     assert normal_miss.mean() > 0.9
+
+
+class _Scaled(EmpiricalBernstein):
+    """A deliberately weakened bound: the radius times ``factor``."""
+
+    def __init__(self, num_arms: int, factor: float) -> None:
+        super().__init__(num_arms, B, 0.1)
+        self.factor = factor
+
+    def radius(self, counts, variance):  # type: ignore[no-untyped-def]
+        return self.factor * super().radius(counts, variance)
+
+
+def _eb_miss_rate(bound: EmpiricalBernstein, runs: int = 60, K: int = 200, T: int = 300) -> float:
+    """Fraction of runs where some arm's interval misses its mean at some count ≤ T."""
+    rng = np.random.default_rng(5)
+    arms = ZeroInflatedArms(rng.uniform(0.15, 0.45, K), rng.uniform(0.2, 0.8, K), B, 6.0)
+    x = np.stack([np.stack(arms.pull(np.arange(K), np.full(K, T), rng)) for _ in range(runs)])
+    n, mean, m2 = _running_stats(x)
+    lo, hi = bound.intervals(n, mean, m2)
+    mu = arms.means[None, :, None]
+    return float(np.any((lo > mu) | (hi < mu), axis=(1, 2)).mean())
+
+
+@pytest.mark.parametrize(
+    "bound",
+    [
+        pytest.param(EmpiricalBernstein(200, B, 0.1), id="valid"),
+        pytest.param(
+            _Scaled(200, 0.2),
+            id="radius-0.2x",
+            marks=pytest.mark.xfail(strict=True, reason="weakened bound must miss"),
+        ),
+        pytest.param(
+            _Scaled(1, 0.3),
+            id="radius-0.3x-no-union-over-arms",
+            marks=pytest.mark.xfail(strict=True, reason="weakened bound must miss"),
+        ),
+    ],
+)
+def test_empirical_bernstein_coverage_test_can_fail(bound) -> None:
+    """60 runs × 200 zero-inflated arms × 300 counts: misses in ≤ δ = 0.1 of runs.
+
+    The empirical-Bernstein radius is more than twice what coverage needs here
+    (0.3× with the union over arms still never missed in 30 runs), so a halved
+    radius cannot be caught by coverage; the weakened variants that are caught
+    are 0.2×, and 0.3× without the union over arms. The hand-computed value
+    test below catches any change of the constants.
+    """
+    assert _eb_miss_rate(bound) <= 0.1
+
+
+def test_empirical_bernstein_radius_hand_computed() -> None:
+    """n = 10, V = 0.04, K = 100, δ = 0.05, s = 1.1, b = 1.118034:
+    ζ(1.1) = 10.58444846, L = ln(4·100·10.58444846·9^1.1 / 0.05) = 13.7635,
+    radius = sqrt(2·0.04·L/10) + 7·b·L/27 = 0.33183 + 3.98950 = 4.32133"""
+    r = EmpiricalBernstein(100, B, 0.05, 1.1).radius_one(10.0, 0.04)
+    L = math.log(4 * 100 * 10.58444846 * 9**1.1 / 0.05)
+    assert L == pytest.approx(13.7635, abs=1e-4)
+    assert r == pytest.approx(4.32133, abs=1e-5)
