@@ -31,8 +31,8 @@ from graspbandit.workers.errors import ValidationError
 __all__ = ["EBTC", "BettingIntervals", "LUCBBetting"]
 
 
-class BettingIntervals:
-    """Mixin (before a :class:`Policy` in the bases): intervals from betting CSs.
+class BettingIntervals(Policy):
+    """Abstract base (first in the bases, before another policy): intervals from betting CSs.
 
     Parameters
     ----------
@@ -43,7 +43,7 @@ class BettingIntervals:
     def __init__(
         self, num_arms: int, reward_bound: float, *, grid: int = DEFAULT_GRID, **kwargs: Any
     ) -> None:
-        super().__init__(num_arms, reward_bound, **kwargs)  # type: ignore[call-arg]
+        super().__init__(num_arms, reward_bound, **kwargs)
         self.grid = check_int(grid, "policy.grid", 16)
         self.cs_ = BettingCS(self.num_arms, self.reward_bound, self.delta, self.grid)
 
@@ -52,7 +52,7 @@ class BettingIntervals:
         r = self._check_rewards(rewards)
         if r.size:
             self.cs_.add(arm, r)
-        super().update(arm, r)  # type: ignore[misc]
+        super().update(arm, r)
 
     def update_many(self, arms: ArrayLike, rewards: Sequence[ArrayLike]) -> None:
         arms = np.asarray(arms, dtype=np.int64).ravel()
@@ -70,7 +70,7 @@ class BettingIntervals:
         for a, p in zip(arms.tolist(), parts, strict=True):
             if p.size:
                 self.cs_.add(a, p)
-        super().update_many(arms, parts)  # type: ignore[misc]
+        super().update_many(arms, parts)
 
     def _refresh_one(self, arm: int) -> None:
         self.lower_[arm] = self.cs_.lower_[arm]
@@ -81,12 +81,12 @@ class BettingIntervals:
         self.upper_[arms] = self.cs_.upper_[arms]
 
     def _extra_state(self) -> dict[str, Any]:
-        st = super()._extra_state()  # type: ignore[misc]
+        st = super()._extra_state()
         st["betting"] = self.cs_.state()
         return st
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
-        super()._load_extra_state(state)  # type: ignore[misc]
+        super()._load_extra_state(state)
         self.cs_.load_state(state["betting"])
 
 
@@ -98,7 +98,7 @@ class LUCBBetting(BettingIntervals, LUCB):
 
 
 @register
-class EBTC(BettingIntervals, Policy):
+class EBTC(BettingIntervals):
     """EB-TCε: empirical-best leader, transportation-cost challenger, β-tracking.
 
     Leader ``l`` = highest mean among pulled active arms. Challenger = the

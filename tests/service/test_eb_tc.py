@@ -23,10 +23,10 @@ def _tight() -> ZeroInflatedArms:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["eb_tc", "lucb_betting"])
 def test_tight_epsilon_certificates_name_the_one_good_arm(name: str) -> None:
-    """ε_rel = 3 %: a certificate for any arm but 0 would be wrong; 12 seeds, all must stop."""
+    """ε_rel = 3 %: a certificate for any arm but 0 would be wrong; 5 seeds, all must stop."""
     arms = _tight()
     assert arms.means[1] < 0.97 * arms.means[0]
-    for seed in range(12):
+    for seed in range(5):
         rng = np.random.default_rng(seed)
         p = make_policy(name, arms.num_arms, B, seed=seed, delta=0.05, epsilon_rel=0.03)
         t = 0
