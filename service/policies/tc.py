@@ -19,13 +19,13 @@ from numpy.typing import ArrayLike
 from graspbandit.service.policies.base import (
     IntArray,
     Policy,
-    aggregate,
     check_float,
     check_int,
     register,
 )
 from graspbandit.service.policies.betting import DEFAULT_GRID, BettingCS
 from graspbandit.service.policies.lucb import LUCB
+from graspbandit.service.policies.stats import aggregate
 from graspbandit.workers.errors import ValidationError
 
 __all__ = ["EBTC", "BettingIntervals", "LUCBBetting"]
@@ -156,7 +156,9 @@ class EBTC(BettingIntervals):
         return 0.0
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        act = np.flatnonzero(self.active_)
+        act = self._pullable()  # active and available (arms still in set-up are not)
+        if act.size == 0:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
         picks: list[IntArray] = []
         arms, counts = self._initial_pulls(act, max_pulls)
         if arms.size:
