@@ -31,7 +31,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import hashlib
 import logging
 import secrets
 import time
@@ -52,11 +51,12 @@ from graspbandit.service.coordinator import (
     StopReason,
     make_job_policy,
 )
+from graspbandit.service.evaluators import EvaluatorCache
 from graspbandit.service.faults import JobConflict, NotFound, ServiceFault
 from graspbandit.service.metrics import Metrics
 from graspbandit.service.sampling import Sampler, SamplerError
 from graspbandit.service.settings import Settings
-from graspbandit.service.shapes import FittedShape, ShapeService
+from graspbandit.service.shapes import ShapeService
 from graspbandit.service.store import (
     ACTIVE_STATUSES,
     STORE_ERRORS,
@@ -67,21 +67,13 @@ from graspbandit.service.store import (
 )
 from graspbandit.service.views import answer_fields, arms_table
 from graspbandit.workers.errors import GraspBanditError
-from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
+from graspbandit.workers.evaluator import validate_plans
 
 __all__ = ["JobManager", "LiveJob"]
 
 log = logging.getLogger(__name__)
 
 _STATUS_OF_STOP = {StopReason.CANCELLED: JobStatus.CANCELLED, StopReason.FAILED: JobStatus.FAILED}
-
-
-def _plans_digest(plans: list[np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for p in plans:
-        h.update(np.int64(p.shape[0]).tobytes())
-        h.update(np.ascontiguousarray(p, dtype=np.float64).tobytes())
-    return h.hexdigest()
 
 
 @dataclass
@@ -166,9 +158,7 @@ class JobManager:
         self._writes: set[asyncio.Future[None]] = set()
         self._reserved: collections.Counter[str] = collections.Counter()
         self._reserving: list[float] = []  # deadlines of the rows being written
-        self._evaluators: collections.OrderedDict[tuple[Any, ...], GraspEvaluator] = (
-            collections.OrderedDict()
-        )
+        self._evaluators = EvaluatorCache(settings.evaluator_cache_size)
         metrics.jobs_running.set_function(lambda: self._count(JobStatus.RUNNING))
         metrics.jobs_queued.set_function(lambda: self._count(JobStatus.QUEUED))
         metrics.expected_wait.set_function(self.expected_wait_s)
@@ -406,7 +396,7 @@ class JobManager:
             update["plans"] = [p.tolist() for p in plans]
         await self._set(live, wait=False, **update)
         # Cheap (no line set-up happens here): on the loop, not behind numpy work in a pool.
-        evaluator = self._evaluator(fitted, plans, body, com, rho)
+        evaluator = self._evaluators.get(fitted, plans, body, com, rho)
         live.sampler = self.backend.sampler(
             evaluator,
             job_id=row.id,
@@ -435,46 +425,6 @@ class JobManager:
         # The deadline counts from the request's arrival: the queue and the fit are spent.
         spent = 0.0 if live.arrived is None else time.monotonic() - live.arrived
         return Coordinator(policy, sampler, config, elapsed_s=spent)
-
-    def _evaluator(
-        self,
-        fitted: FittedShape,
-        plans: list[np.ndarray],
-        body: JobCreate,
-        com: np.ndarray,
-        rho: float,
-    ) -> GraspEvaluator:
-        """The arms of a job; an identical grasp set on the same shape reuses its line cache."""
-        friction, perturbation = admission.resolve_uncertainty(body)
-        key = (
-            fitted.id,
-            _plans_digest(plans),
-            body.line_points,
-            body.setup,
-            friction,
-            perturbation,
-            tuple(float(c) for c in com),
-            float(rho),
-        )
-        hit = self._evaluators.get(key)
-        if hit is not None:
-            self._evaluators.move_to_end(key)
-            return hit
-        ev = GraspEvaluator(
-            fitted.gpis,
-            plans,
-            friction=friction,
-            perturbation=perturbation,
-            line_points=body.line_points,
-            center_of_mass=com,
-            torque_scale=rho,
-            setup=body.setup,
-        )
-        if self.settings.evaluator_cache_size > 0:
-            self._evaluators[key] = ev
-            while len(self._evaluators) > self.settings.evaluator_cache_size:
-                self._evaluators.popitem(last=False)
-        return ev
 
     async def _checkpoints(self, live: LiveJob, coord: Coordinator) -> None:
         """Write the latest snapshot and checkpoint every ``checkpoint_interval_s``."""

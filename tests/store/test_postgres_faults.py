@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 from pgserver import PgServer, pg_missing
 
-from graspbandit.service.store import JobRow, StoreError, store_unavailable
+from graspbandit.service.errors import store_unavailable
+from graspbandit.service.store import JobRow, StoreError
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -71,7 +72,7 @@ def test_a_store_that_cannot_reach_its_database_fails_to_open_clearly() -> None:
 
     with pytest.raises(StoreError, match="did not answer") as err:
         PostgresStore("postgresql://u:secret@127.0.0.1:9/none", open_timeout_s=1.0)
-    assert err.value.status == 503 and "secret" not in str(err.value)
+    assert store_unavailable(err.value)[0] == 503 and "secret" not in str(err.value)
 
 
 @contextlib.contextmanager
@@ -104,7 +105,8 @@ def test_a_full_disk_answers_507_and_keeps_what_was_written(own_pg: PgServer) ->
                 store.create_job(
                     _job(i, snapshot={"pad": os.urandom(100_000).hex() + pad[: i % 7]})
                 )
-        assert err.value.status == 507 and "full" in err.value.message
+        assert err.value.full and "full" in err.value.message
+        assert store_unavailable(err.value)[0] == 507
         assert store.get_job("job_0") is not None  # what was written is still there
         assert store.find_idempotent("o", "k0", "h0").id == "job_0"
         store.close()
