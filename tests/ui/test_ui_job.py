@@ -135,11 +135,21 @@ def test_a_finished_job_opens_on_its_final_answer(
 ) -> None:
     with open_server.client() as c:
         out = c.plan(
-            shape=open_shape, grasps=grasps_for(open_shape, 10, 1), budget={"samples": 500}
+            shape=open_shape,
+            grasps=grasps_for(open_shape, 10, 1),
+            budget={"samples": 500},
+            friction={"low": 0.3, "high": 0.7},
+            pose_uncertainty={"translation_std": 0.002, "rotation_std": 0.05},
+            perturbation_draws=4,
         )
     assert out.status == "done" and out.best is not None
     tab.page.goto(f"{open_server.url}/ui/jobs/{out.id}")
     tab.page.wait_for_selector("body[data-state=final]")
+    # The job's uncertainty beyond shape and its set-up route, from its resolved settings.
+    assert tab.page.text_content("#job-setup") == out.settings["setup"]
+    assert tab.page.text_content("#job-uncertainty") == (
+        "friction U[0.3, 0.7]; pose σ 2.0 mm, 2.9°; 4 perturbed copies per grasp"
+    )
     assert int(tab.page.get_attribute("#final-best-index", "data-index") or -1) == out.best.index
     assert tab.page.text_content("#final-stop") == out.stop_reason
     tab.page.wait_for_function("() => document.querySelectorAll('#grasps g.grasp').length === 10")

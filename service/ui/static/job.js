@@ -12,6 +12,25 @@
 
   const pfcOf = (arm) => (arm && arm.p_force_closure !== undefined ? arm.p_force_closure : null);
 
+  // What a job treats as uncertain besides the shape: its resolved settings (SPEC §3).
+  const mm = (m) => `${(1000 * m).toFixed(1)} mm`;
+  const deg = (r) => `${(180 * r / Math.PI).toFixed(1)}°`;
+  function frictionText(f) {
+    if (typeof f === "number") return `friction ${f} (fixed)`;
+    if (!f) return "friction –";
+    if (f.kind === "uniform") return `friction U[${f.low}, ${f.high}]`;
+    return `friction N(${f.mean}, ${f.std}) on [${f.low}, ${f.max}]`;
+  }
+  function uncertaintyText(s) {
+    if (!s) return "–";
+    const parts = [frictionText(s.friction)];
+    const p = s.pose_uncertainty, f = s.finger_noise;
+    if (p) parts.push(`pose σ ${mm(p.translation_std)}, ${deg(p.rotation_std)}`);
+    if (f) parts.push(`fingers σ ${mm(f.lateral_std)} lateral, ${mm(f.approach_std)} approach`);
+    if (p || f) parts.push(`${s.perturbation_draws} perturbed copies per grasp`);
+    return parts.join("; ");
+  }
+
   function renderHeader(j) {
     $("#job-id").textContent = j.id;
     $("#job-status").replaceChildren(GB.statusBadge(j.status));
@@ -21,6 +40,8 @@
     $("#job-elapsed").textContent = fmt.s(j.elapsed_s);
     $("#job-active").textContent = j.active === null || j.active === undefined ? "–" : j.active;
     $("#job-policy").textContent = (j.settings && j.settings.policy) || "–";
+    $("#job-setup").textContent = (j.settings && j.settings.setup) || "–";
+    $("#job-uncertainty").textContent = uncertaintyText(j.settings);
     $("#job-shape").replaceChildren(GB.shapeLink(j.shape_id));
     const running = TERMINAL.includes(j.status) ? "–" : "– (still running)";
     $("#job-stop").textContent = j.stop_reason || running;
