@@ -357,18 +357,11 @@ def load_backend(settings: Settings) -> SamplerBackend:
 
 
 class CountingSampler(SamplerWrapper):
-    """Counts each completed batch's pulls into the metrics; ``overlap=False`` hides the
-    inner sampler's ``prepare`` (arms then build in their pulls, and a seeded job's
-    pulls do not depend on when which arm was built)."""
+    """Counts each completed batch's pulls into the metrics."""
 
-    def __init__(self, inner: Sampler, metrics: Metrics, *, overlap: bool = True) -> None:
+    def __init__(self, inner: Sampler, metrics: Metrics) -> None:
         super().__init__(inner)
         self.metrics = metrics
-        self.overlap = overlap
-
-    @property
-    def prepare(self) -> Any:
-        return super().prepare if self.overlap else None
 
     async def sample(
         self, arms: Any, counts: Any, seed: np.random.SeedSequence

@@ -20,9 +20,10 @@ Batch ``i`` is always sampled with ``batch_seed(job_seed, i)``, so a retried
 batch returns the same rewards, and a job resumed from :meth:`Coordinator.checkpoint`
 re-dispatches its unfinished batches with their original seeds.
 
-A sampler with a ``prepare(order, ready)`` coroutine (the local backend, the
-Ray pool) builds its arms' line distributions while the job samples: the
-coordinator sends pulls only for the arms built so far and parks the others'
+With ``JobConfig.overlap_setup``, a sampler with a ``prepare(order, ready)``
+coroutine (the local backend, the Ray pool) builds its arms' line distributions
+while the job samples: the coordinator sends pulls only for the arms built so
+far and parks the others'
 (:mod:`~graspbandit.service.availability`).
 
 Subscribers (:meth:`Coordinator.subscribe`) receive :class:`Answer` objects —
@@ -123,6 +124,11 @@ class JobConfig:
         Least time between published answers (default 0.1 s).
     top_k : int
         Arms listed in each answer (default 5).
+    overlap_setup : bool
+        Build the arms while sampling (default False): with a sampler that has
+        ``prepare``, pulls go only to arms already built. The service sets it for
+        jobs with a deadline; without it a seeded job repeats exactly on any
+        sampler.
     """
 
     seed: int = 0
@@ -136,6 +142,7 @@ class JobConfig:
     max_retries: int = 2
     snapshot_interval_s: float = 0.1
     top_k: int = 5
+    overlap_setup: bool = False
 
     def __post_init__(self) -> None:
         def positive_int(name: str, minimum: int) -> None:
@@ -391,7 +398,8 @@ class Coordinator:
         reason: StopReason | None = None
         error: SamplerError | None = None
         try:
-            self.setup.start(self.sampler, self.policy)
+            if self.config.overlap_setup:
+                self.setup.start(self.sampler, self.policy)
             self._publish(force=True)
             while True:
                 reason = self._stop_reason()

@@ -403,10 +403,7 @@ class JobManager:
             shared=self.settings.evaluator_cache_size > 0,
             deadline_s=live.deadline_s,
         )
-        # Set-up overlaps sampling for a job that asked for a deadline (the robot's call);
-        # without one, arms build in their pulls and a seeded job is reproducible.
-        overlap = body.budget.deadline_s is not None
-        sampler = CountingSampler(live.sampler, self.metrics, overlap=overlap)
+        sampler = CountingSampler(live.sampler, self.metrics)
         s = row.settings
         config = JobConfig(
             seed=body.seed,
@@ -417,6 +414,9 @@ class JobManager:
             max_in_flight=s["max_in_flight"],
             snapshot_interval_s=self.settings.snapshot_interval_s,
             top_k=body.top_k,
+            # Set-up overlaps sampling for a job that asked for a deadline (the robot's
+            # call); without one, arms build in their pulls and a seeded job repeats.
+            overlap_setup=body.budget.deadline_s is not None,
         )
         if row.checkpoint:
             return Coordinator.from_checkpoint(row.checkpoint, sampler, config)

@@ -48,7 +48,7 @@ async def test_a_coordinator_samples_while_the_actors_build(
     pool: SamplerPool, evaluator: GraspEvaluator
 ) -> None:
     spec = JobSpec.from_evaluator(evaluator, block_arms=3, piece_samples=4096)  # 16 blocks
-    config = JobConfig(seed=2, budget=20_000, batch_size=1024, max_in_flight=2)
+    config = JobConfig(seed=2, budget=20_000, batch_size=1024, max_in_flight=2, overlap_setup=True)
     with pool.open_job(spec) as sampler:
         policy = make_job_policy("uniform", sampler, config)
         coord = Coordinator(policy, sampler, config)

@@ -59,7 +59,7 @@ def arms40() -> ZeroInflatedArms:
 def job(sampler, policy: str = "top_two_thompson", interface: bool = True, **cfg) -> Coordinator:
     """A job; ``interface=False``: a policy without ``withhold``/``make_available`` (an older
     or third-party one), whose pulls of arms not built yet the coordinator parks."""
-    config = JobConfig(seed=5, batch_size=32, max_in_flight=3, **cfg)
+    config = JobConfig(seed=5, batch_size=32, max_in_flight=3, overlap_setup=True, **cfg)
     p = make_job_policy(policy, sampler, config)
     if not interface:
         p.withhold = p.make_available = None  # type: ignore[assignment,method-assign]
@@ -113,7 +113,7 @@ async def test_a_deadline_shorter_than_the_setup_answers_from_the_ready_arms(
 
 async def test_a_resumed_job_sends_its_parked_pulls_and_spends_the_budget_exactly(arms40) -> None:
     s = StagedSampler(LocalSampler(arms40), chunk=4, step=0.05)
-    config = JobConfig(seed=5, batch_size=32, max_in_flight=3, budget=3000)
+    config = JobConfig(seed=5, batch_size=32, max_in_flight=3, budget=3000, overlap_setup=True)
     policy = make_job_policy("uniform", s, config)
     policy.withhold = policy.make_available = None  # parks: the checkpoint holds parked pulls
     coord = Coordinator(policy, s, config)
@@ -142,7 +142,7 @@ async def test_a_failed_setup_leaves_the_arms_to_their_pulls(arms40) -> None:
 
 async def test_time_spent_before_the_coordinator_counts_against_the_deadline(arms40) -> None:
     s = StagedSampler(LocalSampler(arms40), chunk=40, step=0.0)
-    config = JobConfig(seed=5, batch_size=32, deadline_s=1.0)
+    config = JobConfig(seed=5, batch_size=32, deadline_s=1.0, overlap_setup=True)
     policy = make_job_policy("uniform", s, config)
     coord = Coordinator(policy, s, config, elapsed_s=1.25)  # a fit that took longer
     final = await coord.run()
@@ -153,7 +153,7 @@ async def test_time_spent_before_the_coordinator_counts_against_the_deadline(arm
 
 async def test_the_setup_follows_the_policys_order(arms40) -> None:
     s = StagedSampler(LocalSampler(arms40), chunk=5, step=0.01)
-    config = JobConfig(seed=1, batch_size=16, budget=400)
+    config = JobConfig(seed=1, batch_size=16, budget=400, overlap_setup=True)
     policy = make_job_policy("uniform", s, config)
     order = np.arange(40)[::-1].copy()
     told: list[np.ndarray] = []

@@ -47,7 +47,7 @@ async def test_local_setup_overlaps_sampling_and_rewards_match_a_built_evaluator
     try:
         ev = evaluator(ellipse_gpis, 60)
         sampler = Recording(backend.sampler(ev, job_id="j", shared=True))
-        config = JobConfig(seed=9, batch_size=64, max_in_flight=2, budget=1500)
+        config = JobConfig(seed=9, batch_size=64, max_in_flight=2, budget=1500, overlap_setup=True)
         policy = make_job_policy("uniform", sampler, config)
         coord = Coordinator(policy, sampler, config)
         final = await coord.run()
