@@ -532,7 +532,8 @@ class JobManager:
             live = self.live.get(job_id)
             if live is not None:
                 await live.done.wait()
-                return
+            # Stopped here, but its final row may not be stored (the store was down): the
+            # answer is what the store says, so follow it until the row is final.
             row = await self.db(self.store.get_job, job_id, light=True)
             if row is None or row.status not in ACTIVE_STATUSES:
                 return

@@ -170,7 +170,9 @@ def _side_jobs(
         for j in range(n):
             key = KEYS[-1 - j % 4]
             body = plan_body(shape_id, j, 5000 + j, deadline_s=120.0)
-            body["budget"] = {"samples": samples, "deadline_s": 120.0}
+            # A sample budget and no deadline: the set-up does not overlap the sampling,
+            # so the job repeats exactly (what the double-count check compares).
+            body["budget"] = {"samples": samples}
             end = time.monotonic() + 60
             while True:  # admission may answer 503/429 at load: honour Retry-After
                 r = c.post("/v1/jobs", json=body, headers=auth(key))
@@ -362,6 +364,8 @@ def pg_disk_full(workdir: Path, log: Any = print) -> dict[str, Any]:
                     body["generate"]["count"] = 2000  # a big request row
                     r = c.post("/v1/jobs", json=body, headers=auth(KEYS[1]))
                     answers.append(r.status_code)
+                    if r.status_code in (429, 503):  # saturated: let admitted jobs finish
+                        time.sleep(min(1.0, float(r.headers.get("Retry-After", "1"))))
                     if r.status_code == 507:
                         sample = {
                             "status": 507,
@@ -379,6 +383,7 @@ def pg_disk_full(workdir: Path, log: Any = print) -> dict[str, Any]:
             "drill": "pg_disk_full",
             "sample_error": sample,
             "accepted_before_full": answers.count(202),
+            "answers": {code: answers.count(code) for code in sorted(set(answers))},
             "earlier_job": kept["status"],
             "healthz_while_full": health,
         }
