@@ -34,12 +34,12 @@ def test_job_page_draws_updates_and_ends_with_the_api_answer(
     page = tab.page
     with open_server.client() as c:
         # Successive elimination drops arms from the active set: the page must fade them.
-        # Wide intervals (z = 4) keep the leading arms in the race until the deadline.
+        # Wide intervals (z = 8) keep the leading arms in the race until the deadline.
         job = c.submit(
             shape=open_shape,
             grasps=grasps_for(open_shape, GRASPS),
             policy="successive_elimination",
-            policy_params={"z": 4.0},
+            policy_params={"z": 8.0},
             budget={"deadline_s": 8.0},
         )
         page.goto(f"{open_server.url}/ui/jobs/{job.id}")
