@@ -35,22 +35,17 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
-import contextlib
 import datetime
 import json
 import platform
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
 import matplotlib
+from benchlib import api_server
 
 matplotlib.use("Agg")
 
@@ -67,49 +62,6 @@ REPO = Path(__file__).resolve().parents[1]
 OBJECT, N = "measuring_cup", 25
 DEADLINE_S = 0.5
 BOUND_S = DEADLINE_S * 1.10 + 0.05
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@contextlib.contextmanager
-def server(env: dict[str, str], log: Path) -> Iterator[str]:
-    """``run_server`` in a subprocess; yields its URL once ``/readyz`` says 200."""
-    port = free_port()
-    code = (
-        "from graspbandit.service.app import run_server; "
-        f"run_server(host='127.0.0.1', port={port}, log_level='warning')"
-    )
-    with log.open("ab") as out:
-        proc = subprocess.Popen(
-            [sys.executable, "-c", code],
-            cwd=REPO,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "OPENBLAS_NUM_THREADS": "1", **env},
-        )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        end = time.monotonic() + 180
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"server exited: {log.read_text()[-2000:]}")
-            with contextlib.suppress(httpx.TransportError):
-                if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                    break
-            if time.monotonic() > end:
-                raise RuntimeError("server not ready")
-            time.sleep(0.2)
-        yield url
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 def ground_truth(
@@ -255,7 +207,7 @@ def main() -> int:
     base_env = {"GRASPBANDIT_SAMPLER": args.sampler}
     result: dict[str, Any] = {}
 
-    with server({**base_env, "GRASPBANDIT_DB": str(tmp / "warm.db")}, log) as url:
+    with api_server({**base_env, "GRASPBANDIT_DB": str(tmp / "warm.db")}, log) as url:
         t0 = time.perf_counter()
         r = httpx.post(f"{url}/v1/shapes", json=shape_body, timeout=300)
         r.raise_for_status()
@@ -284,7 +236,7 @@ def main() -> int:
             url, shape["id"], plans1000, eq1000, args.epsilon, args.delta, args.cap_s, conf_runs
         )
         print("confidence", conf, flush=True)
-    with server(
+    with api_server(
         {
             **base_env,
             "GRASPBANDIT_DB": str(tmp / "cold.db"),

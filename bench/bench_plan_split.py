@@ -30,15 +30,10 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
-import contextlib
 import json
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +44,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-from benchlib import RunInfo, command_line, write_results
+from benchlib import RunInfo, api_server, command_line, write_results
 
 from graspbandit.workers.objects import make_object
 
@@ -62,46 +57,6 @@ CASES = (  # name, new observations?, grasps, deadline
     ("known 1000 @1", False, 1000, 1.0),
     ("fit 100 @3", True, 100, 3.0),
 )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@contextlib.contextmanager
-def server(python: str, repo: Path, env: dict[str, str], log: Path) -> Iterator[str]:
-    """``run_server`` in a subprocess of ``python`` in ``repo``; yields its URL once ready."""
-    port = free_port()
-    code = (
-        "from graspbandit.service.app import run_server; "
-        f"run_server(host='127.0.0.1', port={port}, log_level='warning')"
-    )
-    full = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1", **env}
-    with log.open("ab") as out:
-        proc = subprocess.Popen(
-            [python, "-c", code], cwd=repo, stdout=out, stderr=subprocess.STDOUT, env=full
-        )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        end = time.monotonic() + 180
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"server exited: {log.read_text()[-2000:]}")
-            with contextlib.suppress(httpx.TransportError):
-                if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                    break
-            if time.monotonic() > end:
-                raise RuntimeError("server not ready")
-            time.sleep(0.2)
-        yield url
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 def observations(i: int) -> dict[str, Any]:
@@ -239,7 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     info = RunInfo.start()
     tmp = Path(tempfile.mkdtemp(prefix="bench_split_"))
     env = {"GRASPBANDIT_SAMPLER": args.sampler, "GRASPBANDIT_DB": str(tmp / "db.sqlite")}
-    with server(args.server_python, args.server_repo, env, tmp / "server.log") as url:
+    with api_server(
+        env, tmp / "server.log", python=args.server_python, repo=args.server_repo
+    ) as url:
         runs = run(url, args.calls)
     res = {
         "sampler": args.sampler,

@@ -18,13 +18,16 @@ itself, before numpy loads; :meth:`RunInfo.start` checks that it took.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import os
 import platform
+import signal
+import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -232,3 +235,49 @@ def write_results(out: str, report: str, draw: Callable[[Path], None] | None) ->
     if draw is not None:
         draw(RESULTS / f"{out}.png")
     sys.stdout.write(report)
+
+
+def free_port() -> int:
+    """A free TCP port on the loopback interface."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def api_server(
+    env: dict[str, str], log: Path, *, python: str = sys.executable, repo: Path = REPO
+) -> Iterator[str]:
+    """``run_server`` in a subprocess of ``python`` in ``repo`` (one BLAS thread, ``env``
+    added); yields its URL once ``/readyz`` says 200, and stops it with SIGTERM after."""
+    import httpx
+
+    port = free_port()
+    code = (
+        "from graspbandit.service.app import run_server; "
+        f"run_server(host='127.0.0.1', port={port}, log_level='warning')"
+    )
+    full = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1", **env}
+    with log.open("ab") as out:
+        proc = subprocess.Popen(
+            [python, "-c", code], cwd=repo, stdout=out, stderr=subprocess.STDOUT, env=full
+        )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        end = time.monotonic() + 180
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"server exited: {log.read_text()[-2000:]}")
+            with contextlib.suppress(httpx.TransportError):
+                if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                    break
+            if time.monotonic() > end:
+                raise RuntimeError("server not ready")
+            time.sleep(0.2)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
