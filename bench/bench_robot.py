@@ -72,6 +72,9 @@ from loadlib import KEYS, RESULTS, Server, auth
 TARGET_P99_S = 0.6
 TARGET_REGRET = 0.05
 TARGET_P_GOOD = 0.8
+# The service's default (lowrank) set-up route gives the centre of mass to about
+# 1e-5 of the exact route's; a larger gap means it fitted another model.
+COM_ATOL = 1e-4
 BACKENDS = {"ray": None, "local": "local"}  # name -> the --sampler flag (None: serve's default)
 
 
@@ -195,7 +198,7 @@ def summarise(run: dict[str, Any], cell: dict[str, Any], truths: dict[str, Any])
     for r in ok:
         truth = truths[r["case"]]
         if r["center_of_mass"] is not None and not np.allclose(
-            r["center_of_mass"], truth.center_of_mass, rtol=1e-6, atol=1e-9
+            r["center_of_mass"], truth.center_of_mass, rtol=0.0, atol=COM_ATOL
         ):
             mismatched += 1  # the service fitted another model than the reference
         g = grade(truth, r["best_index"])

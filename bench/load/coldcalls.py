@@ -255,18 +255,21 @@ class TruthCache:
     def get(self, case: Case) -> Truth:
         key = f"{case.key}/s{self.samples}"
         e = self.entries.get(key)
+        gpis = reference_gpis(case)
+        fit = fit_key(gpis)
         if (
             e is not None
             and e["fingerprint"] == case.fingerprint
             and e["version"] == _TRUTH_VERSION
+            and e.get("fit") == fit
         ):
             self.hits += 1
             return Truth.from_dict(e)
         self.misses += 1
         t0 = time.process_time()
-        truth = ground_truth(case, self.samples, self.seed)
+        truth = ground_truth(case, self.samples, self.seed, gpis=gpis)
         self.compute_s += time.process_time() - t0
-        self.entries[key] = truth.to_dict(case.fingerprint)
+        self.entries[key] = {**truth.to_dict(case.fingerprint), "fit": fit}
         return truth
 
     def save(self) -> None:

@@ -116,6 +116,9 @@ def test_the_truth_cache_reuses_only_matching_entries(tmp_path: Path) -> None:
     again.entries[f"{case.key}/s200"]["fingerprint"] = "stale"
     again.get(case)
     assert again.misses == 1
+    again.entries[f"{case.key}/s200"]["fit"] = "another model"  # the fit changed: recompute
+    again.get(case)
+    assert again.misses == 2
 
 
 @pytest.mark.slow
