@@ -42,6 +42,7 @@ Extension points for a new policy (subclass, decorate with :func:`register`):
 * ``bound`` — the :class:`~.bounds.Bound` every interval comes from (set it in
   ``__init__``; default the anytime empirical-Bernstein bound);
 * ``_extra_state`` / ``_load_extra_state`` — policy-specific checkpoint state;
+* ``in_flight_share`` — the in-flight cap on a batch (:mod:`.inflight`; None: off);
 * constructor parameters: keyword-only, each stored on the attribute of the
   same name; :meth:`Policy.params` reads them from the signatures.
 """
@@ -66,6 +67,8 @@ from graspbandit.service.policies.checks import (
     check_int,
     in_reward_range,
 )
+from graspbandit.service.policies.inflight import cap_in_flight
+from graspbandit.service.policies.recommend import RECOMMENDATION_RULES, rule_scores
 from graspbandit.service.policies.shrinkage import shrunk_scores
 from graspbandit.service.policies.stats import ArmStats
 from graspbandit.workers.errors import ValidationError
@@ -86,18 +89,6 @@ __all__ = [
 
 CHECKPOINT_VERSION = 2
 """Version of :meth:`Policy.checkpoint`; 1 (pulls under the key ``counts``) is still read."""
-RECOMMENDATION_RULES = ("mean", "lcb", "most_pulled", "shrunk")
-"""How an arm is named at an arbitrary moment (see ``docs/policies.md``):
-
-``mean``         highest empirical mean among active arms that have been pulled;
-``lcb``          highest lower confidence bound among active arms;
-``most_pulled``  most completed pulls among active arms (ties: higher mean);
-``shrunk``       highest empirical-Bayes score among active pulled arms: the
-                 mean shrunk towards the pooled mean, ``(n μ̂ + n0 μ̄) / (n + n0)``,
-                 less one posterior sd (:meth:`Policy.shrunk_means`), so one
-                 lucky pull does not outrank a well-supported better arm.
-"""
-
 _REGISTRY: dict[str, type[Policy]] = {}
 
 IntArray = NDArray[np.int64]
@@ -188,6 +179,9 @@ class Policy(ABC):
     default_recommend: ClassVar[str] = "mean"
     n_init: int = 0
     """Pulls per arm of the initial phase (:meth:`_initial_pulls`); 0: none."""
+    in_flight_share: ClassVar[float | None] = 1.0
+    """The in-flight cap of :meth:`actions` (:mod:`.inflight`): an arm's pulls in flight
+    stay ≤ ``max(1, share · completed pulls)``; None for rules that spread by construction."""
 
     def __init__(
         self,
@@ -276,6 +270,16 @@ class Policy(ABC):
             raise AssertionError(f"{self.name}: _select broke its contract")
         if arms.size and not self.available_[arms].all():
             raise AssertionError(f"{self.name}: _select chose an arm that is not available")
+        if self.in_flight_share is not None and arms.size and int(counts.sum()) > 1:
+            arms, counts = cap_in_flight(
+                arms,
+                counts,
+                self.pulls_,
+                self.in_flight_,
+                self._pullable(),
+                self.in_flight_share,
+                self._spread,
+            )
         self.in_flight_[arms] += counts
         out = np.empty((arms.size, 2), dtype=np.int64)
         out[:, 0] = arms
@@ -396,16 +400,7 @@ class Policy(ABC):
         score -1 under ``mean`` (below any reward).
         """
         rule = self.recommend if rule is None else rule
-        if rule == "mean":
-            s = np.where(self.pulls_ > 0, self.means_, -1.0)
-        elif rule == "lcb":
-            s = self.lower_.copy()
-        elif rule == "most_pulled":
-            s = self.pulls_ + 0.5 * self.means_ / self.reward_bound
-        elif rule == "shrunk":
-            s = self.shrunk_means()
-        else:
-            raise ValidationError("recommend", f"unknown rule {rule!r}")
+        s = rule_scores(rule, self.pulls_, self.means_, self.m2_, self.lower_, self.reward_bound)
         return np.where(self.active_ & self.available_, s, -np.inf)
 
     def shrunk_means(self) -> FloatArray:

@@ -41,6 +41,7 @@ class SuccessiveElimination(Policy):
     """
 
     name = "successive_elimination"
+    in_flight_share = None  # spreads by construction
     valid_bounds = False
 
     def __init__(
@@ -98,6 +99,7 @@ class AnytimeElimination(Policy):
     """
 
     name = "anytime_elimination"
+    in_flight_share = None  # spreads by construction
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
         return self._spread(self._pullable(), max_pulls)

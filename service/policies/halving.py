@@ -44,6 +44,7 @@ class SequentialHalving(Policy):
     """
 
     name = "sequential_halving"
+    in_flight_share = None  # spreads by construction
 
     def __init__(
         self,

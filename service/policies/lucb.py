@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import heapq
 import math
 from typing import Any
 
@@ -106,12 +107,18 @@ class LUCB(Policy):
         cv = var[idx].tolist()
         cm = mu[idx].tolist()
         out = np.empty(total, dtype=np.int64)
+        # The challenger is the highest upper bound (ties: first); only a pulled arm's
+        # bound changes, and only down, so a heap finds it in O(log K), not O(K), per pull.
+        heap = [(-u, j) for j, u in enumerate(cu) if j > 0]
+        heapq.heapify(heap)
         for t in range(total):
-            c = 1 + max(range(len(idx) - 1), key=lambda i: (cu[1 + i], -i))
+            c = heap[0][1]
             pick = 0 if cu[0] - cl[0] >= cu[c] - cl[c] else c
             out[t] = act[idx[pick]]
             cn[pick] += 1.0
             rp = self.bound.radius_one(cn[pick], cv[pick])
             cu[pick] = min(cu[pick], cm[pick] + rp, b)
             cl[pick] = max(cl[pick], cm[pick] - rp, 0.0)
+            if pick:
+                heapq.heapreplace(heap, (-cu[pick], pick))
         return out

@@ -87,6 +87,7 @@ class TopTwoThompson(Policy):
     """
 
     name = "top_two_thompson"
+    in_flight_share = None  # its own cap: _capped_draws
     default_recommend = "shrunk"
 
     def __init__(

@@ -26,6 +26,7 @@ class Uniform(Policy):
     """
 
     name = "uniform"
+    in_flight_share = None  # spreads by construction
 
     def __init__(self, num_arms: int, reward_bound: float, **kwargs: Any) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
