@@ -64,6 +64,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from policies_output import DEFAULT_LABEL, EPSILONS, TARGET, load_runs, plot, save_runs
 
 from graspbandit.service.policies import DEFAULT_POLICY, RECOMMENDATION_RULES, make_policy
 from graspbandit.service.rewards import RewardTable, ZeroInflatedArms
@@ -71,8 +72,6 @@ from graspbandit.service.rewards import RewardTable, ZeroInflatedArms
 HERE = Path(__file__).resolve().parent
 DATA = HERE / "data"
 RESULTS = HERE / "results"
-EPSILONS = (0.01, 0.05)
-TARGET = 0.95
 GRID_RATIO = 1.12
 STABLE_FACTOR = 2.0
 MIN_STEP = 64
@@ -112,7 +111,6 @@ CONFIGS: dict[str, Config] = {
         ),
     )
 }
-DEFAULT_LABEL = "top_two_thompson"
 DEFAULT_CONFIGS = (
     "uniform",
     "successive_elimination",
@@ -576,95 +574,6 @@ def report(
     return "\n".join(lines)
 
 
-def plot(results: list[dict[str, Any]], tables: dict[str, RewardTable], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    objects = list(dict.fromkeys(r["object"] for r in results))
-    for o in objects:
-        mu = tables[o].means
-        best = mu.max()
-        fig, ax = plt.subplots(1, 3, figsize=(16, 4.5))
-        for r in results:
-            if r["object"] != o or r["parallel"] != 1:
-                continue
-            x = r["checks"]
-            reg = (best - mu[r["recs"][:, :, r["rule"]]]) / best
-            lw = 2.5 if r["label"] == DEFAULT_LABEL else 1.2
-            (line,) = ax[0].loglog(x, np.maximum(reg.mean(axis=0), 1e-5), lw=lw, label=r["label"])
-            ax[0].loglog(
-                x,
-                np.maximum(np.quantile(reg, 0.9, axis=0), 1e-5),
-                lw=lw * 0.7,
-                ls="--",
-                color=line.get_color(),
-            )
-            for k, (e, ls) in enumerate(zip(EPSILONS, ("-", ":"), strict=True)):
-                p = (reg <= e).mean(axis=0)
-                ax[1 + k].semilogx(x, p, lw=lw, ls=ls, color=line.get_color(), label=r["label"])
-        ax[0].set(
-            xlabel="samples",
-            ylabel="simple regret / best E[Q]",
-            title=f"{o}: mean (solid) and 90th percentile (dashed)",
-        )
-        for k, e in enumerate(EPSILONS):
-            ax[1 + k].axhline(TARGET, color="k", lw=0.6)
-            ax[1 + k].set(
-                xlabel="samples",
-                ylabel=f"P(recommendation {int(e * 100)} %-good)",
-                ylim=(-0.02, 1.02),
-                title=f"{o}: ε = {int(e * 100)} % of best E[Q]",
-            )
-        ax[0].legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / f"policies_{o}.png", dpi=110)
-        plt.close(fig)
-    par = [r for r in results if r["label"] == DEFAULT_LABEL]
-    if len({r["parallel"] for r in par}) > 1:
-        fig, ax = plt.subplots(1, len(objects), figsize=(5 * len(objects), 4), squeeze=False)
-        for j, o in enumerate(objects):
-            mu = tables[o].means
-            for r in sorted((r for r in par if r["object"] == o), key=lambda r: r["parallel"]):
-                good = mu[r["recs"][:, :, r["rule"]]] >= 0.99 * mu.max()
-                ax[0, j].semilogx(r["checks"], good.mean(axis=0), label=f"W = {r['parallel']}")
-            ax[0, j].axhline(TARGET, color="k", lw=0.6)
-            ax[0, j].set(
-                title=f"{o}: {DEFAULT_LABEL}, ε = 1 %",
-                xlabel="samples",
-                ylabel="P(1 %-good)",
-                ylim=(-0.02, 1.02),
-            )
-            ax[0, j].legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / "policies_parallel.png", dpi=110)
-        plt.close(fig)
-
-
-def _save(path: Path, results: list[dict[str, Any]], fc: list[dict[str, Any]]) -> None:
-    flat: dict[str, Any] = {}
-    for i, r in enumerate(results):
-        for k, v in r.items():
-            flat[f"r{i}/{k}"] = np.asarray(v)
-    for i, f in enumerate(fc):
-        for k, v in f.items():
-            flat[f"f{i}/{k}"] = np.asarray(v)
-    np.savez_compressed(path, **flat)
-
-
-def _load(path: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    groups: dict[str, dict[str, Any]] = {}
-    with np.load(path) as data:
-        for key in data.files:
-            g, _, k = key.partition("/")
-            v = data[key]
-            groups.setdefault(g, {})[k] = v.item() if v.ndim == 0 else v
-    res = [groups[g] for g in sorted((g for g in groups if g[0] == "r"), key=lambda s: int(s[1:]))]
-    fc = [groups[g] for g in sorted((g for g in groups if g[0] == "f"), key=lambda s: int(s[1:]))]
-    return res, fc
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--objects", default=",".join(DEFAULT_OBJECTS))
@@ -754,12 +663,12 @@ def main(argv: list[str] | None = None) -> int:
                     )
                 futs[fut] = j
             for fut in as_completed(futs):
-                _save(path(*futs[fut]), [fut.result()], [])
+                save_runs(path(*futs[fut]), [fut.result()], [])
     results: list[dict[str, Any]] = []
     fc: list[dict[str, Any]] = []
     for j in jobs:
         if path(*j).exists():
-            res, _ = _load(path(*j))
+            res, _ = load_runs(path(*j))
             (results if j[0] == "c" else fc).extend(res)
         else:
             log.warning("no results for %s", j)
