@@ -271,15 +271,7 @@ class Policy(ABC):
         if arms.size and not self.available_[arms].all():
             raise AssertionError(f"{self.name}: _select chose an arm that is not available")
         if self.in_flight_share is not None and arms.size and int(counts.sum()) > 1:
-            arms, counts = cap_in_flight(
-                arms,
-                counts,
-                self.pulls_,
-                self.in_flight_,
-                self._pullable(),
-                self.in_flight_share,
-                self._spread,
-            )
+            arms, counts = cap_in_flight(self, arms, counts)
         self.in_flight_[arms] += counts
         out = np.empty((arms.size, 2), dtype=np.int64)
         out[:, 0] = arms
