@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 
 from graspbandit.service.coordinator import JobConfig, make_job_policy, run_job
-from graspbandit.service.policies import arm_table, make_policy, restore_policy
+from graspbandit.service.policies import (
+    Policy,
+    arm_table,
+    make_policy,
+    policy_names,
+    restore_policy,
+)
 from graspbandit.service.policies.stats import force_closure
 from graspbandit.service.rewards import ZeroInflatedArms
 from graspbandit.service.sampling import LocalSampler
@@ -78,6 +84,79 @@ def test_a_batch_does_not_pile_onto_the_leader() -> None:
     over = p.in_flight_ - np.maximum(1, p.pulls_)
     assert int(over.max()) <= 2048 // K + 1
     assert int(p.in_flight_.max()) <= 16
+
+
+BATCHES = (256, 1024, 4096, 16384, 65536)  # local, Ray plans, and the Ray long-job sizes
+
+
+@pytest.mark.parametrize("name", policy_names())
+def test_no_policy_piles_a_frozen_batch_onto_one_arm(name: str) -> None:
+    """Two 1,024-pull batches out and nothing back: no arm gets more in flight than its cap
+    (max(1, completed pulls)) plus an even share of the active set's top half. Before the
+    generalised cap, eb_tc gave its leader (2 pulls) about 1,000 of them."""
+    arms = _instance(0)
+    rng = np.random.default_rng(0)
+    p = make_policy(name, K, arms.reward_bound, seed=0)
+    every = np.arange(K)
+    p.update_many(every, arms.pull(every, np.full(K, 2), rng))  # prior data: 2 pulls each
+    first, second = p.actions(1024), p.actions(1024)
+    assert int(first[:, 1].sum()) + int(second[:, 1].sum()) == 2048, name
+    # Elimination and halving may have shrunk the active set, and halving speculates on its
+    # top half: an even share of the top half of the active set is no pile.
+    over = p.in_flight_ - np.maximum(1, p.pulls_)
+    limit = 2048 // max(1, p.num_active // 2) + 1
+    assert int(over.max()) <= limit, (name, int(p.in_flight_.max()))
+
+
+def _budget(batch: int) -> int:
+    return max(BUDGET, 4 * batch)  # long-job batches: four of them, two informed
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("name", policy_names())
+def test_every_policy_names_a_near_best_well_pulled_arm_at_the_service_batch_sizes(
+    name: str, batch: int
+) -> None:
+    """The real Coordinator, two batches in flight, every policy at each service batch size.
+    Before the cap and the heap, lucb and lucb_betting named arms with 2 pulls at 1,024 and
+    4,096 (regret up to 0.79 of the best E[Q]) and eb_tc one with 15."""
+    regrets, pulls = [], []
+    for seed in range(3 if batch <= 4096 else 1):
+        arms = _instance(seed)
+        budget = _budget(batch)
+        cfg = JobConfig(seed=seed, budget=budget, batch_size=batch, max_in_flight=2)
+        sampler = LocalSampler(arms)
+        policy = make_job_policy(name, sampler, cfg)
+        final = asyncio.run(run_job(policy, sampler, cfg))
+        assert final.samples == budget or policy.num_active == 1, (name, final.samples)
+        best = float(arms.means.max())
+        rec = final.recommendation
+        regrets.append((best - float(arms.means[rec.arm])) / best)
+        pulls.append(rec.pulls)
+    assert min(pulls) >= 10, (name, pulls)
+    if name != "successive_elimination":  # the paper's normal intervals: wrong at batch 1 too
+        assert float(np.mean(regrets)) <= 0.10, (name, regrets)
+
+
+def test_the_cap_leaves_one_pull_at_a_time_unchanged() -> None:
+    """A rule asked for one pull at a time chooses exactly as without the cap."""
+    arms = _instance(1)
+    seqs = []
+    for share in (None, 1.0):
+        Policy.in_flight_share = share
+        try:
+            rng = np.random.default_rng(2)
+            p = make_policy("eb_tc", K, arms.reward_bound, seed=3)
+            picks = []
+            for _ in range(600):
+                a = int(p.actions(1)[0, 0])
+                picks.append(a)
+                p.update(a, arms.pull(np.array([a]), np.array([1]), rng)[0])
+            seqs.append(picks)
+        finally:
+            Policy.in_flight_share = 1.0
+    assert seqs[0] == seqs[1]
 
 
 def test_shrunk_rule_prefers_the_supported_arm() -> None:
