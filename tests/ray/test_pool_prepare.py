@@ -4,6 +4,8 @@ their rewards are the in-process reference's."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -16,13 +18,22 @@ pytestmark = pytest.mark.timeout(120)
 SEED = np.random.SeedSequence(33, spawn_key=(1, 0))
 
 
+def fresh_spec(evaluator: GraspEvaluator, shift: int, **kw: int) -> JobSpec:
+    """The evaluator's spec with its plans rotated by ``shift``: a state of its own, so an
+    earlier test's job whose state the actors still retain is not found built."""
+    spec = JobSpec.from_evaluator(evaluator, **kw)
+    plans = spec.plans[shift:] + spec.plans[:shift]
+    return dataclasses.replace(spec, plans=plans)
+
+
 async def test_prepare_builds_each_block_once_in_the_order_asked(
     pool: SamplerPool, evaluator: GraspEvaluator
 ) -> None:
-    spec = JobSpec.from_evaluator(evaluator, block_arms=6, piece_samples=4096)  # 8 blocks
+    spec = fresh_spec(evaluator, 1, block_arms=6, piece_samples=4096)  # 8 blocks
     order = np.arange(spec.num_arms)[::-1].copy()
     seen: list[np.ndarray] = []
     with pool.open_job(spec) as sampler:
+        homes = [pool.scheduler.home(sampler.job_id, b) for b in range(spec.num_blocks)]
         await sampler.prepare(order, seen.append)
         built = sampler.stats()
         arms = np.arange(spec.num_arms)
@@ -33,8 +44,12 @@ async def test_prepare_builds_each_block_once_in_the_order_asked(
     ready = np.concatenate(seen)
     assert np.array_equal(np.sort(ready), arms)
     assert len(seen) == spec.num_blocks
-    first_two = {int(b[0]) // 6 for b in seen[: pool.num_actors]}
-    assert first_two <= {7, 6, 5}  # each actor took the next block of the order
+    # Each actor built the blocks it is home to one after another, in the order asked.
+    blocks = [int(b[0]) // 6 for b in seen]
+    for home in set(homes):
+        mine = [b for b in blocks if homes[b] == home]
+        assert mine == sorted(mine, reverse=True)
+    assert len(set(homes)) == pool.num_actors  # and every actor had blocks to build
     assert built.arms_built == spec.num_arms and built.samples == 0
     # Sampling afterwards built nothing again, and its rewards are the reference's.
     assert after.builds == built.builds == spec.num_arms
@@ -44,16 +59,10 @@ async def test_prepare_builds_each_block_once_in_the_order_asked(
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="open (#15): in the full suite a block a piece needs before its prepare chunk "
-    "lands is built twice (duplicate_build_ratio 1.81 measured; 1.5 alone); the other "
-    "assertions hold",
-    strict=False,
-)
 async def test_a_coordinator_samples_while_the_actors_build(
     pool: SamplerPool, evaluator: GraspEvaluator
 ) -> None:
-    spec = JobSpec.from_evaluator(evaluator, block_arms=3, piece_samples=4096)  # 16 blocks
+    spec = fresh_spec(evaluator, 2, block_arms=3, piece_samples=4096)  # 16 blocks
     config = JobConfig(seed=2, budget=20_000, batch_size=1024, max_in_flight=2, overlap_setup=True)
     with pool.open_job(spec) as sampler:
         policy = make_job_policy("uniform", sampler, config)
@@ -64,7 +73,8 @@ async def test_a_coordinator_samples_while_the_actors_build(
     assert int(coord.policy.pulls_.sum()) == 20_000 and coord.policy.total_in_flight == 0
     assert coord.setup.setup_s() is not None
     assert coord.first_batch_s < coord.setup.ended_at  # sampling began before set-up ended
-    # A block a piece needs before its prepare chunk lands is built by the piece too;
-    # with the cheap lowrank set-up that race shows up to 1.5x (the bound
-    # test_pool.py holds the scheduler to). Removing it is open work (issue #15).
+    # Every actor builds its own blocks' chunks, so none idles and steals (and builds
+    # again) the pieces of a busy actor's blocks: measured 1.06-1.31 at load 6-8 (steals
+    # the scheduler judges faster remain), against 1.69-1.81 with one pool-wide window
+    # of chunks (which let two chunks queue on one actor while the other idled).
     assert 1.0 <= stats.duplicate_build_ratio <= 1.5

@@ -377,9 +377,12 @@ class SamplerPool:
 
         The arms of ``order`` (then any it leaves out) are cut into chunks of at most
         :data:`PREPARE_ARMS` arms of one block, taken round-robin over the blocks in the
-        order they first appear, one chunk per healthy actor at a time. Each chunk is a
-        piece without samples, so it runs on its block's home actor, where the block's
-        later pieces go, and the actors build in parallel.
+        order they first appear. Each chunk is a piece without samples, so it runs on its
+        block's home actor, where the block's later pieces go. Every actor works through
+        the chunks of the blocks it is home to, one at a time and in that order, so all
+        actors build in parallel. (A single pool-wide window of one chunk per actor
+        let two chunks queue on one actor while another idled, and the idle actor then
+        stole, and built a second time, sample pieces of the busy actor's blocks.)
         """
         spec = self._job_to_spec.get(job_id)
         if spec is None or self._closed:
@@ -397,16 +400,18 @@ class SamplerPool:
             for b, c in by_block.items()
             if j < len(c)
         ]
-        width = asyncio.Semaphore(max(1, len(self.scheduler.healthy())))
+        by_home: dict[int | None, list[tuple[int, NDArray[np.int64]]]] = {}
+        for b, arms in chunks:
+            by_home.setdefault(self.scheduler.home(job_id, b), []).append((b, arms))
         seed = np.random.SeedSequence(0)  # a piece without samples draws nothing
 
-        async def build(block: int, arms: NDArray[np.int64]) -> None:
-            piece = Piece(block, 0, np.arange(arms.size), np.zeros(arms.size, dtype=np.int64))
-            async with width:
+        async def build(queue: list[tuple[int, NDArray[np.int64]]]) -> None:
+            for block, arms in queue:
+                piece = Piece(block, 0, np.arange(arms.size), np.zeros(arms.size, dtype=np.int64))
                 await self._request(job_id, arms, [piece], seed)
-            ready(arms)
+                ready(arms)
 
-        await asyncio.gather(*(build(b, arms) for b, arms in chunks))
+        await asyncio.gather(*(build(q) for q in by_home.values()))
 
     async def _request(
         self,
