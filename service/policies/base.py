@@ -176,7 +176,8 @@ class Policy(ABC):
     name: ClassVar[str] = ""
     valid_bounds: ClassVar[bool] = True
     """Whether :attr:`lower_`/:attr:`upper_` hold for all arms and times w.p. ≥ 1 - delta."""
-    default_recommend: ClassVar[str] = "mean"
+    default_recommend: ClassVar[str] = "shrunk"
+    """Rules that spread pulls evenly over the active set keep ``mean`` (SPEC §6 Batching)."""
     n_init: int = 0
     """Pulls per arm of the initial phase (:meth:`_initial_pulls`); 0: none."""
     in_flight_share: ClassVar[float | None] = 1.0

@@ -41,6 +41,7 @@ class SuccessiveElimination(Policy):
     """
 
     name = "successive_elimination"
+    default_recommend = "mean"  # even pulls over the active set: the shrunk order
     in_flight_share = None  # spreads by construction
     valid_bounds = False
 
@@ -99,6 +100,7 @@ class AnytimeElimination(Policy):
     """
 
     name = "anytime_elimination"
+    default_recommend = "mean"  # even pulls over the active set: the shrunk order
     in_flight_share = None  # spreads by construction
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:

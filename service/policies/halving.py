@@ -44,6 +44,7 @@ class SequentialHalving(Policy):
     """
 
     name = "sequential_halving"
+    default_recommend = "mean"  # even pulls over the active set: the shrunk order
     in_flight_share = None  # spreads by construction
 
     def __init__(

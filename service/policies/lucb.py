@@ -28,7 +28,8 @@ class LUCB(Policy):
     Stops on the confidence target or when one arm is left; built for
     fixed-confidence identification, not for fast anytime answers.
 
-    Recommendation: highest mean in the active set.
+    Recommendation: ``shrunk`` (the base default since #15: its pulls are uneven, and one
+    lucky pull of a challenger must not outrank the leader).
 
     Parameters
     ----------

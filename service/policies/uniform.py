@@ -26,6 +26,7 @@ class Uniform(Policy):
     """
 
     name = "uniform"
+    default_recommend = "mean"  # even pulls over the active set: the shrunk order
     in_flight_share = None  # spreads by construction
 
     def __init__(self, num_arms: int, reward_bound: float, **kwargs: Any) -> None:

@@ -159,8 +159,11 @@ def test_the_cap_leaves_one_pull_at_a_time_unchanged() -> None:
     assert seqs[0] == seqs[1]
 
 
-def test_shrunk_rule_prefers_the_supported_arm() -> None:
-    p = make_policy("top_two_thompson", 3, float(np.sqrt(1.25)), seed=0)
+@pytest.mark.parametrize("name", ["top_two_thompson", "lucb", "lucb_betting", "eb_tc"])
+def test_shrunk_rule_prefers_the_supported_arm(name: str) -> None:
+    """The adaptive policies (uneven pulls) name their arm by ``shrunk``: one lucky pull does
+    not outrank 400 good ones (under ``mean``, their default before, it did)."""
+    p = make_policy(name, 3, float(np.sqrt(1.25)), seed=0)
     rng = np.random.default_rng(1)
     p.update(0, np.where(rng.random(400) < 0.5, 0.6, 0.0))  # E ≈ 0.30 over 400 pulls
     p.update(1, [0.9])  # one lucky pull

@@ -399,7 +399,8 @@ V1_CHECKPOINTS = json.loads(
 
 
 NEW_PARAMS = {"batch_share"}  # policy parameters added since (#15), absent from v1 checkpoints
-CHANGED_RULES = {"top_two_thompson"}  # its batch allocation changed in #15 (the in-flight cap)
+# Batch allocations changed in #15: the in-flight caps (its own, and Policy.in_flight_share).
+CHANGED_RULES = {"top_two_thompson", "lucb", "lucb_betting", "eb_tc"}
 
 
 @pytest.mark.parametrize("name", sorted(V1_CHECKPOINTS))
