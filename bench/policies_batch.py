@@ -88,8 +88,13 @@ BATCH_CONFIGS: dict[str, Config] = {
         Config("lucb_betting", "lucb_betting", horizon=40_000),
         Config("eb_tc", "eb_tc", horizon=100_000),
         Config("top_two_thompson", "top_two_thompson", horizon=200_000),
+        # A looser in-flight cap for the default (not run unless named in --policies).
+        Config(
+            "top_two_thompson_share4", "top_two_thompson", {"batch_share": 4.0}, horizon=200_000
+        ),
     )
 }
+DEFAULT_LABELS = tuple(lb for lb in BATCH_CONFIGS if not lb.endswith("_share4"))
 OBJECTS = ("measuring_cup", "water_bottle", "stapler")
 STOP_RULES = ("mean", "shrunk")
 CAP_SHARE = Policy.in_flight_share
@@ -287,7 +292,7 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--objects", default=",".join(OBJECTS))
-    p.add_argument("--policies", default=",".join(BATCH_CONFIGS))
+    p.add_argument("--policies", default=",".join(DEFAULT_LABELS))
     p.add_argument("--batches", default=",".join(map(str, BATCHES)))
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--seed", type=int, default=8)
