@@ -15,14 +15,16 @@ from __future__ import annotations
 
 import logging
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import linalg, optimize
-from scipy.linalg import lapack
 
-from graspbandit.workers.errors import LimitExceeded, NumericalError, ValidationError
+from graspbandit.workers.errors import LimitExceeded, ValidationError
+from graspbandit.workers.fit import FitReport, fit_hyperparameters, unpack
+from graspbandit.workers.fit import lml_and_grad as _lml_and_grad
 from graspbandit.workers.kernel import se_joint_prior, se_kernel, se_value_gradient_cross
 from graspbandit.workers.linalg import PSDFactor, psd_factor
 from graspbandit.workers.lowrank import PosteriorBasis, exact_basis, lowrank_basis
@@ -37,13 +39,7 @@ log = logging.getLogger(__name__)
 #: and ``exact``, the reference.
 SETUP_ROUTES = ("lowrank", "exact")
 DEFAULT_SETUP = "lowrank"
-#: Stage 1 of the hyperparameter fit uses at most this many (evenly strided) points.
-COARSE_FIT_POINTS = 200
-#: L-BFGS-B iterations of stage 2 (the whole fitting set), from stage 1's optimum.
-POLISH_ITERATIONS = 12
-#: Stage 2 stops when an iteration gains less than this many nats.
-POLISH_NATS = 0.01
-#: Deterministic lengthscale starts tried on the coarse subset.
+#: Deterministic lengthscale starts tried on the coarse subset (see :mod:`.fit`).
 LADDER_STEPS = 8
 #: Peak memory a GPIS may plan for; requests above it are refused before any work.
 MEMORY_LIMIT_BYTES = 2 * 1024**3
@@ -109,8 +105,8 @@ class GPIS:
         Prior mean (default ``radial`` estimated from the data, SPEC §2).
     variance, lengthscale, noise_floor : float or None
         Fixed hyperparameters; the ones left ``None`` are fitted by maximising
-        the log marginal likelihood (analytic gradients, L-BFGS-B in log space).
-    n_restarts : int
+        the log marginal likelihood (:mod:`graspbandit.workers.fit`).
+    n_restarts : int, default 0
         Extra optimiser starts drawn log-uniformly inside the bounds.
     max_fit_points : int
         Hyperparameters are fitted on at most this many training points (a
@@ -145,6 +141,8 @@ class GPIS:
     route_ : {"lowrank", "exact"}
     workspace_ : Workspace
     log_marginal_likelihood_value_ : float
+    fit_report_ : FitReport or None
+        What the hyperparameter fit did (None when every parameter was given).
     """
 
     def __init__(
@@ -188,9 +186,27 @@ class GPIS:
         )
 
     # ------------------------------------------------------------------ fit
-    def fit(self, observations: GridObservations | PointObservations) -> GPIS:
-        """Estimate the missing parameters and condition on ``observations``."""
+    def fit(
+        self,
+        observations: GridObservations | PointObservations,
+        *,
+        time_budget_s: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> GPIS:
+        """Estimate the missing parameters and condition on ``observations``.
+
+        Parameters
+        ----------
+        observations : GridObservations or PointObservations
+        time_budget_s : float or None, default None
+            Seconds (by ``clock``) the hyperparameter fit may take; when they run
+            out it returns its best point so far and ``fit_report_.cut_short`` is
+            true (conditioning is not counted in the budget). ``None``: the whole
+            fit schedule of :mod:`graspbandit.workers.fit`.
+        clock : callable, default ``time.perf_counter``
+        """
         X, y, noise = observations.training_set()
+        self.fit_report_: FitReport | None = None
         self.workspace_: Workspace = observations.workspace
         mean = self.mean
         if mean.kind == "radial" and not mean.is_complete:
@@ -208,7 +224,7 @@ class GPIS:
         ]
         fit_constant = mean.kind == "constant" and mean.value is None
         if free or fit_constant:
-            params = self._optimise(X, y, noise, mean, free, fit_constant)
+            params = self._optimise(X, y, noise, mean, free, fit_constant, time_budget_s, clock)
         else:
             params = GPParams(
                 mean=mean,
@@ -346,6 +362,8 @@ class GPIS:
         mean: PriorMean,
         free: list[str],
         fit_constant: bool,
+        time_budget_s: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> GPParams:
         rng = np.random.default_rng(self.seed)
         if X.shape[0] > self.max_fit_points:
@@ -354,84 +372,40 @@ class GPIS:
         else:
             Xf, yf, nf = X, y, noise
         base = mean if not fit_constant else PriorMean(kind="constant", value=0.0)
-        y_scale = float(np.mean((yf - base(Xf)) ** 2)) + float(np.var(yf)) * 1e-2
+        resid = yf - base(Xf)
+        y_scale = float(np.mean(resid**2)) + float(np.var(yf)) * 1e-2
         bounds = self._bounds(Xf, y_scale)
         fixed = {
             "variance": self.variance,
             "lengthscale": self.lengthscale,
             "noise_floor": self.noise_floor,
         }
-        # The constant mean is searched on the data's range in raw units.
-        c_bounds = (float(yf.min()), float(yf.max()))
-        D2 = np.sum((Xf[:, None, :] - Xf[None, :, :]) ** 2, axis=-1)
-
-        def unpack(theta: np.ndarray) -> tuple[dict[str, float], float]:
-            vals = dict(fixed)
-            for i, name in enumerate(free):
-                vals[name] = float(np.exp(theta[i]))
-            c = float(theta[len(free)]) if fit_constant else 0.0
-            return vals, c
-
-        def neg_lml(theta: np.ndarray) -> tuple[float, np.ndarray]:
-            vals, c = unpack(theta)
-            m = PriorMean(kind="constant", value=c) if fit_constant else mean
-            lml, grad = _lml_and_grad(D2, yf - m(Xf), nf, vals, free, fit_constant)
-            return -lml, -grad
-
         log_bounds = [tuple(np.log(bounds[name])) for name in free]
         if fit_constant:
-            log_bounds.append(c_bounds)
-
-        def minimise(fun: Any, x0: np.ndarray, maxiter: int = 15000, ftol: float = 2.2e-9) -> Any:
-            try:
-                return optimize.minimize(
-                    fun,
-                    x0,
-                    jac=True,
-                    method="L-BFGS-B",
-                    bounds=log_bounds,
-                    options={"maxiter": maxiter, "ftol": ftol},
-                )
-            except (np.linalg.LinAlgError, FloatingPointError) as exc:  # pragma: no cover
-                log.warning("GPIS optimisation failed: %s", exc)
-                return None
-
-        # Stage 1, on an evenly strided coarse subset: the best of a few
-        # deterministic starts (a lengthscale ladder), then one local optimisation.
-        stride = max(1, -(-Xf.shape[0] // COARSE_FIT_POINTS))
-        Xc, yc, nc = Xf[::stride], yf[::stride], nf[::stride]
-        D2c = D2[::stride, ::stride]
-
-        def neg_lml_coarse(theta: np.ndarray) -> tuple[float, np.ndarray]:
-            vals, c = unpack(theta)
-            m = PriorMean(kind="constant", value=c) if fit_constant else mean
-            lml, grad = _lml_and_grad(D2c, yc - m(Xc), nc, vals, free, fit_constant)
-            return -lml, -grad
-
+            # The constant mean is searched on the data's range in raw units.
+            log_bounds.append((float(yf.min()), float(yf.max())))
+        D2 = np.sum((Xf[:, None, :] - Xf[None, :, :]) ** 2, axis=-1)
         starts = self._initial_ladder(free, bounds, fit_constant, yf)
-        x0 = min(starts, key=lambda th: neg_lml_coarse(th)[0])
-        res = minimise(neg_lml_coarse, x0)
-        if res is not None:
-            x0 = res.x
-        # Stage 2: polish on the whole fitting set (a few iterations from a near start).
-        # Its stopping rule is in nats: an iteration that gains less than
-        # POLISH_NATS ends it (L-BFGS-B's ftol is relative to |f|).
-        scale = abs(res.fun) * Xf.shape[0] / Xc.shape[0] if res is not None else 1.0
-        ftol = POLISH_NATS / max(scale, 1.0)
-        best = minimise(neg_lml, x0, POLISH_ITERATIONS, ftol) if stride > 1 else res
-        # Optional random restarts on the whole fitting set, for users who want more.
-        for _ in range(self.n_restarts):
-            start = np.array([rng.uniform(lo, hi) for lo, hi in log_bounds])
-            res = minimise(neg_lml, start)
-            if res is not None and (best is None or res.fun < best.fun):
-                best = res
-        if best is None:  # pragma: no cover - every start failed
-            raise NumericalError(
-                "the hyperparameter fit failed from every start; give gp.lengthscale"
-            )
-        vals, c = unpack(best.x)
+        theta, report = fit_hyperparameters(
+            D2,
+            resid,
+            nf,
+            free,
+            fixed,
+            fit_constant,
+            log_bounds,
+            starts,
+            n_restarts=self.n_restarts,
+            rng=rng,
+            time_budget_s=time_budget_s,
+            clock=clock,
+        )
+        self.fit_report_ = report
+        if report.cut_short:
+            log.info("GPIS fit cut short after %.3f s (%s)", report.seconds, report.stages)
+        vals = unpack(theta, free, fixed)
         if fit_constant:
-            mean = PriorMean(kind="constant", value=c)
+            mean = PriorMean(kind="constant", value=float(theta[len(free)]))
         return GPParams(
             mean=mean,
             variance=vals["variance"],
@@ -553,67 +527,3 @@ class GPIS:
         V = b.whiten(cross.T)  # (r, 3L)
         cov = se_joint_prior(P, p.variance, p.lengthscale) - V.T @ V
         return mu, cov
-
-
-def _lml_and_grad(
-    D2: np.ndarray,
-    resid: np.ndarray,
-    noise: np.ndarray,
-    vals: dict[str, float],
-    free: list[str],
-    fit_constant: bool,
-) -> tuple[float, np.ndarray]:
-    """Log marginal likelihood and its gradient in log hyperparameters (and raw c).
-
-    Parameters
-    ----------
-    D2 : ndarray of shape (N, N)
-        Squared distances between training points.
-    resid : ndarray of shape (N,)
-        ``y - m(X)``.
-    noise : ndarray of shape (N,)
-        Per-point measurement variances, without the noise floor.
-    """
-    s2, l, nf = vals["variance"], vals["lengthscale"], vals["noise_floor"]
-    Kf = np.exp(D2 * (-0.5 / l**2))
-    Kf *= s2
-    K = Kf.copy()
-    K[np.diag_indices_from(K)] += noise + nf
-    n = resid.shape[0]
-    # LAPACK directly: a Cholesky, then the inverse from it (potri), about N³ flops in all.
-    c, info = lapack.dpotrf(K, lower=1, clean=1, overwrite_a=1)
-    if info == 0 and np.all(np.diag(c) > 0):
-        alpha = linalg.cho_solve((c, True), resid, check_finite=False)
-        logdet = 2.0 * float(np.sum(np.log(np.diag(c))))
-        need_inv = bool(free or fit_constant)
-        if need_inv:
-            # The lower triangle of K⁻¹ (potri leaves the cleaned upper triangle 0).
-            Kinv, info = lapack.dpotri(c, lower=1)
-            lower_only = True
-    else:  # numerically singular: the jitter / eigen fallbacks of psd_factor
-        lower_only = False
-        K = Kf.copy()
-        K[np.diag_indices_from(K)] += noise + nf
-        F = psd_factor(K)
-        alpha = F.solve(resid)
-        logdet = F.logdet()
-        Kinv = F.solve(np.eye(n))
-    lml = -0.5 * resid @ alpha - 0.5 * logdet - 0.5 * n * math.log(2 * math.pi)
-    grad: list[float] = []
-    if free or fit_constant:
-        # d lml / d θ = ½ (αᵀ dK α - tr(K⁻¹ dK))
-        for name in free:
-            if name == "variance":
-                dK = Kf
-            elif name == "lengthscale":
-                dK = Kf * (D2 / l**2)
-            else:
-                grad.append(0.5 * nf * (float(alpha @ alpha) - float(np.trace(Kinv))))
-                continue
-            tr = float(np.einsum("ij,ij->", Kinv, dK))
-            if lower_only:  # tr(K⁻¹ dK) = 2 Σ_lower - Σ_diag for symmetric K⁻¹, dK
-                tr = 2.0 * tr - float(np.einsum("i,i->", np.diagonal(Kinv), np.diagonal(dK)))
-            grad.append(0.5 * (float(alpha @ dK @ alpha) - tr))
-        if fit_constant:
-            grad.append(float(np.sum(alpha)))
-    return float(lml), np.asarray(grad)
