@@ -56,7 +56,7 @@ from graspbandit.service.faults import JobConflict, NotFound, ServiceFault
 from graspbandit.service.metrics import Metrics
 from graspbandit.service.sampling import Sampler, SamplerError
 from graspbandit.service.settings import Settings
-from graspbandit.service.shapes import ShapeService
+from graspbandit.service.shapes import FIT_DEADLINE_SHARE, ShapeService
 from graspbandit.service.store import (
     ACTIVE_STATUSES,
     STORE_ERRORS,
@@ -369,10 +369,20 @@ class JobManager:
             row.request, row.plans, row.checkpoint = full.request, full.plans, full.checkpoint
         body = JobCreate.model_validate(row.request)
         t0 = time.monotonic()
+        fit: dict[str, Any] | None = None  # how the inline shape was fitted, for the settings
         if not isinstance(body.shape, ShapeRef):
-            await self.shapes.ensure(row.owner, body.shape, "shape")
-        assert row.shape_id is not None
-        fitted = await self.shapes.fitted(row.shape_id)
+            # A job that asked for a deadline bounds its shape's fit (docs/core.md).
+            fit_deadline = None
+            if body.budget.deadline_s is not None:
+                start = t0 if live.arrived is None else live.arrived
+                fit_deadline = start + FIT_DEADLINE_SHARE * body.budget.deadline_s
+            fitted, source = await self.shapes.for_job(row.owner, body.shape, "shape", fit_deadline)
+            fit = {"source": source, "cut_short": fitted.cut_short}
+            if source == "fitted" and fitted.fit is not None:
+                fit.update((k, fitted.fit[k]) for k in ("time_budget_s", "seconds", "stages"))
+        else:
+            assert row.shape_id is not None
+            fitted = await self.shapes.fitted(row.shape_id)
         live.fit_s = time.monotonic() - t0
         com = (
             np.asarray(body.center_of_mass, dtype=float)
@@ -391,6 +401,8 @@ class JobManager:
         settings = dict(
             row.settings, center_of_mass=[float(c) for c in com], torque_scale=float(rho)
         )
+        if fit is not None:
+            settings["fit"] = fit
         update: dict[str, Any] = {"settings": settings}
         if row.plans is None:
             update["plans"] = [p.tolist() for p in plans]

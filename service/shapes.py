@@ -9,6 +9,14 @@ fits nothing and gives the same posterior bit for bit.
 
 Fitting runs in a worker thread (bounded by ``max_concurrent_fits``) so the
 event loop keeps serving; two requests for the same new shape share one fit.
+
+A job with a deadline fits its inline shape within a time budget
+(:meth:`ShapeService.for_job`, ``FIT_DEADLINE_SHARE`` of the deadline). A fit
+the budget cut short serves that job (and, as *provisional*, calls with the same
+observations while the full fit runs) but is never stored or cached as the
+shape: the full fit is finished in the background, stored and cached, and
+later calls hit it. A shape is stored only once fully fitted, so its id reads
+404 (``GET /v1/shapes/{id}``, a ``ShapeRef``) until then.
 A shape is visible to the keys that created (or referenced it by content);
 others get a 404.
 """
@@ -51,6 +59,13 @@ log = logging.getLogger(__name__)
 
 FIT_SEED = 0
 """Seed of every server-side GPIS fit (restarts and subsets), so a fit is reproducible."""
+
+FIT_DEADLINE_SHARE = 0.25
+"""Share of a job's deadline (from the request's arrival) its inline shape's
+hyperparameter fit may take; conditioning, set-up and sampling get the rest."""
+
+PROVISIONAL_SHAPES = 64
+"""Cut-short fits kept (newest first) for calls that arrive before the full fit lands."""
 
 # matplotlib's pyplot keeps global state: one picture at a time.
 _RENDER_LOCK = threading.Lock()
@@ -129,6 +144,12 @@ class FittedShape:
     center_of_mass: np.ndarray
     torque_scale: float
     observed: np.ndarray | None  # grid form: which cells were measured (for pictures)
+    fit: dict[str, Any] | None = None  # FitReport.to_dict() of a fit made here, else None
+
+    @property
+    def cut_short(self) -> bool:
+        """The hyperparameter fit stopped at its time budget: not the shape's full fit."""
+        return bool(self.fit and self.fit.get("cut_short"))
 
 
 def _finite(value: Any) -> bool:
@@ -139,11 +160,21 @@ def _finite(value: Any) -> bool:
 
 
 def _fit(
-    sid: str, body: ShapeCreate, record: dict[str, Any] | None, prefix: str
+    sid: str,
+    body: ShapeCreate,
+    record: dict[str, Any] | None,
+    prefix: str,
+    fit_deadline: float | None = None,
 ) -> tuple[FittedShape, dict[str, Any]]:
-    """Fit (or, given a stored ``record``, rebuild) one shape; runs in a worker thread."""
+    """Fit (or, given a stored ``record``, rebuild) one shape; runs in a worker thread.
+
+    ``fit_deadline`` (``time.monotonic()``) bounds the hyperparameter fit; the
+    budget counts from when this thread starts, after any wait for a fit slot.
+    """
     obs = to_core_observations(body.observations, prefix)
     t0 = time.perf_counter()
+    budget = None if fit_deadline is None else max(0.0, fit_deadline - time.monotonic())
+    report = None
     try:
         if record is not None:
             gpis = GPIS.from_params(record["gp"], seed=FIT_SEED).fit(obs)
@@ -151,7 +182,9 @@ def _fit(
             rho = float(record["torque_scale"])
         else:
             with field_prefix(prefix):
-                gpis = _gpis_for(body.gp).fit(obs)
+                gpis = _gpis_for(body.gp).fit(obs, time_budget_s=budget)
+            if gpis.fit_report_ is not None:
+                report = gpis.fit_report_.to_dict()
             mp = mass_properties(gpis)
             com, rho = mp.center_of_mass, float(mp.torque_scale)
     except ValidationError:
@@ -176,8 +209,9 @@ def _fit(
             code="fit_failed",
         )
     observed = obs.observed if isinstance(obs, GridObservations) else None
-    fitted = FittedShape(sid, gpis, com, rho, observed)
+    fitted = FittedShape(sid, gpis, com, rho, observed, report)
     out = record or {
+        "fit": report,
         "gp": gp,
         "center_of_mass": com.tolist(),
         "torque_scale": rho,
@@ -198,7 +232,9 @@ class ShapeService:
         self.settings = settings
         self.metrics = metrics
         self._cache: collections.OrderedDict[str, FittedShape] = collections.OrderedDict()
-        self._inflight: dict[str, asyncio.Task[FittedShape]] = {}
+        self._inflight: dict[str, asyncio.Task[FittedShape]] = {}  # full fits under way
+        # Cut-short fits by shape id, used only until the shape's full fit lands.
+        self._provisional: collections.OrderedDict[str, FittedShape] = collections.OrderedDict()
         self._fits = asyncio.Semaphore(settings.max_concurrent_fits)
 
     # ----------------------------------------------------------- creation
@@ -225,6 +261,68 @@ class ShapeService:
         row = await self.db(self.store.get_shape, sid)
         assert row is not None
         return row, False
+
+    async def for_job(
+        self, owner: str, body: ShapeCreate, prefix: str, fit_deadline: float | None
+    ) -> tuple[FittedShape, str]:
+        """The fitted shape of a job's inline ``body``, its fit ending by ``fit_deadline``.
+
+        Returns ``(fitted, source)``, ``source`` one of ``found`` (cached, stored, or
+        another call's full fit), ``fitted`` (by this call) and ``provisional``.
+
+        ``fit_deadline`` is a ``time.monotonic()`` instant (None: no bound, the full
+        fit). Found shapes are returned at once; a full fit under way is awaited
+        until ``fit_deadline``, then the provisional fit of an earlier call is used
+        if there is one; otherwise the shape is fitted within the time left. A fit
+        cut short is returned (``FittedShape.cut_short``) and kept as provisional
+        while its full fit runs in the background; only the full fit is stored.
+        """
+        sid = self.prepare(body, prefix)
+        hit = self._cache.get(sid)
+        row = None if hit is not None else await self.db(self.store.get_shape, sid)
+        if hit is not None or row is not None:
+            self.metrics.shape_cache.labels("hit").inc()
+            await self.db(self.store.add_shape_owner, sid, owner)
+            return (hit if hit is not None else await self.fitted(sid)), "found"
+        if fit_deadline is None:
+            found = sid in self._inflight
+            fitted = await self._fitted(sid, body, None, prefix, owner)
+            return fitted, "found" if found else "fitted"
+        task = self._inflight.get(sid)
+        if task is not None:
+            wait = max(0.0, fit_deadline - time.monotonic())
+            try:
+                fitted = await asyncio.wait_for(asyncio.shield(task), wait)
+            except TimeoutError:
+                provisional = self._provisional.get(sid)
+                if provisional is not None:
+                    self.metrics.shape_cache.labels("provisional").inc()
+                    return provisional, "provisional"
+            else:
+                await self.db(self.store.add_shape_owner, sid, owner)
+                return fitted, "found"
+        async with self._fits:
+            fitted, rec = await asyncio.to_thread(_fit, sid, body, None, prefix, fit_deadline)
+        if not fitted.cut_short:
+            await self._keep(sid, body, fitted, rec, owner)
+            return fitted, "fitted"
+        self.metrics.shape_cache.labels("cut_short").inc()
+        self._provisional[sid] = fitted
+        while len(self._provisional) > PROVISIONAL_SHAPES:
+            self._provisional.popitem(last=False)
+        if sid not in self._inflight:  # finish the full fit in the background
+            task = asyncio.create_task(
+                self._fit(sid, body, None, prefix, owner), name=f"full fit {sid}"
+            )
+            self._inflight[sid] = task
+            task.add_done_callback(lambda t: self._full_fit_done(sid, t))
+        return fitted, "fitted"
+
+    def _full_fit_done(self, sid: str, task: asyncio.Task[FittedShape]) -> None:
+        self._inflight.pop(sid, None)
+        self._provisional.pop(sid, None)
+        if not task.cancelled() and task.exception() is not None:
+            log.warning("background full fit of %s failed: %s", sid, task.exception())
 
     async def fitted(self, sid: str) -> FittedShape:
         """The fitted shape ``sid`` from memory, or rebuilt from its stored record."""
@@ -274,19 +372,32 @@ class ShapeService:
         owner: str | None,
     ) -> FittedShape:
         async with self._fits:
-            t0 = time.perf_counter()
             fitted, rec = await asyncio.to_thread(_fit, sid, body, record, prefix)
-            if record is None:
-                self.metrics.fit_seconds.observe(time.perf_counter() - t0)
-                self.metrics.shape_cache.labels("miss").inc()
-                row = ShapeRow(
-                    id=sid, request=body.model_dump(mode="json"), record=rec, created_at=time.time()
-                )
-                await self.db(self.store.put_shape, row, owner or "")
-            else:
-                self.metrics.shape_cache.labels("refit").inc()
-        self._remember(fitted)
+        if record is None:
+            await self._keep(sid, body, fitted, rec, owner)
+        else:
+            self.metrics.shape_cache.labels("refit").inc()
+            self._remember(fitted)
         return fitted
+
+    async def _keep(
+        self,
+        sid: str,
+        body: ShapeCreate,
+        fitted: FittedShape,
+        rec: dict[str, Any],
+        owner: str | None,
+    ) -> None:
+        """Store and cache a shape's full fit (never one cut short)."""
+        assert not fitted.cut_short
+        self.metrics.fit_seconds.observe(rec["fit_seconds"])
+        self.metrics.shape_cache.labels("miss").inc()
+        row = ShapeRow(
+            id=sid, request=body.model_dump(mode="json"), record=rec, created_at=time.time()
+        )
+        await self.db(self.store.put_shape, row, owner or "")
+        self._provisional.pop(sid, None)
+        self._remember(fitted)
 
     def _remember(self, fitted: FittedShape) -> None:
         self._cache[fitted.id] = fitted
