@@ -48,7 +48,8 @@ class EvaluatorCache:
         """The arms of a job, from the cache or built (line distributions built lazily)."""
         friction, perturbation = admission.resolve_uncertainty(body)
         key = (
-            fitted.id,
+            # A cut-short fit is not the shape's fit (docs/core.md): its arms are its own.
+            (fitted.id, id(fitted.gpis)) if fitted.cut_short else fitted.id,
             plans_digest(plans),
             body.line_points,
             body.setup,
