@@ -12,11 +12,13 @@ event loop keeps serving; two requests for the same new shape share one fit.
 
 A job with a deadline fits its inline shape within a time budget
 (:meth:`ShapeService.for_job`, ``FIT_DEADLINE_SHARE`` of the deadline). A fit
-the budget cut short serves that job (and, as *provisional*, calls with the same
-observations while the full fit runs) but is never stored or cached as the
-shape: the full fit is finished in the background, stored and cached, and
-later calls hit it. A shape is stored only once fully fitted, so its id reads
-404 (``GET /v1/shapes/{id}``, a ``ShapeRef``) until then.
+the budget cut short serves that job but is never stored or cached as the
+shape's fit; it is kept in memory as *provisional*. A second call with the same
+observations uses it too and starts the full fit in the background, which is
+stored and cached; later calls find it. (A robot that sends a new view on every
+call never pays for a full fit it would not reuse.) A shape is stored only once
+fully fitted, so its id reads 404 (``GET /v1/shapes/{id}``, a ``ShapeRef``)
+until then.
 A shape is visible to the keys that created (or referenced it by content);
 others get a 404.
 """
@@ -272,10 +274,11 @@ class ShapeService:
 
         ``fit_deadline`` is a ``time.monotonic()`` instant (None: no bound, the full
         fit). Found shapes are returned at once; a full fit under way is awaited
-        until ``fit_deadline``, then the provisional fit of an earlier call is used
-        if there is one; otherwise the shape is fitted within the time left. A fit
-        cut short is returned (``FittedShape.cut_short``) and kept as provisional
-        while its full fit runs in the background; only the full fit is stored.
+        until ``fit_deadline``; then the provisional (cut-short) fit of an earlier
+        call is used if there is one, and the shape's full fit is started in the
+        background; otherwise the shape is fitted within the time left. A fit cut
+        short is returned (``FittedShape.cut_short``) and kept as provisional; only
+        a full fit is stored.
         """
         sid = self.prepare(body, prefix)
         hit = self._cache.get(sid)
@@ -289,18 +292,23 @@ class ShapeService:
             fitted = await self._fitted(sid, body, None, prefix, owner)
             return fitted, "found" if found else "fitted"
         task = self._inflight.get(sid)
+        provisional = self._provisional.get(sid)
         if task is not None:
             wait = max(0.0, fit_deadline - time.monotonic())
             try:
                 fitted = await asyncio.wait_for(asyncio.shield(task), wait)
             except TimeoutError:
-                provisional = self._provisional.get(sid)
-                if provisional is not None:
-                    self.metrics.shape_cache.labels("provisional").inc()
-                    return provisional, "provisional"
+                pass
             else:
                 await self.db(self.store.add_shape_owner, sid, owner)
                 return fitted, "found"
+        if provisional is not None:
+            # A second call with these observations: they are reused, so their full fit
+            # is worth finishing (in the background; a robot that sends a new view on
+            # every call never pays for it).
+            self._finish_in_background(sid, body, prefix, owner)
+            self.metrics.shape_cache.labels("provisional").inc()
+            return provisional, "provisional"
         async with self._fits:
             fitted, rec = await asyncio.to_thread(_fit, sid, body, None, prefix, fit_deadline)
         if not fitted.cut_short:
@@ -310,13 +318,19 @@ class ShapeService:
         self._provisional[sid] = fitted
         while len(self._provisional) > PROVISIONAL_SHAPES:
             self._provisional.popitem(last=False)
-        if sid not in self._inflight:  # finish the full fit in the background
-            task = asyncio.create_task(
-                self._fit(sid, body, None, prefix, owner), name=f"full fit {sid}"
-            )
-            self._inflight[sid] = task
-            task.add_done_callback(lambda t: self._full_fit_done(sid, t))
         return fitted, "fitted"
+
+    def _finish_in_background(
+        self, sid: str, body: ShapeCreate, prefix: str, owner: str | None
+    ) -> None:
+        """Start the full fit of a shape whose fit was cut short (once)."""
+        if sid in self._inflight:
+            return
+        task = asyncio.create_task(
+            self._fit(sid, body, None, prefix, owner), name=f"full fit {sid}"
+        )
+        self._inflight[sid] = task
+        task.add_done_callback(lambda t: self._full_fit_done(sid, t))
 
     def _full_fit_done(self, sid: str, task: asyncio.Task[FittedShape]) -> None:
         self._inflight.pop(sid, None)

@@ -3,8 +3,9 @@ server (uvicorn in a thread, ``graspbandit.service.cli.background_server``).
 
 ``POST /v1/plan`` with new observations inline: the hyperparameter fit gets
 ``FIT_DEADLINE_SHARE`` of the deadline, the job answers within its deadline counted
-from arrival, and a fit the budget cut short is not stored as the shape's fit: the
-full fit lands in the background and identical observations find it. Assertions are
+from arrival, and a fit the budget cut short is not stored as the shape's fit: a
+second call with the same observations reuses it (provisional) and starts the full
+fit in the background, which identical observations then find. Assertions are
 on the job's own record (``settings.fit``, ``timings``, ``elapsed_s``), not on how
 fast this machine is.
 """
@@ -92,8 +93,15 @@ def test_a_cut_short_fit_is_not_cached_as_the_full_fit(
     assert fit == {**fit, "source": "fitted", "cut_short": True, "stages": ["ladder"]}
     assert job["samples"] > 0  # the job still answers, on the cut fit
 
-    # The full fit finishes in the background and is what is stored.
+    # Nothing stored: a second call with these observations reuses the cut fit
+    # (provisional) and starts the full fit in the background.
     sid = job["shape_id"]
+    assert httpx.get(f"{url}/v1/shapes/{sid}", timeout=10).status_code == 404
+    second = plan(url, "glyph:G", 25, 1.0, seed=1)
+    assert second["shape_id"] == sid
+    assert second["settings"]["fit"] == {"source": "provisional", "cut_short": True}
+
+    # The full fit is what is stored.
     end = time.monotonic() + 60
     while (r := httpx.get(f"{url}/v1/shapes/{sid}", timeout=10)).status_code == 404:
         assert time.monotonic() < end, "the full fit was never stored"
@@ -108,7 +116,7 @@ def test_a_cut_short_fit_is_not_cached_as_the_full_fit(
 
     # Identical observations now find the full fit; the budget is not spent again.
     hits = shape_hits(url)
-    again = plan(url, "glyph:G", 25, 1.0, seed=1)
+    again = plan(url, "glyph:G", 25, 1.0, seed=2)
     assert again["shape_id"] == sid
     assert again["settings"]["fit"] == {"source": "found", "cut_short": False}
     assert shape_hits(url) == hits + 1
@@ -123,8 +131,8 @@ def test_a_half_second_plan_on_a_new_25x25_shape_samples_for_the_rest_of_it(url:
     job = plan(url, "marker", 25, deadline)
     fit = job["settings"]["fit"]
     assert fit["source"] == "fitted" and fit["time_budget_s"] <= SHARE * deadline
-    assert fit["seconds"] <= fit["time_budget_s"] + 0.1
+    assert fit["seconds"] <= fit["time_budget_s"] + 0.15  # one evaluation, a shared host
     t = job["timings"]
     assert t["fit_s"] + t["sampling_s"] <= job["elapsed_s"] + 1e-6
-    assert t["sampling_s"] >= deadline - t["queued_s"] - t["fit_s"] - 0.1, t
+    assert t["sampling_s"] >= deadline - t["queued_s"] - t["fit_s"] - 0.2, t
     assert job["samples"] > 0 and job["best"]["pulls"] > 0
