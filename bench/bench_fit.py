@@ -310,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plans", type=int, default=10, help="calls per deadline case (0: none)")
     ap.add_argument("--cases", default="25:0.5,64:0.5,64:1.0", help="n:deadline_s, ...")
     ap.add_argument("--quick", action="store_true", help="two objects at 25×25, no plans")
+    ap.add_argument("--skip-fits", action="store_true", help="the plans only")
     ap.add_argument("--out", default="fit")
     args = ap.parse_args(argv)
     objects = args.objects.split(",")
@@ -317,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         objects, sizes, args.plans, args.repeats = objects[:2], [25], 0, 1
     info = RunInfo.start()
-    rows = bench_fits(objects, sizes, args.repeats)
+    rows = [] if args.skip_fits else bench_fits(objects, sizes, args.repeats)
     cases = []
     if args.plans > 0:
         spec = [(int(a), float(b)) for a, b in (c.split(":") for c in args.cases.split(","))]
@@ -342,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
             else []
         )
     )
-    write_results(args.out, report + "\n", lambda p: plot(rows, p))
+    write_results(args.out, report + "\n", (lambda p: plot(rows, p)) if rows else None)
     return 0
 
 
