@@ -216,6 +216,13 @@ def bench_plans(objects: list[str], cases: list[tuple[int, float]], calls: int) 
                 rec["samples"].append(job["samples"])
                 rec["budget"].append(fit.get("time_budget_s") or 0.0)
                 cut += bool(fit["cut_short"])
+                print(
+                    f"plan {n}×{n} @{deadline}: elapsed {job['elapsed_s']:.3f} s, "
+                    f"fit_s {t['fit_s']:.3f} (optimisation {fit.get('seconds', 0.0):.3f}), "
+                    f"{job['samples']} samples",
+                    file=sys.stderr,
+                    flush=True,
+                )
             out.append(
                 PlanCase(
                     n,

@@ -18,9 +18,14 @@ units). The schedule (``docs/core.md``, "Hyperparameter fitting"):
    starts on the whole fitting set; the best wins.
 
 With a ``time_budget_s`` the clock is checked before every likelihood
-evaluation after the ladder; when the budget is spent the fit stops and returns
-the best point so far of the furthest stage reached, and its
-:class:`FitReport` says ``cut_short``.
+evaluation on the whole fitting set; when the budget is spent the fit stops and
+returns the best point so far of the furthest stage reached, and its
+:class:`FitReport` says ``cut_short``. The ladder and the coarse stage always
+run (at most 200 points: 15–40 ms of CPU): a ladder point alone can be far
+enough off that conditioning on it costs seconds (the low-rank route falls back
+to the exact one at 64×64: 2.5 s of CPU on three bundled objects), while the
+coarse optimum kept the low-rank route on the four objects checked (its
+lengthscale within 1.6× of the full fit's).
 """
 
 from __future__ import annotations
@@ -178,8 +183,10 @@ class _Objective:
         fit_constant: bool,
         budget: _Budget,
         coords: _Coordinates,
+        checked: bool = True,
     ) -> None:
         self.coords = coords
+        self.checked = checked  # whether evaluations check the time budget
         self.D2, self.resid, self.noise = D2, resid, noise
         self.free, self.fixed, self.fit_constant = free, fixed, fit_constant
         self.budget = budget
@@ -200,7 +207,8 @@ class _Objective:
             self.best_f, self.best_x = f, np.array(theta, dtype=float)
 
     def __call__(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
-        self.budget.check()
+        if self.checked:
+            self.budget.check()
         self.budget.evaluations += 1
         resid, vals = self._args(theta)
         lml, grad = lml_and_grad(self.D2, resid, self.noise, vals, self.free, self.fit_constant)
@@ -291,6 +299,7 @@ def fit_hyperparameters(
             fit_constant,
             budget,
             coords,
+            checked=False,
         )
     )
     stages: list[str] = []

@@ -85,12 +85,12 @@ def test_a_new_64x64_shape_is_fitted_within_its_share_of_the_deadline(url: str) 
 def test_a_cut_short_fit_is_not_cached_as_the_full_fit(
     url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # No time for the fit: it stops after its lengthscale ladder, whatever the machine.
+    # No time for the fit: it stops after its coarse stage, whatever the machine.
     monkeypatch.setattr(jobs, "FIT_DEADLINE_SHARE", 0.0)
     obs = make_object("glyph:G", 25).observations
     job = plan(url, "glyph:G", 25, 1.0)
     fit = job["settings"]["fit"]
-    assert fit == {**fit, "source": "fitted", "cut_short": True, "stages": ["ladder"]}
+    assert fit == {**fit, "source": "fitted", "cut_short": True, "stages": ["ladder", "coarse"]}
     assert job["samples"] > 0  # the job still answers, on the cut fit
 
     # Nothing stored: a second call with these observations reuses the cut fit

@@ -119,10 +119,11 @@ def obs25() -> object:
     return make_object("stapler", 25).observations
 
 
-def test_a_spent_budget_returns_the_best_ladder_start_marked_cut_short(obs25: object) -> None:
+def test_a_spent_budget_returns_the_coarse_optimum_marked_cut_short(obs25: object) -> None:
+    # The ladder and the coarse stage (≤ 200 points) always run; the budget stops the rest.
     gp = GPIS(seed=0).fit(obs25, time_budget_s=0.0)
     report = gp.fit_report_
-    assert report.cut_short and report.stages == ("ladder",)
+    assert report.cut_short and report.stages == ("ladder", "coarse")
     full = GPIS(seed=0).fit(obs25)
     assert not full.fit_report_.cut_short
     assert full.fit_report_.stages == ("ladder", "coarse", "polish")
@@ -153,11 +154,11 @@ def test_a_fit_cut_in_its_polish_keeps_its_best_point_so_far(obs25: object) -> N
         if not r.cut_short:
             assert gp.params_.to_dict() == full.params_.to_dict()
             continue
-        if r.stages == ("ladder", "coarse"):
-            if before_polish is None:  # cut in the coarse Hessian: the coarse optimum
-                before_polish = gp.log_marginal_likelihood()
-            cut_in_polish.append(gp.log_marginal_likelihood())
-    assert ("ladder",) in seen and ("ladder", "coarse") in seen
+        assert r.stages == ("ladder", "coarse")  # they always run
+        if before_polish is None:  # cut before the polish's first evaluation
+            before_polish = gp.log_marginal_likelihood()
+        cut_in_polish.append(gp.log_marginal_likelihood())
+    assert ("ladder", "coarse") in seen and ("ladder", "coarse", "polish") in seen
     assert before_polish is not None and len(cut_in_polish) > 1
     # At 25×25 the fitting set is the training set: a polish's best point so far never
     # falls below the coarse optimum it started from, and the full fit is the best.
