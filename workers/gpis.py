@@ -201,8 +201,9 @@ class GPIS:
         time_budget_s : float or None, default None
             Seconds (by ``clock``) the hyperparameter fit may take; when they run
             out it returns its best point so far and ``fit_report_.cut_short`` is
-            true (conditioning is not counted in the budget). ``None``: the whole
-            fit schedule of :mod:`graspbandit.workers.fit`.
+            true. Its ladder and coarse stage (≤ 200 points) always run, and the
+            conditioning after the fit is not counted. ``None``: the whole fit
+            schedule of :mod:`graspbandit.workers.fit`.
         clock : callable, default ``time.perf_counter``
         """
         X, y, noise = observations.training_set()
