@@ -355,6 +355,8 @@ def job_settings(
         "perturbation_draws": moved.get("perturbation_draws"),
         "line_points": body.line_points,
         "setup": body.setup,
+        # The order of the set-up that overlaps sampling (jobs with a deadline only).
+        "setup_order": settings.setup_order if body.budget.deadline_s is not None else None,
         "center_of_mass": body.center_of_mass,
         "torque_scale": body.torque_scale,
         "budget": {"samples": body.budget.samples, "deadline_s": deadline},

@@ -7,7 +7,8 @@ is built. :class:`ArmSetup` runs it for a :class:`~.coordinator.Coordinator`
 and keeps what the coordinator needs to send pulls only for ready arms:
 
 * the order comes from the policy (``policy.setup_order()`` where the policy
-  has one, else index order);
+  has one), else from the job (``JobConfig.setup_order``: the service's
+  nominal-quality order, most promising plans first), else index order;
 * pulls the policy asks for on an arm not ready yet are *parked*: the policy
   keeps them in flight (so its next pulls spread elsewhere) and they go out,
   as batches of their own, once the arm is ready;
@@ -28,6 +29,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from graspbandit.workers.errors import ValidationError
 
 __all__ = ["ArmSetup"]
 
@@ -58,15 +61,22 @@ class ArmSetup:
         self.ended_at: float | None = None  # elapsed s when the last arm became ready
 
     # ------------------------------------------------------------ running
-    def start(self, sampler: Any, policy: Any) -> None:
-        """Start ``sampler.prepare`` (when it has one) in the order ``policy`` prefers."""
+    def start(self, sampler: Any, policy: Any, order: Any = None) -> None:
+        """Start ``sampler.prepare`` (when it has one) in the order ``policy`` prefers,
+        else in ``order`` (a permutation of the arms), else in index order."""
         prepare = getattr(sampler, "prepare", None)
         if prepare is None or self._task is not None:
             return
         order_of = getattr(policy, "setup_order", None)
-        order = np.arange(self.num_arms, dtype=np.int64)
         if order_of is not None:
-            order = np.asarray(order_of(), dtype=np.int64)
+            order = order_of()
+        if order is None:
+            order = np.arange(self.num_arms, dtype=np.int64)
+        order = np.asarray(order, dtype=np.int64).ravel()
+        if not np.array_equal(np.sort(order), np.arange(self.num_arms)):
+            raise ValidationError(
+                "job.setup_order", f"must be a permutation of the {self.num_arms} arms"
+            )
         self._tell = getattr(policy, "make_available", None)
         withhold = getattr(policy, "withhold", None)
         if withhold is not None:  # the policy hands out, and names, only arms made available

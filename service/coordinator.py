@@ -129,6 +129,11 @@ class JobConfig:
         ``prepare``, pulls go only to arms already built. The service sets it for
         jobs with a deadline; without it a seeded job repeats exactly on any
         sampler.
+    setup_order : tuple of int or None
+        With ``overlap_setup``, the order in which the arms are built (a
+        permutation of the arms; the service passes the nominal-quality order,
+        :mod:`graspbandit.workers.nominal`). None: the policy's ``setup_order()``
+        where it has one, else index order. A policy's own order wins.
     """
 
     seed: int = 0
@@ -143,6 +148,7 @@ class JobConfig:
     snapshot_interval_s: float = 0.1
     top_k: int = 5
     overlap_setup: bool = False
+    setup_order: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         def positive_int(name: str, minimum: int) -> None:
@@ -399,7 +405,7 @@ class Coordinator:
         error: SamplerError | None = None
         try:
             if self.config.overlap_setup:
-                self.setup.start(self.sampler, self.policy)
+                self.setup.start(self.sampler, self.policy, self.config.setup_order)
             self._publish(force=True)
             while True:
                 reason = self._stop_reason()

@@ -68,6 +68,7 @@ from graspbandit.service.store import (
 from graspbandit.service.views import answer_fields, arms_table
 from graspbandit.workers.errors import GraspBanditError
 from graspbandit.workers.evaluator import validate_plans
+from graspbandit.workers.nominal import nominal_order_of
 
 __all__ = ["JobManager", "LiveJob"]
 
@@ -405,6 +406,11 @@ class JobManager:
         )
         sampler = CountingSampler(live.sampler, self.metrics)
         s = row.settings
+        overlap = body.budget.deadline_s is not None
+        order = None
+        if overlap and s.get("setup_order") == "nominal":
+            # Most promising plans built first: tens of ms for 1,000 plans, off the loop.
+            order = tuple((await asyncio.to_thread(nominal_order_of, evaluator)).tolist())
         config = JobConfig(
             seed=body.seed,
             budget=s["budget"]["samples"],
@@ -416,7 +422,8 @@ class JobManager:
             top_k=body.top_k,
             # Set-up overlaps sampling for a job that asked for a deadline (the robot's
             # call); without one, arms build in their pulls and a seeded job repeats.
-            overlap_setup=body.budget.deadline_s is not None,
+            overlap_setup=overlap,
+            setup_order=order,
         )
         if row.checkpoint:
             return Coordinator.from_checkpoint(row.checkpoint, sampler, config)

@@ -156,6 +156,11 @@ class Settings(BaseSettings):
     evaluator_cache_size: int = Field(
         default=4, ge=0, description="grasp sets whose line distributions are kept for reuse"
     )
+    setup_order: Literal["nominal", "index"] = Field(
+        default="nominal",
+        description="the order in which a deadline job's arms are built while it samples: "
+        "'nominal' (best quality on the posterior-mean shape first) or 'index' (as sent)",
+    )
 
     # ------------------------------------------------------------- limits
     max_body_bytes: int = Field(default=8 * _MiB, ge=1024, description="request body (413)")

@@ -23,6 +23,7 @@ from graspbandit.workers.lines import (
     sample_contacts,
 )
 from graspbandit.workers.mass import mass_properties
+from graspbandit.workers.nominal import nominal_quality
 from graspbandit.workers.observations import GridObservations, PointObservations, as_finite_array
 from graspbandit.workers.quality import ferrari_canny, quality_upper_bound
 from graspbandit.workers.uncertainty import FrictionDist, Perturbation, sample_copies
@@ -171,6 +172,7 @@ class GraspEvaluator:
             else perturbation.copies(self.lines, self.arm_lines, com).reshape(-1, 2, 2)
         )
         self.cache = LineCache()
+        self._nominal: np.ndarray | None = None
 
     @property
     def num_arms(self) -> int:
@@ -180,6 +182,23 @@ class GraspEvaluator:
     def reward_bound(self) -> float:
         """A-priori upper bound of any reward, ``sqrt(1 + mu_max²)`` (SPEC §5)."""
         return quality_upper_bound(self.friction_dist.upper)
+
+    def nominal_quality(self) -> np.ndarray:
+        """Each arm's quality on the posterior-mean shape, shape (A,); computed once.
+
+        The planned lines, the friction distribution's mean; it orders the set-up
+        (:mod:`graspbandit.workers.nominal`), it is never a reward.
+        """
+        if self._nominal is None:
+            self._nominal = nominal_quality(
+                self.gpis,
+                self.plans,
+                line_points=self.line_points,
+                center_of_mass=self.center_of_mass,
+                torque_scale=self.torque_scale,
+                friction=self.friction_dist.expectation(lambda mu: mu),
+            )
+        return self._nominal
 
     def _line_ids(self, arms: np.ndarray) -> np.ndarray:
         return np.concatenate(

@@ -27,3 +27,16 @@ async def test_unknown_route_is_a_4xx_naming_the_field(api: httpx.AsyncClient, s
     r = await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, setup="local"))
     assert 400 <= r.status_code < 500
     assert "setup" in r.text
+
+
+async def test_a_deadline_job_builds_its_arms_in_nominal_order(
+    api: httpx.AsyncClient, shape: dict
+) -> None:
+    # The set-up that overlaps sampling (deadline jobs) is ordered by nominal quality and
+    # says so; a job without a deadline builds each arm in its first pull (no order).
+    body = job_body({"id": shape["id"]}, budget={"deadline_s": 0.3})
+    done = await wait_for(api, (await api.post("/v1/jobs", json=body)).json()["id"])
+    assert done["status"] == "done" and done["settings"]["setup_order"] == "nominal"
+    body = job_body({"id": shape["id"]}, budget={"samples": 200})
+    done = await wait_for(api, (await api.post("/v1/jobs", json=body)).json()["id"])
+    assert done["settings"]["setup_order"] is None

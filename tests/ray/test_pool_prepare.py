@@ -40,15 +40,17 @@ async def test_prepare_builds_each_block_once_in_the_order_asked(
         counts = np.full(spec.num_arms, 50)
         got = await sampler.sample(arms, counts, SEED)
         after = sampler.stats()
-    # Every arm reported ready once; the first blocks out are the last ones (the order).
+    # Every arm reported ready once.
     ready = np.concatenate(seen)
     assert np.array_equal(np.sort(ready), arms)
-    assert len(seen) == spec.num_blocks
-    # Each actor built the blocks it is home to one after another, in the order asked.
-    blocks = [int(b[0]) // 6 for b in seen]
+    # Each actor built the arms of the blocks it is home to in the order asked, the
+    # (here: descending arm index), one block's arms (at most 8) at a time.
     for home in set(homes):
-        mine = [b for b in blocks if homes[b] == home]
-        assert mine == sorted(mine, reverse=True)
+        parts = [p for p in seen if homes[int(p[0]) // 6] == home]
+        assert all(homes[int(a) // 6] == home for p in parts for a in p)
+        mine = np.concatenate(parts)
+        assert np.array_equal(mine, np.sort(mine)[::-1])
+        assert all(0 < p.size <= 8 and len(set((p // 6).tolist())) == 1 for p in parts)
     assert len(set(homes)) == pool.num_actors  # and every actor had blocks to build
     assert built.arms_built == spec.num_arms and built.samples == 0
     # Sampling afterwards built nothing again, and its rewards are the reference's.

@@ -11,6 +11,7 @@ import pytest
 from graspbandit.service.coordinator import Coordinator, JobConfig, StopReason, make_job_policy
 from graspbandit.service.rewards import ZeroInflatedArms
 from graspbandit.service.sampling import LocalSampler
+from graspbandit.workers.errors import ValidationError
 
 
 class StagedSampler:
@@ -172,3 +173,18 @@ async def test_the_setup_follows_the_policys_order(arms40) -> None:
     assert got.size >= 5 and np.array_equal(got, order[: got.size])
     first = s.batches[0][0]
     assert set(first.tolist()) <= set(order[:5].tolist())
+
+
+async def test_the_setup_follows_the_jobs_order_and_refuses_a_wrong_one(arms40) -> None:
+    # JobConfig.setup_order (the service's nominal-quality order) where the policy has none.
+    order = tuple(np.random.default_rng(2).permutation(40).tolist())
+    s = StagedSampler(LocalSampler(arms40), chunk=5, step=0.01)
+    config = JobConfig(seed=1, batch_size=16, budget=400, overlap_setup=True, setup_order=order)
+    coord = Coordinator(make_job_policy("uniform", s, config), s, config)
+    await coord.run()
+    assert s.orders[0].tolist() == list(order)
+    assert set(s.batches[0][0].tolist()) <= set(order[:5])
+    bad = JobConfig(seed=1, budget=400, overlap_setup=True, setup_order=(0, 1, 1))
+    s = StagedSampler(LocalSampler(arms40), chunk=5, step=0.01)
+    with pytest.raises(ValidationError, match="job.setup_order"):
+        await Coordinator(make_job_policy("uniform", s, bad), s, bad).run()

@@ -83,6 +83,9 @@ PREPARE_ARMS = 8
 """Most arms of one set-up piece (:meth:`SamplerPool.prepare`): the first arms of a job
 are ready after a few arms' set-up, not a whole block's."""
 
+PREPARE_HEAD = 64
+"""The first arms of an actor's set-up order that are built in exactly that order."""
+
 
 class PoolError(GraspBanditError, RuntimeError):
     """A batch the pool cannot sample (the job ended, the pool closed, a worker error)."""
@@ -375,14 +378,19 @@ class SamplerPool:
         pulls (what :meth:`RaySampler.prepare` calls); ``ready(arms)`` is called as each
         chunk is built.
 
-        The arms of ``order`` (then any it leaves out) are cut into chunks of at most
-        :data:`PREPARE_ARMS` arms of one block, taken round-robin over the blocks in the
-        order they first appear. Each chunk is a piece without samples, so it runs on its
-        block's home actor, where the block's later pieces go. Every actor works through
-        the chunks of the blocks it is home to, one at a time and in that order, so all
-        actors build in parallel. (A single pool-wide window of one chunk per actor
-        let two chunks queue on one actor while another idled, and the idle actor then
-        stole, and built a second time, sample pieces of the busy actor's blocks.)
+        The arms of ``order`` (then any it leaves out) go to the home actors of their
+        blocks, where the blocks' later pieces go. Every actor works through its arms
+        in ``order``'s order, one piece without samples (one call) at a time, and
+        ``ready`` is told each piece's arms when they are built. Its first
+        :data:`PREPARE_HEAD` arms go in exactly that order, as runs of consecutive arms
+        of one block (at most :data:`PREPARE_ARMS`), so the most promising arms of an
+        order that scatters them over many blocks (the nominal-quality order does) are
+        pullable first; the rest go a block at a time, in chunks of
+        :data:`PREPARE_ARMS`, blocks in the order their first arm appears (fewer,
+        fuller calls). One call at a time leaves each actor a slot for sample pieces,
+        so no actor idles and steals, and builds again, another's pieces. (A single
+        pool-wide window of one chunk per actor let two chunks queue on one actor
+        while another idled.)
         """
         spec = self._job_to_spec.get(job_id)
         if spec is None or self._closed:
@@ -390,28 +398,31 @@ class SamplerPool:
         o = np.asarray(order, dtype=np.int64).ravel()
         o = np.concatenate([o, np.setdiff1d(np.arange(spec.num_arms), o)])
         o = o[np.sort(np.unique(o, return_index=True)[1])]  # each arm once, first place kept
-        by_block: dict[int, list[NDArray[np.int64]]] = {}
-        for b in dict.fromkeys((o // spec.block_arms).tolist()):
-            arms = o[o // spec.block_arms == b]
-            by_block[b] = [arms[i : i + PREPARE_ARMS] for i in range(0, arms.size, PREPARE_ARMS)]
-        chunks = [
-            (b, c[j])
-            for j in range(max(map(len, by_block.values())))
-            for b, c in by_block.items()
-            if j < len(c)
-        ]
-        by_home: dict[int | None, list[tuple[int, NDArray[np.int64]]]] = {}
-        for b, arms in chunks:
-            by_home.setdefault(self.scheduler.home(job_id, b), []).append((b, arms))
+        blocks = o // spec.block_arms
+        home_of = {b: self.scheduler.home(job_id, b) for b in dict.fromkeys(blocks.tolist())}
+        homes = np.array([-1 if home_of[b] is None else home_of[b] for b in blocks.tolist()])
         seed = np.random.SeedSequence(0)  # a piece without samples draws nothing
 
-        async def build(queue: list[tuple[int, NDArray[np.int64]]]) -> None:
-            for block, arms in queue:
-                piece = Piece(block, 0, np.arange(arms.size), np.zeros(arms.size, dtype=np.int64))
-                await self._request(job_id, arms, [piece], seed)
-                ready(arms)
+        def chunks(arms: NDArray[np.int64]) -> list[NDArray[np.int64]]:
+            head, tail = arms[:PREPARE_HEAD], arms[PREPARE_HEAD:]
+            out: list[NDArray[np.int64]] = []
+            cut = np.flatnonzero(np.diff(head // spec.block_arms)) + 1
+            for run in np.split(head, cut) if head.size else []:
+                out += [run[i : i + PREPARE_ARMS] for i in range(0, run.size, PREPARE_ARMS)]
+            of = tail // spec.block_arms
+            for b in dict.fromkeys(of.tolist()):
+                mine = tail[of == b]
+                out += [mine[i : i + PREPARE_ARMS] for i in range(0, mine.size, PREPARE_ARMS)]
+            return out
 
-        await asyncio.gather(*(build(q) for q in by_home.values()))
+        async def build(arms: NDArray[np.int64]) -> None:
+            for part in chunks(arms):
+                block = int(part[0]) // spec.block_arms
+                piece = Piece(block, 0, np.arange(part.size), np.zeros(part.size, np.int64))
+                await self._request(job_id, part, [piece], seed)
+                ready(part)
+
+        await asyncio.gather(*(build(o[homes == h]) for h in dict.fromkeys(homes.tolist())))
 
     async def _request(
         self,
