@@ -11,7 +11,7 @@
 ``graspbandit_request_duration_seconds{method,route,status}``
 ``graspbandit_job_duration_seconds``       sampling wall time of finished jobs
 ``graspbandit_shape_fit_seconds``          GPIS fit + centre of mass
-``graspbandit_shape_cache_total{result}``  hit / miss / refit
+``graspbandit_shape_cache_total{result}``  hit / miss / refit / cut_short / provisional
 ``graspbandit_pool_size``, ``graspbandit_pool_ready``  the sampler backend
 """
 
