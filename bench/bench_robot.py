@@ -84,10 +84,12 @@ def log(msg: str) -> None:
 
 def cells(args: argparse.Namespace) -> list[dict[str, Any]]:
     """The (stream, grasps, deadline, calls) cells of the run, in order."""
-    out = [
-        {"stream": "d0.5", "grasps": 100, "deadline_s": 0.5, "calls": args.calls},
-        {"stream": "d1", "grasps": 100, "deadline_s": 1.0, "calls": args.calls},
-    ]
+    out = []
+    if args.calls > 0:  # --calls 0: the moonshot alone
+        out += [
+            {"stream": "d0.5", "grasps": 100, "deadline_s": 0.5, "calls": args.calls},
+            {"stream": "d1", "grasps": 100, "deadline_s": 1.0, "calls": args.calls},
+        ]
     if args.moon_calls > 0:
         out.append({"stream": "moon", "grasps": 1000, "deadline_s": 1.0, "calls": args.moon_calls})
     return out

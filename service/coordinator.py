@@ -130,10 +130,9 @@ class JobConfig:
         jobs with a deadline; without it a seeded job repeats exactly on any
         sampler.
     setup_order : tuple of int or None
-        With ``overlap_setup``, the order in which the arms are built (a
-        permutation of the arms; the service passes the nominal-quality order,
-        :mod:`graspbandit.workers.nominal`). None: the policy's ``setup_order()``
-        where it has one, else index order. A policy's own order wins.
+        With ``overlap_setup``, the arms in the order they are built (the service's
+        nominal-quality order, best first, :mod:`graspbandit.workers.nominal`; a
+        policy's own ``setup_order()`` wins); also the answer while no arm has a pull.
     """
 
     seed: int = 0
@@ -653,13 +652,17 @@ class Coordinator:
         if seq is None:
             self._seq += 1
             seq = self._seq
+        best, top = p.recommendation(), p.top_k(self.config.top_k).tolist()
+        order = self.config.setup_order
+        if order is not None and not p.pulls_.any():  # no evidence yet: the best guess
+            best, top = order[0], list(order[: self.config.top_k])
         return Answer(
             seq=seq,
-            recommendation=summary(p.recommendation()),
+            recommendation=summary(best),
             samples=self._samples,
             in_flight=p.total_in_flight,
             active=p.num_active,
-            top_k=tuple(summary(a) for a in p.top_k(self.config.top_k).tolist()),
+            top_k=tuple(summary(a) for a in top),
             elapsed_s=self.elapsed_s,
             batches=self._batches,
             retries=self._retries,

@@ -186,5 +186,16 @@ async def test_the_setup_follows_the_jobs_order_and_refuses_a_wrong_one(arms40) 
     assert set(s.batches[0][0].tolist()) <= set(order[:5])
     bad = JobConfig(seed=1, budget=400, overlap_setup=True, setup_order=(0, 1, 1))
     s = StagedSampler(LocalSampler(arms40), chunk=5, step=0.01)
-    with pytest.raises(ValidationError, match="job.setup_order"):
+    with pytest.raises(ValidationError, match=r"job\.setup_order"):
         await Coordinator(make_job_policy("uniform", s, bad), s, bad).run()
+
+
+async def test_with_no_pull_yet_the_answer_is_the_setup_orders_first_arm(arms40) -> None:
+    # The deadline ends before any arm is built: the set-up order is the only evidence.
+    order = tuple(np.random.default_rng(4).permutation(40).tolist())
+    s = StagedSampler(LocalSampler(arms40), chunk=5, step=1.0)
+    config = JobConfig(seed=1, deadline_s=0.2, overlap_setup=True, setup_order=order, top_k=3)
+    final = await Coordinator(make_job_policy("top_two_thompson", s, config), s, config).run()
+    assert final.samples == 0
+    assert final.recommendation.arm == order[0]
+    assert [a.arm for a in final.top_k] == list(order[:3])
