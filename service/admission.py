@@ -59,6 +59,7 @@ __all__ = [
     "check_in_time",
     "check_job_limits",
     "check_ready",
+    "cluster_full",
     "job_settings",
     "max_batch_size",
     "policy_args",
@@ -297,9 +298,20 @@ def check_capacity(settings: Settings, mine: int, live: int) -> None:
     capacity = settings.max_running_jobs + settings.max_queued_jobs
     if live >= capacity:
         raise Saturated(
-            f"the server is running and queueing {capacity} jobs; retry later",
+            f"the server is running and queueing {capacity} jobs (max_running_jobs + "
+            "max_queued_jobs); retry later",
             settings.retry_after_s,
         )
+
+
+def cluster_full(settings: Settings, active: int, limit: int) -> Saturated:
+    """The :class:`Saturated` (503) of a job the store refused: ``active`` queued or running
+    jobs of every replica, at the cluster-wide cap ``limit`` (``max_cluster_jobs``)."""
+    return Saturated(
+        f"the service is running and queueing {active} jobs across its replicas (the "
+        f"cluster-wide limit max_cluster_jobs is {limit}); retry later",
+        settings.retry_after_s,
+    )
 
 
 def check_in_time(settings: Settings, deadline_s: float, wait_s: float) -> None:

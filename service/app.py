@@ -36,7 +36,13 @@ from graspbandit.service.replicas import ReplicaStore
 from graspbandit.service.settings import Settings
 from graspbandit.service.shapes import ShapeService
 from graspbandit.service.shutdown import embedded_ray_running, stop_embedded_ray
-from graspbandit.service.store import JobRow, StoreThread, is_postgres_url, open_store
+from graspbandit.service.store import (
+    ACTIVE_STATUSES,
+    JobRow,
+    StoreThread,
+    is_postgres_url,
+    open_store,
+)
 from graspbandit.service.ui import install_ui, operation_id
 
 __all__ = ["VERSION", "BodyLimitMiddleware", "create_app", "run_server"]
@@ -142,6 +148,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         shared,
         leases,
         max_active=settings.max_jobs_per_key,
+        max_total=settings.max_cluster_jobs or None,
         single_writer=not is_postgres_url(settings.db),
     )
     app.state.leases = leases
@@ -160,6 +167,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     metrics.pool_ready.set_function(lambda: 1.0 if backend.ready else 0.0)
     shapes = ShapeService(store, settings, metrics, db)
     jobs = JobManager(settings, store, shapes, backend, metrics, db)
+    metrics.active_jobs.labels("replica").set_function(lambda: len(jobs.live))
     app.state.shapes = shapes
     app.state.jobs = jobs
     app.state.reads = JobReads(jobs, store, db)
@@ -238,6 +246,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics
     # /metrics counts the stored jobs on the store's thread before each render.
     metrics.watch_store(lambda: getattr(app.state, "job_counts", {}))
+    metrics.active_jobs.labels("cluster").set_function(
+        lambda: sum(getattr(app.state, "job_counts", {}).get(s, 0) for s in ACTIVE_STATUSES)
+    )
+    metrics.active_jobs_limit.labels("replica").set(
+        settings.max_running_jobs + settings.max_queued_jobs
+    )
+    metrics.active_jobs_limit.labels("cluster").set(settings.max_cluster_jobs)
     install_handlers(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics)

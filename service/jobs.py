@@ -60,6 +60,7 @@ from graspbandit.service.shapes import ShapeService
 from graspbandit.service.store import (
     ACTIVE_STATUSES,
     STORE_ERRORS,
+    ClusterJobLimit,
     IdempotencyConflict,
     JobRow,
     Store,
@@ -266,6 +267,8 @@ class JobManager:
             return stored
         except IdempotencyConflict as exc:
             raise JobConflict(exc.job_id) from None
+        except ClusterJobLimit as exc:  # max_cluster_jobs, counted in the shared store
+            raise admission.cluster_full(st, exc.active, exc.limit) from None
         finally:
             self._reserved[owner] -= 1
             self._reserving.remove(deadline)

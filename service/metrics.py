@@ -6,6 +6,9 @@
 ``graspbandit_expected_wait_seconds``       expected wait for a running slot (read at scrape)
 ``graspbandit_jobs_finished_total{status,stop_reason}``
 ``graspbandit_jobs_running`` / ``_queued``  this process's live jobs
+``graspbandit_active_jobs{scope}``          queued + running jobs: ``replica`` (this process's)
+                                           and ``cluster`` (every replica's, in the store)
+``graspbandit_active_jobs_limit{scope}``    where admission answers 503 (``cluster`` 0: no cap)
 ``graspbandit_samples_total``              grasp samples (pulls) drawn
 ``graspbandit_samples_per_second``         over the last ``window_s`` seconds
 ``graspbandit_request_duration_seconds{method,route,status}``
@@ -96,6 +99,20 @@ class Metrics:
         )
         self.jobs_running = Gauge("graspbandit_jobs_running", "jobs sampling now", registry=r)
         self.jobs_queued = Gauge("graspbandit_jobs_queued", "jobs waiting for a slot", registry=r)
+        self.active_jobs = Gauge(
+            "graspbandit_active_jobs",
+            "queued + running jobs: this replica's (scope=replica) and every replica's, "
+            "counted in the store (scope=cluster)",
+            ["scope"],
+            registry=r,
+        )
+        self.active_jobs_limit = Gauge(
+            "graspbandit_active_jobs_limit",
+            "active jobs at which admission answers 503 (scope=cluster: max_cluster_jobs, "
+            "0 when there is no cluster-wide cap)",
+            ["scope"],
+            registry=r,
+        )
         self.samples = Counter("graspbandit_samples", "grasp samples (pulls) drawn", registry=r)
         self.samples_rate = Gauge(
             "graspbandit_samples_per_second",

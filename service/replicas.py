@@ -5,8 +5,11 @@ for the job manager, so the manager's code is the same with one process or
 many:
 
 * ``create_job`` creates the job leased to this replica, and checks the
-  per-key limit in the same transaction (``max_jobs_per_key`` across every
-  replica; :class:`~graspbandit.service.store.ActiveJobLimit` → 429);
+  per-key limit (``max_jobs_per_key`` across every replica;
+  :class:`~graspbandit.service.store.ActiveJobLimit` → 429) and the
+  cluster-wide cap (``max_cluster_jobs``, every key's jobs on every replica;
+  :class:`~graspbandit.service.store.ClusterJobLimit` → 503 ``saturated``) in
+  the same transaction;
 * ``update_job`` of a job held here carries its fence; a write the store
   refuses (the job changed hands) reports the job lost, and the manager stops
   it without writing; a job that ends here is dropped from the held set;
@@ -49,6 +52,8 @@ class ReplicaStore(Store):
         This replica's leases.
     max_active : int or None
         Queued + running jobs per owner, across replicas.
+    max_total : int or None
+        Queued + running jobs of every owner, across replicas (None: no cap).
     on_lost : callable or None
         Called with a job id when a fenced write finds the job taken over.
     single_writer : bool
@@ -61,11 +66,12 @@ class ReplicaStore(Store):
         keeper: LeaseKeeper,
         *,
         max_active: int | None = None,
+        max_total: int | None = None,
         on_lost: Callable[[str], None] | None = None,
         single_writer: bool = False,
     ) -> None:
         self.inner, self.keeper = inner, keeper
-        self.max_active = max_active
+        self.max_active, self.max_total = max_active, max_total
         self.on_lost = on_lost
         self.single_writer = single_writer
         self.schema_version = inner.schema_version
@@ -78,6 +84,7 @@ class ReplicaStore(Store):
         idempotency: tuple[str, str] | None = None,
         *,
         max_active: int | None = None,
+        max_total: int | None = None,
         lease_ttl_s: float | None = None,
     ) -> JobRow:
         row.lease_owner = self.keeper.replica_id
@@ -85,6 +92,7 @@ class ReplicaStore(Store):
             row,
             idempotency,
             max_active=self.max_active if max_active is None else max_active,
+            max_total=self.max_total if max_total is None else max_total,
             lease_ttl_s=self.keeper.lease_s if lease_ttl_s is None else lease_ttl_s,
         )
         if stored.id == row.id:

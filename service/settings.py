@@ -143,6 +143,14 @@ class Settings(BaseSettings):
     max_queued_jobs: int = Field(
         default=64, ge=0, description="jobs waiting beyond max_running_jobs before 503"
     )
+    max_cluster_jobs: int = Field(
+        default=0,
+        ge=0,
+        description="queued + running jobs of every API replica sharing the store, counted "
+        "in the store and checked in the transaction that creates a job, before 503 "
+        "(0: no cluster-wide cap; each replica's max_running_jobs + max_queued_jobs still "
+        "holds)",
+    )
     admission_max_wait: float = Field(
         default=0.1,
         ge=0,

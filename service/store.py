@@ -39,6 +39,7 @@ __all__ = [
     "ACTIVE_STATUSES",
     "STORE_ERRORS",
     "ActiveJobLimit",
+    "ClusterJobLimit",
     "Fence",
     "IdempotencyConflict",
     "JobRow",
@@ -86,6 +87,15 @@ class ActiveJobLimit(Exception):
 
     def __init__(self, active: int, limit: int) -> None:
         super().__init__(f"{active} active jobs, limit {limit}")
+        self.active, self.limit = active, limit
+
+
+class ClusterJobLimit(Exception):
+    """The store already holds ``active`` queued or running jobs, of every owner and every
+    replica: the cluster-wide cap (``max_cluster_jobs``)."""
+
+    def __init__(self, active: int, limit: int) -> None:
+        super().__init__(f"{active} active jobs in the store, cluster limit {limit}")
         self.active, self.limit = active, limit
 
 
@@ -202,6 +212,7 @@ class Store(ABC):
         idempotency: tuple[str, str] | None = None,
         *,
         max_active: int | None = None,
+        max_total: int | None = None,
         lease_ttl_s: float | None = None,
     ) -> JobRow:
         """Insert ``row``; with ``(key, request_hash)`` return the job already made under
@@ -209,6 +220,10 @@ class Store(ABC):
 
         ``max_active``: raise :class:`ActiveJobLimit` if ``row.owner`` already has that
         many queued or running jobs, checked in the same transaction (so across replicas).
+        ``max_total``: raise :class:`ClusterJobLimit` if the store already holds that many
+        queued or running jobs of any owner, checked in the same transaction and
+        serialised with every other creation that checks it (no two replicas can both
+        take the last place). An idempotent repeat returns its job before either check.
         ``lease_ttl_s``: create the job leased to ``row.lease_owner`` (epoch 1) until
         that many seconds from the store's clock.
         """

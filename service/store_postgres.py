@@ -37,6 +37,7 @@ from graspbandit.service.store import (
     LIGHT_COLUMNS,
     UPDATABLE_COLUMNS,
     ActiveJobLimit,
+    ClusterJobLimit,
     Fence,
     IdempotencyConflict,
     JobRow,
@@ -52,8 +53,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 _ACTIVE = f"status IN ({', '.join(repr(s) for s in ACTIVE_STATUSES)})"
 _NOW = "extract(epoch FROM clock_timestamp())"
-# Advisory lock keys (pg_advisory_xact_lock): the migrations, and one per owner's key.
+# Advisory lock keys (pg_advisory_xact_lock): the migrations, the cluster-wide cap, and
+# one per owner's key.
 _MIGRATION_LOCK = 0x67726173  # "gras"
+_ADMISSION_LOCK = 0x61646D69  # "admi": creations under the cluster-wide cap (max_total)
 
 
 def _dumps(value: Any) -> str | None:
@@ -276,6 +279,7 @@ class PostgresStore(Store):
         idempotency: tuple[str, str] | None = None,
         *,
         max_active: int | None = None,
+        max_total: int | None = None,
         lease_ttl_s: float | None = None,
     ) -> JobRow:
         cols = [c for c in JOB_COLUMNS if c not in ("lease_expires", "lease_epoch")]
@@ -301,6 +305,17 @@ class PostgresStore(Store):
                 ).fetchone()["n"]
                 if active >= max_active:
                     raise ActiveJobLimit(active, max_active)
+            if max_total is not None:
+                # Every creation that checks the cap holds this lock until it commits, so
+                # the count below sees each earlier one's row (READ COMMITTED reads at the
+                # statement's start, after the lock was granted). Always taken after the
+                # owner's lock: the same order in every transaction, so no deadlock.
+                conn.execute("SELECT pg_advisory_xact_lock(%s)", (_ADMISSION_LOCK,))
+                total = conn.execute(f"SELECT COUNT(*) AS n FROM jobs WHERE {_ACTIVE}").fetchone()[
+                    "n"
+                ]
+                if total >= max_total:
+                    raise ClusterJobLimit(total, max_total)
             got = conn.execute(
                 f"INSERT INTO jobs ({', '.join(cols)}) VALUES ({', '.join(marks)}) "
                 "RETURNING seq, lease_expires, lease_epoch",

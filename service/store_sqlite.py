@@ -3,7 +3,8 @@
 WAL mode, ``synchronous=NORMAL``; one connection shared by the event loop and
 worker threads, serialised by a lock; every method is one short transaction.
 Writers take ``BEGIN IMMEDIATE``, so a check and the write it guards (the
-idempotency key, the per-key limit, a lease) are one atomic step.
+idempotency key, the per-key limit, the cluster-wide cap, a lease) are one
+atomic step, also between processes that open the same file.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from graspbandit.service.store import (
     LIGHT_COLUMNS,
     UPDATABLE_COLUMNS,
     ActiveJobLimit,
+    ClusterJobLimit,
     Fence,
     IdempotencyConflict,
     JobRow,
@@ -222,6 +224,7 @@ class SQLiteStore(Store):
         idempotency: tuple[str, str] | None = None,
         *,
         max_active: int | None = None,
+        max_total: int | None = None,
         lease_ttl_s: float | None = None,
     ) -> JobRow:
         if lease_ttl_s is not None:
@@ -243,6 +246,12 @@ class SQLiteStore(Store):
                     ).fetchone()[0]
                     if active >= max_active:
                         raise ActiveJobLimit(active, max_active)
+                if max_total is not None:  # BEGIN IMMEDIATE: no other writer until COMMIT
+                    total = self._db.execute(
+                        f"SELECT COUNT(*) FROM jobs WHERE {_ACTIVE}"
+                    ).fetchone()[0]
+                    if total >= max_total:
+                        raise ClusterJobLimit(total, max_total)
                 cur = self._db.execute(
                     f"INSERT INTO jobs ({', '.join(JOB_COLUMNS)}) VALUES ({_qs(len(JOB_COLUMNS))})",
                     values,
