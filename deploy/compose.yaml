@@ -71,6 +71,14 @@ services:
       GRASPBANDIT_DB: "postgresql://graspbandit:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/graspbandit"
       GRASPBANDIT_REPLICA_ID: "api-1"
       GRASPBANDIT_DRAIN_S: "2"
+      # Each replica starts its own sampler actors, 1 CPU each, on the shared Ray:
+      # 2 replicas x 2 actors = the 4 CPUs of ray-head and ray-worker (by default a
+      # replica would ask for all 4, and the second replica's pool would never start).
+      GRASPBANDIT_RAY_NUM_ACTORS: "2"
+      GRASPBANDIT_MAX_RUNNING_JOBS: "4"
+      # Queued + running jobs of both replicas together, counted in PostgreSQL: 8
+      # running slots and as many queued; beyond it every replica answers 503.
+      GRASPBANDIT_MAX_CLUSTER_JOBS: "16"
       GRASPBANDIT_API_KEYS: "${GRASPBANDIT_API_KEYS:?set GRASPBANDIT_API_KEYS}"
     ports:
       - "8000:8000"

@@ -88,6 +88,19 @@ spec:
               value: "5"
             - name: GRASPBANDIT_DRAIN_S
               value: "5"
+            # Each replica starts its own sampler actors (1 CPU each) on the RayCluster's
+            # 9 CPUs (head 1 + 2 workers x 4): 3 per replica, so that during a rolling
+            # update the surge replica's pool fits beside the two others (by default a
+            # replica asks for every CPU and a second one never becomes ready).
+            - name: GRASPBANDIT_RAY_NUM_ACTORS
+              value: "3"
+            - name: GRASPBANDIT_MAX_RUNNING_JOBS
+              value: "6"
+            # Queued + running jobs of all replicas together, counted in PostgreSQL:
+            # 2 replicas x 6 running slots and as many queued; beyond it every replica
+            # answers 503 saturated, however many replicas run.
+            - name: GRASPBANDIT_MAX_CLUSTER_JOBS
+              value: "24"
             - name: OPENBLAS_NUM_THREADS
               value: "1"
             - name: GRASPBANDIT_API_KEYS
