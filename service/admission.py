@@ -25,6 +25,20 @@ learned from finished jobs (an exponentially weighted mean of run time ÷
 deadline, since most jobs stop at their deadline and some stop earlier, on
 their budget or confidence target); before any job has finished the ratio
 is 1. Run time counts from the slot being taken, fitting included.
+
+Across replicas
+---------------
+
+The per-key limit (``max_jobs_per_key``) and the cluster-wide cap
+(``max_cluster_jobs``: queued + running jobs of every replica) are counted in
+the shared store, in the transaction that creates the job
+(:meth:`~graspbandit.service.store.Store.create_job`); :func:`cluster_full` is
+the 503 of the latter. The room (:func:`check_capacity`) and the expected wait
+are this replica's own, and rightly so: a job waits only for its own
+replica's slots, and samples only on its own replica's sampler actors (each
+replica's Ray pool starts actors of its own, each reserving its CPU), so
+other replicas' jobs neither delay its start nor share its workers
+(docs/reliability.md, "Admission across replicas").
 """
 
 from __future__ import annotations
