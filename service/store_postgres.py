@@ -305,17 +305,6 @@ class PostgresStore(Store):
                 ).fetchone()["n"]
                 if active >= max_active:
                     raise ActiveJobLimit(active, max_active)
-            if max_total is not None:
-                # Every creation that checks the cap holds this lock until it commits, so
-                # the count below sees each earlier one's row (READ COMMITTED reads at the
-                # statement's start, after the lock was granted). Always taken after the
-                # owner's lock: the same order in every transaction, so no deadlock.
-                conn.execute("SELECT pg_advisory_xact_lock(%s)", (_ADMISSION_LOCK,))
-                total = conn.execute(f"SELECT COUNT(*) AS n FROM jobs WHERE {_ACTIVE}").fetchone()[
-                    "n"
-                ]
-                if total >= max_total:
-                    raise ClusterJobLimit(total, max_total)
             got = conn.execute(
                 f"INSERT INTO jobs ({', '.join(cols)}) VALUES ({', '.join(marks)}) "
                 "RETURNING seq, lease_expires, lease_epoch",
@@ -331,6 +320,19 @@ class PostgresStore(Store):
                     "INSERT INTO idempotency VALUES (%s, %s, %s, %s, %s)",
                     (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
                 )
+            if max_total is not None:
+                # Checked after the inserts, so only the count and the commit are
+                # serialised: every creation under the cap holds this lock until it
+                # commits, and the count, a statement that starts once the lock is
+                # granted, sees each earlier one's committed row (READ COMMITTED) but
+                # not the rows of those still waiting. A refusal rolls the inserts back.
+                # Taken after the owner's lock in every transaction, so no deadlock.
+                conn.execute("SELECT pg_advisory_xact_lock(%s)", (_ADMISSION_LOCK,))
+                total = conn.execute(
+                    f"SELECT COUNT(*) AS n FROM jobs WHERE {_ACTIVE} AND id <> %s", (row.id,)
+                ).fetchone()["n"]
+                if total >= max_total:
+                    raise ClusterJobLimit(total, max_total)
         return row
 
     @_guard

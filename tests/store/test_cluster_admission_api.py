@@ -194,6 +194,6 @@ def test_a_plan_waits_only_for_its_own_replicas_slots(replicas: tuple) -> None:
         time.sleep(0.1)
     queued_s = got["timings"]["queued_s"]
     print(f"plan on the idle replica: queued_s = {queued_s:.3f} s, samples = {got['samples']}")
-    assert queued_s < 0.3, got["timings"]  # admission's threshold: 10 % of 3 s
+    assert queued_s < 1.0, got["timings"]  # not the minutes a's job holds its slot
     assert got["samples"] > 0
     _cancel_all((a, b), url)

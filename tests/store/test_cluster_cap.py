@@ -29,18 +29,20 @@ def test_racing_creations_on_four_replicas_never_pass_the_cap(
     open_replica: Callable[[], Store],
 ) -> None:
     replicas = [open_replica() for _ in range(4)]
-    # 24 creations of 6 keys at once, each replica taking 6: the cap is on all of them.
-    out = _race(
-        24,
-        lambda i: replicas[i % 4].create_job(
-            _job(i, owner=f"key{i % 6}"), max_active=10, max_total=5
-        ),
-    )
-    made = [r for r in out if isinstance(r, JobRow)]
-    refused = [r for r in out if isinstance(r, ClusterJobLimit)]
-    assert len(made) == 5 and len(refused) == 19, out
-    assert all(r.active == 5 and r.limit == 5 for r in refused)
-    assert _active(replicas[0]) == 5 and _active(replicas[3]) == 5
+    for rnd in range(6):  # rounds of 24 creations of 6 keys at once, 6 on each replica
+        out = _race(
+            24,
+            lambda i, rnd=rnd: replicas[i % 4].create_job(
+                _job(f"{rnd}_{i}", owner=f"key{i % 6}"), max_active=10, max_total=5
+            ),
+        )
+        made = [r for r in out if isinstance(r, JobRow)]
+        refused = [r for r in out if isinstance(r, ClusterJobLimit)]
+        assert len(made) == 5 and len(refused) == 19, (rnd, out)
+        assert all(r.active == 5 and r.limit == 5 for r in refused)
+        assert _active(replicas[0]) == 5 and _active(replicas[3]) == 5
+        for r in made:  # the next round starts from an empty cluster
+            replicas[rnd % 4].update_job(r.id, status="done")
 
 
 def test_a_job_that_stops_frees_its_place_and_running_ones_count(
