@@ -70,6 +70,7 @@ from graspbandit.workers.uncertainty import FrictionDist, Perturbation
 __all__ = [
     "WaitEstimator",
     "check_capacity",
+    "check_exact_memory",
     "check_in_time",
     "check_job_limits",
     "check_ready",
@@ -185,18 +186,7 @@ def check_job_limits(settings: Settings, body: JobCreate) -> None:
             f"{body.line_points} exceeds the limit of {settings.max_line_points}",
         )
     if body.setup == "exact" and not isinstance(body.shape, ShapeRef):
-        # The exact route's N×N factor, refused before any work (the core's bound).
-        obs = body.shape.observations
-        n = len(obs.points) if hasattr(obs, "points") else obs.cells
-        if getattr(obs, "observed", None) is not None:
-            n = sum(sum(r) for r in obs.observed)
-        need = 24 * n * n
-        if need > MEMORY_LIMIT_BYTES:
-            raise LimitExceeded(
-                "body.setup",
-                f"the exact route for {n:,} training points needs about {need / 2**30:.1f} GiB, "
-                f"over the memory limit of {MEMORY_LIMIT_BYTES / 2**30:.1f} GiB; use 'lowrank'",
-            )
+        check_exact_memory(body.shape.observations)  # a stored shape: at submit, from its row
     if body.budget.samples is not None and body.budget.samples > settings.max_budget_samples:
         raise LimitExceeded(
             "body.budget.samples",
@@ -206,6 +196,21 @@ def check_job_limits(settings: Settings, body: JobCreate) -> None:
         raise LimitExceeded(
             "body.budget.deadline_s",
             f"{body.budget.deadline_s} s exceeds the limit of {settings.max_deadline_s:g} s",
+        )
+
+
+def check_exact_memory(obs: Any) -> None:
+    """:class:`LimitExceeded` on ``body.setup`` when the exact route's N×N factor for
+    these observations would pass the core's memory bound (refused before any work)."""
+    n = len(obs.points) if hasattr(obs, "points") else obs.cells
+    if getattr(obs, "observed", None) is not None:
+        n = sum(sum(r) for r in obs.observed)
+    need = 24 * n * n
+    if need > MEMORY_LIMIT_BYTES:
+        raise LimitExceeded(
+            "body.setup",
+            f"the exact route for {n:,} training points needs about {need / 2**30:.1f} GiB, "
+            f"over the memory limit of {MEMORY_LIMIT_BYTES / 2**30:.1f} GiB; use 'lowrank'",
         )
 
 

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.api import JobCreate, JobStatus, ShapeRef
+from graspbandit.api import JobCreate, JobStatus, ShapeCreate, ShapeRef
 from graspbandit.api.grasps import random_grasps
 from graspbandit.service import admission
 from graspbandit.service.admission import WaitEstimator
@@ -225,8 +225,12 @@ class JobManager:
             plans = validate_plans([g.lines for g in body.grasps], "body.grasps")
         if isinstance(body.shape, ShapeRef):
             sid = body.shape.id
-            if await self.db(self.store.get_shape, sid, owner) is None:
+            stored_shape = await self.db(self.store.get_shape, sid, owner)
+            if stored_shape is None:
                 raise NotFound("shape", sid, "body.shape.id")
+            if body.setup == "exact":
+                shape = ShapeCreate.model_validate(stored_shape.request)
+                admission.check_exact_memory(shape.observations)
         else:
             sid = self.shapes.prepare(body.shape, "body.shape")
         idem: tuple[str, str] | None = None

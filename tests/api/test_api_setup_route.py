@@ -40,3 +40,19 @@ async def test_a_deadline_job_builds_its_arms_in_nominal_order(
     body = job_body({"id": shape["id"]}, budget={"samples": 200})
     done = await wait_for(api, (await api.post("/v1/jobs", json=body)).json()["id"])
     assert done["settings"]["setup_order"] is None
+
+
+async def test_exact_route_over_the_memory_bound_is_refused_at_submit_for_a_stored_shape(
+    api: httpx.AsyncClient, shape: dict, monkeypatch
+) -> None:
+    # A stored shape is refused at submit, as an inline one is, not when the job starts.
+    from graspbandit.service import admission
+
+    monkeypatch.setattr(admission, "MEMORY_LIMIT_BYTES", 1024)  # every shape is too big
+    before = (await api.get("/v1/jobs")).json()
+    r = await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, setup="exact"))
+    assert r.status_code in (413, 422), r.text
+    assert "body.setup" in r.text and "use 'lowrank'" in r.text
+    assert (await api.get("/v1/jobs")).json() == before  # no job was stored
+    ok = await api.post("/v1/jobs", json=job_body({"id": shape["id"]}, budget={"samples": 100}))
+    assert ok.status_code == 202  # the default (lowrank) route is not bound by it
