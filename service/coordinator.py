@@ -129,6 +129,10 @@ class JobConfig:
         ``prepare``, pulls go only to arms already built. The service sets it for
         jobs with a deadline; without it a seeded job repeats exactly on any
         sampler.
+    setup_order : tuple of int or None
+        With ``overlap_setup``, the arms in the order they are built (the service's
+        nominal-quality order, best first, :mod:`graspbandit.workers.nominal`; a
+        policy's own ``setup_order()`` wins); also the answer while no arm has a pull.
     """
 
     seed: int = 0
@@ -143,6 +147,7 @@ class JobConfig:
     snapshot_interval_s: float = 0.1
     top_k: int = 5
     overlap_setup: bool = False
+    setup_order: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         def positive_int(name: str, minimum: int) -> None:
@@ -399,7 +404,7 @@ class Coordinator:
         error: SamplerError | None = None
         try:
             if self.config.overlap_setup:
-                self.setup.start(self.sampler, self.policy)
+                self.setup.start(self.sampler, self.policy, self.config.setup_order)
             self._publish(force=True)
             while True:
                 reason = self._stop_reason()
@@ -647,13 +652,17 @@ class Coordinator:
         if seq is None:
             self._seq += 1
             seq = self._seq
+        best, top = p.recommendation(), p.top_k(self.config.top_k).tolist()
+        order = self.config.setup_order
+        if order is not None and not p.pulls_.any():  # no evidence yet: the best guess
+            best, top = order[0], list(order[: self.config.top_k])
         return Answer(
             seq=seq,
-            recommendation=summary(p.recommendation()),
+            recommendation=summary(best),
             samples=self._samples,
             in_flight=p.total_in_flight,
             active=p.num_active,
-            top_k=tuple(summary(a) for a in p.top_k(self.config.top_k).tolist()),
+            top_k=tuple(summary(a) for a in top),
             elapsed_s=self.elapsed_s,
             batches=self._batches,
             retries=self._retries,
