@@ -225,6 +225,8 @@ def verdict(n1: float, nb: float, batch: int) -> tuple[str, bool]:
     """The ratio cell and whether the check passes (see the module docstring)."""
     if batch == 1:
         return "", True
+    if math.isnan(n1):
+        return "no B = 1 run", True
     if math.isinf(n1):
         return "— (batch 1 never)", True
     if math.isinf(nb):
@@ -267,7 +269,7 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
             for e in EPSILONS:
                 r1 = by.get((o, lb, 1))
                 k = RECOMMENDATION_RULES.index(rule or default_rule(lb))
-                n1 = math.inf if r1 is None else samples_needed(r1, mu, e, k)
+                n1 = math.nan if r1 is None else samples_needed(r1, mu, e, k)
                 cells = []
                 for b in batches:
                     r = by.get((o, lb, b))
@@ -318,10 +320,11 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"unknown policies {sorted(unknown)}; known: {list(BATCH_CONFIGS)}")
     jobs = [(o, lb, b) for o in objects for lb in labels for b in batches]
     tag = f"runs{args.runs}_seed{args.seed}_h{args.horizon_scale:g}{args.tag and '_' + args.tag}"
-    tag += "_nocap" if args.no_cap else ""
+    # One pull at a time the cap never binds: --no-cap reports the capped B = 1 runs.
+    nocap = "_nocap" if args.no_cap else ""
 
     def path(o: str, lb: str, b: int) -> Path:
-        return cache / f"batch__{o}__{lb}__B{b}__{tag}.npz"
+        return cache / f"batch__{o}__{lb}__B{b}__{tag}{nocap if b > 1 else ''}.npz"
 
     if not args.report_only:
         todo = [j for j in jobs if args.force or not path(*j).exists()]
