@@ -32,7 +32,8 @@ most completed samples any run had there (a batch overshoots the grid point). Th
 so where ``2 B > n_1`` the ratio ``n_B / n_1`` is bounded below by the batch and the row says
 so (``batch-bound``). The command exits 1 if any policy fails the check.
 
-Writes ``bench/results/policies_batch.md`` and ``policies_batch.png``; raw curves go to
+Writes ``bench/results/policies_batch.md`` and ``policies_batch.png`` (``_nocap`` with
+``--no-cap``); raw curves go to
 ``bench/results/runs/`` (git-ignored; a saved job is not rerun unless ``--force``).
 """
 
@@ -291,6 +292,35 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
     return "\n".join(lines) + "\n", failures
 
 
+def plot(results: list[dict[str, Any]], tables: dict[str, RewardTable], out: Path) -> None:
+    """Samples to P(1 %-good) ≥ 0.95 against B per policy, one panel per object."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objects = [o for o in OBJECTS if o in tables]
+    fig, ax = plt.subplots(1, len(objects), figsize=(6 * len(objects), 4.5), squeeze=False)
+    for j, o in enumerate(objects):
+        mu = tables[o].means
+        for lb in dict.fromkeys(r["label"] for r in results if r["object"] == o):
+            k = RECOMMENDATION_RULES.index(default_rule(lb))
+            rows = sorted(
+                (int(r["batch"]), samples_needed(r, mu, EPSILONS[0], k))
+                for r in results
+                if r["object"] == o and r["label"] == lb
+            )
+            xs = [b for b, n in rows if math.isfinite(n)]
+            ax[0, j].loglog(xs, [n for _, n in rows if math.isfinite(n)], "o-", label=lb)
+        bs = np.array(sorted({int(r["batch"]) for r in results}))
+        ax[0, j].loglog(bs, IN_FLIGHT * bs, "k:", lw=0.8, label="2B (sent before a result)")
+        ax[0, j].set(title=o, xlabel="batch size B", ylabel="samples to P(1 %-good) ≥ 0.95")
+        ax[0, j].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--objects", default=",".join(OBJECTS))
@@ -354,6 +384,7 @@ def main(argv: list[str] | None = None) -> int:
     name = f"policies_batch{args.tag and '_' + args.tag}{'_nocap' if args.no_cap else ''}"
     name += f"{'_' + args.rule if args.rule else ''}.md"
     (args.out / name).write_text(text)
+    plot(results, tables, (args.out / name).with_suffix(".png"))
     print(text)
     return 1 if failures else 0
 
