@@ -45,7 +45,7 @@ __all__ = [
 #: Anchor counts tried, smallest first (a line that needs more uses its L points).
 ANCHOR_COUNTS = tuple(range(4, 41))
 #: Largest prior residual variance dropped, relative to ``s2`` (values) and ``s2/l²``.
-DEFAULT_ANCHOR_RTOL = 1e-10
+DEFAULT_ANCHOR_RTOL = 1e-8
 
 
 def chebyshev_nodes(m: int) -> np.ndarray:

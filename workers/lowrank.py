@@ -63,6 +63,13 @@ log = logging.getLogger(__name__)
 #: Pivoted Cholesky stops when no covered point has more than ``rtol · s2`` of
 #: prior variance left unexplained.
 DEFAULT_LOWRANK_RTOL = 1e-12
+#: The pivoted Cholesky may stop earlier, where ``N ε / min(noise)`` stays at
+#: this budget: the neglected prior covariance (norm ≤ N ε) is then 1 % of the
+#: smallest measurement variance. On the bundled objects the errors against the
+#: exact route stay below 1e-3 of the contract's bounds (docs/core.md).
+DEFAULT_PERTURBATION_BUDGET = 1e-2
+#: ... but never leaves more than this share of ``s2`` unexplained.
+MAX_RESIDUAL_RTOL = 1e-5
 #: Largest basis tried, as a share of the training set.
 PIVOT_SHARE = 0.75
 #: Candidate inducing points per lengthscale along each axis.
@@ -242,7 +249,8 @@ def lowrank_basis(
     *,
     rtol: float = DEFAULT_LOWRANK_RTOL,
     max_rank: int = 4000,
-    max_perturbation: float = 1e-4,
+    perturbation_budget: float = DEFAULT_PERTURBATION_BUDGET,
+    max_perturbation: float = 2 * DEFAULT_PERTURBATION_BUDGET,
     memory_limit: int = 2 * 1024**3,
 ) -> LowRankBasis | None:
     """Build the low-rank basis, or ``None`` where it would be larger or less exact than N.
@@ -258,16 +266,22 @@ def lowrank_basis(
     box : tuple of float
         ``(xmin, xmax, ymin, ymax)`` that predictions will be asked for (the workspace).
     rtol : float
-        Residual prior variance allowed, relative to ``variance``.
+        Residual prior variance always allowed, relative to ``variance``.
     max_rank : int
         Largest M tried; a basis that needs more is not built.
+    perturbation_budget : float
+        The pivoted Cholesky stops at ``ε = perturbation_budget · min(noise) / N``
+        (if larger than ``rtol · variance``; at most ``MAX_RESIDUAL_RTOL · variance``):
+        the neglected covariance is then that share of the smallest noise variance.
     max_perturbation : float
-        Largest ``N ε / min(noise)`` accepted.
+        Largest ``N ε / min(noise)`` accepted (ε measured on the training points).
     memory_limit : int
         Bytes; a basis whose build could need more is not attempted.
     """
     N = X.shape[0]
-    tol = rtol * variance
+    min_noise = float(np.min(noise))
+    tol = max(rtol, min(perturbation_budget * min_noise / (N * variance), MAX_RESIDUAL_RTOL))
+    tol *= variance
     C = covering_grid(X, box, lengthscale)
     # A basis of more than PIVOT_SHARE · N points would not pay for itself: stop there.
     rank_cap = min(max_rank, math.ceil(PIVOT_SHARE * N), C.shape[0])
@@ -286,7 +300,6 @@ def lowrank_basis(
     G = G.T  # (N, M)
     eps = float(np.max(variance - np.einsum("ij,ij->i", G, G)))
     eps = max(eps, 0.0)
-    min_noise = float(np.min(noise))
     pert = math.inf if min_noise <= 0 else N * max(eps, tol) / min_noise
     if pert > max_perturbation:
         log.info("low-rank basis refused: perturbation %.3g > %.3g", pert, max_perturbation)
