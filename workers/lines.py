@@ -226,6 +226,10 @@ def _lowrank_joint(
     return mean, cov
 
 
+#: Anchored chunks hold this many times ``chunk`` lines: their working set is
+#: 2m columns of M per line, not 3L of N, and larger batches whiten faster.
+ANCHORED_CHUNK_FACTOR = 4
+
 #: Default of ``crossing_sigmas``: segments whose crossing needs an 8σ event are skipped.
 DEFAULT_CROSSING_SIGMAS = 8.0
 
@@ -260,7 +264,8 @@ def build_line_distributions(
         draw that lands there anyway is counted as no contact. ``inf`` builds
         every segment.
     chunk : int
-        Lines per batched solve (bounds memory at ``chunk · 3L · N`` floats).
+        Lines per batched solve (bounds memory at ``chunk · 3L · N`` floats);
+        ``ANCHORED_CHUNK_FACTOR`` times as many on the anchored route (2m · M each).
     setup : {"lowrank", "exact"} or None
         Route (SPEC §3): ``exact`` predicts every line point from the exact
         basis; ``lowrank`` predicts ``m`` Chebyshev anchors per line
@@ -286,8 +291,9 @@ def build_line_distributions(
     parts, order = [], []
     for m in np.unique(counts).tolist():
         idx = np.nonzero(counts == m)[0]
-        for i in range(0, idx.size, chunk):
-            sel = idx[i : i + chunk]
+        step = chunk if m >= line_points else ANCHORED_CHUNK_FACTOR * chunk
+        for i in range(0, idx.size, step):
+            sel = idx[i : i + step]
             if m >= line_points:
                 parts.append(_build_chunk(gpis, basis, points[sel], rank_rtol, crossing_sigmas))
             else:
@@ -389,7 +395,7 @@ def _anchor_posterior(
     corr = np.einsum("ij,j->i", rows, basis.alpha).reshape(n, 2, m)
     whiten_rows = getattr(basis.whitener, "whiten_rows", None)
     if whiten_rows is not None:
-        V = whiten_rows(rows)  # (n·2m, r); rows is overwritten
+        V = whiten_rows(rows)  # (n·2m, r)
     else:
         V = basis.whiten(rows.T).T
     V = V.reshape(n, 2 * m, -1)

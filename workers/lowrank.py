@@ -44,7 +44,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
-from scipy.linalg import blas
 
 from graspbandit.workers.kernel import se_kernel
 from graspbandit.workers.linalg import PSDFactor
@@ -112,25 +111,25 @@ class PosteriorBasis:
         return self.whitener.whiten(C)
 
 
-class _TriangularWhitener:
-    """``W`` stored as a triangular (M, M) matrix: one ``trmm`` per batch of columns.
+class _DenseWhitener:
+    """``W`` stored as a dense (r, M) matrix: one GEMM per batch of columns.
 
-    Every use of ``W`` is through Gram products ``(W C)ᵀ (W C')``, so any ``T`` with
-    ``TᵀT = WᵀW`` serves; a triangular one halves the flops of the product (BLAS
-    ``dtrmm``, about 0.7× the time of the dense GEMM per batch on one core).
+    A GEMM, not a triangular ``trmm`` on a triangular factor of ``WᵀW``: the
+    latter does half the flops but its rounding depends on how many columns
+    share the call, and a line's tables must not depend on which lines were
+    built with it (retries replay bit for bit).
     """
 
-    def __init__(self, T: np.ndarray, *, lower: bool) -> None:
-        self.T = np.asfortranarray(T)
-        self.lower = int(lower)
+    def __init__(self, W: np.ndarray) -> None:
+        self.W = np.ascontiguousarray(W)
+        self.Wt = np.ascontiguousarray(W.T)
 
     def whiten(self, C: np.ndarray) -> np.ndarray:
-        return blas.dtrmm(1.0, self.T, np.asfortranarray(C, dtype=float), lower=self.lower)
+        return self.W @ C
 
     def whiten_rows(self, R: np.ndarray) -> np.ndarray:
-        """``(W Rᵀ)ᵀ`` for rows ``R`` (p, M), C-contiguous; R is overwritten. Returns (p, M)."""
-        out = blas.dtrmm(1.0, self.T, R.T, lower=self.lower, overwrite_b=1)
-        return out.T
+        """``(W Rᵀ)ᵀ = R Wᵀ`` for rows ``R`` (p, M); returns (p, r), C-contiguous."""
+        return R @ self.Wt
 
 
 #: Up to this many training points an exact basis used by the fast route keeps
@@ -149,9 +148,8 @@ def exact_basis(
     whitener: object = factor
     if dense and factor.method == "cholesky" and X.shape[0] <= DENSE_INVERSE_MAX_POINTS:
         eye = np.eye(X.shape[0])
-        whitener = _TriangularWhitener(
-            linalg.solve_triangular(factor.factor, eye, lower=True, check_finite=False),
-            lower=True,
+        whitener = _DenseWhitener(
+            linalg.solve_triangular(factor.factor, eye, lower=True, check_finite=False)
         )
     return PosteriorBasis(route="exact", points=X, alpha=alpha, whitener=whitener)
 
@@ -311,8 +309,6 @@ def lowrank_basis(
     # Σ = k - gᵀ (I - (I+A)⁻¹) g with g = L_B⁻¹ k(Z, ·); I - (I+A)⁻¹ = U diag(a/(1+a)) Uᵀ.
     Linv = linalg.solve_triangular(L_B, np.eye(M), lower=True)
     W = (np.sqrt(a / (1.0 + a))[:, None] * U.T) @ Linv  # (M, M)
-    # Same Gram WᵀW from a triangular factor (see _TriangularWhitener).
-    T = linalg.qr(W, mode="r", check_finite=False)[0]
     b = Gs.T @ (resid / np.sqrt(noise))  # Gᵀ D⁻¹ r
     ub = U.T @ b
     beta = Linv.T @ (U @ (ub / (1.0 + a)))
@@ -324,7 +320,7 @@ def lowrank_basis(
         route="lowrank",
         points=Z,
         alpha=beta,
-        whitener=_TriangularWhitener(T, lower=False),
+        whitener=_DenseWhitener(W),
         error_bound=eps,
     )
     return LowRankBasis(basis=basis, relative_perturbation=pert, log_marginal_likelihood=lml)
