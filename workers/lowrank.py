@@ -16,10 +16,12 @@ gradient component). Two bases exist:
 * **lowrank** (:func:`lowrank_basis`): ``B`` = M inducing points chosen by a
   pivoted Cholesky of the prior on a grid that covers the data (spacing
   ``lengthscale / GRID_PER_LENGTHSCALE``), stopped when the prior variance left
-  unexplained is below ``rtol · s2`` everywhere on that grid and on every
-  training point. With ``G`` (N, M) the Nyström factor of the training
-  covariance (``K ≈ G Gᵀ``) and ``A = Gᵀ D⁻¹ G``, the posterior of the
-  Nyström model is exact in closed form: ``β = L_B⁻ᵀ (I + A)⁻¹ Gᵀ D⁻¹ (y - m)``
+  unexplained is below ``ε`` everywhere on that grid, where ``N ε`` is
+  ``perturbation_budget`` (1 %) of the smallest noise variance (but at least
+  ``rtol · s2`` and at most ``MAX_RESIDUAL_RTOL · s2``). With ``G`` (N, M) the
+  Nyström factor of the training covariance (``K ≈ G Gᵀ``) and
+  ``A = Gᵀ D⁻¹ G``, the posterior of the Nyström model is exact in closed
+  form: ``β = L_B⁻ᵀ (I + A)⁻¹ Gᵀ D⁻¹ (y - m)``
   and ``W = diag(√(a/(1+a))) Uᵀ L_B⁻¹`` from ``A = U diag(a) Uᵀ``. The
   prior term ``k(p, p')`` stays exact. The SE kernel's spectrum decays
   super-exponentially, so M depends on the workspace's size in lengthscales,
@@ -27,7 +29,7 @@ gradient component). Two bases exist:
   and conditioning O(N M²) instead of O(N³).
 
 Why it is accurate: the model replaces ``K`` by ``G Gᵀ`` with ``K - G Gᵀ`` PSD
-and its diagonal at most ``ε = rtol · s2`` on every training point, so by
+and its diagonal at most ``ε`` on every training point (measured), so by
 Cauchy–Schwarz every neglected cross-covariance is at most ``√(ε s2)`` and the
 neglected part of ``K`` has norm at most ``N ε``. Compared with the
 measurement noise ``D`` this is a relative perturbation of ``N ε / min(D)``
