@@ -124,7 +124,7 @@ def bench(obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, .
             lambda route=route: GPIS.from_params(params, setup=route).fit(obs), repeats
         )
         gp = GPIS.from_params(params, setup=route).fit(obs)
-        basis[route] = gp.basis_.size
+        basis[route] = (gp.line_basis() if route == "lowrank" else gp.basis_).size
         mass_s[route] = best_time(lambda gp=gp: mass_properties(gp), repeats)
 
         def prepare(gp: GPIS = gp, route: str = route) -> None:

@@ -64,8 +64,8 @@ def row(name: str, n: int, plans: int) -> str:
     lengths = np.linalg.norm(lines[:, 1] - lines[:, 0], axis=1) / params.lengthscale
     m = [anchor_count(x, L) for x in lengths]
     return (
-        f"| {name} | {n}×{n} | {exact.X_train_.shape[0]:,} | {fast.route_} "
-        f"| {fast.basis_.size:,} | {min(m)}–{max(m)} | " + " | ".join(out) + " |"
+        f"| {name} | {n}×{n} | {exact.X_train_.shape[0]:,} | {fast.line_basis().route} "
+        f"| {fast.line_basis().size:,} | {min(m)}–{max(m)} | " + " | ".join(out) + " |"
     )
 
 

@@ -25,7 +25,12 @@ from scipy.linalg import lapack
 from graspbandit.workers.errors import LimitExceeded, NumericalError, ValidationError
 from graspbandit.workers.kernel import se_joint_prior, se_kernel, se_value_gradient_cross
 from graspbandit.workers.linalg import PSDFactor, psd_factor
-from graspbandit.workers.lowrank import PosteriorBasis, exact_basis, lowrank_basis
+from graspbandit.workers.lowrank import (
+    LINE_PERTURBATION_BUDGET,
+    PosteriorBasis,
+    exact_basis,
+    lowrank_basis,
+)
 from graspbandit.workers.means import PriorMean, estimate_radial
 from graspbandit.workers.observations import GridObservations, PointObservations, Workspace
 
@@ -228,6 +233,8 @@ class GPIS:
         self._exact: tuple[PSDFactor, np.ndarray, float] | None = None
         self.basis_ = self.basis(self.setup)
         self.route_ = self.basis_.route
+        if self.setup == "lowrank":
+            self.line_basis()  # part of conditioning, not of the first plans' set-up
 
     def check_setup(self, route: str) -> None:
         """Raise before any work if ``route`` is unknown or would exceed the memory limit."""
@@ -310,7 +317,22 @@ class GPIS:
             self._bases[route] = basis
         return self._bases[route]
 
-    def _lowrank(self) -> PosteriorBasis | None:
+    def line_basis(self) -> PosteriorBasis:
+        """The basis the ``lowrank`` route builds line distributions from (built once).
+
+        A low-rank basis stopped at ``LINE_PERTURBATION_BUDGET`` (the neglected
+        covariance at 1 % of the smallest noise variance): smaller than
+        :meth:`basis`'s, whose 1e-12·s2 tolerance the centre of mass, ``predict``
+        and the shape route keep. The line distributions' accuracy contract
+        (docs/core.md) is checked with it; where it is not built, ``basis("lowrank")``.
+        """
+        self._check_fitted()
+        if "lines" not in self._bases:
+            built = self._lowrank(perturbation_budget=LINE_PERTURBATION_BUDGET)
+            self._bases["lines"] = self.basis("lowrank") if built is None else built
+        return self._bases["lines"]
+
+    def _lowrank(self, perturbation_budget: float = 0.0) -> PosteriorBasis | None:
         X, p = self.X_train_, self.params_
         built = lowrank_basis(
             X,
@@ -320,10 +342,12 @@ class GPIS:
             p.lengthscale,
             self.workspace_.extent,
             memory_limit=self.memory_limit,
+            perturbation_budget=perturbation_budget,
         )
         if built is None:
             return None
-        self._lowrank_lml = built.log_marginal_likelihood
+        if not perturbation_budget:
+            self._lowrank_lml = built.log_marginal_likelihood
         return built.basis
 
     # --------------------------------------------------- marginal likelihood

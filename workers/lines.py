@@ -204,7 +204,7 @@ def _lowrank_joint(
     gpis: GPIS, points: np.ndarray, anchor_rtol: float
 ) -> tuple[np.ndarray, np.ndarray]:
     n, L, _ = points.shape
-    basis = gpis.basis("lowrank")
+    basis = gpis.line_basis()
     lengths = np.linalg.norm(points[:, -1] - points[:, 0], axis=1) / gpis.params_.lengthscale
     mean = np.empty((n, 3 * L))
     cov = np.empty((n, 3 * L, 3 * L))
@@ -269,7 +269,7 @@ def build_line_distributions(
         Prior residual variance of the anchor model allowed (``lowrank`` only).
     """
     route = gpis.setup if setup is None else setup
-    basis = gpis.basis(route)
+    basis = gpis.line_basis() if route == "lowrank" else gpis.basis(route)
     lines = np.asarray(lines, dtype=float)
     points = discretise_lines(lines, line_points)
     if route == "exact":

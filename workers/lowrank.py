@@ -16,9 +16,9 @@ gradient component). Two bases exist:
 * **lowrank** (:func:`lowrank_basis`): ``B`` = M inducing points chosen by a
   pivoted Cholesky of the prior on a grid that covers the data (spacing
   ``lengthscale / GRID_PER_LENGTHSCALE``), stopped when the prior variance left
-  unexplained is below ``ε`` everywhere on that grid, where ``N ε`` is
-  ``perturbation_budget`` (1 %) of the smallest noise variance (but at least
-  ``rtol · s2`` and at most ``MAX_RESIDUAL_RTOL · s2``). With ``G`` (N, M) the
+  unexplained is below ``ε = rtol · s2`` everywhere on that grid (for the line
+  distributions, ``GPIS.line_basis``: where ``N ε`` is 1 % of the smallest
+  noise variance, ``LINE_PERTURBATION_BUDGET``). With ``G`` (N, M) the
   Nyström factor of the training covariance (``K ≈ G Gᵀ``) and
   ``A = Gᵀ D⁻¹ G``, the posterior of the Nyström model is exact in closed
   form: ``β = L_B⁻ᵀ (I + A)⁻¹ Gᵀ D⁻¹ (y - m)``
@@ -53,6 +53,7 @@ from graspbandit.workers.linalg import PSDFactor
 __all__ = [
     "DEFAULT_LOWRANK_RTOL",
     "GRID_PER_LENGTHSCALE",
+    "LINE_PERTURBATION_BUDGET",
     "MARGIN_LENGTHSCALES",
     "PosteriorBasis",
     "exact_basis",
@@ -64,11 +65,12 @@ log = logging.getLogger(__name__)
 #: Pivoted Cholesky stops when no covered point has more than ``rtol · s2`` of
 #: prior variance left unexplained.
 DEFAULT_LOWRANK_RTOL = 1e-12
-#: The pivoted Cholesky may stop earlier, where ``N ε / min(noise)`` stays at
-#: this budget: the neglected prior covariance (norm ≤ N ε) is then 1 % of the
-#: smallest measurement variance. On the bundled objects the errors against the
-#: exact route stay below 1e-3 of the contract's bounds (docs/core.md).
-DEFAULT_PERTURBATION_BUDGET = 1e-2
+#: ``GPIS.line_basis`` stops the pivoted Cholesky earlier, where ``N ε / min(noise)``
+#: reaches this budget: the neglected prior covariance (norm ≤ N ε) is then 1 % of
+#: the smallest measurement variance. On the bundled objects the line
+#: distributions' errors against the exact route stay at least 9× inside the
+#: contract's bounds (docs/core.md).
+LINE_PERTURBATION_BUDGET = 1e-2
 #: ... but never leaves more than this share of ``s2`` unexplained.
 MAX_RESIDUAL_RTOL = 1e-5
 #: Largest basis tried, as a share of the training set.
@@ -249,8 +251,8 @@ def lowrank_basis(
     *,
     rtol: float = DEFAULT_LOWRANK_RTOL,
     max_rank: int = 4000,
-    perturbation_budget: float = DEFAULT_PERTURBATION_BUDGET,
-    max_perturbation: float = 2 * DEFAULT_PERTURBATION_BUDGET,
+    perturbation_budget: float = 0.0,
+    max_perturbation: float | None = None,
     memory_limit: int = 2 * 1024**3,
 ) -> LowRankBasis | None:
     """Build the low-rank basis, or ``None`` where it would be larger or less exact than N.
@@ -273,12 +275,16 @@ def lowrank_basis(
         The pivoted Cholesky stops at ``ε = perturbation_budget · min(noise) / N``
         (if larger than ``rtol · variance``; at most ``MAX_RESIDUAL_RTOL · variance``):
         the neglected covariance is then that share of the smallest noise variance.
-    max_perturbation : float
-        Largest ``N ε / min(noise)`` accepted (ε measured on the training points).
+        0 (the default): ``ε = rtol · variance``.
+    max_perturbation : float or None
+        Largest ``N ε / min(noise)`` accepted (ε measured on the training points);
+        default ``max(1e-4, 2 · perturbation_budget)``.
     memory_limit : int
         Bytes; a basis whose build could need more is not attempted.
     """
     N = X.shape[0]
+    if max_perturbation is None:
+        max_perturbation = max(1e-4, 2 * perturbation_budget)
     min_noise = float(np.min(noise))
     tol = max(rtol, min(perturbation_budget * min_noise / (N * variance), MAX_RESIDUAL_RTOL))
     tol *= variance
