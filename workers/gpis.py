@@ -29,7 +29,7 @@ from graspbandit.workers.lowrank import (
     LINE_PERTURBATION_BUDGET,
     PosteriorBasis,
     exact_basis,
-    lowrank_basis,
+    lowrank_bases,
 )
 from graspbandit.workers.means import PriorMean, estimate_radial
 from graspbandit.workers.observations import GridObservations, PointObservations, Workspace
@@ -231,10 +231,9 @@ class GPIS:
         self.noise_ = noise + params.noise_floor
         self._bases: dict[str, PosteriorBasis] = {}
         self._exact: tuple[PSDFactor, np.ndarray, float] | None = None
+        self._line_lowrank: PosteriorBasis | None = None
         self.basis_ = self.basis(self.setup)
         self.route_ = self.basis_.route
-        if self.setup == "lowrank":
-            self.line_basis()  # part of conditioning, not of the first plans' set-up
 
     def check_setup(self, route: str) -> None:
         """Raise before any work if ``route`` is unknown or would exceed the memory limit."""
@@ -321,20 +320,21 @@ class GPIS:
         """The basis the ``lowrank`` route builds line distributions from (built once).
 
         A low-rank basis stopped at ``LINE_PERTURBATION_BUDGET`` (the neglected
-        covariance at 1 % of the smallest noise variance): smaller than
-        :meth:`basis`'s, whose 1e-12·s2 tolerance the centre of mass, ``predict``
-        and the shape route keep. The line distributions' accuracy contract
-        (docs/core.md) is checked with it; where it is not built, ``basis("lowrank")``.
+        covariance at 1 % of the smallest noise variance): a prefix of
+        :meth:`basis`'s pivots, whose 1e-12·s2 tolerance the centre of mass,
+        ``predict`` and the shape route keep (both come from one pivoted
+        Cholesky). The line distributions' accuracy contract (docs/core.md) is
+        checked with it; where it is not built, ``basis("lowrank")``.
         """
         self._check_fitted()
         if "lines" not in self._bases:
-            built = self._lowrank(perturbation_budget=LINE_PERTURBATION_BUDGET)
-            self._bases["lines"] = self.basis("lowrank") if built is None else built
+            full = self.basis("lowrank")  # builds the line basis alongside
+            self._bases["lines"] = full if self._line_lowrank is None else self._line_lowrank
         return self._bases["lines"]
 
-    def _lowrank(self, perturbation_budget: float = 0.0) -> PosteriorBasis | None:
+    def _lowrank(self) -> PosteriorBasis | None:
         X, p = self.X_train_, self.params_
-        built = lowrank_basis(
+        full, lines = lowrank_bases(
             X,
             self.y_train_ - p.mean(X),
             self.noise_,
@@ -342,13 +342,13 @@ class GPIS:
             p.lengthscale,
             self.workspace_.extent,
             memory_limit=self.memory_limit,
-            perturbation_budget=perturbation_budget,
+            budgets=(0.0, LINE_PERTURBATION_BUDGET),
         )
-        if built is None:
+        self._line_lowrank = None if lines is None else lines.basis
+        if full is None:
             return None
-        if not perturbation_budget:
-            self._lowrank_lml = built.log_marginal_likelihood
-        return built.basis
+        self._lowrank_lml = full.log_marginal_likelihood
+        return full.basis
 
     # --------------------------------------------------- marginal likelihood
     def _bounds(self, X: np.ndarray, y_scale: float) -> dict[str, tuple[float, float]]:

@@ -57,6 +57,7 @@ __all__ = [
     "MARGIN_LENGTHSCALES",
     "PosteriorBasis",
     "exact_basis",
+    "lowrank_bases",
     "lowrank_basis",
 ]
 
@@ -181,7 +182,7 @@ def covering_grid(
 
 def pivoted_cholesky(
     C: np.ndarray, variance: float, lengthscale: float, tol: float, max_rank: int
-) -> tuple[np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Greedy pivoted Cholesky of the prior ``k(C, C)``.
 
     Parameters
@@ -198,17 +199,22 @@ def pivoted_cholesky(
         Lower-triangular Cholesky factor of ``k(C[pivots], C[pivots])``.
     residual : float
         Largest residual variance left on C.
+    history : ndarray of shape (M,)
+        ``history[j]``: the largest residual variance before pivot j was taken,
+        so the first k pivots leave ``history[k]`` (``residual`` for k = M).
     """
     c = C.shape[0]
     max_rank = min(max_rank, c)
     rows = np.empty((max_rank, c))  # Gᵀ: row j is the j-th Nyström column
     d = np.full(c, float(variance))
     pivots: list[int] = []
+    history: list[float] = []
     for j in range(max_rank):
         i = int(np.argmax(d))
         if d[i] <= tol:
             break
         pivots.append(i)
+        history.append(float(d[i]))
         row = se_kernel(C[i : i + 1], C, variance, lengthscale)[0]
         if j:
             row -= rows[:j, i] @ rows[:j]
@@ -219,7 +225,7 @@ def pivoted_cholesky(
     M = len(pivots)
     piv = np.asarray(pivots, dtype=np.intp)
     L = np.tril(rows[:M, piv].T)
-    return piv, L, float(d.max()) if c else 0.0
+    return piv, L, float(d.max()) if c else 0.0, np.asarray(history)
 
 
 @dataclass(frozen=True)
@@ -241,7 +247,7 @@ class LowRankBasis:
     log_marginal_likelihood: float
 
 
-def lowrank_basis(
+def lowrank_bases(
     X: np.ndarray,
     resid: np.ndarray,
     noise: np.ndarray,
@@ -251,11 +257,15 @@ def lowrank_basis(
     *,
     rtol: float = DEFAULT_LOWRANK_RTOL,
     max_rank: int = 4000,
-    perturbation_budget: float = 0.0,
-    max_perturbation: float | None = None,
+    budgets: tuple[float, ...] = (0.0,),
     memory_limit: int = 2 * 1024**3,
-) -> LowRankBasis | None:
-    """Build the low-rank basis, or ``None`` where it would be larger or less exact than N.
+) -> list[LowRankBasis | None]:
+    """Low-rank bases at several perturbation budgets from one pivoted Cholesky.
+
+    The greedy pivot order does not depend on the tolerance, so a looser basis
+    is a prefix of a tighter one: its first k pivots, the leading k×k block of
+    the Cholesky factor and the first k columns of the Nyström factor. Each
+    entry is ``None`` where that basis would be larger or less exact than N.
 
     Parameters
     ----------
@@ -271,23 +281,21 @@ def lowrank_basis(
         Residual prior variance always allowed, relative to ``variance``.
     max_rank : int
         Largest M tried; a basis that needs more is not built.
-    perturbation_budget : float
-        The pivoted Cholesky stops at ``ε = perturbation_budget · min(noise) / N``
-        (if larger than ``rtol · variance``; at most ``MAX_RESIDUAL_RTOL · variance``):
-        the neglected covariance is then that share of the smallest noise variance.
-        0 (the default): ``ε = rtol · variance``.
-    max_perturbation : float or None
-        Largest ``N ε / min(noise)`` accepted (ε measured on the training points);
-        default ``max(1e-4, 2 · perturbation_budget)``.
+    budgets : tuple of float
+        Per basis, its pivots stop at ``ε = budget · min(noise) / N`` (if larger
+        than ``rtol · variance``; at most ``MAX_RESIDUAL_RTOL · variance``): the
+        neglected covariance is then that share of the smallest noise variance.
+        0: ``ε = rtol · variance``. A basis is accepted while ``N ε' / min(noise)``
+        (ε' measured on the training points) is at most ``max(1e-4, 2 · budget)``.
     memory_limit : int
         Bytes; a basis whose build could need more is not attempted.
     """
     N = X.shape[0]
-    if max_perturbation is None:
-        max_perturbation = max(1e-4, 2 * perturbation_budget)
     min_noise = float(np.min(noise))
-    tol = max(rtol, min(perturbation_budget * min_noise / (N * variance), MAX_RESIDUAL_RTOL))
-    tol *= variance
+    tols = [
+        variance * max(rtol, min(b * min_noise / (N * variance), MAX_RESIDUAL_RTOL))
+        for b in budgets
+    ]
     C = covering_grid(X, box, lengthscale)
     # A basis of more than PIVOT_SHARE · N points would not pay for itself: stop there.
     rank_cap = min(max_rank, math.ceil(PIVOT_SHARE * N), C.shape[0])
@@ -295,17 +303,66 @@ def lowrank_basis(
     need = 8 * rank_cap * (C.shape[0] + 2 * N + 4 * rank_cap)
     if need > memory_limit:
         log.info("low-rank basis not tried: %.2f GiB > limit", need / 1024**3)
-        return None
-    piv, L_B, grid_resid = pivoted_cholesky(C, variance, lengthscale, tol, rank_cap)
-    M = piv.size
-    if grid_resid > tol:
-        return None
+        return [None] * len(budgets)
+    piv, L_B, grid_resid, history = pivoted_cholesky(C, variance, lengthscale, min(tols), rank_cap)
     Z = C[piv]
     # Nyström factor of the training covariance, K ≈ G Gᵀ with G = k(X, Z) L_B⁻ᵀ.
     G = linalg.solve_triangular(L_B, se_kernel(Z, X, variance, lengthscale), lower=True)  # (M, N)
     G = G.T  # (N, M)
+    left = np.append(history, grid_resid)  # left[k]: residual after k pivots
+    out: list[LowRankBasis | None] = []
+    for budget, tol in zip(budgets, tols, strict=True):
+        k = int(np.argmax(left <= tol)) if np.any(left <= tol) else -1
+        if k < 1:
+            out.append(None)
+            continue
+        out.append(
+            _nystrom(
+                Z[:k],
+                L_B[:k, :k],
+                G[:, :k],
+                resid,
+                noise,
+                variance,
+                tol,
+                max(1e-4, 2 * budget),
+            )
+        )
+    return out
+
+
+def lowrank_basis(
+    X: np.ndarray,
+    resid: np.ndarray,
+    noise: np.ndarray,
+    variance: float,
+    lengthscale: float,
+    box: tuple[float, float, float, float],
+    *,
+    perturbation_budget: float = 0.0,
+    **kwargs: float,
+) -> LowRankBasis | None:
+    """:func:`lowrank_bases` for one budget."""
+    return lowrank_bases(
+        X, resid, noise, variance, lengthscale, box, budgets=(perturbation_budget,), **kwargs
+    )[0]
+
+
+def _nystrom(
+    Z: np.ndarray,
+    L_B: np.ndarray,
+    G: np.ndarray,
+    resid: np.ndarray,
+    noise: np.ndarray,
+    variance: float,
+    tol: float,
+    max_perturbation: float,
+) -> LowRankBasis | None:
+    """The Nyström model's exact posterior basis (Woodbury), or ``None`` if too perturbed."""
+    N, M = G.shape
     eps = float(np.max(variance - np.einsum("ij,ij->i", G, G)))
     eps = max(eps, 0.0)
+    min_noise = float(np.min(noise))
     pert = math.inf if min_noise <= 0 else N * max(eps, tol) / min_noise
     if pert > max_perturbation:
         log.info("low-rank basis refused: perturbation %.3g > %.3g", pert, max_perturbation)
