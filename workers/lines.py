@@ -167,7 +167,8 @@ def line_joint_posterior(
     """Joint posterior ``[f, ∂xf, ∂yf]`` on many lines at once, batching the solve.
 
     With ``setup="lowrank"`` it is the joint distribution the low-rank route
-    samples from (the B-image of the anchors'), to compare with the exact one.
+    samples from (the T-image of the anchors', ``anchors.line_model``), to
+    compare with the exact one.
 
     Parameters
     ----------
