@@ -61,9 +61,11 @@ async def test_local_setup_overlaps_sampling_and_rewards_match_a_built_evaluator
     for arm in np.flatnonzero(coord.policy.pulls_).tolist():
         start = int(ev.line_start[arm])
         assert all(line in ev.cache for line in range(start, start + ev.arm_lines[arm]))
-    # The first batch only asked for arms of the first chunk.
+    # The first batch asked only for arms built by then: not all of them (set-up was
+    # still running). Which chunk had ended is a race since set-up got ~3x faster
+    # (branch s7setup): "only the first chunk's arms" failed 2 runs in 6.
     first_arms = sampler.sent[0][0]
-    assert first_arms.max() < 2
+    assert np.unique(first_arms).size < 60
     # Rewards do not depend on what was built when: replay every batch on a fresh
     # evaluator that builds all arms first, and the policy's statistics come out equal.
     ref = evaluator(ellipse_gpis, 60)
