@@ -16,10 +16,12 @@ gradient component). Two bases exist:
 * **lowrank** (:func:`lowrank_basis`): ``B`` = M inducing points chosen by a
   pivoted Cholesky of the prior on a grid that covers the data (spacing
   ``lengthscale / GRID_PER_LENGTHSCALE``), stopped when the prior variance left
-  unexplained is below ``rtol · s2`` everywhere on that grid and on every
-  training point. With ``G`` (N, M) the Nyström factor of the training
-  covariance (``K ≈ G Gᵀ``) and ``A = Gᵀ D⁻¹ G``, the posterior of the
-  Nyström model is exact in closed form: ``β = L_B⁻ᵀ (I + A)⁻¹ Gᵀ D⁻¹ (y - m)``
+  unexplained is below ``ε = rtol · s2`` everywhere on that grid (for the line
+  distributions, ``GPIS.line_basis``: where ``N ε`` is 1 % of the smallest
+  noise variance, ``LINE_PERTURBATION_BUDGET``). With ``G`` (N, M) the
+  Nyström factor of the training covariance (``K ≈ G Gᵀ``) and
+  ``A = Gᵀ D⁻¹ G``, the posterior of the Nyström model is exact in closed
+  form: ``β = L_B⁻ᵀ (I + A)⁻¹ Gᵀ D⁻¹ (y - m)``
   and ``W = diag(√(a/(1+a))) Uᵀ L_B⁻¹`` from ``A = U diag(a) Uᵀ``. The
   prior term ``k(p, p')`` stays exact. The SE kernel's spectrum decays
   super-exponentially, so M depends on the workspace's size in lengthscales,
@@ -27,7 +29,7 @@ gradient component). Two bases exist:
   and conditioning O(N M²) instead of O(N³).
 
 Why it is accurate: the model replaces ``K`` by ``G Gᵀ`` with ``K - G Gᵀ`` PSD
-and its diagonal at most ``ε = rtol · s2`` on every training point, so by
+and its diagonal at most ``ε`` on every training point (measured), so by
 Cauchy–Schwarz every neglected cross-covariance is at most ``√(ε s2)`` and the
 neglected part of ``K`` has norm at most ``N ε``. Compared with the
 measurement noise ``D`` this is a relative perturbation of ``N ε / min(D)``
@@ -51,9 +53,11 @@ from graspbandit.workers.linalg import PSDFactor
 __all__ = [
     "DEFAULT_LOWRANK_RTOL",
     "GRID_PER_LENGTHSCALE",
+    "LINE_PERTURBATION_BUDGET",
     "MARGIN_LENGTHSCALES",
     "PosteriorBasis",
     "exact_basis",
+    "lowrank_bases",
     "lowrank_basis",
 ]
 
@@ -62,6 +66,14 @@ log = logging.getLogger(__name__)
 #: Pivoted Cholesky stops when no covered point has more than ``rtol · s2`` of
 #: prior variance left unexplained.
 DEFAULT_LOWRANK_RTOL = 1e-12
+#: ``GPIS.line_basis`` stops the pivoted Cholesky earlier, where ``N ε / min(noise)``
+#: reaches this budget: the neglected prior covariance (norm ≤ N ε) is then 1 % of
+#: the smallest measurement variance. On the bundled objects the line
+#: distributions' errors against the exact route stay at least 9× inside the
+#: contract's bounds (docs/core.md).
+LINE_PERTURBATION_BUDGET = 1e-2
+#: ... but never leaves more than this share of ``s2`` unexplained.
+MAX_RESIDUAL_RTOL = 1e-5
 #: Largest basis tried, as a share of the training set.
 PIVOT_SHARE = 0.75
 #: Candidate inducing points per lengthscale along each axis.
@@ -105,13 +117,24 @@ class PosteriorBasis:
 
 
 class _DenseWhitener:
-    """``W`` stored as a dense (r, M) matrix: one GEMM per batch of columns."""
+    """``W`` stored as a dense (r, M) matrix: one GEMM per batch of columns.
+
+    A GEMM, not a triangular ``trmm`` on a triangular factor of ``WᵀW``: the
+    latter does half the flops but its rounding depends on how many columns
+    share the call, and a line's tables must not depend on which lines were
+    built with it (retries replay bit for bit).
+    """
 
     def __init__(self, W: np.ndarray) -> None:
         self.W = np.ascontiguousarray(W)
+        self.Wt = np.ascontiguousarray(W.T)
 
     def whiten(self, C: np.ndarray) -> np.ndarray:
         return self.W @ C
+
+    def whiten_rows(self, R: np.ndarray) -> np.ndarray:
+        """``(W Rᵀ)ᵀ = R Wᵀ`` for rows ``R`` (p, M); returns (p, r), C-contiguous."""
+        return R @ self.Wt
 
 
 #: Up to this many training points an exact basis used by the fast route keeps
@@ -159,7 +182,7 @@ def covering_grid(
 
 def pivoted_cholesky(
     C: np.ndarray, variance: float, lengthscale: float, tol: float, max_rank: int
-) -> tuple[np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Greedy pivoted Cholesky of the prior ``k(C, C)``.
 
     Parameters
@@ -176,17 +199,22 @@ def pivoted_cholesky(
         Lower-triangular Cholesky factor of ``k(C[pivots], C[pivots])``.
     residual : float
         Largest residual variance left on C.
+    history : ndarray of shape (M,)
+        ``history[j]``: the largest residual variance before pivot j was taken,
+        so the first k pivots leave ``history[k]`` (``residual`` for k = M).
     """
     c = C.shape[0]
     max_rank = min(max_rank, c)
     rows = np.empty((max_rank, c))  # Gᵀ: row j is the j-th Nyström column
     d = np.full(c, float(variance))
     pivots: list[int] = []
+    history: list[float] = []
     for j in range(max_rank):
         i = int(np.argmax(d))
         if d[i] <= tol:
             break
         pivots.append(i)
+        history.append(float(d[i]))
         row = se_kernel(C[i : i + 1], C, variance, lengthscale)[0]
         if j:
             row -= rows[:j, i] @ rows[:j]
@@ -197,7 +225,7 @@ def pivoted_cholesky(
     M = len(pivots)
     piv = np.asarray(pivots, dtype=np.intp)
     L = np.tril(rows[:M, piv].T)
-    return piv, L, float(d.max()) if c else 0.0
+    return piv, L, float(d.max()) if c else 0.0, np.asarray(history)
 
 
 @dataclass(frozen=True)
@@ -219,7 +247,7 @@ class LowRankBasis:
     log_marginal_likelihood: float
 
 
-def lowrank_basis(
+def lowrank_bases(
     X: np.ndarray,
     resid: np.ndarray,
     noise: np.ndarray,
@@ -229,10 +257,15 @@ def lowrank_basis(
     *,
     rtol: float = DEFAULT_LOWRANK_RTOL,
     max_rank: int = 4000,
-    max_perturbation: float = 1e-4,
+    budgets: tuple[float, ...] = (0.0,),
     memory_limit: int = 2 * 1024**3,
-) -> LowRankBasis | None:
-    """Build the low-rank basis, or ``None`` where it would be larger or less exact than N.
+) -> list[LowRankBasis | None]:
+    """Low-rank bases at several perturbation budgets from one pivoted Cholesky.
+
+    The greedy pivot order does not depend on the tolerance, so a looser basis
+    is a prefix of a tighter one: its first k pivots, the leading k×k block of
+    the Cholesky factor and the first k columns of the Nyström factor. Each
+    entry is ``None`` where that basis would be larger or less exact than N.
 
     Parameters
     ----------
@@ -245,16 +278,24 @@ def lowrank_basis(
     box : tuple of float
         ``(xmin, xmax, ymin, ymax)`` that predictions will be asked for (the workspace).
     rtol : float
-        Residual prior variance allowed, relative to ``variance``.
+        Residual prior variance always allowed, relative to ``variance``.
     max_rank : int
         Largest M tried; a basis that needs more is not built.
-    max_perturbation : float
-        Largest ``N ε / min(noise)`` accepted.
+    budgets : tuple of float
+        Per basis, its pivots stop at ``ε = budget · min(noise) / N`` (if larger
+        than ``rtol · variance``; at most ``MAX_RESIDUAL_RTOL · variance``): the
+        neglected covariance is then that share of the smallest noise variance.
+        0: ``ε = rtol · variance``. A basis is accepted while ``N ε' / min(noise)``
+        (ε' measured on the training points) is at most ``max(1e-4, 2 · budget)``.
     memory_limit : int
         Bytes; a basis whose build could need more is not attempted.
     """
     N = X.shape[0]
-    tol = rtol * variance
+    min_noise = float(np.min(noise))
+    tols = [
+        variance * max(rtol, min(b * min_noise / (N * variance), MAX_RESIDUAL_RTOL))
+        for b in budgets
+    ]
     C = covering_grid(X, box, lengthscale)
     # A basis of more than PIVOT_SHARE · N points would not pay for itself: stop there.
     rank_cap = min(max_rank, math.ceil(PIVOT_SHARE * N), C.shape[0])
@@ -262,15 +303,63 @@ def lowrank_basis(
     need = 8 * rank_cap * (C.shape[0] + 2 * N + 4 * rank_cap)
     if need > memory_limit:
         log.info("low-rank basis not tried: %.2f GiB > limit", need / 1024**3)
-        return None
-    piv, L_B, grid_resid = pivoted_cholesky(C, variance, lengthscale, tol, rank_cap)
-    M = piv.size
-    if grid_resid > tol:
-        return None
+        return [None] * len(budgets)
+    piv, L_B, grid_resid, history = pivoted_cholesky(C, variance, lengthscale, min(tols), rank_cap)
     Z = C[piv]
     # Nyström factor of the training covariance, K ≈ G Gᵀ with G = k(X, Z) L_B⁻ᵀ.
     G = linalg.solve_triangular(L_B, se_kernel(Z, X, variance, lengthscale), lower=True)  # (M, N)
     G = G.T  # (N, M)
+    left = np.append(history, grid_resid)  # left[k]: residual after k pivots
+    out: list[LowRankBasis | None] = []
+    for budget, tol in zip(budgets, tols, strict=True):
+        k = int(np.argmax(left <= tol)) if np.any(left <= tol) else -1
+        if k < 1:
+            out.append(None)
+            continue
+        out.append(
+            _nystrom(
+                Z[:k],
+                L_B[:k, :k],
+                G[:, :k],
+                resid,
+                noise,
+                variance,
+                tol,
+                max(1e-4, 2 * budget),
+            )
+        )
+    return out
+
+
+def lowrank_basis(
+    X: np.ndarray,
+    resid: np.ndarray,
+    noise: np.ndarray,
+    variance: float,
+    lengthscale: float,
+    box: tuple[float, float, float, float],
+    *,
+    perturbation_budget: float = 0.0,
+    **kwargs: float,
+) -> LowRankBasis | None:
+    """:func:`lowrank_bases` for one budget."""
+    return lowrank_bases(
+        X, resid, noise, variance, lengthscale, box, budgets=(perturbation_budget,), **kwargs
+    )[0]
+
+
+def _nystrom(
+    Z: np.ndarray,
+    L_B: np.ndarray,
+    G: np.ndarray,
+    resid: np.ndarray,
+    noise: np.ndarray,
+    variance: float,
+    tol: float,
+    max_perturbation: float,
+) -> LowRankBasis | None:
+    """The Nyström model's exact posterior basis (Woodbury), or ``None`` if too perturbed."""
+    N, M = G.shape
     eps = float(np.max(variance - np.einsum("ij,ij->i", G, G)))
     eps = max(eps, 0.0)
     min_noise = float(np.min(noise))
@@ -293,6 +382,10 @@ def lowrank_basis(
     logdet = float(np.sum(np.log1p(a))) + float(np.sum(np.log(noise)))
     lml = -0.5 * quad - 0.5 * logdet - 0.5 * N * math.log(2 * math.pi)
     basis = PosteriorBasis(
-        route="lowrank", points=Z, alpha=beta, whitener=_DenseWhitener(W), error_bound=eps
+        route="lowrank",
+        points=Z,
+        alpha=beta,
+        whitener=_DenseWhitener(W),
+        error_bound=eps,
     )
     return LowRankBasis(basis=basis, relative_perturbation=pert, log_marginal_likelihood=lml)
