@@ -23,7 +23,7 @@ from graspbandit.service.policies.base import (
     check_int,
     register,
 )
-from graspbandit.service.policies.betting import DEFAULT_GRID, BettingCS
+from graspbandit.service.policies.betting import BETS, DEFAULT_GRID, UNIONS, BettingCS
 from graspbandit.service.policies.lucb import LUCB
 from graspbandit.service.policies.stats import aggregate
 from graspbandit.workers.errors import ValidationError
@@ -38,14 +38,37 @@ class BettingIntervals(Policy):
     ----------
     grid : int, default=400
         Grid points of the capital processes (:class:`~.betting.BettingCS`).
+    bets : {"grapa", "plugin"}, default="grapa"
+        The bets of the capital processes (:mod:`~.betting`).
+    union : {"lower", "both"}, default="lower"
+        ``"lower"``: the union over arms on the lower bounds only, which is all
+        the certificate needs (each upper bound then holds w.p. ≥ 1 − δ/2 by
+        itself); ``"both"``: every interval at once w.p. ≥ 1 − δ.
     """
 
     def __init__(
-        self, num_arms: int, reward_bound: float, *, grid: int = DEFAULT_GRID, **kwargs: Any
+        self,
+        num_arms: int,
+        reward_bound: float,
+        *,
+        grid: int = DEFAULT_GRID,
+        bets: str = "grapa",
+        union: str = "lower",
+        **kwargs: Any,
     ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
         self.grid = check_int(grid, "policy.grid", 16)
-        self.cs_ = BettingCS(self.num_arms, self.reward_bound, self.delta, self.grid)
+        if bets not in BETS:
+            raise ValidationError("policy.bets", f"must be one of {', '.join(BETS)}, got {bets!r}")
+        if union not in UNIONS:
+            raise ValidationError(
+                "policy.union", f"must be one of {', '.join(UNIONS)}, got {union!r}"
+            )
+        self.bets = bets
+        self.union = union
+        self.cs_ = BettingCS(
+            self.num_arms, self.reward_bound, self.delta, self.grid, bets=bets, union=union
+        )
 
     def update(self, arm: int, rewards: ArrayLike) -> None:
         arm = self._check_arm(arm)
@@ -66,11 +89,9 @@ class BettingIntervals(Policy):
             raise ValidationError("arms", f"arm indices must lie in [0, {self.num_arms})")
         parts = [np.asarray(r, dtype=np.float64).ravel() for r in rewards]
         flat = self._check_rewards(np.concatenate(parts))  # raises before any state changes
-        parts = np.split(flat, np.cumsum([p.size for p in parts])[:-1])
-        for a, p in zip(arms.tolist(), parts, strict=True):
-            if p.size:
-                self.cs_.add(a, p)
-        super().update_many(arms, parts)
+        lengths = np.array([p.size for p in parts], dtype=np.int64)
+        self.cs_.add_many(arms, lengths, flat)
+        super().update_many(arms, np.split(flat, np.cumsum(lengths)[:-1]))
 
     def _refresh_one(self, arm: int) -> None:
         self.lower_[arm] = self.cs_.lower_[arm]
