@@ -13,14 +13,15 @@ process). A rejection of ``m`` by ``K⁺`` excludes means below it, one by ``K�
 means above it.
 
 **Cells, not monotonicity.** The capital is kept on a grid ``0 = m_0 < … <
-m_{G−1} = 1`` (quadratic, ``m_j = (j/(G−1))²``, fine near 0 where grasp
+m_{G−1} = 1`` (quadratic, ``m_j = (j/(G−1))²``, G = 1000 by default, fine near 0 where grasp
 qualities sit), and the bet of grid point ``m_j`` is used for every mean of its
 cell: ``(m_{j−1}, m_j]`` for ``K⁺``, ``[m_j, m_{j+1})`` for ``K⁻``. Each factor
 ``1 + λ (x − m)`` decreases in ``m`` for a fixed ``λ ≥ 0`` (and ``1 − λ (x − m)``
 increases), so the capital at ``m_j`` is a lower bound of the capital of every
 mean of its cell: a rejected grid point rejects its whole cell, whatever the
 bets, and the largest run of rejected cells from 0 (from 1) gives a valid lower
-(upper) bound. Truncating ``λ⁺(m_j) ≤ c/m_j`` and ``λ⁻(m_j) ≤ c/(1 − m_j)``,
+(upper) bound. A rejected cell stays rejected (its log-capital is set to +inf):
+on the event that the CS holds at every time, no past rejection held the mean. Truncating ``λ⁺(m_j) ≤ c/m_j`` and ``λ⁻(m_j) ≤ c/(1 − m_j)``,
 ``c = 1/2``, keeps every factor of the cell at least ``1 − c > 0``.
 
 **Bets** (``bets``), both predictable, with ``μ̂_{t−1} = (1/2 + Σ_{i<t} x_i)/t``
@@ -54,6 +55,7 @@ from __future__ import annotations
 
 import base64
 import math
+import zlib
 from typing import Any
 
 import numpy as np
@@ -72,7 +74,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-DEFAULT_GRID = 400
+DEFAULT_GRID = 1000
 TRUNCATION = 0.5
 BETS = ("grapa", "plugin")
 UNIONS = ("lower", "both")
@@ -157,7 +159,7 @@ class BettingCS:
     delta : float
         Total failure probability (of the certificate, or of every interval with
         ``union="both"``).
-    grid : int, default=400
+    grid : int, default=1000
         Grid points over ``[0, 1]`` (scaled means), quadratic spacing.
     bets : {"grapa", "plugin"}
     union : {"lower", "both"}
@@ -268,8 +270,15 @@ class BettingCS:
 
     def _intervals(self, arms: NDArray[np.int64]) -> None:
         G = self.m.size
-        rej_lo = self.log_plus[arms] >= self.threshold  # rejected cells below
-        rej_hi = self.log_minus[arms] >= self.threshold_hi
+        # A rejected cell stays rejected (its capital set to +inf): on the event that
+        # every CS holds at every time, no past rejection held the mean either.
+        lp, lm = self.log_plus[arms], self.log_minus[arms]
+        rej_lo = lp >= self.threshold  # rejected cells below
+        rej_hi = lm >= self.threshold_hi
+        lp[rej_lo] = np.inf
+        lm[rej_hi] = np.inf
+        self.log_plus[arms] = lp
+        self.log_minus[arms] = lm
         # Lower bound: the end of the run of rejected cells from 0.
         j = np.where(rej_lo.all(axis=1), G, np.argmin(rej_lo, axis=1))
         lo = np.where(j > 0, self.m[np.maximum(j - 1, 0)], 0.0)
@@ -285,13 +294,14 @@ class BettingCS:
         return self.lower_[arms].copy(), self.upper_[arms].copy()
 
     def state(self) -> dict[str, Any]:
-        """JSON-serialisable, exact (the capital grids as base64 of their float64 bytes)."""
+        """JSON-serialisable, exact: the capital grids as base64 of their zlib-compressed
+        float64 bytes (rejected cells are +inf, which compresses well)."""
         return {
             "t": self.t.tolist(),
             "sx": self.sx.tolist(),
             "sv": self.sv.tolist(),
-            "log_plus": base64.b64encode(self.log_plus.tobytes()).decode(),
-            "log_minus": base64.b64encode(self.log_minus.tobytes()).decode(),
+            "log_plus": _pack(self.log_plus),
+            "log_minus": _pack(self.log_minus),
             "lower": self.lower_.tolist(),
             "upper": self.upper_.tolist(),
         }
@@ -302,7 +312,20 @@ class BettingCS:
         self.t = np.asarray(st["t"], dtype=np.int64)
         self.sx = np.asarray(st["sx"], dtype=np.float64)
         self.sv = np.asarray(st["sv"], dtype=np.float64)
-        self.log_plus = np.frombuffer(base64.b64decode(st["log_plus"])).reshape(shape).copy()
-        self.log_minus = np.frombuffer(base64.b64decode(st["log_minus"])).reshape(shape).copy()
+        self.log_plus = _unpack(st["log_plus"], shape)
+        self.log_minus = _unpack(st["log_minus"], shape)
         self.lower_ = np.asarray(st["lower"], dtype=np.float64)
         self.upper_ = np.asarray(st["upper"], dtype=np.float64)
+
+
+def _pack(a: FloatArray) -> str:
+    return base64.b64encode(zlib.compress(a.tobytes(), 1)).decode()
+
+
+def _unpack(s: str, shape: tuple[int, ...]) -> FloatArray:
+    raw = base64.b64decode(s)
+    try:
+        raw = zlib.decompress(raw)
+    except zlib.error:  # an uncompressed checkpoint of the first betting release
+        pass
+    return np.frombuffer(raw).reshape(shape).copy()

@@ -36,7 +36,7 @@ class BettingIntervals(Policy):
 
     Parameters
     ----------
-    grid : int, default=400
+    grid : int, default=1000
         Grid points of the capital processes (:class:`~.betting.BettingCS`).
     bets : {"grapa", "plugin"}, default="grapa"
         The bets of the capital processes (:mod:`~.betting`).
