@@ -43,9 +43,10 @@ from scipy.stats import beta as beta_dist
 from graspbandit.service.policies import make_policy
 from graspbandit.service.policies.betting import BettingCS
 from graspbandit.service.policies.bounds import EmpiricalBernstein
-from graspbandit.service.rewards import ZeroInflatedArms
+from graspbandit.service.rewards import RewardTable, ZeroInflatedArms
 
 RESULTS = Path(__file__).resolve().parent / "results"
+DATA = Path(__file__).resolve().parent / "data"
 B = float(np.sqrt(1.25))
 EPS, DELTA = 0.10, 0.05
 
@@ -56,9 +57,33 @@ def instance(K: int, seed: int) -> ZeroInflatedArms:
     return ZeroInflatedArms(rng.uniform(0.15, 0.42, K), rng.uniform(0.1, 0.8, K), B, 6.0)
 
 
+def tight_instance() -> ZeroInflatedArms:
+    """10 arms for the error rate: arm 0 best (E[Q] = 0.160), arms 1–2 acceptable (0.95×,
+    0.92×), arms 3–6 just outside ε = 10 % (0.88×: a certificate for them is wrong)."""
+    success = np.array([0.40, 0.38, 0.368, 0.352, 0.352, 0.352, 0.352, 0.30, 0.25, 0.20])
+    quality = np.full(10, 0.40)
+    return ZeroInflatedArms(success, quality, B, 6.0)
+
+
+def make_arms(spec: tuple) -> Any:
+    """``("gen", K, seed)``, ``("tight",)`` or ``("table", object)`` (bench/data replay)."""
+    if spec[0] == "gen":
+        return instance(spec[1], spec[2])
+    if spec[0] == "tight":
+        return tight_instance()
+    return RewardTable.load(DATA / f"{spec[1]}.npz")
+
+
 def clopper_pearson_upper(k: int, n: int, level: float = 0.95) -> float:
     """One-sided upper confidence bound on a binomial rate."""
     return 1.0 if k == n else float(beta_dist.ppf(level, k + 1, n - k))
+
+
+WIDTH_VARIANTS = {
+    "betting (plug-in, both sides K-union)": {"bets": "plugin", "union": "both"},
+    "betting (aGRAPA, both sides K-union)": {"bets": "grapa", "union": "both"},
+    "betting (aGRAPA, K-union on lower only)": {"bets": "grapa", "union": "lower"},
+}
 
 
 def widths(reps: int = 200) -> dict[str, Any]:
@@ -66,18 +91,19 @@ def widths(reps: int = 200) -> dict[str, Any]:
     rng = np.random.default_rng(1)
     eb = EmpiricalBernstein(1000, B, DELTA)
     rows = []
-    for n in (10, 100, 1000):
-        w_eb, w_bet = [], []
-        for _ in range(reps):
+    for n in (10, 100, 1000, 10000):
+        w = {"eb": [], **{k: [] for k in WIDTH_VARIANTS}}
+        for _ in range(reps if n < 10000 else max(reps // 10, 5)):
             x = arms.pull(np.array([0]), np.array([n]), rng)[0]
             m2 = float(((x - x.mean()) ** 2).sum())
             lo, hi = eb.intervals([n], [x.mean()], [m2])
-            w_eb.append(hi[0] - lo[0])
-            cs = BettingCS(1000, B, DELTA)
-            for chunk in np.array_split(x, max(1, n // 16)):  # refreshed every batch
-                cs.add(0, chunk)
-            w_bet.append(cs.upper_[0] - cs.lower_[0])
-        rows.append({"n": n, "eb": float(np.mean(w_eb)), "betting": float(np.mean(w_bet))})
+            w["eb"].append(hi[0] - lo[0])
+            for name, kw in WIDTH_VARIANTS.items():
+                cs = BettingCS(1000, B, DELTA, **kw)
+                for chunk in np.array_split(x, max(1, n // 16)):  # refreshed every batch
+                    cs.add(0, chunk)
+                w[name].append(cs.upper_[0] - cs.lower_[0])
+        rows.append({"n": n, **{k: float(np.mean(v)) for k, v in w.items()}})
     cs = BettingCS(1000, B, DELTA)
     x = arms.pull(np.array([0]), np.array([64 * 200]), rng)[0].reshape(200, 64)
     t0 = time.process_time()
@@ -98,14 +124,15 @@ def widths(reps: int = 200) -> dict[str, Any]:
     }
 
 
-def fixed_confidence(args: tuple[str, int, int, int, int, int]) -> dict[str, Any]:
+def fixed_confidence(args: tuple[str, tuple, int, int, int, int]) -> dict[str, Any]:
     """One chunk of runs: samples to the certified stop and whether the answer is ε-good."""
-    policy, K, inst_seed, first, runs, in_flight = args
-    arms = instance(K, inst_seed)
+    policy, spec, first, runs, in_flight, cap_per_arm = args
+    arms = make_arms(spec)
+    K = arms.num_arms
     mu = arms.means
     best = float(mu.max())
     samples, wrong, stopped = [], [], []
-    cap = 3_000 * K
+    cap = max(cap_per_arm * K, 200_000)
     cpu0 = time.process_time()
     for r in range(first, first + runs):
         rng = np.random.default_rng([r, 99])
@@ -142,9 +169,10 @@ def fixed_confidence(args: tuple[str, int, int, int, int, int]) -> dict[str, Any
     }
 
 
-def fixed_budget(args: tuple[str, int, int, int, int]) -> dict[str, Any]:
-    policy, K, inst_seed, runs, budget = args
-    arms = instance(K, inst_seed)
+def fixed_budget(args: tuple[str, tuple, int, int]) -> dict[str, Any]:
+    policy, spec, runs, budget = args
+    arms = make_arms(spec)
+    K = arms.num_arms
     mu = arms.means
     best = float(mu.max())
     good = {0.01: 0, 0.05: 0, 0.10: 0}
@@ -164,8 +192,8 @@ def fixed_budget(args: tuple[str, int, int, int, int]) -> dict[str, Any]:
     return {f"{e:g}": good[e] / runs for e in good}
 
 
-def _chunks(policy: str, K: int, inst: int, runs: int, in_flight: int, size: int) -> list:
-    return [(policy, K, inst, s, min(size, runs - s), in_flight) for s in range(0, runs, size)]
+def _chunks(policy: str, spec: tuple, runs: int, in_flight: int, size: int, cap: int) -> list:
+    return [(policy, spec, s, min(size, runs - s), in_flight, cap) for s in range(0, runs, size)]
 
 
 def _merge(parts: list[dict[str, Any]]) -> dict[str, Any]:
@@ -183,43 +211,63 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lucb-runs", type=int, default=3, help="runs of today's lucb")
     ap.add_argument("--arms", type=int, default=300)
     ap.add_argument("--instances", type=str, default="1", help="generated instance seeds")
-    ap.add_argument("--err-arms", type=int, default=10, help="arms of the error-rate instance")
+    ap.add_argument(
+        "--tables",
+        type=str,
+        default="measuring_cup,water_bottle,stapler,tape_roll",
+        help="Fig. 8 replay tables in bench/data (missing ones are skipped)",
+    )
     ap.add_argument("--err-runs", type=int, default=1000, help="runs on the error-rate instance")
+    ap.add_argument("--lucb-err-runs", type=int, default=200, help="lucb runs on it")
+    ap.add_argument(
+        "--cap-per-arm", type=int, default=3000, help="samples per arm before giving up"
+    )
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--budget-runs", type=int, default=50)
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     if a.quick:
         a.runs, a.lucb_runs, a.budget_runs, a.arms, a.err_runs = 2, 1, 5, 50, 20
+        a.lucb_err_runs, a.tables = 10, ""
     insts = [int(s) for s in a.instances.split(",")]
+    tables = [t for t in a.tables.split(",") if t and (DATA / f"{t}.npz").exists()]
     RESULTS.mkdir(exist_ok=True)
-    out: dict[str, Any] = {"widths": widths(50 if a.quick else 200), "fc": [], "fb": []}
+    out: dict[str, Any] = {"widths": widths(50 if a.quick else 100), "fc": [], "fb": []}
     jobs = []
+    new = ("lucb_betting", "eb_tc")
     with ProcessPoolExecutor(a.jobs) as ex:
-        plan = [
-            (K, inst, pol, runs, fl)
-            for inst in insts
-            for K, pol, runs, fl in (
-                (a.arms, "lucb", a.lucb_runs, 0),
-                (a.arms, "lucb_betting", a.runs, 0),
-                (a.arms, "eb_tc", a.runs, 0),
-                (a.arms, "eb_tc", a.runs, 1),
-            )
-        ]
-        plan += [(a.err_arms, insts[0], pol, a.err_runs, 0) for pol in ("lucb_betting", "eb_tc")]
-        for K, inst, pol, runs, fl in plan:
-            futs = [ex.submit(fixed_confidence, c) for c in _chunks(pol, K, inst, runs, fl, 50)]
-            key = {"policy": pol, "instance": inst, "arms": K, "in_flight": fl}
+        specs = [(f"generated #{i}", ("gen", a.arms, i)) for i in insts]
+        specs += [(t, ("table", t)) for t in tables]
+        plan = []
+        for name, spec in specs:
+            plan.append((name, spec, "lucb", a.lucb_runs, 0))
+            plan += [(name, spec, pol, a.runs, 0) for pol in new]
+            if spec[0] == "gen":
+                plan.append((name, spec, "eb_tc", a.runs, 1))
+        plan += [("tight (10 arms)", ("tight",), pol, a.err_runs, 0) for pol in new]
+        plan.append(("tight (10 arms)", ("tight",), "lucb", a.lucb_err_runs, 0))
+        for name, spec, pol, runs, fl in plan:
+            size = 50 if spec[0] == "tight" else 2
+            chunks = _chunks(pol, spec, runs, fl, size, a.cap_per_arm)
+            futs = [ex.submit(fixed_confidence, c) for c in chunks]
+            key = {
+                "policy": pol,
+                "instance": name,
+                "arms": make_arms(spec).num_arms,
+                "in_flight": fl,
+            }
             jobs.append(("fc", key, futs))
-        for inst in insts:
-            for pol in ("eb_tc", "top_two_thompson", "lucb", "uniform"):
+        for name, spec in specs[:1] + specs[len(insts) : len(insts) + 1]:
+            K = make_arms(spec).num_arms
+            for pol in ("eb_tc", "lucb_betting", "top_two_thompson", "lucb", "uniform"):
                 for per_arm in (2, 10):
-                    args = (pol, a.arms, inst, a.budget_runs, per_arm * a.arms)
-                    key = {"policy": pol, "instance": inst, "budget": per_arm * a.arms}
+                    args = (pol, spec, a.budget_runs, per_arm * K)
+                    key = {"policy": pol, "instance": name, "budget": per_arm * K}
                     jobs.append(("fb", key, [ex.submit(fixed_budget, args)]))
         for kind, key, futs in jobs:
             res = [f.result() for f in futs]
             out[kind].append({**key, **(_merge(res) if kind == "fc" else res[0])})
+            print(kind, key, "done", flush=True)
     out["machine"] = (
         f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores (shared with other jobs)"
     )
@@ -240,13 +288,15 @@ def report(out: dict[str, Any]) -> str:
         "",
         f"## Interval width, one arm with E[Q] = {w['mean']} (70 % zeros), K = 1000, δ = 0.05",
         "",
-        "| n | empirical Bernstein (today) | betting CS | ratio |",
-        "|---|---|---|---|",
+        "| n | empirical Bernstein (today) | "
+        + " | ".join(WIDTH_VARIANTS)
+        + " | ratio (today / last) |",
+        "|---|---|" + "---|" * len(WIDTH_VARIANTS) + "---|",
     ]
+    last = list(WIDTH_VARIANTS)[-1]
     for r in w["rows"]:
-        lines.append(
-            f"| {r['n']} | {r['eb']:.3f} | {r['betting']:.3f} | {r['eb'] / r['betting']:.1f}× |"
-        )
+        cells = " | ".join(f"{r[k]:.4f}" for k in WIDTH_VARIANTS)
+        lines.append(f"| {r['n']:,} | {r['eb']:.4f} | {cells} | {r['eb'] / r[last]:.1f}× |")
     lines += [
         "",
         f"Refresh cost (CPU): {w['cpu_ms_64_rewards_one_arm']:.2f} ms for 64 rewards of one arm, "
