@@ -22,7 +22,12 @@ every plan with :class:`graspbandit.workers.evaluator.GraspEvaluator`. Writes
     JSON: object, seeds, friction, line points, fitted GPIS, timings, versions.
 
 Seeds are fixed per object (``SeedSequence([seed, crc32(name)])``), so a table is
-reproducible from its metadata.
+reproducible from its metadata. ``--sample-seed`` reseeds the qualities alone
+(``SeedSequence([sample_seed, crc32(name), 1])``): the same object, GPIS and plans
+with independent samples, e.g. a ground-truth table for Fig. 8 (issue #16)::
+
+    nice .venv/bin/python bench/make_reward_tables.py --objects measuring_cup \
+        --samples 20000 --sample-seed 1 --suffix .truth
 """
 
 from __future__ import annotations
@@ -73,6 +78,7 @@ def make_table(
     plans: int,
     samples: int,
     seed: int,
+    sample_seed: int | None = None,
     grid: int,
     friction: float,
     line_points: int,
@@ -91,6 +97,8 @@ def make_table(
     ev = GraspEvaluator(gpis, validate_plans(plan_arr), friction=friction, line_points=line_points)
     ev.prepare(np.arange(plans))
     t_setup = time.perf_counter() - t0
+    if sample_seed is not None:  # same object and plans, independent qualities
+        sample_ss = np.random.SeedSequence([sample_seed, zlib.crc32(name.encode()), 1])
     rng = np.random.default_rng(sample_ss)
     table = np.empty((plans, samples), dtype=np.float32)
     arms = np.arange(plans)
@@ -109,6 +117,7 @@ def make_table(
         "plans": plans,
         "samples": samples,
         "seed": seed,
+        "sample_seed": sample_seed,
         "grid": grid,
         "friction": friction,
         "line_points": line_points,
@@ -139,7 +148,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--plans", type=int, default=1000, help="grasp plans (arms) per object")
     p.add_argument("--samples", type=int, default=5000, help="qualities drawn per plan")
-    p.add_argument("--seed", type=int, default=20150824)
+    p.add_argument("--seed", type=int, default=20150824, help="seeds the object, GPIS and plans")
+    p.add_argument(
+        "--sample-seed",
+        type=int,
+        default=None,
+        help="seeds the qualities alone (default: from --seed); a truth table for an "
+        "existing one: same --seed, another --sample-seed, e.g. --samples 20000 --suffix .truth",
+    )
+    p.add_argument("--suffix", default="", help="appended to the object name in the file name")
     p.add_argument("--grid", type=int, default=25, help="workspace grid size n (n×n)")
     p.add_argument("--friction", type=float, default=0.5)
     p.add_argument("--line-points", type=int, default=50)
@@ -150,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     args.out.mkdir(parents=True, exist_ok=True)
     for name in [s.strip() for s in args.objects.split(",") if s.strip()]:
-        path = args.out / f"{name}.npz"
+        path = args.out / f"{name}{args.suffix}.npz"
         if path.exists() and not args.force:
             log.info("%s exists; skipping (use --force to redo)", path)
             continue
@@ -159,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             plans=args.plans,
             samples=args.samples,
             seed=args.seed,
+            sample_seed=args.sample_seed,
             grid=args.grid,
             friction=args.friction,
             line_points=args.line_points,

@@ -150,6 +150,7 @@ class EBTC(BettingIntervals):
     """
 
     name = "eb_tc"
+    default_recommend = "shrunk"  # as top_two_thompson: no lucky one-pull arm named
 
     def __init__(
         self,
