@@ -219,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--err-runs", type=int, default=1000, help="runs on the error-rate instance")
     ap.add_argument("--lucb-err-runs", type=int, default=200, help="lucb runs on it")
+    ap.add_argument("--err-runs-tc", type=int, default=0, help="eb_tc runs on it (0: --err-runs)")
+    ap.add_argument("--fb-policies", default="eb_tc,lucb_betting,top_two_thompson,lucb,uniform")
+    ap.add_argument("--fb-tables", type=int, default=1, help="tables with fixed-budget rows")
     ap.add_argument(
         "--cap-per-arm", type=int, default=3000, help="samples per arm before giving up"
     )
@@ -244,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
             plan += [(name, spec, pol, a.runs, 0) for pol in new]
             if spec[0] == "gen":
                 plan.append((name, spec, "eb_tc", a.runs, 1))
-        plan += [("tight (10 arms)", ("tight",), pol, a.err_runs, 0) for pol in new]
+        plan.append(("tight (10 arms)", ("tight",), "lucb_betting", a.err_runs, 0))
+        plan.append(("tight (10 arms)", ("tight",), "eb_tc", a.err_runs_tc or a.err_runs, 0))
         plan.append(("tight (10 arms)", ("tight",), "lucb", a.lucb_err_runs, 0))
         for name, spec, pol, runs, fl in plan:
             size = 50 if spec[0] == "tight" else 2
@@ -257,9 +261,9 @@ def main(argv: list[str] | None = None) -> int:
                 "in_flight": fl,
             }
             jobs.append(("fc", key, futs))
-        for name, spec in specs[:1] + specs[len(insts) : len(insts) + 1]:
+        for name, spec in specs[:1] + specs[len(insts) : len(insts) + a.fb_tables]:
             K = make_arms(spec).num_arms
-            for pol in ("eb_tc", "lucb_betting", "top_two_thompson", "lucb", "uniform"):
+            for pol in a.fb_policies.split(","):
                 for per_arm in (2, 10):
                     args = (pol, spec, a.budget_runs, per_arm * K)
                     key = {"policy": pol, "instance": name, "budget": per_arm * K}

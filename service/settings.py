@@ -104,7 +104,9 @@ class Settings(BaseSettings):
         default=None, description="policy of jobs that name none (None: the engine's default)"
     )
     confidence_policy: str = Field(
-        default="lucb", description="policy of jobs that set 'confidence' but name no policy"
+        default="lucb_betting",
+        description="policy of jobs that set 'confidence' but name no policy (#16: 5× fewer "
+        "samples to the certificate than lucb, docs/benchmarks.md)",
     )
     default_deadline_s: float = Field(
         default=60.0, gt=0, description="deadline of jobs that give none, seconds"

@@ -253,7 +253,7 @@ async def test_confidence_target(api: httpx.AsyncClient, shape: dict) -> None:
         "budget": {"deadline_s": 20},
     }
     job = (await api.post("/v1/jobs", json=body)).json()
-    assert job["settings"]["policy"] == "lucb"
+    assert job["settings"]["policy"] == "lucb_betting"  # settings.confidence_policy
     assert job["settings"]["policy_params"]["epsilon"] == 0.05
     done = await wait_for(api, job["id"])
     assert done["stop_reason"] in ("confidence", "single_arm")
