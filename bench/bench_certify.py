@@ -83,6 +83,7 @@ WIDTH_VARIANTS = {
     "betting (plug-in, both sides K-union)": {"bets": "plugin", "union": "both"},
     "betting (aGRAPA, both sides K-union)": {"bets": "grapa", "union": "both"},
     "betting (aGRAPA, K-union on lower only)": {"bets": "grapa", "union": "lower"},
+    "betting (hybrid, K-union on lower only: the default)": {"bets": "hybrid", "union": "lower"},
 }
 
 

@@ -21,13 +21,17 @@ increases), so the capital at ``m_j`` is a lower bound of the capital of every
 mean of its cell: a rejected grid point rejects its whole cell, whatever the
 bets, and the largest run of rejected cells from 0 (from 1) gives a valid lower
 (upper) bound. A rejected cell stays rejected (its log-capital is set to +inf):
-on the event that the CS holds at every time, no past rejection held the mean. Truncating ``λ⁺(m_j) ≤ c/m_j`` and ``λ⁻(m_j) ≤ c/(1 − m_j)``,
-``c = 1/2``, keeps every factor of the cell at least ``1 − c > 0``.
+on the event that the CS holds at every time, no past rejection held the mean.
+Truncating ``λ⁺(m_j) ≤ c/m_j`` and ``λ⁻(m_j) ≤ c/(1 − m_j)``, ``c = 1/2``, keeps
+every factor of the cell at least ``1 − c > 0``.
 
 **Bets** (``bets``), both predictable, with ``μ̂_{t−1} = (1/2 + Σ_{i<t} x_i)/t``
 and ``σ̂²_{t−1} = (1/4 + Σ_{i<t} (x_i − μ̂_i)²)/t`` (μ̂_i includes x_i):
 
-* ``"grapa"`` (default; WSR §5.3, aGRAPA): the approximate growth-rate-optimal
+* ``"hybrid"`` (default): the larger of the two below at each grid point (the
+  plug-in bet only on the side of ``μ̂_{t−1}`` it tests), so it bets like the
+  plug-in early and like aGRAPA late (any predictable bet is valid);
+* ``"grapa"`` (WSR §5.3, aGRAPA): the approximate growth-rate-optimal
   bet of each grid point, ``λ⁺_t(m) = (μ̂_{t−1} − m)₊ / (σ̂²_{t−1} + (μ̂_{t−1} − m)²)``
   and ``λ⁻_t(m) = (m − μ̂_{t−1})₊ / (σ̂²_{t−1} + (μ̂_{t−1} − m)²)``; its capital
   grows at the Kelly rate ``≈ (μ − m)²/(2σ²)``, so widths approach the
@@ -76,7 +80,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 DEFAULT_GRID = 1000
 TRUNCATION = 0.5
-BETS = ("grapa", "plugin")
+BETS = ("hybrid", "grapa", "plugin")
 UNIONS = ("lower", "both")
 _CHUNK = 2048  # rewards per vectorised block: (_CHUNK, G) temporaries
 
@@ -161,7 +165,7 @@ class BettingCS:
         ``union="both"``).
     grid : int, default=1000
         Grid points over ``[0, 1]`` (scaled means), quadratic spacing.
-    bets : {"grapa", "plugin"}
+    bets : {"hybrid", "grapa", "plugin"}
     union : {"lower", "both"}
 
     Attributes
@@ -178,7 +182,7 @@ class BettingCS:
         reward_bound: float,
         delta: float,
         grid: int = DEFAULT_GRID,
-        bets: str = "grapa",
+        bets: str = "hybrid",
         union: str = "lower",
     ) -> None:
         if not 0.0 < delta < 1.0:
@@ -239,14 +243,17 @@ class BettingCS:
         self.sx[uniq] = csum[ends]
         self.sv[uniq] = sv_prev[ends] + dev[ends]
         self.t[uniq] += counts
-        if self.bets == "plugin":
-            lam = np.sqrt(2.0 / (var_prev * t * np.log1p(t)))  # × sqrt(log 1/α) per side
+        lam = np.sqrt(2.0 / (var_prev * t * np.log1p(t)))  # × sqrt(log 1/α) per side
         for a in range(0, x.size, _CHUNK):
             b = min(a + _CHUNK, x.size)
-            if self.bets == "grapa":
-                lp, lm = grapa_bets(mu_prev[a:b], var_prev[a:b], self.m)
-            else:
+            if self.bets == "plugin":
                 lp, lm = self._plugin_grid(lam[a:b])
+            else:
+                lp, lm = grapa_bets(mu_prev[a:b], var_prev[a:b], self.m)
+                if self.bets == "hybrid":  # the larger bet: plug-in early, aGRAPA late
+                    pp, pm = self._plugin_grid(lam[a:b])
+                    lp = np.maximum(lp, np.where(self.m < mu_prev[a:b, None], pp, 0.0))
+                    lm = np.maximum(lm, np.where(self.m > mu_prev[a:b, None], pm, 0.0))
             d = x[a:b, None] - self.m[None, :]
             gp = np.log1p(lp * d)
             gm = np.log1p(-lm * d)

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.service.policies.base import IntArray, Policy, check_int, register
+from graspbandit.service.policies.base import FloatArray, IntArray, Policy, check_int, register
 from graspbandit.service.policies.stats import aggregate
 
 __all__ = ["LUCB"]
@@ -83,14 +83,13 @@ class LUCB(Policy):
         nv = (n + pending).astype(np.float64)
         var = np.where(n >= 2, self.m2_[act] / np.maximum(n - 1, 1), 0.0)
         mu = self.means_[act]
-        b = self.reward_bound
         upper = self.upper_[act]  # fancy indexing: copies
         lower = self.lower_[act]
         hall = np.flatnonzero(pending)
         if hall.size:  # pending pulls counted as returned with the same variance
-            r = self.bound.radius(nv[hall], var[hall])
-            upper[hall] = np.minimum(upper[hall], np.minimum(mu[hall] + r, b))
-            lower[hall] = np.maximum(lower[hall], np.maximum(mu[hall] - r, 0.0))
+            lower[hall], upper[hall] = self._pending_intervals(
+                mu[hall], var[hall], lower[hall], upper[hall], n[hall], nv[hall]
+            )
         h = int(np.argmax(np.where(n > 0, mu, -1.0)))
         # Only pulled arms' bounds change, and they only shrink, so after t pulls the
         # challenger is still among the top t + 1 upper bounds of the other arms.
@@ -105,13 +104,34 @@ class LUCB(Policy):
         cn = nv[idx].tolist()
         cv = var[idx].tolist()
         cm = mu[idx].tolist()
+        c0 = n[idx].astype(np.float64).tolist()  # completed pulls
+        arms_idx = act[idx]
+        l0 = self.lower_[arms_idx].tolist()  # intervals of the completed pulls
+        u0 = self.upper_[arms_idx].tolist()
         out = np.empty(total, dtype=np.int64)
         for t in range(total):
             c = 1 + max(range(len(idx) - 1), key=lambda i: (cu[1 + i], -i))
             pick = 0 if cu[0] - cl[0] >= cu[c] - cl[c] else c
             out[t] = act[idx[pick]]
             cn[pick] += 1.0
-            rp = self.bound.radius_one(cn[pick], cv[pick])
-            cu[pick] = min(cu[pick], cm[pick] + rp, b)
-            cl[pick] = max(cl[pick], cm[pick] - rp, 0.0)
+            lo, hi = self._pending_interval_one(
+                cm[pick], cv[pick], l0[pick], u0[pick], c0[pick], cn[pick]
+            )
+            cu[pick] = min(cu[pick], hi)
+            cl[pick] = max(cl[pick], lo)
         return out
+
+    # How an interval would shrink if the pending pulls came back with the same mean
+    # and variance; a policy with another bound overrides both (``lucb_betting``).
+    def _pending_intervals(
+        self, mu: FloatArray, var: FloatArray, lo: FloatArray, hi: FloatArray, n: Any, nv: Any
+    ) -> tuple[FloatArray, FloatArray]:
+        r = self.bound.radius(nv, var)
+        b = self.reward_bound
+        return np.maximum(lo, np.maximum(mu - r, 0.0)), np.minimum(hi, np.minimum(mu + r, b))
+
+    def _pending_interval_one(
+        self, mu: float, var: float, lo: float, hi: float, n: float, nv: float
+    ) -> tuple[float, float]:
+        r = self.bound.radius_one(nv, var)
+        return max(lo, mu - r, 0.0), min(hi, mu + r, self.reward_bound)

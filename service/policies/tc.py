@@ -38,7 +38,7 @@ class BettingIntervals(Policy):
     ----------
     grid : int, default=1000
         Grid points of the capital processes (:class:`~.betting.BettingCS`).
-    bets : {"grapa", "plugin"}, default="grapa"
+    bets : {"hybrid", "grapa", "plugin"}, default="hybrid"
         The bets of the capital processes (:mod:`~.betting`).
     union : {"lower", "both"}, default="lower"
         ``"lower"``: the union over arms on the lower bounds only, which is all
@@ -52,7 +52,7 @@ class BettingIntervals(Policy):
         reward_bound: float,
         *,
         grid: int = DEFAULT_GRID,
-        bets: str = "grapa",
+        bets: str = "hybrid",
         union: str = "lower",
         **kwargs: Any,
     ) -> None:
@@ -116,6 +116,20 @@ class LUCBBetting(BettingIntervals, LUCB):
     """``lucb`` with betting-CS intervals (isolates the gain of the bound from the rule)."""
 
     name = "lucb_betting"
+
+    # Pending pulls: the betting interval's sides shrink as sqrt(n / n_virtual) about
+    # the mean (the CS width's rate), so one request spreads over successive challengers.
+    def _pending_intervals(self, mu, var, lo, hi, n, nv):  # type: ignore[no-untyped-def]
+        f = np.sqrt(np.maximum(n, 1.0) / np.maximum(nv, 1.0))
+        lo2 = np.where(n > 0, mu - (mu - lo) * f, lo)
+        hi2 = np.where(n > 0, mu + (hi - mu) * f, hi)
+        return np.maximum(lo, lo2), np.minimum(hi, hi2)
+
+    def _pending_interval_one(self, mu, var, lo, hi, n, nv):  # type: ignore[no-untyped-def]
+        if n <= 0:
+            return lo, hi
+        f = math.sqrt(n / nv)
+        return max(lo, mu - (mu - lo) * f), min(hi, mu + (hi - mu) * f)
 
 
 @register
