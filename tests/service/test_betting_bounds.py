@@ -140,13 +140,32 @@ def test_grapa_capital_matches_a_hand_computation() -> None:
     assert lp[0, 1] == 0.0 and lm[0, 0] == 0.0  # no bet on the wrong side of μ̂
     assert lm[0, 1] == pytest.approx(0.1 / 0.26)  # g = 0.6 - 0.5, σ̂² + g² = 0.26
     assert lp[0, 0] == pytest.approx(0.4 / 0.41)  # g = 0.5 - 0.1
-    cs = BettingCS(1, B, 0.05, grid=2)  # grid (0, 1): check the class on it too
+    cs = BettingCS(1, B, 0.05, grid=2, bets="grapa")  # check the class on the grid m too
     cs.m = m
     cs.log_plus = np.zeros((1, 2))
     cs.log_minus = np.zeros((1, 2))
     cs.add(0, x * B)
     assert cs.log_plus[0, 0] == pytest.approx(math.log(kp), rel=1e-12)
     assert cs.log_minus[0, 1] == pytest.approx(math.log(km), rel=1e-12)
+    # hybrid: per reward, the larger of the aGRAPA bet and the plug-in bet of that side
+    hy = BettingCS(1, B, 0.05, grid=2)
+    hy.m = m
+    hy.log_plus = np.zeros((1, 2))
+    hy.log_minus = np.zeros((1, 2))
+    hy.add(0, x * B)
+    lam_lo, _, _ = plugin_bets(x, hy.threshold)
+    lam_hi, _, _ = plugin_bets(x, hy.threshold_hi)
+    kp = km = 1.0
+    for i in range(3):
+        g = mu_prev[i] - 0.1
+        bet = max(min(max(g / (var_prev[i] + g * g), 0.0), 5.0), min(lam_lo[i], 5.0))
+        kp *= 1 + bet * (x[i] - 0.1)
+        g = 0.6 - mu_prev[i]
+        if g > 0:
+            bet = max(min(g / (var_prev[i] + g * g), 1.25), min(lam_hi[i], 1.25))
+            km *= 1 - bet * (x[i] - 0.6)
+    assert hy.log_plus[0, 0] == pytest.approx(math.log(kp), rel=1e-12)
+    assert hy.log_minus[0, 1] == pytest.approx(math.log(km), rel=1e-12)
 
 
 def test_thresholds_are_the_documented_unions() -> None:
