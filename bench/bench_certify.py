@@ -228,15 +228,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--budget-runs", type=int, default=50)
+    ap.add_argument("--width-reps", type=int, default=100, help="samples per width cell")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     if a.quick:
         a.runs, a.lucb_runs, a.budget_runs, a.arms, a.err_runs = 2, 1, 5, 50, 20
-        a.lucb_err_runs, a.tables = 10, ""
+        a.lucb_err_runs, a.tables, a.width_reps = 10, "", 50
     insts = [int(s) for s in a.instances.split(",")]
     tables = [t for t in a.tables.split(",") if t and (DATA / f"{t}.npz").exists()]
     RESULTS.mkdir(exist_ok=True)
-    out: dict[str, Any] = {"widths": widths(50 if a.quick else 100), "fc": [], "fb": []}
+    out: dict[str, Any] = {"widths": widths(a.width_reps), "fc": [], "fb": []}
     jobs = []
     new = ("lucb_betting", "eb_tc")
     with ProcessPoolExecutor(a.jobs) as ex:
@@ -269,10 +270,14 @@ def main(argv: list[str] | None = None) -> int:
                     args = (pol, spec, a.budget_runs, per_arm * K)
                     key = {"policy": pol, "instance": name, "budget": per_arm * K}
                     jobs.append(("fb", key, [ex.submit(fixed_budget, args)]))
+        out["command"] = " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])])
+        out["arms"] = a.arms
+        out["machine"] = f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores (shared)"
         for kind, key, futs in jobs:
             res = [f.result() for f in futs]
             out[kind].append({**key, **(_merge(res) if kind == "fc" else res[0])})
             print(kind, key, "done", flush=True)
+            (RESULTS / "certify.md").write_text(report(out))  # partial results as they come
     out["machine"] = (
         f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores (shared with other jobs)"
     )
