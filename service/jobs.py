@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from graspbandit.api import JobCreate, JobStatus, ShapeRef
+from graspbandit.api import JobCreate, JobStatus, ShapeCreate, ShapeRef
 from graspbandit.api.grasps import random_grasps
 from graspbandit.service import admission
 from graspbandit.service.admission import WaitEstimator
@@ -56,10 +56,11 @@ from graspbandit.service.faults import JobConflict, NotFound, ServiceFault
 from graspbandit.service.metrics import Metrics
 from graspbandit.service.sampling import Sampler, SamplerError
 from graspbandit.service.settings import Settings
-from graspbandit.service.shapes import ShapeService
+from graspbandit.service.shapes import FIT_DEADLINE_SHARE, ShapeService
 from graspbandit.service.store import (
     ACTIVE_STATUSES,
     STORE_ERRORS,
+    ClusterJobLimit,
     IdempotencyConflict,
     JobRow,
     Store,
@@ -224,8 +225,12 @@ class JobManager:
             plans = validate_plans([g.lines for g in body.grasps], "body.grasps")
         if isinstance(body.shape, ShapeRef):
             sid = body.shape.id
-            if await self.db(self.store.get_shape, sid, owner) is None:
+            stored_shape = await self.db(self.store.get_shape, sid, owner)
+            if stored_shape is None:
                 raise NotFound("shape", sid, "body.shape.id")
+            if body.setup == "exact":
+                shape = ShapeCreate.model_validate(stored_shape.request)
+                admission.check_exact_memory(shape.observations)
         else:
             sid = self.shapes.prepare(body.shape, "body.shape")
         idem: tuple[str, str] | None = None
@@ -267,6 +272,8 @@ class JobManager:
             return stored
         except IdempotencyConflict as exc:
             raise JobConflict(exc.job_id) from None
+        except ClusterJobLimit as exc:  # max_cluster_jobs, counted in the shared store
+            raise admission.cluster_full(st, exc.active, exc.limit) from None
         finally:
             self._reserved[owner] -= 1
             self._reserving.remove(deadline)
@@ -370,10 +377,20 @@ class JobManager:
             row.request, row.plans, row.checkpoint = full.request, full.plans, full.checkpoint
         body = JobCreate.model_validate(row.request)
         t0 = time.monotonic()
+        fit: dict[str, Any] | None = None  # how the inline shape was fitted, for the settings
         if not isinstance(body.shape, ShapeRef):
-            await self.shapes.ensure(row.owner, body.shape, "shape")
-        assert row.shape_id is not None
-        fitted = await self.shapes.fitted(row.shape_id)
+            # A job that asked for a deadline bounds its shape's fit (docs/core.md).
+            fit_deadline = None
+            if body.budget.deadline_s is not None:
+                start = t0 if live.arrived is None else live.arrived
+                fit_deadline = start + FIT_DEADLINE_SHARE * body.budget.deadline_s
+            fitted, source = await self.shapes.for_job(row.owner, body.shape, "shape", fit_deadline)
+            fit = {"source": source, "cut_short": fitted.cut_short}
+            if source == "fitted" and fitted.fit is not None:
+                fit.update((k, fitted.fit[k]) for k in ("time_budget_s", "seconds", "stages"))
+        else:
+            assert row.shape_id is not None
+            fitted = await self.shapes.fitted(row.shape_id)
         live.fit_s = time.monotonic() - t0
         com = (
             np.asarray(body.center_of_mass, dtype=float)
@@ -392,6 +409,8 @@ class JobManager:
         settings = dict(
             row.settings, center_of_mass=[float(c) for c in com], torque_scale=float(rho)
         )
+        if fit is not None:
+            settings["fit"] = fit
         update: dict[str, Any] = {"settings": settings}
         if row.plans is None:
             update["plans"] = [p.tolist() for p in plans]

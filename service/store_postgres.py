@@ -37,6 +37,7 @@ from graspbandit.service.store import (
     LIGHT_COLUMNS,
     UPDATABLE_COLUMNS,
     ActiveJobLimit,
+    ClusterJobLimit,
     Fence,
     IdempotencyConflict,
     JobRow,
@@ -52,8 +53,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 _ACTIVE = f"status IN ({', '.join(repr(s) for s in ACTIVE_STATUSES)})"
 _NOW = "extract(epoch FROM clock_timestamp())"
-# Advisory lock keys (pg_advisory_xact_lock): the migrations, and one per owner's key.
+# Advisory lock keys (pg_advisory_xact_lock): the migrations, the cluster-wide cap, and
+# one per owner's key.
 _MIGRATION_LOCK = 0x67726173  # "gras"
+_ADMISSION_LOCK = 0x61646D69  # "admi": creations under the cluster-wide cap (max_total)
 
 
 def _dumps(value: Any) -> str | None:
@@ -276,6 +279,7 @@ class PostgresStore(Store):
         idempotency: tuple[str, str] | None = None,
         *,
         max_active: int | None = None,
+        max_total: int | None = None,
         lease_ttl_s: float | None = None,
     ) -> JobRow:
         cols = [c for c in JOB_COLUMNS if c not in ("lease_expires", "lease_epoch")]
@@ -316,6 +320,19 @@ class PostgresStore(Store):
                     "INSERT INTO idempotency VALUES (%s, %s, %s, %s, %s)",
                     (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
                 )
+            if max_total is not None:
+                # Checked after the inserts, so only the count and the commit are
+                # serialised: every creation under the cap holds this lock until it
+                # commits, and the count, a statement that starts once the lock is
+                # granted, sees each earlier one's committed row (READ COMMITTED) but
+                # not the rows of those still waiting. A refusal rolls the inserts back.
+                # Taken after the owner's lock in every transaction, so no deadlock.
+                conn.execute("SELECT pg_advisory_xact_lock(%s)", (_ADMISSION_LOCK,))
+                total = conn.execute(
+                    f"SELECT COUNT(*) AS n FROM jobs WHERE {_ACTIVE} AND id <> %s", (row.id,)
+                ).fetchone()["n"]
+                if total >= max_total:
+                    raise ClusterJobLimit(total, max_total)
         return row
 
     @_guard
