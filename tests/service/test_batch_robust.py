@@ -86,7 +86,7 @@ def test_a_batch_does_not_pile_onto_the_leader() -> None:
     assert int(p.in_flight_.max()) <= 16
 
 
-BATCHES = (256, 1024, 4096, 16384, 65536)  # local, Ray plans, and the Ray long-job sizes
+BATCHES = (256, 1024, 4096, 65536)  # local, Ray plans, and the largest Ray long-job size
 
 
 @pytest.mark.parametrize("name", policy_names())

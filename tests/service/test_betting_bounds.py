@@ -261,12 +261,10 @@ _WEAK = pytest.mark.xfail(strict=True, reason="weakened bound must miss")
 @pytest.mark.parametrize(
     ("union", "kwargs"),
     [
-        pytest.param("lower", {}, id="certificate"),
-        pytest.param("both", {}, id="every-interval"),
+        pytest.param("lower", {}, id="certificate"),  # ("both" is checked per bound above)
         pytest.param("lower", {"lo_union": False}, id="no-union-on-lower", marks=_WEAK),
         pytest.param("lower", {"scale_lo": 0.25}, id="lower-halved", marks=_WEAK),
         pytest.param("lower", {"scale_hi": 0.25}, id="upper-halved", marks=_WEAK),
-        pytest.param("both", {"scale_hi": 0.25}, id="both-upper-halved", marks=_WEAK),
     ],
 )
 @pytest.mark.slow

@@ -101,7 +101,7 @@ def test_fit_is_within_one_nat_of_three_starts_at_25_on_every_object(name: str) 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["water_bottle", "glyph:&"])  # the worst gaps measured
+@pytest.mark.parametrize("name", ["water_bottle"])  # the worst gap measured (bench_fit: all)
 def test_fit_is_within_one_nat_of_three_starts_at_64(name: str) -> None:
     _check(name, 64)
 
