@@ -107,7 +107,9 @@ async def test_budget_is_spent_exactly(arms20: ZeroInflatedArms) -> None:
 
 
 async def test_deadline_stops_and_abandons_batches(arms20: ZeroInflatedArms) -> None:
-    sampler = SlowSampler(LocalSampler(arms20), delay=0.03)
+    # Batches take 0.12 s: the first two are back by 0.12, the next two are still out
+    # at the 0.2-s deadline (with 0.03-s batches one could land just at it, nothing out).
+    sampler = SlowSampler(LocalSampler(arms20), delay=0.12)
     cfg = JobConfig(seed=1, deadline_s=0.2, batch_size=4, max_in_flight=2)
     coord = Coordinator(make_job_policy("uniform", sampler, cfg), sampler, cfg)
     final = await coord.run()
