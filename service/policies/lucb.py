@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -52,19 +53,7 @@ class LUCB(Policy):
         self._eliminate_dominated(arms)
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        act = self._pullable()
-        picks: list[IntArray] = []
-        arms, counts = self._initial_pulls(act, max_pulls)
-        if arms.size:
-            max_pulls -= int(counts.sum())
-            picks.append(np.repeat(arms, counts))
-        if max_pulls > 0 and act.size == 1:
-            picks.append(np.full(max_pulls, act[0], dtype=np.int64))
-        elif max_pulls > 0:
-            picks.append(self._leader_challenger(act, max_pulls, picks))
-        if not picks:
-            return np.empty(0, np.int64), np.empty(0, np.int64)
-        return aggregate(np.concatenate(picks))
+        return select_pairwise(self, max_pulls, self._leader_challenger)
 
     def _leader_challenger(self, act: IntArray, total: int, earlier: list[IntArray]) -> IntArray:
         if total == 1 and not earlier and not self.in_flight_.any():
@@ -143,3 +132,28 @@ class LUCB(Policy):
     ) -> tuple[float, float]:
         r = self.bound.radius_one(nv, var)
         return max(lo, mu - r, 0.0), min(hi, mu + r, self.reward_bound)
+
+
+def select_pairwise(
+    policy: Policy,
+    max_pulls: int,
+    rule: Callable[[IntArray, int, list[IntArray]], IntArray],
+) -> tuple[IntArray, IntArray]:
+    """``_select`` of the two-arm rules (LUCB, EB-TCε): every pullable arm's initial
+    pulls first, then ``rule(pullable, pulls_left, earlier_picks)`` for the rest (all
+    of them on the one arm left, when only one is)."""
+    act = policy._pullable()  # active and available (arms still in set-up are not)
+    if act.size == 0:
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    picks: list[IntArray] = []
+    arms, counts = policy._initial_pulls(act, max_pulls)
+    if arms.size:
+        max_pulls -= int(counts.sum())
+        picks.append(np.repeat(arms, counts))
+    if max_pulls > 0 and act.size == 1:
+        picks.append(np.full(max_pulls, act[0], dtype=np.int64))
+    elif max_pulls > 0:
+        picks.append(rule(act, max_pulls, picks))
+    if not picks:
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    return aggregate(np.concatenate(picks))

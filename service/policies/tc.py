@@ -24,8 +24,7 @@ from graspbandit.service.policies.base import (
     register,
 )
 from graspbandit.service.policies.betting import BETS, DEFAULT_GRID, UNIONS, BettingCS
-from graspbandit.service.policies.lucb import LUCB
-from graspbandit.service.policies.stats import aggregate
+from graspbandit.service.policies.lucb import LUCB, select_pairwise
 from graspbandit.workers.errors import ValidationError
 
 __all__ = ["EBTC", "BettingIntervals", "LUCBBetting"]
@@ -192,21 +191,7 @@ class EBTC(BettingIntervals):
         return 0.0
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        act = self._pullable()  # active and available (arms still in set-up are not)
-        if act.size == 0:
-            return np.empty(0, np.int64), np.empty(0, np.int64)
-        picks: list[IntArray] = []
-        arms, counts = self._initial_pulls(act, max_pulls)
-        if arms.size:
-            max_pulls -= int(counts.sum())
-            picks.append(np.repeat(arms, counts))
-        if max_pulls > 0 and act.size == 1:
-            picks.append(np.full(max_pulls, act[0], dtype=np.int64))
-        elif max_pulls > 0:
-            picks.append(self._top_two(act, max_pulls, picks))
-        if not picks:
-            return np.empty(0, np.int64), np.empty(0, np.int64)
-        return aggregate(np.concatenate(picks))
+        return select_pairwise(self, max_pulls, self._top_two)
 
     def _top_two(self, act: IntArray, total: int, earlier: list[IntArray]) -> IntArray:
         n_done = self.pulls_[act]
