@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import psycopg
 from loadlib import KEYS, Server, auth, plan_body, run_fleet
 from pgserver import PgServer
@@ -358,14 +359,23 @@ def pg_disk_full(workdir: Path, log: Any = print) -> dict[str, Any]:
                 first.raise_for_status()
                 pg.psql(f"CREATE TABLESPACE small LOCATION '{small}'")
                 pg.psql("ALTER TABLE jobs SET TABLESPACE small", dbname="graspbandit")
+                # Explicit grasps make each request row big at submit (about 0.2 MB of
+                # lines), so the 1-MB tablespace fills within a few submits whatever the
+                # jobs' speed; a sample budget (no deadline) keeps the deadline admission
+                # out of it. 429/503 are honoured, bounded by wall time, not by count.
+                rng = np.random.default_rng(0)
+                lines = np.round(rng.uniform(-1.0, 1.0, size=(2000, 2, 2, 2)), 6).tolist()
+                body = {
+                    "shape": {"id": shape_id},
+                    "grasps": [{"lines": g} for g in lines],
+                    "budget": {"samples": 2000},
+                }
                 answers = []
-                for i in range(400):
-                    body = plan_body(shape_id, i, i)
-                    body["generate"]["count"] = 2000  # a big request row
+                sample = {"status": None}
+                end = time.monotonic() + 150.0
+                while time.monotonic() < end:
                     r = c.post("/v1/jobs", json=body, headers=auth(KEYS[1]))
                     answers.append(r.status_code)
-                    if r.status_code in (429, 503):  # saturated: let admitted jobs finish
-                        time.sleep(min(1.0, float(r.headers.get("Retry-After", "1"))))
                     if r.status_code == 507:
                         sample = {
                             "status": 507,
@@ -373,8 +383,8 @@ def pg_disk_full(workdir: Path, log: Any = print) -> dict[str, Any]:
                             "body": r.text[:300],
                         }
                         break
-                else:
-                    sample = {"status": None}
+                    if r.status_code in (429, 503):  # saturated: let admitted jobs finish
+                        time.sleep(min(1.0, float(r.headers.get("Retry-After", "1"))))
                 kept = c.get(f"/v1/jobs/{first.json()['id']}", headers=auth(KEYS[0])).json()
                 health = c.get("/healthz").status_code
         finally:

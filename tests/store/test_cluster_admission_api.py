@@ -55,6 +55,14 @@ def replicas(pg_server: PgServer, tmp_path_factory: pytest.TempPathFactory) -> I
             s.stop()
 
 
+@pytest.fixture
+def cluster(replicas: tuple) -> Iterator[tuple]:
+    """The replicas, with every job left active cancelled after the test (pass or fail),
+    so that one test's jobs never hold the next one's places."""
+    yield replicas
+    _cancel_all(replicas[:2], replicas[3])
+
+
 def _body(shape_id: str, seed: int, **budget: Any) -> dict[str, Any]:
     body = plan_body(shape_id, seed, seed)
     body["generate"]["count"] = 8  # a cheap set-up: the jobs only need to hold places
@@ -92,8 +100,8 @@ def _cancel_all(servers: tuple[Server, ...], url: str) -> None:
         time.sleep(0.2)
 
 
-def test_concurrent_submits_to_both_replicas_admit_exactly_the_cap(replicas: tuple) -> None:
-    a, b, shape_id, url = replicas
+def test_concurrent_submits_to_both_replicas_admit_exactly_the_cap(cluster: tuple) -> None:
+    a, b, shape_id, url = cluster
     n = 16
     gate = threading.Barrier(n)
     answers: list[httpx.Response | BaseException | None] = [None] * n
@@ -130,17 +138,18 @@ def test_concurrent_submits_to_both_replicas_admit_exactly_the_cap(replicas: tup
     mine = [_gauge(s, "graspbandit_active_jobs", "replica") for s in (a, b)]
     assert sum(mine) == CAP
     assert _gauge(a, "graspbandit_active_jobs_limit", "cluster") == CAP
-    _cancel_all((a, b), url)
 
 
-def test_admission_reopens_when_a_job_finishes_on_the_other_replica(replicas: tuple) -> None:
-    a, b, shape_id, url = replicas
+def test_admission_reopens_when_a_job_finishes_on_the_other_replica(cluster: tuple) -> None:
+    a, b, shape_id, url = cluster
     key = KEYS[10]
     made = []
     for server, body in (
         (a, _body(shape_id, 201)),
         (a, _body(shape_id, 202)),
-        (b, _body(shape_id, 203, samples=3000)),  # finishes on its budget
+        # b's job finishes on its deadline: a sample budget could be spent before the
+        # fourth submit below (it was, on a fast CI host).
+        (b, _body(shape_id, 203, deadline_s=4.0)),
     ):
         r = httpx.post(f"{server.url}/v1/jobs", json=body, headers=auth(key), timeout=30)
         assert r.status_code == 202, r.text
@@ -154,19 +163,18 @@ def test_admission_reopens_when_a_job_finishes_on_the_other_replica(replicas: tu
             break
         assert time.monotonic() < end, got
         time.sleep(0.2)
-    assert got["samples"] == 3000
+    assert got["stop_reason"] == "deadline" and got["samples"] > 0, got
     r = httpx.post(f"{a.url}/v1/jobs", json=_body(shape_id, 204), headers=auth(key), timeout=30)
     assert r.status_code == 202, r.text  # the place b's job held is a's now
     assert _active_in_store(url) == CAP
-    _cancel_all((a, b), url)
 
 
-def test_a_plan_waits_only_for_its_own_replicas_slots(replicas: tuple) -> None:
-    a, b, shape_id, url = replicas
+def test_a_plan_waits_only_for_its_own_replicas_slots(cluster: tuple) -> None:
+    a, b, shape_id, _url = cluster
     key = KEYS[11]
-    long = httpx.post(
-        f"{a.url}/v1/jobs", json=_body(shape_id, 301), headers=auth(key), timeout=30
-    ).json()["id"]
+    r = httpx.post(f"{a.url}/v1/jobs", json=_body(shape_id, 301), headers=auth(key), timeout=30)
+    assert r.status_code == 202, r.text
+    long = r.json()["id"]
     end = time.monotonic() + 60
     while (
         httpx.get(f"{a.url}/v1/jobs/{long}", headers=auth(key), timeout=10).json()["status"]
@@ -196,4 +204,3 @@ def test_a_plan_waits_only_for_its_own_replicas_slots(replicas: tuple) -> None:
     print(f"plan on the idle replica: queued_s = {queued_s:.3f} s, samples = {got['samples']}")
     assert queued_s < 1.0, got["timings"]  # not the minutes a's job holds its slot
     assert got["samples"] > 0
-    _cancel_all((a, b), url)
