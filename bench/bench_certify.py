@@ -20,6 +20,23 @@ Writes ``bench/results/certify.md`` and ``bench/results/certify.png``:
   samples to the certified stop, wrong answers, runs, Clopper–Pearson 95 %
   upper bound on the error rate.
 * **Fixed budget.** P(ε-good) at budgets of 2 and 10 pulls per arm, without a target.
+
+``--fc-only`` runs just the replayed fixed-confidence table over many runs
+(issue #16 item 3: wrong answers ≤ δ over ≥ 1,000 runs), on the Fig. 8 tables,
+on generated objects outside the library (``gen<i>`` tables of
+``bench/make_reward_tables.py``) and on ``tight`` (:func:`tight_instance`)::
+
+    nice .venv/bin/python bench/bench_certify.py --fc-only --jobs 2 \
+        --fc-objects water_bottle,measuring_cup,stapler,tape_roll,gen0,gen1,gen2,gen3 \
+        --fc-runs lucb_betting=1000,eb_tc=1000,lucb=1
+
+Chunks of ``--fc-chunk`` runs are scheduled round robin over the cells (so an
+interrupted run has every cell partly done), appended to
+``bench/results/certify_fc.jsonl`` as they finish and skipped when rerun (it
+resumes); ``bench/results/certify_fc.md`` is rewritten after each chunk:
+per cell runs, median samples (and the ratio to ``lucb``'s), stopped, wrong
+answers and the Clopper–Pearson 95 % upper bound; and per policy, pooled
+over the cells.
 """
 
 from __future__ import annotations
@@ -33,7 +50,7 @@ import json
 import platform
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +102,143 @@ WIDTH_VARIANTS = {
     "betting (aGRAPA, K-union on lower only)": {"bets": "grapa", "union": "lower"},
     "betting (hybrid, K-union on lower only: the default)": {"bets": "hybrid", "union": "lower"},
 }
+
+
+FC_JSONL = RESULTS / "certify_fc.jsonl"
+
+
+def read_fc(path: Path = FC_JSONL) -> list[dict[str, Any]]:
+    """The chunks saved so far (one JSON object per line; a torn last line is skipped)."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def fc_cells(chunks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Merge the chunks of each (instance, policy, in_flight) cell, in first-seen order."""
+    cells: dict[tuple, dict[str, Any]] = {}
+    for c in chunks:
+        key = (c["instance"], c["policy"], c.get("in_flight", 0))
+        cell = cells.setdefault(
+            key,
+            {
+                "instance": c["instance"],
+                "policy": c["policy"],
+                "arms": c["arms"],
+                "in_flight": key[2],
+                "samples": [],
+                "wrong": [],
+                "stopped": [],
+                "cpu_s": 0.0,
+            },
+        )
+        for k in ("samples", "wrong", "stopped"):
+            cell[k] += c[k]
+        cell["cpu_s"] += c["cpu_s"]
+    return list(cells.values())
+
+
+def fc_table(cells: list[dict[str, Any]], lucb_ref: dict[str, float] | None = None) -> list[str]:
+    """Markdown rows: per cell, then per policy pooled over the instances.
+
+    ``lucb_ref`` gives ``lucb``'s median samples per instance where this run has no
+    ``lucb`` cell of its own (e.g. an earlier run's).
+    """
+    ref = dict(lucb_ref or {})
+    ref.update(
+        {c["instance"]: float(np.median(c["samples"])) for c in cells if c["policy"] == "lucb"}
+    )
+    lines = [
+        "| instance | K | policy | runs | median samples | vs lucb | stopped | wrong "
+        "| CP 95 % upper | CPU s / run |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    pooled: dict[str, list[int]] = {}
+    for c in cells:
+        n, k = len(c["samples"]), int(sum(c["wrong"]))
+        med = float(np.median(c["samples"]))
+        base = ref.get(c["instance"])
+        ratio = f"{base / med:.1f}×" if base and c["policy"] != "lucb" else "–"
+        pol = f"`{c['policy']}`" + (" (4×16 in flight)" if c["in_flight"] else "")
+        lines.append(
+            f"| {c['instance']} | {c['arms']} | {pol} | {n} | {med:,.0f} | {ratio} | "
+            f"{sum(c['stopped'])}/{n} | {k} | {clopper_pearson_upper(k, n):.4f} | "
+            f"{c['cpu_s'] / n:.1f} |"
+        )
+        agg = pooled.setdefault(c["policy"], [0, 0])
+        agg[0] += n
+        agg[1] += k
+    for pol, (n, k) in pooled.items():
+        lines.append(
+            f"| **all instances** | | `{pol}` | {n} | | | | {k} | "
+            f"{clopper_pearson_upper(k, n):.4f} | |"
+        )
+    return lines
+
+
+def fc_only(a: argparse.Namespace) -> int:
+    """The many-run replayed fixed-confidence table (module docstring)."""
+    RESULTS.mkdir(exist_ok=True)
+    objects = [o for o in a.fc_objects.split(",") if o]
+    missing = [o for o in objects if o != "tight" and not (DATA / f"{o}.npz").exists()]
+    if missing:
+        raise SystemExit(f"missing tables {missing}: run bench/make_reward_tables.py first")
+    want = {}
+    for item in a.fc_runs.split(","):
+        pol, _, n = item.partition("=")
+        want[pol] = int(n)
+    done = {(c["instance"], c["policy"], c["first"]) for c in read_fc()}
+    specs = {o: ("tight",) if o == "tight" else ("table", o) for o in objects}
+    arms = {o: make_arms(specs[o]).num_arms for o in objects}
+    # Round robin: chunk i of every cell before chunk i + 1 of any.
+    todo = []
+    for first in range(0, max(want.values()), a.fc_chunk):
+        for pol, runs in want.items():
+            if first >= runs:
+                continue
+            size = min(a.fc_chunk, runs - first)
+            for o in objects:
+                if (o, pol, first) not in done:
+                    todo.append((pol, specs[o], first, size, 0, a.cap_per_arm))
+    print(f"{len(todo)} chunks to run", flush=True)
+    md = RESULTS / "certify_fc.md"
+    with ProcessPoolExecutor(a.jobs) as ex:
+        futs = {ex.submit(fixed_confidence, t): t for t in todo}
+        for fut in as_completed(futs):
+            pol, spec, first, size = futs[fut][:4]
+            o = spec[1] if spec[0] == "table" else "tight"
+            row = {"instance": o, "policy": pol, "arms": arms[o], "first": first}
+            with FC_JSONL.open("a") as f:
+                f.write(json.dumps({**row, **fut.result()}) + "\n")
+            md.write_text(fc_report(a))
+    print(fc_report(a))
+    return 0
+
+
+def fc_report(a: argparse.Namespace) -> str:
+    cells = fc_cells(read_fc())
+    return (
+        "\n".join(
+            [
+                "# Fixed confidence over many runs (issue #16 item 3)",
+                "",
+                f"ε = {EPS:g} relative, δ = {DELTA:g}, synchronous batches of 64 pulls, replayed "
+                "tables (truth = the table's row means). Wrong: a certified or single-arm answer "
+                "below (1 − ε)·max E[Q]; CP: one-sided 95 % Clopper–Pearson upper bound on the "
+                f"wrong-answer rate. {platform.node()} {platform.machine()}, {os.cpu_count()} "
+                "cores shared with other jobs (CPU s / run is process time).",
+                "",
+                *fc_table(cells),
+            ]
+        )
+        + "\n"
+    )
 
 
 def widths(reps: int = 200) -> dict[str, Any]:
@@ -230,7 +384,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget-runs", type=int, default=50)
     ap.add_argument("--width-reps", type=int, default=100, help="samples per width cell")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--fc-only", action="store_true", help="only the many-run replay table")
+    ap.add_argument(
+        "--fc-objects", default="water_bottle,measuring_cup,stapler,tape_roll,gen0,gen1,gen2,gen3"
+    )
+    ap.add_argument("--fc-runs", default="lucb_betting=1000,eb_tc=1000,lucb=1")
+    ap.add_argument("--fc-chunk", type=int, default=10, help="runs per chunk")
     a = ap.parse_args(argv)
+    if a.fc_only:
+        return fc_only(a)
     if a.quick:
         a.runs, a.lucb_runs, a.budget_runs, a.arms, a.err_runs = 2, 1, 5, 50, 20
         a.lucb_err_runs, a.tables, a.width_reps = 10, "", 50

@@ -28,6 +28,13 @@ with independent samples, e.g. a ground-truth table for Fig. 8 (issue #16)::
 
     nice .venv/bin/python bench/make_reward_tables.py --objects measuring_cup \
         --samples 20000 --sample-seed 1 --suffix .truth
+
+An object named ``gen<i>`` is not from the library but generated object ``i``
+of the robot benchmark's families (:mod:`graspbandit.workers.objects.families`:
+``family_of(i)``, object seed from ``SeedSequence([seed, i])``), e.g. 300 plans
+of four generated objects for the fixed-confidence table (issue #16)::
+
+    nice .venv/bin/python bench/make_reward_tables.py --objects gen0,gen1,gen2,gen3 --plans 300
 """
 
 from __future__ import annotations
@@ -53,6 +60,8 @@ from graspbandit.workers.evaluator import GraspEvaluator, validate_plans
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.objects import make_object
+from graspbandit.workers.objects.families import family_of, make_family_object
+from graspbandit.workers.objects.library import BundledObject
 
 DEFAULT_OBJECTS = ("measuring_cup", "water_bottle", "stapler", "tape_roll")
 DATA = Path(__file__).resolve().parent / "data"
@@ -72,6 +81,15 @@ def _commit() -> str:
         return "unknown"
 
 
+def _make_object(name: str, grid: int, seed: int) -> BundledObject:
+    """A bundled object, or ``gen<i>``: generated object ``i`` (module docstring)."""
+    if name.startswith("gen") and name[3:].isdigit():
+        i = int(name[3:])
+        obj_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+        return make_family_object(family_of(i), obj_seed, grid)
+    return make_object(name, n=grid, seed=seed)
+
+
 def make_table(
     name: str,
     *,
@@ -88,7 +106,7 @@ def make_table(
     ss = np.random.SeedSequence([seed, zlib.crc32(name.encode())])
     plan_ss, sample_ss, gp_ss = ss.spawn(3)
     t0 = time.perf_counter()
-    obj = make_object(name, n=grid, seed=seed)
+    obj = _make_object(name, grid, seed)
     gpis = GPIS(seed=int(gp_ss.generate_state(1)[0])).fit(obj.observations)
     mp = mass_properties(gpis)
     plan_arr = random_grasps(
@@ -114,6 +132,7 @@ def make_table(
     means = table.mean(axis=1, dtype=np.float64)
     meta = {
         "object": name,
+        "shape": obj.name,
         "plans": plans,
         "samples": samples,
         "seed": seed,
