@@ -47,6 +47,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import json
+import math
 import platform
 import sys
 import time
@@ -165,11 +166,11 @@ def fc_table(cells: list[dict[str, Any]], lucb_ref: dict[str, float] | None = No
         med = float(np.median(c["samples"]))
         base = ref.get(c["instance"])
         ratio = f"{base / med:.1f}×" if base and c["policy"] != "lucb" else "–"
-        pol = f"`{c['policy']}`" + (" (4×16 in flight)" if c["in_flight"] else "")
+        pol = f"`{c['policy']}`" + (" (4×16 in flight)" if c.get("in_flight") else "")
         lines.append(
-            f"| {c['instance']} | {c['arms']} | {pol} | {n} | {med:,.0f} | {ratio} | "
+            f"| {c['instance']} | {c.get('arms', '')} | {pol} | {n} | {med:,.0f} | {ratio} | "
             f"{sum(c['stopped'])}/{n} | {k} | {clopper_pearson_upper(k, n):.4f} | "
-            f"{c['cpu_s'] / n:.1f} |"
+            f"{c.get('cpu_s', math.nan) / n:.1f} |"
         )
         agg = pooled.setdefault(c["policy"], [0, 0])
         agg[0] += n

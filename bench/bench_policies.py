@@ -64,6 +64,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from bench_certify import fc_table
 from policies_output import DEFAULT_LABEL, EPSILONS, TARGET, load_runs, plot, save_runs
 
 from graspbandit.service.policies import DEFAULT_POLICY, RECOMMENDATION_RULES, make_policy
@@ -100,6 +101,9 @@ CONFIGS: dict[str, Config] = {
         Config("lucb", "lucb", horizon=40_000),
         Config("sequential_halving", "sequential_halving", drive="round", horizon=2_000_000),
         Config("top_two_thompson", "top_two_thompson", horizon=400_000),
+        # Fixed-confidence policies of issue #16 (betting confidence sequences).
+        Config("lucb_betting", "lucb_betting", horizon=400_000),
+        Config("eb_tc", "eb_tc", horizon=400_000),
         # Tuning variants of the default (not run unless named in --policies).
         Config("top_two_thompson_w05", "top_two_thompson", {"prior_weight": 0.5}, horizon=400_000),
         Config("top_two_thompson_w1", "top_two_thompson", {"prior_weight": 1.0}, horizon=400_000),
@@ -119,7 +123,7 @@ DEFAULT_CONFIGS = (
     "sequential_halving",
     "top_two_thompson",
 )
-FIXED_CONFIDENCE = ("lucb", "anytime_elimination")
+FIXED_CONFIDENCE = ("lucb", "lucb_betting", "eb_tc", "anytime_elimination")
 DEFAULT_OBJECTS = ("measuring_cup", "water_bottle", "stapler")
 
 
@@ -308,7 +312,7 @@ def run_fixed_confidence(
     best = float(mu.max())
     base = np.random.SeedSequence([seed, zlib.crc32(obj.encode()), 7])
     samples, wrong, stopped = [], [], []
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     for r in range(runs):
         pseed, dseed = np.random.SeedSequence(base.entropy, spawn_key=(r,)).spawn(2)
         p = make_policy(
@@ -340,6 +344,8 @@ def run_fixed_confidence(
         "samples": np.array(samples),
         "wrong": np.array(wrong),
         "stopped": np.array(stopped),
+        "arms": table.num_arms,
+        "cpu_s": time.process_time() - cpu0,
         "epsilon": epsilon,
         "delta": delta,
         "cap": cap,
@@ -523,16 +529,8 @@ def report(
             f"(ε = {int(fc[0]['epsilon'] * 100)} % relative, δ = {fc[0]['delta']}), or "
             f"at {fc[0]['cap']:,} samples; synchronous batches of 64 pulls.",
             "",
-            "| policy | object | stopped | median samples | wrong answers | δ |",
-            "|---|---|---:|---:|---:|---:|",
+            *fc_table([{**f, "instance": f["object"], "policy": f["label"]} for f in fc]),
         ]
-        for f in fc:
-            stopped = f["stopped"]
-            med = f"{np.median(f['samples'][stopped]):,.0f}" if stopped.any() else "—"
-            lines.append(
-                f"| `{f['label']}` | {f['object']} | {stopped.sum()}/{stopped.size} | "
-                f"{med} | {f['wrong'].sum()}/{stopped.sum()} | {f['delta']} |"
-            )
 
     se = [
         (o, d((o, "successive_elimination")))
@@ -594,6 +592,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fc-epsilon", type=float, default=0.1)
     p.add_argument("--fc-delta", type=float, default=0.05)
     p.add_argument("--fc-cap", type=int, default=1_000_000)
+    p.add_argument("--fc-runs", type=int, default=0, help="fixed-confidence runs (0: --runs)")
     p.add_argument("--seed", type=int, default=8)
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
     p.add_argument(
@@ -626,7 +625,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs += [("f", o, lb, 0) for o in objects for lb in fc_labels]
     tag = f"runs{args.runs}_seed{args.seed}_h{args.horizon_scale:g}"
 
-    fc_tag = f"eps{args.fc_epsilon:g}_delta{args.fc_delta:g}_cap{args.fc_cap}"
+    fc_tag = f"eps{args.fc_epsilon:g}_delta{args.fc_delta:g}_cap{args.fc_cap}_n{args.fc_runs}"
 
     def path(kind: str, o: str, lb: str, w: int) -> Path:
         return cache / f"{kind}__{o}__{lb}__W{w}__{tag}{'_' + fc_tag if kind == 'f' else ''}.npz"
@@ -655,7 +654,7 @@ def main(argv: list[str] | None = None) -> int:
                         run_fixed_confidence,
                         o,
                         lb,
-                        args.runs,
+                        args.fc_runs or args.runs,
                         args.seed,
                         args.fc_epsilon,
                         args.fc_delta,
