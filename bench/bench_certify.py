@@ -61,6 +61,7 @@ from scipy.stats import beta as beta_dist
 from graspbandit.service.policies import make_policy
 from graspbandit.service.policies.betting import BettingCS
 from graspbandit.service.policies.bounds import EmpiricalBernstein
+from graspbandit.service.policies.zero_inflated import ZeroInflatedCS
 from graspbandit.service.rewards import RewardTable, ZeroInflatedArms
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -106,6 +107,48 @@ WIDTH_VARIANTS = {
 
 
 FC_JSONL = RESULTS / "certify_fc.jsonl"
+VARIANTS = {"lucb_betting_zi": ("lucb_betting", {"zero_inflated": True})}
+"""Policy variants by bench name: (policy, parameters)."""
+
+
+def zero_inflated_widths(reps: int = 100) -> list[dict[str, float]]:
+    """Item 6: mean width of the plain betting CS and of :class:`ZeroInflatedCS` (same δ,
+    K = 1000, refreshed every 16 pulls) at n = 10, 100, 1000, on three zero-inflated arms."""
+    rows = []
+    for p_succ, q in ((0.3, 0.4), (0.15, 0.4), (0.42, 0.8)):
+        arms = ZeroInflatedArms(np.array([p_succ]), np.array([q]), B, 6.0)
+        rng = np.random.default_rng(2)
+        for n in (10, 100, 1000):
+            w: dict[str, list[float]] = {"plain": [], "zi": [], "plain_lo": [], "zi_lo": []}
+            for _ in range(reps):
+                x = arms.pull(np.array([0]), np.array([n]), rng)[0]
+                a, z = BettingCS(1000, B, DELTA), ZeroInflatedCS(1000, B, DELTA)
+                for chunk in np.array_split(x, max(1, n // 16)):
+                    a.add(0, chunk)
+                    z.add(0, chunk)
+                w["plain"].append(a.upper_[0] - a.lower_[0])
+                w["zi"].append(z.upper_[0] - z.lower_[0])
+                w["plain_lo"].append(x.mean() - a.lower_[0])
+                w["zi_lo"].append(x.mean() - z.lower_[0])
+            m = {k: float(np.mean(v)) for k, v in w.items()}
+            rows.append({"success": p_succ, "quality": q, "mean": p_succ * q, "n": n, **m})
+            print("zi widths", rows[-1], flush=True)
+    return rows
+
+
+def zi_report(rows: list[dict[str, float]]) -> list[str]:
+    lines = [
+        "| arm: P(Q > 0), E[Q | Q > 0], E[Q] | n | betting CS width | zero-inflated width "
+        "| ratio | mean − lower: betting | zero-inflated |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['success']:g}, {r['quality']:g}, {r['mean']:.3f} | {r['n']:,} | "
+            f"{r['plain']:.4f} | {r['zi']:.4f} | {r['zi'] / r['plain']:.2f}× | "
+            f"{r['plain_lo']:.4f} | {r['zi_lo']:.4f} |"
+        )
+    return lines
 
 
 def read_fc(path: Path = FC_JSONL) -> list[dict[str, Any]]:
@@ -292,7 +335,8 @@ def fixed_confidence(args: tuple[str, tuple, int, int, int, int]) -> dict[str, A
     cpu0 = time.process_time()
     for r in range(first, first + runs):
         rng = np.random.default_rng([r, 99])
-        p = make_policy(policy, K, B, seed=r, delta=DELTA, epsilon_rel=EPS)
+        name, params = VARIANTS.get(policy, (policy, {}))
+        p = make_policy(name, K, B, seed=r, delta=DELTA, epsilon_rel=EPS, **params)
         t = 0
         pending: list[tuple[np.ndarray, list[np.ndarray]]] = []
         while t < cap and not p.confidence_reached() and p.num_active > 1:
@@ -391,7 +435,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--fc-runs", default="lucb_betting=1000,eb_tc=1000,lucb=1")
     ap.add_argument("--fc-chunk", type=int, default=10, help="runs per chunk")
+    ap.add_argument("--zi-widths", action="store_true", help="only item 6's width table")
     a = ap.parse_args(argv)
+    if a.zi_widths:
+        RESULTS.mkdir(exist_ok=True)
+        text = "\n".join(zi_report(zero_inflated_widths(a.width_reps))) + "\n"
+        (RESULTS / "certify_zi.md").write_text(text)
+        print(text)
+        return 0
     if a.fc_only:
         return fc_only(a)
     if a.quick:

@@ -25,6 +25,7 @@ from graspbandit.service.policies.base import (
 )
 from graspbandit.service.policies.betting import BETS, DEFAULT_GRID, UNIONS, BettingCS
 from graspbandit.service.policies.lucb import LUCB, select_pairwise
+from graspbandit.service.policies.zero_inflated import ZeroInflatedCS
 from graspbandit.workers.errors import ValidationError
 
 __all__ = ["EBTC", "BettingIntervals", "LUCBBetting"]
@@ -43,6 +44,9 @@ class BettingIntervals(Policy):
         ``"lower"``: the union over arms on the lower bounds only, which is all
         the certificate needs (each upper bound then holds w.p. ≥ 1 − δ/2 by
         itself); ``"both"``: every interval at once w.p. ≥ 1 − δ.
+    zero_inflated : bool, default=False
+        Model ``P(Q > 0)`` × the positive part (:class:`~.zero_inflated.ZeroInflatedCS`):
+        measured wider than the plain CS (docs/policies.md, "Zero rewards"), so off.
     """
 
     def __init__(
@@ -53,6 +57,7 @@ class BettingIntervals(Policy):
         grid: int = DEFAULT_GRID,
         bets: str = "hybrid",
         union: str = "lower",
+        zero_inflated: bool = False,
         **kwargs: Any,
     ) -> None:
         super().__init__(num_arms, reward_bound, **kwargs)
@@ -63,9 +68,15 @@ class BettingIntervals(Policy):
             raise ValidationError(
                 "policy.union", f"must be one of {', '.join(UNIONS)}, got {union!r}"
             )
+        if not isinstance(zero_inflated, bool):
+            raise ValidationError(
+                "policy.zero_inflated", f"must be a boolean, got {zero_inflated!r}"
+            )
         self.bets = bets
         self.union = union
-        self.cs_ = BettingCS(
+        self.zero_inflated = zero_inflated
+        cs = ZeroInflatedCS if zero_inflated else BettingCS
+        self.cs_ = cs(
             self.num_arms, self.reward_bound, self.delta, self.grid, bets=bets, union=union
         )
 
