@@ -98,10 +98,10 @@ def clopper_pearson_upper(k: int, n: int, level: float = 0.95) -> float:
     return 1.0 if k == n else float(beta_dist.ppf(level, k + 1, n - k))
 
 
-WIDTH_LUCB_FIG8 = {"measuring_cup": 528_640.0, "water_bottle": 294_048.0, "stapler": 382_336.0}
+LUCB_FIG8 = {"measuring_cup": 528_640.0, "water_bottle": 294_048.0, "stapler": 382_336.0}
 """``lucb``'s fixed-confidence medians on the Fig. 8 tables (100 runs each, same ε, δ and
 batches of 64: ``bench_policies.py``, docs/benchmarks.md), where a run has none of its own."""
-VARIANTS = {
+WIDTH_VARIANTS = {
     "betting (plug-in, both sides K-union)": {"bets": "plugin", "union": "both"},
     "betting (aGRAPA, both sides K-union)": {"bets": "grapa", "union": "both"},
     "betting (aGRAPA, K-union on lower only)": {"bets": "grapa", "union": "lower"},
