@@ -32,8 +32,10 @@ Ferrari–Canny qualities; ground truth ``E[Q]`` = the stored row mean):
   in random order, and is immediately replaced by a new request.
 * **Fixed confidence.** Policies with valid bounds run with
   ``epsilon_rel = --fc-epsilon`` and ``delta = --fc-delta`` until they certify
-  an arm (synchronous batches of 64 pulls, which does not affect validity);
-  the rate of answers that are not ε-good is compared with delta.
+  an arm (synchronous batches of 64 pulls, which does not affect validity),
+  ``--fc-runs`` runs each (``lucb``, ``lucb_betting``, ``eb_tc``,
+  ``anytime_elimination``); the rate of answers that are not ε-good is compared
+  with delta, with its Clopper–Pearson bound (``bench_certify.fc_table``).
 
 Writes ``bench/results/policies.md`` (tables), ``bench/results/policies_<object>.png``
 and ``bench/results/policies_parallel.png``, and the raw curves of every
