@@ -28,6 +28,7 @@ from graspbandit.workers.fit import lml_and_grad as _lml_and_grad
 from graspbandit.workers.kernel import se_joint_prior, se_kernel, se_value_gradient_cross
 from graspbandit.workers.linalg import PSDFactor, psd_factor
 from graspbandit.workers.lowrank import (
+    LINE_INFORMATION_RTOL,
     LINE_PERTURBATION_BUDGET,
     PosteriorBasis,
     exact_basis,
@@ -360,6 +361,7 @@ class GPIS:
             self.workspace_.extent,
             memory_limit=self.memory_limit,
             budgets=(0.0, LINE_PERTURBATION_BUDGET),
+            information_rtols=(0.0, LINE_INFORMATION_RTOL),
         )
         self._line_lowrank = None if lines is None else lines.basis
         if full is None:

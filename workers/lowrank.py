@@ -36,6 +36,18 @@ measurement noise ``D`` this is a relative perturbation of ``N ε / min(D)``
 (:attr:`LowRankBasis.relative_perturbation`); :func:`lowrank_basis` refuses
 (returns ``None``) when it exceeds ``max_perturbation`` so the caller uses
 the exact route.
+
+The line basis also drops, from ``W``, the directions the data barely inform:
+in the whitened weights ``w = L_B⁻¹ f(B)`` (prior ``N(0, I)``) the posterior
+covariance is ``U diag(1/(1+a)) Uᵀ``; setting ``1/(1+a)`` to 1 where
+``a ≤ τ`` (``LINE_INFORMATION_RTOL``) gives a covariance between the true one
+and ``1 + τ`` times it in Loewner order. Every prediction is a linear map of
+``w`` plus a part independent of it, so the same sandwich holds for the joint
+covariance of any set of values and gradients: every variance, and the
+Frobenius norm of every diagonal block, is overstated by at most the relative
+``τ``. Half or more of a basis's directions lie where there are no data (the
+margin, the unobserved side) and have ``a`` below ``1e-4``, so the whitening
+GEMM, the line set-up's main cost, shrinks by as much.
 """
 
 from __future__ import annotations
@@ -53,6 +65,7 @@ from graspbandit.workers.linalg import PSDFactor
 __all__ = [
     "DEFAULT_LOWRANK_RTOL",
     "GRID_PER_LENGTHSCALE",
+    "LINE_INFORMATION_RTOL",
     "LINE_PERTURBATION_BUDGET",
     "MARGIN_LENGTHSCALES",
     "PosteriorBasis",
@@ -74,6 +87,12 @@ DEFAULT_LOWRANK_RTOL = 1e-12
 LINE_PERTURBATION_BUDGET = 1e-2
 #: ... but never leaves more than this share of ``s2`` unexplained.
 MAX_RESIDUAL_RTOL = 1e-5
+#: The line basis's whitener keeps only the directions the data inform by more than
+#: this share of their prior precision (eigenvalues ``a`` of ``Gᵀ D⁻¹ G`` above it).
+#: Treating the others as uninformed overstates every posterior covariance by at
+#: most a factor ``1 + LINE_INFORMATION_RTOL`` in Loewner order (module docstring),
+#: 100× inside the contract's 1 %; the posterior mean keeps every direction.
+LINE_INFORMATION_RTOL = 1e-4
 #: Largest basis tried, as a share of the training set.
 PIVOT_SHARE = 0.75
 #: Candidate inducing points per lengthscale along each axis.
@@ -240,11 +259,15 @@ class LowRankBasis:
         smallest measurement variance.
     log_marginal_likelihood : float
         Of the Nyström model (Woodbury), nats.
+    information_rtol : float
+        The whitener's directions with ``a`` at most this were dropped: every
+        posterior covariance is overstated by at most a factor ``1 +`` this.
     """
 
     basis: PosteriorBasis
     relative_perturbation: float
     log_marginal_likelihood: float
+    information_rtol: float = 0.0
 
 
 def lowrank_bases(
@@ -258,6 +281,7 @@ def lowrank_bases(
     rtol: float = DEFAULT_LOWRANK_RTOL,
     max_rank: int = 4000,
     budgets: tuple[float, ...] = (0.0,),
+    information_rtols: tuple[float, ...] | None = None,
     memory_limit: int = 2 * 1024**3,
 ) -> list[LowRankBasis | None]:
     """Low-rank bases at several perturbation budgets from one pivoted Cholesky.
@@ -287,6 +311,9 @@ def lowrank_bases(
         neglected covariance is then that share of the smallest noise variance.
         0: ``ε = rtol · variance``. A basis is accepted while ``N ε' / min(noise)``
         (ε' measured on the training points) is at most ``max(1e-4, 2 · budget)``.
+    information_rtols : tuple of float, optional
+        Per basis, its whitener drops the directions with ``a ≤`` this
+        (``LowRankBasis.information_rtol``); default 0 for every basis (all kept).
     memory_limit : int
         Bytes; a basis whose build could need more is not attempted.
     """
@@ -310,9 +337,24 @@ def lowrank_bases(
     G = linalg.solve_triangular(L_B, se_kernel(Z, X, variance, lengthscale), lower=True)  # (M, N)
     G = G.T  # (N, M)
     left = np.append(history, grid_resid)  # left[k]: residual after k pivots
+    # Between grid points the residual can be larger than on them: where a coarse
+    # grid is nearly used up (long lengthscales, many training points) the tightest
+    # basis would fail its own check on the training points. Continue its pivoted
+    # Cholesky on the training points themselves until it passes (with a factor 2).
+    M_grid = piv.size
+    tight = int(np.argmin(tols))
+    accept = max(1e-4, 2 * budgets[tight]) * min_noise / N
+    if M_grid and left[M_grid] <= tols[tight]:
+        Z, L_B, G = _refine_on_training(
+            X, Z, L_B, G, variance, lengthscale, accept, 0.5 * accept, rank_cap
+        )
+    if information_rtols is None:
+        information_rtols = (0.0,) * len(budgets)
     out: list[LowRankBasis | None] = []
-    for budget, tol in zip(budgets, tols, strict=True):
+    for budget, tol, info in zip(budgets, tols, information_rtols, strict=True):
         k = int(np.argmax(left <= tol)) if np.any(left <= tol) else -1
+        if k == M_grid:  # the whole grid basis, with its refinement if any
+            k = Z.shape[0]
         if k < 1:
             out.append(None)
             continue
@@ -326,9 +368,67 @@ def lowrank_bases(
                 variance,
                 tol,
                 max(1e-4, 2 * budget),
+                info,
             )
         )
     return out
+
+
+def _refine_on_training(
+    X: np.ndarray,
+    Z: np.ndarray,
+    L_B: np.ndarray,
+    G: np.ndarray,
+    variance: float,
+    lengthscale: float,
+    trigger: float,
+    target: float,
+    rank_cap: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """More pivots among the training points where their residual exceeds ``trigger``.
+
+    Greedy pivoted Cholesky steps on ``K(X, X)`` continued from the basis ``Z``
+    (a pivot's Nyström row is its row of ``G``), until no training point keeps
+    more than ``target`` of prior variance or the basis reaches ``rank_cap``.
+
+    Returns
+    -------
+    Z : ndarray of shape (M', 2)
+    L_B : ndarray of shape (M', M')
+    G : ndarray of shape (N, M')
+    """
+    d = variance - np.einsum("ij,ij->i", G, G)
+    if float(d.max()) <= trigger:
+        return Z, L_B, G
+    N, M = G.shape
+    cap = min(rank_cap, N)
+    cols = [G]
+    new: list[np.ndarray] = []  # new columns of G, each (N,)
+    pivots: list[int] = []
+    while M + len(pivots) < cap:
+        i = int(np.argmax(d))
+        if d[i] <= target:
+            break
+        col = se_kernel(X, X[i : i + 1], variance, lengthscale)[:, 0]
+        col -= G @ G[i]
+        for c in new:
+            col -= c * c[i]
+        col /= math.sqrt(d[i])
+        new.append(col)
+        pivots.append(i)
+        d -= col * col
+        d[pivots] = 0.0
+    if not pivots:
+        return Z, L_B, G
+    log.info("low-rank basis: %d pivots added on the training points", len(pivots))
+    G_new = np.stack(new, axis=1)  # (N, k)
+    cols.append(G_new)
+    k = len(pivots)
+    L_new = np.zeros((M + k, M + k))
+    L_new[:M, :M] = L_B
+    L_new[M:, :M] = G[pivots]
+    L_new[M:, M:] = np.tril(G_new[pivots])
+    return np.concatenate([Z, X[pivots]]), L_new, np.concatenate(cols, axis=1)
 
 
 def lowrank_basis(
@@ -357,8 +457,12 @@ def _nystrom(
     variance: float,
     tol: float,
     max_perturbation: float,
+    information_rtol: float = 0.0,
 ) -> LowRankBasis | None:
-    """The Nyström model's exact posterior basis (Woodbury), or ``None`` if too perturbed."""
+    """The Nyström model's exact posterior basis (Woodbury), or ``None`` if too perturbed.
+
+    The whitener keeps the directions with ``a > information_rtol`` only; ``β`` keeps all.
+    """
     N, M = G.shape
     eps = float(np.max(variance - np.einsum("ij,ij->i", G, G)))
     eps = max(eps, 0.0)
@@ -373,7 +477,10 @@ def _nystrom(
     a = np.maximum(a, 0.0)
     # Σ = k - gᵀ (I - (I+A)⁻¹) g with g = L_B⁻¹ k(Z, ·); I - (I+A)⁻¹ = U diag(a/(1+a)) Uᵀ.
     Linv = linalg.solve_triangular(L_B, np.eye(M), lower=True)
-    W = (np.sqrt(a / (1.0 + a))[:, None] * U.T) @ Linv  # (M, M)
+    # Directions with a ≤ information_rtol are treated as uninformed by the data:
+    # their weights' posterior variance 1/(1+a) becomes 1, a factor ≤ 1 + rtol.
+    keep = a > information_rtol if information_rtol > 0 else np.ones(M, dtype=bool)
+    W = (np.sqrt(a[keep] / (1.0 + a[keep]))[:, None] * U[:, keep].T) @ Linv  # (r, M)
     b = Gs.T @ (resid / np.sqrt(noise))  # Gᵀ D⁻¹ r
     ub = U.T @ b
     beta = Linv.T @ (U @ (ub / (1.0 + a)))
@@ -388,4 +495,9 @@ def _nystrom(
         whitener=_DenseWhitener(W),
         error_bound=eps,
     )
-    return LowRankBasis(basis=basis, relative_perturbation=pert, log_marginal_likelihood=lml)
+    return LowRankBasis(
+        basis=basis,
+        relative_perturbation=pert,
+        log_marginal_likelihood=lml,
+        information_rtol=information_rtol,
+    )
