@@ -260,15 +260,20 @@ class GPIS:
         if route == "exact" and self._exact is None:
             self._check_exact_memory()
 
-    def _check_exact_memory(self) -> None:
+    def _check_exact_memory(self, after_lowrank: bool = False) -> None:
         N = self.X_train_.shape[0]
         need = 3 * 8 * N * N  # K, its factor and a work copy
         if need > self.memory_limit:
+            advice = "use setup 'lowrank' or fewer observed cells"
+            if after_lowrank:  # the low-rank basis was tried and refused
+                advice = (
+                    "no low-rank basis met its error bound on these data; use fewer observed "
+                    "cells (a coarser grid) or a longer lengthscale"
+                )
             raise LimitExceeded(
                 "setup",
                 f"the exact route for {N:,} training points needs about {need / _GiB:.1f} GiB, "
-                f"over the memory limit of {self.memory_limit / _GiB:.1f} GiB; use setup "
-                "'lowrank' or fewer observed cells",
+                f"over the memory limit of {self.memory_limit / _GiB:.1f} GiB; {advice}",
             )
 
     def _exact_factor(self) -> tuple[PSDFactor, np.ndarray, float]:
@@ -324,6 +329,8 @@ class GPIS:
             if route == "lowrank":
                 built = self._lowrank()
                 if built is None:
+                    if self._exact is None:
+                        self._check_exact_memory(after_lowrank=True)
                     factor, alpha, _ = self._exact_factor()
                     basis = exact_basis(self.X_train_, factor, alpha, dense=True)
                 else:

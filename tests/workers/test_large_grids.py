@@ -16,10 +16,19 @@ from graspbandit.workers.objects import make_object
 
 
 @pytest.mark.slow
-def test_128_grid_conditions_and_sets_up_within_the_memory_bound() -> None:
-    coarse = make_object("tape_roll", 64).observations
+@pytest.mark.parametrize("name", ["tape_roll", "loofa"])
+def test_128_grid_conditions_and_sets_up_within_the_memory_bound(name: str) -> None:
+    # tape_roll: the shortest lengthscale, the largest basis. loofa: its own
+    # 128×128 fit used to be refused (the coarse grid left the training points
+    # too much residual, and the exact fallback is over the memory limit).
+    coarse = make_object(name, 64).observations
     ref = GPIS(seed=0, setup="exact").fit(coarse)
-    obs = make_object("tape_roll", 128).observations
+    obs = make_object(name, 128).observations
+    if name == "loofa":
+        own = GPIS(seed=0).fit(obs)
+        assert own.route_ == "lowrank"
+        N = own.X_train_.shape[0]
+        assert N * own.basis_.error_bound / own.noise_.min() <= 1e-4
     tracemalloc.start()
     try:
         gp = GPIS.from_params(ref.params_).fit(obs)
@@ -93,3 +102,17 @@ def test_evaluator_refuses_an_exact_route_over_the_memory_limit_before_any_work(
             gp, list(plans), center_of_mass=[0.15, 0.15], torque_scale=0.1, setup="exact"
         )
     assert err.value.field == "setup"
+
+
+def test_a_grid_no_basis_can_serve_is_refused_naming_the_limit() -> None:
+    # A one-cell lengthscale needs about a basis point per cell: the low-rank
+    # basis is not tried (over the memory bound) and the exact route needs
+    # 0.2 GiB, over a 0.1-GiB limit (at 128×128 and 2 GiB the same holds, 3.1 GiB).
+    obs = make_object("loofa", 64).observations
+    h = obs.workspace.resolution
+    gp = GPIS(variance=4e-4, lengthscale=h, noise_floor=1e-6, memory_limit=10**8)
+    with pytest.raises(LimitExceeded) as err:
+        gp.fit(obs)
+    assert err.value.field == "setup"
+    assert "memory limit of 0.1 GiB" in err.value.reason
+    assert "no low-rank basis met its error bound" in err.value.reason

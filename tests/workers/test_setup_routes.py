@@ -23,6 +23,7 @@ import pytest
 from scipy import linalg, stats
 
 from graspbandit.api.grasps import random_grasps
+from graspbandit.workers import gpis as gpis_module
 from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.lines import (
     apply_contact_rule,
@@ -161,3 +162,14 @@ def test_lowrank_route_meets_the_contract_at_64(name: str) -> None:
     _check_moments(c)
     _check_samplers(c)
     _check_qualities(c, arms=1)
+
+
+def test_contract_check_fails_when_the_whitener_drops_too_much(monkeypatch) -> None:
+    # Dropping the directions informed by up to 30 % of their prior precision
+    # overstates covariances by up to 30 %: the contract's check must catch it
+    # (at the default 1e-4 the same lines are 100× inside the bound).
+    monkeypatch.setattr(gpis_module, "LINE_INFORMATION_RTOL", 0.3)
+    c = Case("tape_roll", 25, plans=20)
+    assert c.fast.line_basis().whitener.W.shape[0] < c.fast.line_basis().size
+    with pytest.raises(AssertionError, match="relative Frobenius error"):
+        _check_moments(c)
