@@ -17,6 +17,8 @@ the default ``lowrank`` route and the ``exact`` reference route (SPEC §3):
   factor);
 * the centre of mass and torque scale (``mass_properties``, SPEC §4);
 * ``prepare`` over ``--plans`` plans, reported per plan;
+* with ``--peak``, the peak memory traced (``tracemalloc``) over conditioning,
+  the centre of mass and ``prepare`` on the default route, in a separate pass;
 
 with the basis size M (N on the exact route) and the same-run ratio exact /
 lowrank of each figure. Every figure is the best of ``--repeats`` runs (the
@@ -35,6 +37,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
 import sys
+import tracemalloc
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -81,6 +84,7 @@ class Row:
     condition_s: dict[str, float]
     mass_s: dict[str, float]
     plan_ms: dict[str, float]
+    peak_gib: float | None = None  # lowrank: conditioning + COM + prepare, traced
 
 
 LINE_POINTS = 50
@@ -106,7 +110,9 @@ def _optimise_time(obs: Any, repeats: int) -> float:
     return min(times)
 
 
-def bench(obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, ...]) -> Row:
+def bench(
+    obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, ...], peak: bool = False
+) -> Row:
     obs = make_object(obj, n).observations
     optimise_s = _optimise_time(obs, repeats)
     fit_s = best_time(lambda: GPIS(seed=0).fit(obs), repeats)
@@ -140,6 +146,22 @@ def bench(obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, .
             ev.prepare(arms)
 
         plan_ms[route] = 1e3 * best_time(prepare, repeats) / plans_count
+    peak_gib = None
+    if peak:  # a separate, untimed pass: tracing slows numpy's allocations down
+        tracemalloc.start()
+        try:
+            gp = GPIS.from_params(params).fit(obs)
+            mass_properties(gp)
+            GraspEvaluator(
+                gp,
+                list(plans),
+                center_of_mass=mp.center_of_mass,
+                torque_scale=mp.torque_scale,
+                line_points=LINE_POINTS,
+            ).prepare(arms)
+            peak_gib = tracemalloc.get_traced_memory()[1] / 1024**3
+        finally:
+            tracemalloc.stop()
     return Row(
         obj,
         n,
@@ -150,6 +172,7 @@ def bench(obj: str, n: int, plans_count: int, repeats: int, routes: tuple[str, .
         condition_s,
         mass_s,
         plan_ms,
+        peak_gib,
     )
 
 
@@ -164,11 +187,12 @@ def _pair(d: dict[str, float], scale: float, fmt: str) -> str:
 
 
 def markdown(rows: list[Row]) -> str:
+    peak = any(r.peak_gib is not None for r in rows)
     lines = [
         "| object | n×n | N observed | M (lowrank) | likelihood fit (ms) | whole fit (ms) "
         "| conditioning (ms) lowrank / exact | × | COM + ρ (ms) lowrank / exact | × "
-        "| set-up per plan (ms) lowrank / exact | × |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| set-up per plan (ms) lowrank / exact | × |" + (" peak, lowrank (GiB) |" if peak else ""),
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" if peak else ""),
     ]
     for r in rows:
         lines.append(
@@ -177,6 +201,13 @@ def markdown(rows: list[Row]) -> str:
             f"| {_pair(r.condition_s, 1e3, '.0f')} | {_ratio(r.condition_s)} "
             f"| {_pair(r.mass_s, 1e3, '.0f')} | {_ratio(r.mass_s)} "
             f"| {_pair(r.plan_ms, 1.0, '.2f')} | {_ratio(r.plan_ms)} |"
+            + (
+                f" {r.peak_gib:.2f} |"
+                if peak and r.peak_gib is not None
+                else " – |"
+                if peak
+                else ""
+            )
         )
     return "\n".join(lines)
 
@@ -253,6 +284,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plans", type=int, default=50, help="grasp plans prepared per size")
     ap.add_argument("--repeats", type=int, default=3, help="best of this many runs")
     ap.add_argument("--quick", action="store_true", help="sizes 16,25; 10 plans; 1 repeat")
+    ap.add_argument(
+        "--peak",
+        action="store_true",
+        help="also trace the peak memory of conditioning + COM + prepare (lowrank)",
+    )
     ap.add_argument("--out", default="setup", help="results name (bench/results/<out>.md)")
     add_clock_option(ap)
     args = ap.parse_args(argv)
@@ -266,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     for obj in objects:
         for n in sizes:
             routes = tuple(r for r in args.routes.split(",") if r != "exact" or n <= args.exact_max)
-            rows.append(bench(obj, n, args.plans, args.repeats, routes))
+            rows.append(bench(obj, n, args.plans, args.repeats, routes, args.peak))
             print(markdown(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
             print(f"  {obj} {n}×{n} done (load {load()})", file=sys.stderr, flush=True)
     report = (
