@@ -30,6 +30,7 @@ import collections
 import hashlib
 import json
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -55,7 +56,14 @@ from graspbandit.workers.gpis import GPIS
 from graspbandit.workers.mass import mass_properties
 from graspbandit.workers.observations import GridObservations, PointObservations
 
-__all__ = ["FittedShape", "ShapeService", "check_shape_limits", "shape_id", "to_core_observations"]
+__all__ = [
+    "FittedShape",
+    "PostFitCost",
+    "ShapeService",
+    "check_shape_limits",
+    "shape_id",
+    "to_core_observations",
+]
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +72,11 @@ FIT_SEED = 0
 
 FIT_DEADLINE_SHARE = 0.25
 """Share of a job's deadline (from the request's arrival) its inline shape's
-hyperparameter fit may take; conditioning, set-up and sampling get the rest."""
+fit may take: the hyperparameter optimisation, then the conditioning and centre
+of mass (estimated beforehand, :class:`PostFitCost`); set-up and sampling get the rest."""
+
+POST_FIT_SMOOTHING = 0.3
+"""Weight of the newest measurement in :class:`PostFitCost`'s moving average."""
 
 PROVISIONAL_SHAPES = 64
 """Cut-short fits kept (newest first) for calls that arrive before the full fit lands."""
@@ -154,6 +166,47 @@ class FittedShape:
         return bool(self.fit and self.fit.get("cut_short"))
 
 
+class PostFitCost:
+    """Wall seconds a fit spends after its hyperparameter optimisation, learned online.
+
+    The conditioning on every training point and the centre of mass are not
+    bounded by the optimisation's time budget, so a job's fit share of its
+    deadline would be overrun by them. Their cost grows with the training set
+    and with the host's load: an exponential moving average per half-octave of
+    training points (``POST_FIT_SMOOTHING``) of what the last fits of that size
+    took, which the next budgeted fit subtracts from its budget. A size never
+    seen uses the nearest seen size's figure scaled by the size ratio (0 before
+    any fit).
+    """
+
+    def __init__(self) -> None:
+        self._by_size: dict[int, float] = {}
+        self._lock = threading.Lock()  # fits run in worker threads
+
+    @staticmethod
+    def _bucket(points: int) -> int:
+        return round(2 * math.log2(max(points, 1)))
+
+    def estimate(self, points: int) -> float:
+        """Seconds expected after the optimisation of a fit on ``points`` training points."""
+        b = self._bucket(points)
+        with self._lock:
+            if b in self._by_size:
+                return self._by_size[b]
+            if not self._by_size:
+                return 0.0
+            near = min(self._by_size, key=lambda k: abs(k - b))
+            return self._by_size[near] * 2 ** ((b - near) / 2)
+
+    def record(self, points: int, seconds: float) -> None:
+        b = self._bucket(points)
+        with self._lock:
+            old = self._by_size.get(b)
+            self._by_size[b] = (
+                seconds if old is None else old + POST_FIT_SMOOTHING * (seconds - old)
+            )
+
+
 def _finite(value: Any) -> bool:
     try:
         return bool(np.all(np.isfinite(np.asarray(value, dtype=float))))
@@ -167,15 +220,24 @@ def _fit(
     record: dict[str, Any] | None,
     prefix: str,
     fit_deadline: float | None = None,
+    post_fit: PostFitCost | None = None,
 ) -> tuple[FittedShape, dict[str, Any]]:
     """Fit (or, given a stored ``record``, rebuild) one shape; runs in a worker thread.
 
-    ``fit_deadline`` (``time.monotonic()``) bounds the hyperparameter fit; the
-    budget counts from when this thread starts, after any wait for a fit slot.
+    ``fit_deadline`` (``time.monotonic()``) bounds the whole fit: the
+    hyperparameter optimisation gets the time left when this thread starts
+    (after any wait for a fit slot) less ``post_fit``'s estimate of the
+    conditioning and centre of mass after it, and each fit's measured cost
+    after the optimisation is recorded in ``post_fit``.
     """
     obs = to_core_observations(body.observations, prefix)
     t0 = time.perf_counter()
-    budget = None if fit_deadline is None else max(0.0, fit_deadline - time.monotonic())
+    budget = None
+    points = 0
+    if fit_deadline is not None:
+        points = obs.training_set()[0].shape[0]
+        after = 0.0 if post_fit is None else post_fit.estimate(points)
+        budget = max(0.0, fit_deadline - time.monotonic() - after)
     report = None
     try:
         if record is not None:
@@ -189,6 +251,11 @@ def _fit(
                 report = gpis.fit_report_.to_dict()
             mp = mass_properties(gpis)
             com, rho = mp.center_of_mass, float(mp.torque_scale)
+            if report is not None:
+                # Conditioning and centre of mass: what the optimisation's budget left out.
+                report["post_fit_s"] = max(0.0, time.perf_counter() - t0 - report["seconds"])
+                if post_fit is not None and budget is not None:
+                    post_fit.record(points, report["post_fit_s"])
     except ValidationError:
         raise
     except (GraspBanditError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
@@ -238,6 +305,7 @@ class ShapeService:
         # Cut-short fits by shape id, used only until the shape's full fit lands.
         self._provisional: collections.OrderedDict[str, FittedShape] = collections.OrderedDict()
         self._fits = asyncio.Semaphore(settings.max_concurrent_fits)
+        self.post_fit = PostFitCost()  # what a budgeted fit leaves for the conditioning
 
     # ----------------------------------------------------------- creation
     def prepare(self, body: ShapeCreate, prefix: str) -> str:
@@ -310,7 +378,9 @@ class ShapeService:
             self.metrics.shape_cache.labels("provisional").inc()
             return provisional, "provisional"
         async with self._fits:
-            fitted, rec = await asyncio.to_thread(_fit, sid, body, None, prefix, fit_deadline)
+            fitted, rec = await asyncio.to_thread(
+                _fit, sid, body, None, prefix, fit_deadline, self.post_fit
+            )
         if not fitted.cut_short:
             await self._keep(sid, body, fitted, rec, owner)
             return fitted, "fitted"
