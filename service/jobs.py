@@ -56,7 +56,7 @@ from graspbandit.service.faults import JobConflict, NotFound, ServiceFault
 from graspbandit.service.metrics import Metrics
 from graspbandit.service.sampling import Sampler, SamplerError
 from graspbandit.service.settings import Settings
-from graspbandit.service.shapes import FIT_DEADLINE_SHARE, ShapeService
+from graspbandit.service.shapes import ShapeService, fit_deadline_at
 from graspbandit.service.store import (
     ACTIVE_STATUSES,
     STORE_ERRORS,
@@ -383,7 +383,7 @@ class JobManager:
             fit_deadline = None
             if body.budget.deadline_s is not None:
                 start = t0 if live.arrived is None else live.arrived
-                fit_deadline = start + FIT_DEADLINE_SHARE * body.budget.deadline_s
+                fit_deadline = fit_deadline_at(start, body.budget.deadline_s, t0)
             fitted, source = await self.shapes.for_job(row.owner, body.shape, "shape", fit_deadline)
             fit = {"source": source, "cut_short": fitted.cut_short}
             if source == "fitted" and fitted.fit is not None:

@@ -61,6 +61,7 @@ __all__ = [
     "PostFitCost",
     "ShapeService",
     "check_shape_limits",
+    "fit_deadline_at",
     "shape_id",
     "to_core_observations",
 ]
@@ -71,12 +72,27 @@ FIT_SEED = 0
 """Seed of every server-side GPIS fit (restarts and subsets), so a fit is reproducible."""
 
 FIT_DEADLINE_SHARE = 0.25
-"""Share of a job's deadline (from the request's arrival) its inline shape's
-fit may take: the hyperparameter optimisation, then the conditioning and centre
-of mass (estimated beforehand, :class:`PostFitCost`); set-up and sampling get the rest."""
+"""Share of a job's deadline left when its inline shape's fit starts that the fit
+may take (:func:`fit_deadline_at`): the hyperparameter optimisation, then the
+conditioning and centre of mass (estimated beforehand, :class:`PostFitCost`);
+set-up and sampling get the rest."""
 
 POST_FIT_SMOOTHING = 0.3
 """Weight of the newest measurement in :class:`PostFitCost`'s moving average."""
+
+
+def fit_deadline_at(arrived: float, deadline_s: float, now: float) -> float:
+    """When the fit of a job's inline shape must end (``time.monotonic()`` instants).
+
+    ``FIT_DEADLINE_SHARE`` of the deadline's time left when the fit starts: what
+    the request's parsing, validation and store write took (a 1,000-grasp body:
+    0.1–0.4 s on a loaded host) is not taken from the fit alone. Counted from the
+    arrival instead, it left a 1-s plan of 1,000 grasps no budget at all, and a fit
+    cut to its fixed stages named an arm 5 % short of the best in half the calls
+    (against the full fit's ground truth) where the full fit did in 2 of 10.
+    """
+    return now + FIT_DEADLINE_SHARE * max(0.0, arrived + deadline_s - now)
+
 
 PROVISIONAL_SHAPES = 64
 """Cut-short fits kept (newest first) for calls that arrive before the full fit lands."""

@@ -46,6 +46,9 @@ def validate_plans(plans: Any, field: str = "grasps") -> list[np.ndarray]:
         seq = plans
     if len(seq) == 0:
         raise ValidationError(field, "needs at least one grasp plan")
+    fast = _regular_plans(seq)
+    if fast is not None:
+        return fast
     out = []
     for i, plan in enumerate(seq):
         arr = as_finite_array(plan, f"{field}[{i}].lines")
@@ -63,6 +66,22 @@ def validate_plans(plans: Any, field: str = "grasps") -> list[np.ndarray]:
             raise ValidationError(f"{field}[{i}].lines", "a line of action has a == b")
         out.append(arr)
     return out
+
+
+def _regular_plans(seq: Any) -> list[np.ndarray] | None:
+    """The plans of ``seq`` when they all have the same number of lines and pass every
+    check, as views of one (G, m, 2, 2) array (1,000 plans: one conversion instead of
+    1,000); None otherwise, and :func:`validate_plans` checks them one by one to name
+    the first bad one."""
+    try:
+        whole = np.asarray(seq, dtype=float)
+    except (ValueError, TypeError):
+        return None
+    if whole.ndim != 4 or whole.shape[1] < 2 or whole.shape[2:] != (2, 2):
+        return None
+    if not np.all(np.isfinite(whole)) or np.any(np.all(whole[:, :, 0] == whole[:, :, 1], axis=2)):
+        return None
+    return list(whole)
 
 
 class LineCache:

@@ -21,7 +21,7 @@ from typing import Any
 import httpx
 import pytest
 
-from graspbandit.service import jobs
+from graspbandit.service import jobs, shapes
 from graspbandit.service.cli import background_server
 from graspbandit.service.settings import Settings
 from graspbandit.workers.gpis import GPIS
@@ -29,7 +29,7 @@ from graspbandit.workers.objects import make_object
 
 pytestmark = pytest.mark.slow
 
-SHARE = jobs.FIT_DEADLINE_SHARE
+SHARE = shapes.FIT_DEADLINE_SHARE
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_a_cut_short_fit_is_not_cached_as_the_full_fit(
     url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # No time for the fit: it stops after its coarse stage, whatever the machine.
-    monkeypatch.setattr(jobs, "FIT_DEADLINE_SHARE", 0.0)
+    monkeypatch.setattr(shapes, "FIT_DEADLINE_SHARE", 0.0)
     obs = make_object("glyph:G", 25).observations
     job = plan(url, "glyph:G", 25, 1.0)
     fit = job["settings"]["fit"]
@@ -123,8 +123,7 @@ def test_a_cut_short_fit_is_not_cached_as_the_full_fit(
 
 
 def test_a_half_second_plan_on_a_new_25x25_shape_samples_for_the_rest_of_it(url: str) -> None:
-    # How much of the deadline is left for sampling depends on the machine (the
-    # conditioning and centre of mass after the fit are not budgeted): measured by
+    # How much of the deadline is left for sampling depends on the machine: measured by
     # bench/bench_fit.py. Here: the fit keeps to its share, and all the time it and the
     # queue leave is spent sampling.
     deadline = 0.5
@@ -136,3 +135,37 @@ def test_a_half_second_plan_on_a_new_25x25_shape_samples_for_the_rest_of_it(url:
     assert t["fit_s"] + t["sampling_s"] <= job["elapsed_s"] + 1e-6
     assert t["sampling_s"] >= deadline - t["queued_s"] - t["fit_s"] - 0.2, t
     assert job["samples"] > 0 and job["best"]["pulls"] > 0
+
+
+def test_a_slow_admission_leaves_the_fit_its_share_of_the_time_left(
+    url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A 1,000-grasp body takes 0.1-0.4 s to parse, validate and store on a loaded host.
+    # Counted from the arrival, a share of the deadline left the fit nothing after that
+    # (cut to its fixed stages, a worse model); the share is of the time left.
+    slow = 0.6
+    real = jobs.validate_plans
+
+    def slow_validation(*args: Any, **kwargs: Any) -> Any:
+        time.sleep(slow)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(jobs, "validate_plans", slow_validation)
+    deadline = 2.0
+    grasps = [{"lines": [[[0.05, 0.12], [0.25, 0.12]], [[0.25, 0.18], [0.05, 0.18]]]}]
+    body = {
+        "shape": {"observations": make_object("loofa", 25).observations.to_dict()},
+        "grasps": grasps * 3,
+        "budget": {"deadline_s": deadline},
+    }
+    r = httpx.post(f"{url}/v1/plan", json=body, timeout=120.0)
+    assert r.status_code == 200, r.text
+    job = r.json()
+    fit, t = job["settings"]["fit"], job["timings"]
+    assert t["queued_s"] >= slow
+    left = deadline - t["queued_s"]
+    assert fit["time_budget_s"] <= SHARE * left + 1e-6
+    # Less only the estimate of the conditioning and centre of mass (a few hundredths
+    # of a second at 25x25; 0.1 s of slack for a shared host).
+    assert fit["time_budget_s"] >= SHARE * left - 0.1 - 0.05, (fit, t)
+    assert deadline <= job["elapsed_s"] < deadline + 0.3

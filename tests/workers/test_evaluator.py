@@ -122,6 +122,30 @@ def test_bad_grasp_plans_name_the_field(plans: list, field: str) -> None:
     assert err.value.field == field
 
 
+def test_regular_plans_validate_at_once_to_the_same_arrays_and_errors() -> None:
+    # 1,000 plans of two lines: one conversion (the robot's moonshot body), and the same
+    # arrays as plan-by-plan validation of a mixed list (which takes the slow path).
+    plans = random_grasps(np.array([0.1, 0.2]), 0.05, 1000, np.random.default_rng(1))
+    fast = validate_plans(plans.tolist())
+    three = [[[0.0, 0.0], [1.0, 1.0]]] * 3
+    slow = validate_plans([*plans.tolist(), three])
+    assert len(fast) == 1000 and len(slow) == 1001
+    assert all(a.base is fast[0].base for a in fast)  # views of one conversion
+    for a, b in zip(fast, slow, strict=False):
+        assert a.shape == (2, 2, 2) and a.dtype == float and np.array_equal(a, b)
+    # A bad plan in a regular array is still named: the regular path falls back.
+    bad = plans.copy()
+    bad[417, 1, 1] = bad[417, 1, 0]
+    with pytest.raises(ValidationError) as err:
+        validate_plans(bad.tolist(), "body.grasps")
+    assert err.value.field == "body.grasps[417].lines"
+    bad = plans.copy()
+    bad[3, 0, 0, 0] = np.inf
+    with pytest.raises(ValidationError) as err:
+        validate_plans(bad.tolist(), "body.grasps")
+    assert err.value.field == "body.grasps[3].lines"
+
+
 def test_candidates_start_outside_and_approach_from_opposite_sides() -> None:
     center = np.array([0.1, 0.2])
     plans = random_grasps(center, 0.05, 500, np.random.default_rng(0))
