@@ -71,7 +71,7 @@ log = logging.getLogger(__name__)
 FIT_SEED = 0
 """Seed of every server-side GPIS fit (restarts and subsets), so a fit is reproducible."""
 
-FIT_DEADLINE_SHARE = 0.25
+FIT_DEADLINE_SHARE = 0.4
 """Share of a job's deadline left when its inline shape's fit starts that the fit
 may take (:func:`fit_deadline_at`): the hyperparameter optimisation, then the
 conditioning and centre of mass (estimated beforehand, :class:`PostFitCost`);
