@@ -71,11 +71,16 @@ log = logging.getLogger(__name__)
 FIT_SEED = 0
 """Seed of every server-side GPIS fit (restarts and subsets), so a fit is reproducible."""
 
-FIT_DEADLINE_SHARE = 0.4
-"""Share of a job's deadline left when its inline shape's fit starts that the fit
-may take (:func:`fit_deadline_at`): the hyperparameter optimisation, then the
-conditioning and centre of mass (estimated beforehand, :class:`PostFitCost`);
-set-up and sampling get the rest."""
+FIT_DEADLINE_SHARE = 0.6
+"""Share of a job's deadline left when its inline shape's fit starts that the
+whole fit may take (:func:`fit_deadline_at`): the hyperparameter optimisation,
+then the conditioning and centre of mass (estimated beforehand,
+:class:`PostFitCost`); set-up and sampling get the rest."""
+
+FIT_OPTIMISATION_SHARE = 2 / 3
+"""Of the fit's time, the most the hyperparameter optimisation may take (0.4 of
+the time left): with a small conditioning estimate (25×25) the optimisation
+keeps this, and only an estimate over the rest (64×64) cuts it further."""
 
 POST_FIT_SMOOTHING = 0.3
 """Weight of the newest measurement in :class:`PostFitCost`'s moving average."""
@@ -240,11 +245,12 @@ def _fit(
 ) -> tuple[FittedShape, dict[str, Any]]:
     """Fit (or, given a stored ``record``, rebuild) one shape; runs in a worker thread.
 
-    ``fit_deadline`` (``time.monotonic()``) bounds the whole fit: the
-    hyperparameter optimisation gets the time left when this thread starts
-    (after any wait for a fit slot) less ``post_fit``'s estimate of the
-    conditioning and centre of mass after it, and each fit's measured cost
-    after the optimisation is recorded in ``post_fit``.
+    ``fit_deadline`` (``time.monotonic()``) bounds the whole fit: of the time
+    left when this thread starts (after any wait for a fit slot) the
+    hyperparameter optimisation gets ``FIT_OPTIMISATION_SHARE``, or less where
+    ``post_fit``'s estimate of the conditioning and centre of mass after it
+    needs more of the rest; each fit's measured cost after the optimisation is
+    recorded in ``post_fit``.
     """
     obs = to_core_observations(body.observations, prefix)
     t0 = time.perf_counter()
@@ -253,7 +259,8 @@ def _fit(
     if fit_deadline is not None:
         points = obs.training_set()[0].shape[0]
         after = 0.0 if post_fit is None else post_fit.estimate(points)
-        budget = max(0.0, fit_deadline - time.monotonic() - after)
+        left = fit_deadline - time.monotonic()
+        budget = max(0.0, min(FIT_OPTIMISATION_SHARE * left, left - after))
     report = None
     try:
         if record is not None:

@@ -164,8 +164,9 @@ def test_a_slow_admission_leaves_the_fit_its_share_of_the_time_left(
     fit, t = job["settings"]["fit"], job["timings"]
     assert t["queued_s"] >= slow
     left = deadline - t["queued_s"]
-    assert fit["time_budget_s"] <= SHARE * left + 1e-6
-    # Less only the estimate of the conditioning and centre of mass (a few hundredths
-    # of a second at 25x25; 0.1 s of slack for a shared host).
-    assert fit["time_budget_s"] >= SHARE * left - 0.1 - 0.05, (fit, t)
+    optimisation = shapes.FIT_OPTIMISATION_SHARE * SHARE * left
+    assert fit["time_budget_s"] <= optimisation + 1e-6
+    # At 25x25 the conditioning's estimate (a few hundredths of a second) leaves the
+    # optimisation its share (0.15 s of slack for the thread's start, a shared host).
+    assert fit["time_budget_s"] >= optimisation - 0.15, (fit, t)
     assert deadline <= job["elapsed_s"] < deadline + 0.3

@@ -1,9 +1,10 @@
 """A budgeted fit leaves room for the conditioning and centre of mass after it (#15).
 
 ``FIT_DEADLINE_SHARE`` bounds the whole fit of a job's inline shape: the
-hyperparameter optimisation's budget is the time left less what the last fits of
-that size spent after their optimisation (:class:`PostFitCost`), and every budgeted
-fit records what it spent. Checked on the real fit (``service.shapes._fit``), with
+hyperparameter optimisation's budget is its share of the fit's time, or the time
+left less what the last fits of that size spent after their optimisation
+(:class:`PostFitCost`) where that is less, and every budgeted fit records what it
+spent. Checked on the real fit (``service.shapes._fit``), with
 the estimate set by hand, so nothing depends on this machine's speed.
 """
 
@@ -15,7 +16,12 @@ import numpy as np
 import pytest
 
 from graspbandit.api import ShapeCreate
-from graspbandit.service.shapes import POST_FIT_SMOOTHING, PostFitCost, _fit
+from graspbandit.service.shapes import (
+    FIT_OPTIMISATION_SHARE,
+    POST_FIT_SMOOTHING,
+    PostFitCost,
+    _fit,
+)
 from graspbandit.workers.objects import make_object
 
 
@@ -43,9 +49,13 @@ def test_the_optimisation_budget_is_the_time_left_less_the_post_fit_estimate(
     budget = fitted.fit["time_budget_s"]
     assert budget <= 2.0 + 1e-9
     assert budget > 2.0 - (time.monotonic() - before)
-    # Without an estimate the optimisation may use all of the time left.
+    # Without an estimate (or a small one) the optimisation keeps its share.
     fitted, _ = _fit("a", body, None, "shape", time.monotonic() + 5.0, PostFitCost())
-    assert fitted.fit["time_budget_s"] > 4.0
+    assert 3.0 < fitted.fit["time_budget_s"] <= FIT_OPTIMISATION_SHARE * 5.0
+    small = PostFitCost()
+    small.record(n, 0.5)
+    fitted, _ = _fit("a", body, None, "shape", time.monotonic() + 5.0, small)
+    assert 3.0 < fitted.fit["time_budget_s"] <= FIT_OPTIMISATION_SHARE * 5.0
 
 
 def test_a_post_fit_estimate_over_the_time_left_leaves_only_the_fixed_stages(
