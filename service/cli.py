@@ -432,14 +432,17 @@ def _keep_serving(held: contextlib.ExitStack, page: str) -> None:
 
     print(f"job page: {page}\nthe service keeps running: Ctrl-C stops it", flush=True)
     stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # SIGINT is handled explicitly, not by Python's KeyboardInterrupt: a process
+    # started in the background by a non-interactive shell inherits SIGINT ignored,
+    # and Python then installs no handler, so Ctrl-C (or `kill -INT`) did nothing.
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in signals}
     try:
         while not stop.wait(0.5):
             pass
-    except KeyboardInterrupt:
-        pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         held.close()
 
 

@@ -273,6 +273,8 @@ def pg_restart(
     before_s: float = 3.0,
     down_s: float = 3.0,
     after_s: float = 6.0,
+    side_jobs: int = 4,
+    samples: int = 40_000,
     log: Any = print,
 ) -> dict[str, Any]:
     """Restart PostgreSQL under load: 503 + Retry-After while down, recovery, nothing lost."""
@@ -280,7 +282,7 @@ def pg_restart(
         lb = Balancer([a.port, b.port])
         try:
             shape_id = a.create_shapes()
-            side = _side_jobs(lb.url, shape_id, 4, 40_000)
+            side = _side_jobs(lb.url, shape_id, side_jobs, samples)
             box: dict[str, Any] = {}
             total = before_s + down_s + after_s
             fleet = threading.Thread(

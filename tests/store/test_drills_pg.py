@@ -25,7 +25,11 @@ pytestmark = [
 def test_killing_one_of_two_replicas_loses_nothing_and_counts_nothing_twice(
     tmp_path: Path,
 ) -> None:
-    r = drills_pg.replica_kill(tmp_path, log=lambda *a: None)
+    # Shorter than the benchmark's run (12 s of fleet, 4 × 40,000-sample side jobs): the
+    # kill still lands on running jobs of both kinds, and the suite stays short.
+    r = drills_pg.replica_kill(
+        tmp_path, before_s=3.0, after_s=4.0, side_jobs=3, samples=20_000, log=lambda *a: None
+    )
     assert r["held_by_killed"] > 0  # the kill hit running jobs
     assert r["taken_over"] == r["held_by_killed"]
     assert r["takeover_s_max"] <= r["lease_s"] + 1.0 + 1.0  # lease + heartbeat (+ a loaded host)
@@ -35,7 +39,15 @@ def test_killing_one_of_two_replicas_loses_nothing_and_counts_nothing_twice(
 
 
 def test_a_postgres_restart_answers_503_with_retry_after_then_recovers(tmp_path: Path) -> None:
-    r = drills_pg.pg_restart(tmp_path, log=lambda *a: None)
+    r = drills_pg.pg_restart(
+        tmp_path,
+        before_s=2.0,
+        down_s=3.0,
+        after_s=4.0,
+        side_jobs=3,
+        samples=20_000,
+        log=lambda *a: None,
+    )
     down = r["while_down"]
     assert down["status"] == 503 and down["retry_after"], down
     assert "store_unavailable" in down["body"]
