@@ -17,7 +17,6 @@ hosts whose clocks disagree still agree on who holds a job.
 from __future__ import annotations
 
 import functools
-import json
 import logging
 import time
 from collections.abc import Callable, Iterable
@@ -31,36 +30,25 @@ from psycopg_pool import ConnectionPool, PoolTimeout
 from graspbandit.service.migrations import SchemaTooNew
 from graspbandit.service.migrations.postgres import MIGRATIONS
 from graspbandit.service.store import (
-    ACTIVE_STATUSES,
     JOB_COLUMNS,
-    JSON_COLUMNS,
-    LIGHT_COLUMNS,
-    UPDATABLE_COLUMNS,
     ActiveJobLimit,
     ClusterJobLimit,
-    Fence,
-    IdempotencyConflict,
     JobRow,
     ShapeRow,
-    Store,
     StoreError,
 )
+from graspbandit.service.store_sql import ACTIVE_SQL, SQLStore, dumps, encode
 
 __all__ = ["PostgresStore"]
 
 log = logging.getLogger(__name__)
 F = TypeVar("F", bound=Callable[..., Any])
 
-_ACTIVE = f"status IN ({', '.join(repr(s) for s in ACTIVE_STATUSES)})"
 _NOW = "extract(epoch FROM clock_timestamp())"
 # Advisory lock keys (pg_advisory_xact_lock): the migrations, the cluster-wide cap, and
 # one per owner's key.
 _MIGRATION_LOCK = 0x67726173  # "gras"
 _ADMISSION_LOCK = 0x61646D69  # "admi": creations under the cluster-wide cap (max_total)
-
-
-def _dumps(value: Any) -> str | None:
-    return None if value is None else json.dumps(value, separators=(",", ":"))
 
 
 def _redact(url: str) -> str:
@@ -91,7 +79,7 @@ def _guard(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-class PostgresStore(Store):
+class PostgresStore(SQLStore):
     """:class:`Store` on a PostgreSQL database shared by every API replica.
 
     Parameters
@@ -106,6 +94,8 @@ class PostgresStore(Store):
         How long opening waits for the database (a replica that starts
         before PostgreSQL is up).
     """
+
+    MARK = "%s"
 
     def __init__(
         self,
@@ -164,18 +154,23 @@ class PostgresStore(Store):
                     log.info("job store migrated to version %d: %s", m.version, m.name)
         return known
 
-    @staticmethod
-    def _job(row: dict[str, Any]) -> JobRow:
-        d = dict(row)
-        for col in JSON_COLUMNS:
-            if d.get(col) is not None:
-                d[col] = json.loads(d[col])
-        d.setdefault("request", {})
-        return JobRow(**d)
-
+    # Every statement the shared methods run passes through these two, so guarding them
+    # guards those methods as a whole.
+    @_guard
     def _rows(self, sql: str, args: tuple[Any, ...] = ()) -> list[dict[str, Any]]:
         with self._pool.connection() as conn:
             return conn.execute(sql, args).fetchall()
+
+    @_guard
+    def _rowcount(self, sql: str, args: tuple[Any, ...] = ()) -> int:
+        with self._pool.connection() as conn:
+            return conn.execute(sql, args).rowcount
+
+    def _any(self, column: str, values: Iterable[Any]) -> tuple[str, tuple[Any, ...]]:
+        return f"{column} = ANY(?)", (list(values),)
+
+    def _expiry(self, ttl_s: float) -> tuple[str, Any]:
+        return f"{_NOW} + ?", ttl_s
 
     # --------------------------------------------------------------- keys
     @_guard
@@ -191,10 +186,6 @@ class PostgresStore(Store):
                     [(h, now) for h in keep],
                 )
 
-    @_guard
-    def api_key_hashes(self) -> set[str]:
-        return {r["hash"] for r in self._rows("SELECT hash FROM api_keys")}
-
     # ------------------------------------------------------------- shapes
     @_guard
     def put_shape(self, row: ShapeRow, owner: str) -> None:
@@ -202,7 +193,7 @@ class PostgresStore(Store):
             conn.execute(
                 "INSERT INTO shapes (id, request, record, created_at) VALUES (%s, %s, %s, %s) "
                 "ON CONFLICT DO NOTHING",
-                (row.id, _dumps(row.request), _dumps(row.record), row.created_at),
+                (row.id, dumps(row.request), dumps(row.record), row.created_at),
             )
             conn.execute(
                 "INSERT INTO shape_owners VALUES (%s, %s) ON CONFLICT DO NOTHING", (row.id, owner)
@@ -223,50 +214,7 @@ class PostgresStore(Store):
                 is not None
             )
 
-    @_guard
-    def list_shape_ids(self, owner: str, limit: int = 100) -> list[str]:
-        rows = self._rows(
-            "SELECT s.id FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
-            "WHERE o.owner = %s ORDER BY s.created_at DESC, s.id LIMIT %s",
-            (owner, limit),
-        )
-        return [r["id"] for r in rows]
-
-    @_guard
-    def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
-        if owner is None:
-            rows = self._rows("SELECT * FROM shapes WHERE id = %s", (shape_id,))
-        else:
-            rows = self._rows(
-                "SELECT s.* FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
-                "WHERE s.id = %s AND o.owner = %s",
-                (shape_id, owner),
-            )
-        if not rows:
-            return None
-        r = rows[0]
-        return ShapeRow(
-            id=r["id"],
-            request=json.loads(r["request"]),
-            record=json.loads(r["record"]),
-            created_at=r["created_at"],
-        )
-
     # --------------------------------------------------------------- jobs
-    def _idempotent(
-        self, conn: psycopg.Connection, owner: str, key: str, request_hash: str
-    ) -> JobRow | None:
-        hit = conn.execute(
-            "SELECT request_hash, job_id FROM idempotency WHERE owner = %s AND key = %s",
-            (owner, key),
-        ).fetchone()
-        if hit is None:
-            return None
-        if hit["request_hash"] != request_hash:
-            raise IdempotencyConflict(hit["job_id"])
-        row = conn.execute("SELECT * FROM jobs WHERE id = %s", (hit["job_id"],)).fetchone()
-        return None if row is None else self._job(row)
-
     @_guard
     def find_idempotent(self, owner: str, key: str, request_hash: str) -> JobRow | None:
         with self._pool.connection() as conn:
@@ -283,9 +231,7 @@ class PostgresStore(Store):
         lease_ttl_s: float | None = None,
     ) -> JobRow:
         cols = [c for c in JOB_COLUMNS if c not in ("lease_expires", "lease_epoch")]
-        values: list[Any] = [
-            _dumps(getattr(row, c)) if c in JSON_COLUMNS else getattr(row, c) for c in cols
-        ]
+        values: list[Any] = [encode(c, getattr(row, c)) for c in cols]
         marks = ["%s"] * len(cols)
         if lease_ttl_s is not None:
             cols += ["lease_expires", "lease_epoch"]
@@ -301,7 +247,8 @@ class PostgresStore(Store):
                     return existing
             if max_active is not None:
                 active = conn.execute(
-                    f"SELECT COUNT(*) AS n FROM jobs WHERE owner = %s AND {_ACTIVE}", (row.owner,)
+                    f"SELECT COUNT(*) AS n FROM jobs WHERE owner = %s AND {ACTIVE_SQL}",
+                    (row.owner,),
                 ).fetchone()["n"]
                 if active >= max_active:
                     raise ActiveJobLimit(active, max_active)
@@ -329,71 +276,11 @@ class PostgresStore(Store):
                 # Taken after the owner's lock in every transaction, so no deadlock.
                 conn.execute("SELECT pg_advisory_xact_lock(%s)", (_ADMISSION_LOCK,))
                 total = conn.execute(
-                    f"SELECT COUNT(*) AS n FROM jobs WHERE {_ACTIVE} AND id <> %s", (row.id,)
+                    f"SELECT COUNT(*) AS n FROM jobs WHERE {ACTIVE_SQL} AND id <> %s", (row.id,)
                 ).fetchone()["n"]
                 if total >= max_total:
                     raise ClusterJobLimit(total, max_total)
         return row
-
-    @_guard
-    def get_job(self, job_id: str, *, light: bool = False) -> JobRow | None:
-        cols = ", ".join(LIGHT_COLUMNS) if light else "*"
-        rows = self._rows(f"SELECT {cols} FROM jobs WHERE id = %s", (job_id,))
-        return self._job(rows[0]) if rows else None
-
-    @_guard
-    def update_job(self, job_id: str, *, fence: Fence | None = None, **fields: Any) -> bool:
-        unknown = set(fields) - set(UPDATABLE_COLUMNS)
-        if unknown:
-            raise KeyError(f"unknown job columns {sorted(unknown)}")
-        fields.setdefault("updated_at", time.time())
-        cols = list(fields)
-        args: tuple[Any, ...] = tuple(
-            _dumps(fields[c]) if c in JSON_COLUMNS else fields[c] for c in cols
-        )
-        sql = f"UPDATE jobs SET {', '.join(f'{c} = %s' for c in cols)} WHERE id = %s"
-        args += (job_id,)
-        if fence is not None:
-            sql += " AND lease_owner = %s AND lease_epoch = %s"
-            args += tuple(fence)
-        with self._pool.connection() as conn:
-            return conn.execute(sql, args).rowcount == 1
-
-    @_guard
-    def list_jobs(
-        self, owner: str, *, limit: int, before: int | None = None, status: str | None = None
-    ) -> list[JobRow]:
-        sql = f"SELECT {', '.join(LIGHT_COLUMNS)} FROM jobs WHERE owner = %s"
-        args: list[Any] = [owner]
-        if before is not None:
-            sql += " AND seq < %s"
-            args.append(before)
-        if status is not None:
-            sql += " AND status = %s"
-            args.append(status)
-        sql += " ORDER BY seq DESC LIMIT %s"
-        args.append(limit)
-        return [self._job(r) for r in self._rows(sql, tuple(args))]
-
-    @_guard
-    def jobs_with_status(self, statuses: Iterable[str]) -> list[JobRow]:
-        rows = self._rows(
-            "SELECT * FROM jobs WHERE status = ANY(%s) ORDER BY seq", (list(statuses),)
-        )
-        return [self._job(r) for r in rows]
-
-    @_guard
-    def count_jobs_by_status(self) -> dict[str, int]:
-        return {
-            r["status"]: r["n"]
-            for r in self._rows("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
-        }
-
-    @_guard
-    def count_active_jobs(self, owner: str) -> int:
-        return self._rows(
-            f"SELECT COUNT(*) AS n FROM jobs WHERE owner = %s AND {_ACTIVE}", (owner,)
-        )[0]["n"]
 
     # ------------------------------------------------------------- leases
     @_guard
@@ -422,31 +309,12 @@ class PostgresStore(Store):
         rows = self._rows(
             f"UPDATE jobs SET lease_owner = %s, lease_expires = {_NOW} + %s, "
             "lease_epoch = lease_epoch + 1 WHERE id IN ("
-            f"  SELECT id FROM jobs WHERE {_ACTIVE} AND {free} "
+            f"  SELECT id FROM jobs WHERE {ACTIVE_SQL} AND {free} "
             "  ORDER BY seq LIMIT %s FOR UPDATE SKIP LOCKED"
             ") RETURNING *",
             (*args, limit),
         )
         return sorted((self._job(r) for r in rows), key=lambda r: r.seq or 0)
-
-    @_guard
-    def renew_leases(self, owner: str, ttl_s: float) -> set[str]:
-        rows = self._rows(
-            f"UPDATE jobs SET lease_expires = {_NOW} + %s WHERE lease_owner = %s AND {_ACTIVE} "
-            "RETURNING id",
-            (ttl_s, owner),
-        )
-        return {r["id"] for r in rows}
-
-    @_guard
-    def release_leases(self, owner: str, job_ids: Iterable[str] | None = None) -> int:
-        sql = "UPDATE jobs SET lease_owner = NULL, lease_expires = NULL WHERE lease_owner = %s"
-        args: tuple[Any, ...] = (owner,)
-        if job_ids is not None:
-            sql += " AND id = ANY(%s)"
-            args += (list(job_ids),)
-        with self._pool.connection() as conn:
-            return conn.execute(sql, args).rowcount
 
     def close(self) -> None:
         self._pool.close()

@@ -9,7 +9,6 @@ atomic step, also between processes that open the same file.
 
 from __future__ import annotations
 
-import json
 import sqlite3
 import threading
 import time
@@ -20,34 +19,22 @@ from typing import Any
 from graspbandit.service.migrations import SchemaTooNew
 from graspbandit.service.migrations.sqlite import MIGRATIONS
 from graspbandit.service.store import (
-    ACTIVE_STATUSES,
     JOB_COLUMNS,
-    JSON_COLUMNS,
-    LIGHT_COLUMNS,
-    UPDATABLE_COLUMNS,
     ActiveJobLimit,
     ClusterJobLimit,
-    Fence,
-    IdempotencyConflict,
     JobRow,
     ShapeRow,
-    Store,
 )
+from graspbandit.service.store_sql import ACTIVE_SQL, SQLStore, dumps, encode
 
 __all__ = ["SQLiteStore"]
-
-_ACTIVE = f"status IN ({', '.join(repr(s) for s in ACTIVE_STATUSES)})"
-
-
-def _dumps(value: Any) -> str | None:
-    return None if value is None else json.dumps(value, separators=(",", ":"))
 
 
 def _qs(n: int) -> str:
     return ", ".join("?" * n)
 
 
-class SQLiteStore(Store):
+class SQLiteStore(SQLStore):
     """:class:`Store` on one SQLite file (WAL, ``synchronous=NORMAL``).
 
     Parameters
@@ -56,6 +43,8 @@ class SQLiteStore(Store):
         Database file; None (or ``":memory:"``) for a private in-memory store.
         A file written by an older release is migrated in place at open.
     """
+
+    MARK = "?"
 
     def __init__(self, path: str | Path | None) -> None:
         target = ":memory:" if path in (None, ":memory:") else str(path)
@@ -112,18 +101,20 @@ class SQLiteStore(Store):
         if self._db.in_transaction:
             self._db.execute("ROLLBACK")
 
-    def _tx(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
+    def _rows(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
         with self._lock:
             return self._db.execute(sql, args).fetchall()
 
-    @staticmethod
-    def _job(row: sqlite3.Row) -> JobRow:
-        d = dict(row)
-        for col in JSON_COLUMNS:
-            if d.get(col) is not None:
-                d[col] = json.loads(d[col])
-        d.setdefault("request", {})
-        return JobRow(**d)
+    def _rowcount(self, sql: str, args: tuple[Any, ...] = ()) -> int:
+        with self._lock:
+            return self._db.execute(sql, args).rowcount
+
+    def _any(self, column: str, values: Iterable[Any]) -> tuple[str, tuple[Any, ...]]:
+        vals = tuple(values)
+        return f"{column} IN ({_qs(len(vals))})", vals
+
+    def _expiry(self, ttl_s: float) -> tuple[str, Any]:
+        return "?", time.time() + ttl_s
 
     # --------------------------------------------------------------- keys
     def set_api_key_hashes(self, hashes: Iterable[str]) -> None:
@@ -144,9 +135,6 @@ class SQLiteStore(Store):
                 self._rollback()
                 raise
 
-    def api_key_hashes(self) -> set[str]:
-        return {r["hash"] for r in self._tx("SELECT hash FROM api_keys")}
-
     # ------------------------------------------------------------- shapes
     def put_shape(self, row: ShapeRow, owner: str) -> None:
         with self._lock:
@@ -155,7 +143,7 @@ class SQLiteStore(Store):
                 self._db.execute(
                     "INSERT OR IGNORE INTO shapes (id, request, record, created_at) "
                     "VALUES (?, ?, ?, ?)",
-                    (row.id, _dumps(row.request), _dumps(row.record), row.created_at),
+                    (row.id, dumps(row.request), dumps(row.record), row.created_at),
                 )
                 self._db.execute(
                     "INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (row.id, owner)
@@ -175,48 +163,10 @@ class SQLiteStore(Store):
             self._db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (shape_id, owner))
             return True
 
-    def list_shape_ids(self, owner: str, limit: int = 100) -> list[str]:
-        rows = self._tx(
-            "SELECT s.id FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
-            "WHERE o.owner = ? ORDER BY s.created_at DESC, s.id LIMIT ?",
-            (owner, limit),
-        )
-        return [r["id"] for r in rows]
-
-    def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
-        if owner is None:
-            rows = self._tx("SELECT * FROM shapes WHERE id = ?", (shape_id,))
-        else:
-            rows = self._tx(
-                "SELECT s.* FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
-                "WHERE s.id = ? AND o.owner = ?",
-                (shape_id, owner),
-            )
-        if not rows:
-            return None
-        r = rows[0]
-        return ShapeRow(
-            id=r["id"],
-            request=json.loads(r["request"]),
-            record=json.loads(r["record"]),
-            created_at=r["created_at"],
-        )
-
     # --------------------------------------------------------------- jobs
-    def _idempotent_locked(self, owner: str, key: str, request_hash: str) -> JobRow | None:
-        hit = self._db.execute(
-            "SELECT request_hash, job_id FROM idempotency WHERE owner = ? AND key = ?", (owner, key)
-        ).fetchone()
-        if hit is None:
-            return None
-        if hit["request_hash"] != request_hash:
-            raise IdempotencyConflict(hit["job_id"])
-        row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (hit["job_id"],)).fetchone()
-        return None if row is None else self._job(row)
-
     def find_idempotent(self, owner: str, key: str, request_hash: str) -> JobRow | None:
         with self._lock:
-            return self._idempotent_locked(owner, key, request_hash)
+            return self._idempotent(self._db, owner, key, request_hash)
 
     def create_job(
         self,
@@ -229,26 +179,24 @@ class SQLiteStore(Store):
     ) -> JobRow:
         if lease_ttl_s is not None:
             row.lease_expires, row.lease_epoch = time.time() + lease_ttl_s, 1
-        values = tuple(
-            _dumps(getattr(row, c)) if c in JSON_COLUMNS else getattr(row, c) for c in JOB_COLUMNS
-        )
+        values = tuple(encode(c, getattr(row, c)) for c in JOB_COLUMNS)
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 if idempotency is not None:
-                    existing = self._idempotent_locked(row.owner, *idempotency)
+                    existing = self._idempotent(self._db, row.owner, *idempotency)
                     if existing is not None:
                         self._db.execute("COMMIT")
                         return existing
                 if max_active is not None:
                     active = self._db.execute(
-                        f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {_ACTIVE}", (row.owner,)
+                        f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {ACTIVE_SQL}", (row.owner,)
                     ).fetchone()[0]
                     if active >= max_active:
                         raise ActiveJobLimit(active, max_active)
                 if max_total is not None:  # BEGIN IMMEDIATE: no other writer until COMMIT
                     total = self._db.execute(
-                        f"SELECT COUNT(*) FROM jobs WHERE {_ACTIVE}"
+                        f"SELECT COUNT(*) FROM jobs WHERE {ACTIVE_SQL}"
                     ).fetchone()[0]
                     if total >= max_total:
                         raise ClusterJobLimit(total, max_total)
@@ -267,58 +215,6 @@ class SQLiteStore(Store):
                 self._rollback()
                 raise
         return row
-
-    def get_job(self, job_id: str, *, light: bool = False) -> JobRow | None:
-        cols = ", ".join(LIGHT_COLUMNS) if light else "*"
-        rows = self._tx(f"SELECT {cols} FROM jobs WHERE id = ?", (job_id,))
-        return self._job(rows[0]) if rows else None
-
-    def update_job(self, job_id: str, *, fence: Fence | None = None, **fields: Any) -> bool:
-        unknown = set(fields) - set(UPDATABLE_COLUMNS)
-        if unknown:
-            raise KeyError(f"unknown job columns {sorted(unknown)}")
-        fields.setdefault("updated_at", time.time())
-        cols = list(fields)
-        args = tuple(_dumps(fields[c]) if c in JSON_COLUMNS else fields[c] for c in cols)
-        sql = f"UPDATE jobs SET {', '.join(f'{c} = ?' for c in cols)} WHERE id = ?"
-        if fence is not None:
-            sql += " AND lease_owner = ? AND lease_epoch = ?"
-            args += (job_id, *fence)
-        else:
-            args += (job_id,)
-        with self._lock:
-            return self._db.execute(sql, args).rowcount == 1
-
-    def list_jobs(
-        self, owner: str, *, limit: int, before: int | None = None, status: str | None = None
-    ) -> list[JobRow]:
-        sql = f"SELECT {', '.join(LIGHT_COLUMNS)} FROM jobs WHERE owner = ?"
-        args: list[Any] = [owner]
-        if before is not None:
-            sql += " AND seq < ?"
-            args.append(before)
-        if status is not None:
-            sql += " AND status = ?"
-            args.append(status)
-        sql += " ORDER BY seq DESC LIMIT ?"
-        args.append(limit)
-        return [self._job(r) for r in self._tx(sql, tuple(args))]
-
-    def jobs_with_status(self, statuses: Iterable[str]) -> list[JobRow]:
-        st = list(statuses)
-        rows = self._tx(
-            f"SELECT * FROM jobs WHERE status IN ({_qs(len(st))}) ORDER BY seq", tuple(st)
-        )
-        return [self._job(r) for r in rows]
-
-    def count_jobs_by_status(self) -> dict[str, int]:
-        return {
-            r["status"]: r["n"]
-            for r in self._tx("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
-        }
-
-    def count_active_jobs(self, owner: str) -> int:
-        return self._tx(f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {_ACTIVE}", (owner,))[0][0]
 
     # ------------------------------------------------------------- leases
     def now(self) -> float:
@@ -349,7 +245,7 @@ class SQLiteStore(Store):
                 ids = [
                     r[0]
                     for r in self._db.execute(
-                        f"SELECT id FROM jobs WHERE {_ACTIVE} AND {free} ORDER BY seq LIMIT ?",
+                        f"SELECT id FROM jobs WHERE {ACTIVE_SQL} AND {free} ORDER BY seq LIMIT ?",
                         (*args, limit),
                     )
                 ]
@@ -372,25 +268,6 @@ class SQLiteStore(Store):
                 self._rollback()
                 raise
         return rows
-
-    def renew_leases(self, owner: str, ttl_s: float) -> set[str]:
-        with self._lock:
-            rows = self._db.execute(
-                f"UPDATE jobs SET lease_expires = ? WHERE lease_owner = ? AND {_ACTIVE} "
-                "RETURNING id",
-                (time.time() + ttl_s, owner),
-            ).fetchall()
-        return {r[0] for r in rows}
-
-    def release_leases(self, owner: str, job_ids: Iterable[str] | None = None) -> int:
-        sql = "UPDATE jobs SET lease_owner = NULL, lease_expires = NULL WHERE lease_owner = ?"
-        args: tuple[Any, ...] = (owner,)
-        if job_ids is not None:
-            ids = list(job_ids)
-            sql += f" AND id IN ({_qs(len(ids))})"
-            args += tuple(ids)
-        with self._lock:
-            return self._db.execute(sql, args).rowcount
 
     def close(self) -> None:
         with self._lock:
