@@ -12,7 +12,8 @@ from __future__ import annotations
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -77,23 +78,30 @@ class SQLiteStore(SQLStore):
         for m in MIGRATIONS:
             if m.version <= found:
                 continue
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                done = self._db.execute(
+            with self._immediate() as db:
+                done = db.execute(
                     "SELECT 1 FROM schema_migrations WHERE version = ?", (m.version,)
                 ).fetchone()
                 if done is None:  # another process may have just applied it
                     for sql in m.statements:
-                        self._db.execute(sql)
-                    self._db.execute(
+                        db.execute(sql)
+                    db.execute(
                         "INSERT INTO schema_migrations VALUES (?, ?, ?)",
                         (m.version, m.name, time.time()),
                     )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
         return known
+
+    @contextmanager
+    def _immediate(self) -> Iterator[sqlite3.Connection]:
+        """One writing transaction, ``BEGIN IMMEDIATE`` … ``COMMIT``, rolled back on any
+        error (the caller holds the lock)."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self._db
+            self._db.execute("COMMIT")
+        except BaseException:
+            self._rollback()
+            raise
 
     def _rollback(self) -> None:
         # SQLite may have rolled back already (SQLITE_FULL on COMMIT does): a second
@@ -120,38 +128,22 @@ class SQLiteStore(SQLStore):
     def set_api_key_hashes(self, hashes: Iterable[str]) -> None:
         now = time.time()
         keep = sorted(set(hashes))
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                self._db.execute(
-                    f"DELETE FROM api_keys WHERE hash NOT IN ({_qs(len(keep))})", tuple(keep)
-                )
-                self._db.executemany(
-                    "INSERT OR IGNORE INTO api_keys (hash, created_at) VALUES (?, ?)",
-                    [(h, now) for h in keep],
-                )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
+        with self._lock, self._immediate() as db:
+            db.execute(f"DELETE FROM api_keys WHERE hash NOT IN ({_qs(len(keep))})", tuple(keep))
+            db.executemany(
+                "INSERT OR IGNORE INTO api_keys (hash, created_at) VALUES (?, ?)",
+                [(h, now) for h in keep],
+            )
 
     # ------------------------------------------------------------- shapes
     def put_shape(self, row: ShapeRow, owner: str) -> None:
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                self._db.execute(
-                    "INSERT OR IGNORE INTO shapes (id, request, record, created_at) "
-                    "VALUES (?, ?, ?, ?)",
-                    (row.id, dumps(row.request), dumps(row.record), row.created_at),
-                )
-                self._db.execute(
-                    "INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (row.id, owner)
-                )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
+        with self._lock, self._immediate() as db:
+            db.execute(
+                "INSERT OR IGNORE INTO shapes (id, request, record, created_at) "
+                "VALUES (?, ?, ?, ?)",
+                (row.id, dumps(row.request), dumps(row.record), row.created_at),
+            )
+            db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (row.id, owner))
 
     def add_shape_owner(self, shape_id: str, owner: str) -> bool:
         with self._lock:
@@ -180,40 +172,31 @@ class SQLiteStore(SQLStore):
         if lease_ttl_s is not None:
             row.lease_expires, row.lease_epoch = time.time() + lease_ttl_s, 1
         values = tuple(encode(c, getattr(row, c)) for c in JOB_COLUMNS)
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                if idempotency is not None:
-                    existing = self._idempotent(self._db, row.owner, *idempotency)
-                    if existing is not None:
-                        self._db.execute("COMMIT")
-                        return existing
-                if max_active is not None:
-                    active = self._db.execute(
-                        f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {ACTIVE_SQL}", (row.owner,)
-                    ).fetchone()[0]
-                    if active >= max_active:
-                        raise ActiveJobLimit(active, max_active)
-                if max_total is not None:  # BEGIN IMMEDIATE: no other writer until COMMIT
-                    total = self._db.execute(
-                        f"SELECT COUNT(*) FROM jobs WHERE {ACTIVE_SQL}"
-                    ).fetchone()[0]
-                    if total >= max_total:
-                        raise ClusterJobLimit(total, max_total)
-                cur = self._db.execute(
-                    f"INSERT INTO jobs ({', '.join(JOB_COLUMNS)}) VALUES ({_qs(len(JOB_COLUMNS))})",
-                    values,
+        with self._lock, self._immediate() as db:
+            if idempotency is not None:
+                existing = self._idempotent(db, row.owner, *idempotency)
+                if existing is not None:
+                    return existing
+            if max_active is not None:
+                active = db.execute(
+                    f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {ACTIVE_SQL}", (row.owner,)
+                ).fetchone()[0]
+                if active >= max_active:
+                    raise ActiveJobLimit(active, max_active)
+            if max_total is not None:  # BEGIN IMMEDIATE: no other writer until COMMIT
+                total = db.execute(f"SELECT COUNT(*) FROM jobs WHERE {ACTIVE_SQL}").fetchone()[0]
+                if total >= max_total:
+                    raise ClusterJobLimit(total, max_total)
+            cur = db.execute(
+                f"INSERT INTO jobs ({', '.join(JOB_COLUMNS)}) VALUES ({_qs(len(JOB_COLUMNS))})",
+                values,
+            )
+            row.seq = cur.lastrowid
+            if idempotency is not None:
+                db.execute(
+                    "INSERT INTO idempotency VALUES (?, ?, ?, ?, ?)",
+                    (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
                 )
-                row.seq = cur.lastrowid
-                if idempotency is not None:
-                    self._db.execute(
-                        "INSERT INTO idempotency VALUES (?, ?, ?, ?, ?)",
-                        (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
-                    )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
         return row
 
     # ------------------------------------------------------------- leases
@@ -239,34 +222,24 @@ class SQLiteStore(SQLStore):
             )
         )
         args: tuple[Any, ...] = () if steal else (now, owner) if include_own else (now,)
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                ids = [
-                    r[0]
-                    for r in self._db.execute(
-                        f"SELECT id FROM jobs WHERE {ACTIVE_SQL} AND {free} ORDER BY seq LIMIT ?",
-                        (*args, limit),
-                    )
-                ]
-                rows = []
-                for job_id in ids:
-                    self._db.execute(
-                        "UPDATE jobs SET lease_owner = ?, lease_expires = ?, "
-                        "lease_epoch = lease_epoch + 1 WHERE id = ?",
-                        (owner, now + ttl_s, job_id),
-                    )
-                    rows.append(
-                        self._job(
-                            self._db.execute(
-                                "SELECT * FROM jobs WHERE id = ?", (job_id,)
-                            ).fetchone()
-                        )
-                    )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
+        rows = []
+        with self._lock, self._immediate() as db:
+            ids = [
+                r[0]
+                for r in db.execute(
+                    f"SELECT id FROM jobs WHERE {ACTIVE_SQL} AND {free} ORDER BY seq LIMIT ?",
+                    (*args, limit),
+                )
+            ]
+            for job_id in ids:
+                db.execute(
+                    "UPDATE jobs SET lease_owner = ?, lease_expires = ?, "
+                    "lease_epoch = lease_epoch + 1 WHERE id = ?",
+                    (owner, now + ttl_s, job_id),
+                )
+                rows.append(
+                    self._job(db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
+                )
         return rows
 
     def close(self) -> None:
