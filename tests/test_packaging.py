@@ -53,3 +53,10 @@ def test_the_wheel_ships_the_api_package(tmp_path: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     for module in ("__init__", "models", "grasps"):
         assert f"graspbandit/api/{module}.py" in names
+    # The operator pages are put together from templates at run time: they, the styles and
+    # the scripts must ship too.
+    ui = ROOT / "service" / "ui"
+    shipped = [*ui.glob("templates/*.html"), *ui.glob("static/*.js"), *ui.glob("static/*.css")]
+    assert len(shipped) >= 4 + 6 + 1
+    for path in shipped:
+        assert f"graspbandit/service/ui/{path.relative_to(ui).as_posix()}" in names

@@ -5,12 +5,17 @@ The pages are static HTML with small JavaScript that reads the JSON API
 kept in the browser's ``sessionStorage``. The server never sees a key on a page
 request, so a page cannot know whose job it shows: a job or shape the key may
 not see is reported as not found by the page, from the API's own 404.
+
+Each page is ``templates/layout.html`` (head, header, the key form, the error line, the
+shared script) around the page's own ``templates/<page>.html`` (its ``#content``), put
+together once per process; :data:`PAGES` gives each page's title and its own scripts.
 """
 
 from __future__ import annotations
 
 from functools import cache
 from importlib import resources
+from string import Template
 from typing import Annotated
 
 from fastapi import APIRouter, FastAPI, Path
@@ -18,7 +23,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.types import Receive, Scope, Send
 
-__all__ = ["PAGE_HEADERS", "STATIC_URL", "install_pages", "router"]
+__all__ = ["PAGES", "PAGE_HEADERS", "STATIC_URL", "install_pages", "router"]
 
 STATIC_URL = "/ui/static"
 router = APIRouter(include_in_schema=False)
@@ -35,10 +40,27 @@ PAGE_HEADERS = {
 
 PageId = Annotated[str, Path(min_length=1, max_length=128)]
 
+PAGES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "index": ("Jobs", ("index.js",)),
+    "job": ("Job", ("gpis.js", "plots.js", "job.js")),
+    "shape": ("Shape", ("gpis.js", "shape.js")),
+}
+"""Each page's title and the scripts it loads after ``common.js`` (from :data:`STATIC_URL`)."""
+
+
+def _template(name: str) -> str:
+    return (resources.files("graspbandit.service.ui") / "templates" / name).read_text("utf-8")
+
 
 @cache
 def _page(name: str) -> str:
-    return (resources.files("graspbandit.service.ui") / "static" / name).read_text("utf-8")
+    """The page ``name`` (a key of :data:`PAGES`) as served: the layout around its content."""
+    title, scripts = PAGES[name]
+    return Template(_template("layout.html")).substitute(
+        title=title,
+        content=_template(f"{name}.html").rstrip("\n"),
+        scripts="\n".join(f'<script src="{STATIC_URL}/{js}"></script>' for js in scripts),
+    )
 
 
 def _html(name: str) -> HTMLResponse:
@@ -57,17 +79,17 @@ async def ui_bare() -> RedirectResponse:
 
 @router.get("/ui/")
 async def ui_index() -> HTMLResponse:
-    return _html("index.html")
+    return _html("index")
 
 
 @router.get("/ui/jobs/{job_id}")
 async def ui_job(job_id: PageId) -> HTMLResponse:
-    return _html("job.html")
+    return _html("job")
 
 
 @router.get("/ui/shapes/{shape_id}")
 async def ui_shape(shape_id: PageId) -> HTMLResponse:
-    return _html("shape.html")
+    return _html("shape")
 
 
 class _Static(StaticFiles):
