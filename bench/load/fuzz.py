@@ -33,17 +33,23 @@ def cases(shape_id: str, key: str, max_body_bytes: int = 8 * 2**20) -> list[Case
     def plan(**over: Any) -> bytes:
         return _j({**ok, **over})
 
+    def grid_shape(sdf: list[list[float]], observed: list[list[bool]], res: float = 0.1) -> bytes:
+        """A ``/v1/shapes`` body: one grid observation at the origin."""
+        return _j(
+            {
+                "observations": {
+                    "kind": "grid",
+                    "origin": [0, 0],
+                    "resolution": res,
+                    "noise": 1e-6,
+                    "sdf": sdf,
+                    "observed": observed,
+                }
+            }
+        )
+
     grid = 129
-    big_grid = {
-        "observations": {
-            "kind": "grid",
-            "origin": [0, 0],
-            "resolution": 0.01,
-            "noise": 1e-6,
-            "sdf": [[0.1] * grid] * grid,
-            "observed": [[True] * grid] * grid,
-        }
-    }
+    big_grid = grid_shape([[0.1] * grid] * grid, [[True] * grid] * grid, res=0.01)
     oversize = b'{"shape": {"id": "' + b"x" * (max_body_bytes + 1024) + b'"}}'
     two_lines = [[[0.0, 0.15], [0.15, 0.15]], [[0.3, 0.15], [0.15, 0.15]]]
     out: list[Case] = [
@@ -89,7 +95,7 @@ def cases(shape_id: str, key: str, max_body_bytes: int = 8 * 2**20) -> list[Case
             "grasp_one_line",
             "POST",
             "/v1/plan",
-            _j({**ok, "generate": None, "grasps": [{"lines": two_lines[:1]}]}),
+            plan(generate=None, grasps=[{"lines": two_lines[:1]}]),
             h,
             (422,),
         ),
@@ -97,7 +103,7 @@ def cases(shape_id: str, key: str, max_body_bytes: int = 8 * 2**20) -> list[Case
             "grasp_bad_depth",
             "POST",
             "/v1/plan",
-            _j({**ok, "generate": None, "grasps": [{"lines": [[1, 2], [3, 4]]}]}),
+            plan(generate=None, grasps=[{"lines": [[1, 2], [3, 4]]}]),
             h,
             (422,),
         ),
@@ -105,13 +111,7 @@ def cases(shape_id: str, key: str, max_body_bytes: int = 8 * 2**20) -> list[Case
             "grasp_nan_point",
             "POST",
             "/v1/plan",
-            _j(
-                {
-                    **ok,
-                    "generate": None,
-                    "grasps": [{"lines": [[[math.nan, 0], [1, 1]], [[0, 0], [1, 1]]]}],
-                }
-            ),
+            plan(generate=None, grasps=[{"lines": [[[math.nan, 0], [1, 1]], [[0, 0], [1, 1]]]}]),
             h,
             (422,),
         ),
@@ -127,23 +127,12 @@ def cases(shape_id: str, key: str, max_body_bytes: int = 8 * 2**20) -> list[Case
         ),
         ("shape_id_empty", "POST", "/v1/plan", plan(shape={"id": ""}), h, (422,)),
         ("oversized_body", "POST", "/v1/plan", oversize, h, (413,)),
-        ("grid_over_max_cells", "POST", "/v1/shapes", _j(big_grid), h, (413,)),
+        ("grid_over_max_cells", "POST", "/v1/shapes", big_grid, h, (413,)),
         (
             "shape_sdf_nan",
             "POST",
             "/v1/shapes",
-            _j(
-                {
-                    "observations": {
-                        "kind": "grid",
-                        "origin": [0, 0],
-                        "resolution": 0.1,
-                        "noise": 1e-6,
-                        "sdf": [[math.nan, 0.1], [0.1, 0.1]],
-                        "observed": [[True, True], [True, True]],
-                    }
-                }
-            ),
+            grid_shape([[math.nan, 0.1], [0.1, 0.1]], [[True, True], [True, True]]),
             h,
             (422,),
         ),
@@ -151,18 +140,7 @@ def cases(shape_id: str, key: str, max_body_bytes: int = 8 * 2**20) -> list[Case
             "shape_nothing_observed",
             "POST",
             "/v1/shapes",
-            _j(
-                {
-                    "observations": {
-                        "kind": "grid",
-                        "origin": [0, 0],
-                        "resolution": 0.1,
-                        "noise": 1e-6,
-                        "sdf": [[0.1, 0.1], [0.1, 0.1]],
-                        "observed": [[False, False], [False, False]],
-                    }
-                }
-            ),
+            grid_shape([[0.1, 0.1], [0.1, 0.1]], [[False, False], [False, False]]),
             h,
             (422,),
         ),
@@ -170,18 +148,7 @@ def cases(shape_id: str, key: str, max_body_bytes: int = 8 * 2**20) -> list[Case
             "shape_ragged",
             "POST",
             "/v1/shapes",
-            _j(
-                {
-                    "observations": {
-                        "kind": "grid",
-                        "origin": [0, 0],
-                        "resolution": 0.1,
-                        "noise": 1e-6,
-                        "sdf": [[0.1, 0.1], [0.1]],
-                        "observed": [[True, True], [True]],
-                    }
-                }
-            ),
+            grid_shape([[0.1, 0.1], [0.1]], [[True, True], [True]]),
             h,
             (422,),
         ),
