@@ -11,7 +11,8 @@ Fitting runs in a worker thread (bounded by ``max_concurrent_fits``) so the
 event loop keeps serving; two requests for the same new shape share one fit.
 
 A job with a deadline fits its inline shape within a time budget
-(:meth:`ShapeService.for_job`, ``FIT_DEADLINE_SHARE`` of the deadline). A fit
+(:meth:`ShapeService.for_job`, ``FIT_DEADLINE_SHARE`` of the deadline left when
+the fit starts, the conditioning and centre of mass included). A fit
 the budget cut short serves that job but is never stored or cached as the
 shape's fit; it is kept in memory as *provisional*. A second call with the same
 observations uses it too and starts the full fit in the background, which is
