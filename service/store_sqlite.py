@@ -9,45 +9,33 @@ atomic step, also between processes that open the same file.
 
 from __future__ import annotations
 
-import json
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from graspbandit.service.migrations import SchemaTooNew
 from graspbandit.service.migrations.sqlite import MIGRATIONS
 from graspbandit.service.store import (
-    ACTIVE_STATUSES,
     JOB_COLUMNS,
-    JSON_COLUMNS,
-    LIGHT_COLUMNS,
-    UPDATABLE_COLUMNS,
     ActiveJobLimit,
     ClusterJobLimit,
-    Fence,
-    IdempotencyConflict,
     JobRow,
     ShapeRow,
-    Store,
 )
+from graspbandit.service.store_sql import ACTIVE_SQL, SQLStore, dumps, encode
 
 __all__ = ["SQLiteStore"]
-
-_ACTIVE = f"status IN ({', '.join(repr(s) for s in ACTIVE_STATUSES)})"
-
-
-def _dumps(value: Any) -> str | None:
-    return None if value is None else json.dumps(value, separators=(",", ":"))
 
 
 def _qs(n: int) -> str:
     return ", ".join("?" * n)
 
 
-class SQLiteStore(Store):
+class SQLiteStore(SQLStore):
     """:class:`Store` on one SQLite file (WAL, ``synchronous=NORMAL``).
 
     Parameters
@@ -56,6 +44,8 @@ class SQLiteStore(Store):
         Database file; None (or ``":memory:"``) for a private in-memory store.
         A file written by an older release is migrated in place at open.
     """
+
+    MARK = "?"
 
     def __init__(self, path: str | Path | None) -> None:
         target = ":memory:" if path in (None, ":memory:") else str(path)
@@ -88,23 +78,30 @@ class SQLiteStore(Store):
         for m in MIGRATIONS:
             if m.version <= found:
                 continue
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                done = self._db.execute(
+            with self._immediate() as db:
+                done = db.execute(
                     "SELECT 1 FROM schema_migrations WHERE version = ?", (m.version,)
                 ).fetchone()
                 if done is None:  # another process may have just applied it
                     for sql in m.statements:
-                        self._db.execute(sql)
-                    self._db.execute(
+                        db.execute(sql)
+                    db.execute(
                         "INSERT INTO schema_migrations VALUES (?, ?, ?)",
                         (m.version, m.name, time.time()),
                     )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
         return known
+
+    @contextmanager
+    def _immediate(self) -> Iterator[sqlite3.Connection]:
+        """One writing transaction, ``BEGIN IMMEDIATE`` … ``COMMIT``, rolled back on any
+        error (the caller holds the lock)."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self._db
+            self._db.execute("COMMIT")
+        except BaseException:
+            self._rollback()
+            raise
 
     def _rollback(self) -> None:
         # SQLite may have rolled back already (SQLITE_FULL on COMMIT does): a second
@@ -112,58 +109,41 @@ class SQLiteStore(Store):
         if self._db.in_transaction:
             self._db.execute("ROLLBACK")
 
-    def _tx(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
+    def _rows(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
         with self._lock:
             return self._db.execute(sql, args).fetchall()
 
-    @staticmethod
-    def _job(row: sqlite3.Row) -> JobRow:
-        d = dict(row)
-        for col in JSON_COLUMNS:
-            if d.get(col) is not None:
-                d[col] = json.loads(d[col])
-        d.setdefault("request", {})
-        return JobRow(**d)
+    def _rowcount(self, sql: str, args: tuple[Any, ...] = ()) -> int:
+        with self._lock:
+            return self._db.execute(sql, args).rowcount
+
+    def _any(self, column: str, values: Iterable[Any]) -> tuple[str, tuple[Any, ...]]:
+        vals = tuple(values)
+        return f"{column} IN ({_qs(len(vals))})", vals
+
+    def _expiry(self, ttl_s: float) -> tuple[str, Any]:
+        return "?", time.time() + ttl_s
 
     # --------------------------------------------------------------- keys
     def set_api_key_hashes(self, hashes: Iterable[str]) -> None:
         now = time.time()
         keep = sorted(set(hashes))
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                self._db.execute(
-                    f"DELETE FROM api_keys WHERE hash NOT IN ({_qs(len(keep))})", tuple(keep)
-                )
-                self._db.executemany(
-                    "INSERT OR IGNORE INTO api_keys (hash, created_at) VALUES (?, ?)",
-                    [(h, now) for h in keep],
-                )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
-
-    def api_key_hashes(self) -> set[str]:
-        return {r["hash"] for r in self._tx("SELECT hash FROM api_keys")}
+        with self._lock, self._immediate() as db:
+            db.execute(f"DELETE FROM api_keys WHERE hash NOT IN ({_qs(len(keep))})", tuple(keep))
+            db.executemany(
+                "INSERT OR IGNORE INTO api_keys (hash, created_at) VALUES (?, ?)",
+                [(h, now) for h in keep],
+            )
 
     # ------------------------------------------------------------- shapes
     def put_shape(self, row: ShapeRow, owner: str) -> None:
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                self._db.execute(
-                    "INSERT OR IGNORE INTO shapes (id, request, record, created_at) "
-                    "VALUES (?, ?, ?, ?)",
-                    (row.id, _dumps(row.request), _dumps(row.record), row.created_at),
-                )
-                self._db.execute(
-                    "INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (row.id, owner)
-                )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
+        with self._lock, self._immediate() as db:
+            db.execute(
+                "INSERT OR IGNORE INTO shapes (id, request, record, created_at) "
+                "VALUES (?, ?, ?, ?)",
+                (row.id, dumps(row.request), dumps(row.record), row.created_at),
+            )
+            db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (row.id, owner))
 
     def add_shape_owner(self, shape_id: str, owner: str) -> bool:
         with self._lock:
@@ -175,48 +155,10 @@ class SQLiteStore(Store):
             self._db.execute("INSERT OR IGNORE INTO shape_owners VALUES (?, ?)", (shape_id, owner))
             return True
 
-    def list_shape_ids(self, owner: str, limit: int = 100) -> list[str]:
-        rows = self._tx(
-            "SELECT s.id FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
-            "WHERE o.owner = ? ORDER BY s.created_at DESC, s.id LIMIT ?",
-            (owner, limit),
-        )
-        return [r["id"] for r in rows]
-
-    def get_shape(self, shape_id: str, owner: str | None = None) -> ShapeRow | None:
-        if owner is None:
-            rows = self._tx("SELECT * FROM shapes WHERE id = ?", (shape_id,))
-        else:
-            rows = self._tx(
-                "SELECT s.* FROM shapes s JOIN shape_owners o ON o.shape_id = s.id "
-                "WHERE s.id = ? AND o.owner = ?",
-                (shape_id, owner),
-            )
-        if not rows:
-            return None
-        r = rows[0]
-        return ShapeRow(
-            id=r["id"],
-            request=json.loads(r["request"]),
-            record=json.loads(r["record"]),
-            created_at=r["created_at"],
-        )
-
     # --------------------------------------------------------------- jobs
-    def _idempotent_locked(self, owner: str, key: str, request_hash: str) -> JobRow | None:
-        hit = self._db.execute(
-            "SELECT request_hash, job_id FROM idempotency WHERE owner = ? AND key = ?", (owner, key)
-        ).fetchone()
-        if hit is None:
-            return None
-        if hit["request_hash"] != request_hash:
-            raise IdempotencyConflict(hit["job_id"])
-        row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (hit["job_id"],)).fetchone()
-        return None if row is None else self._job(row)
-
     def find_idempotent(self, owner: str, key: str, request_hash: str) -> JobRow | None:
         with self._lock:
-            return self._idempotent_locked(owner, key, request_hash)
+            return self._idempotent(self._db, owner, key, request_hash)
 
     def create_job(
         self,
@@ -229,96 +171,33 @@ class SQLiteStore(Store):
     ) -> JobRow:
         if lease_ttl_s is not None:
             row.lease_expires, row.lease_epoch = time.time() + lease_ttl_s, 1
-        values = tuple(
-            _dumps(getattr(row, c)) if c in JSON_COLUMNS else getattr(row, c) for c in JOB_COLUMNS
-        )
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                if idempotency is not None:
-                    existing = self._idempotent_locked(row.owner, *idempotency)
-                    if existing is not None:
-                        self._db.execute("COMMIT")
-                        return existing
-                if max_active is not None:
-                    active = self._db.execute(
-                        f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {_ACTIVE}", (row.owner,)
-                    ).fetchone()[0]
-                    if active >= max_active:
-                        raise ActiveJobLimit(active, max_active)
-                if max_total is not None:  # BEGIN IMMEDIATE: no other writer until COMMIT
-                    total = self._db.execute(
-                        f"SELECT COUNT(*) FROM jobs WHERE {_ACTIVE}"
-                    ).fetchone()[0]
-                    if total >= max_total:
-                        raise ClusterJobLimit(total, max_total)
-                cur = self._db.execute(
-                    f"INSERT INTO jobs ({', '.join(JOB_COLUMNS)}) VALUES ({_qs(len(JOB_COLUMNS))})",
-                    values,
+        values = tuple(encode(c, getattr(row, c)) for c in JOB_COLUMNS)
+        with self._lock, self._immediate() as db:
+            if idempotency is not None:
+                existing = self._idempotent(db, row.owner, *idempotency)
+                if existing is not None:
+                    return existing
+            if max_active is not None:
+                active = db.execute(
+                    f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {ACTIVE_SQL}", (row.owner,)
+                ).fetchone()[0]
+                if active >= max_active:
+                    raise ActiveJobLimit(active, max_active)
+            if max_total is not None:  # BEGIN IMMEDIATE: no other writer until COMMIT
+                total = db.execute(f"SELECT COUNT(*) FROM jobs WHERE {ACTIVE_SQL}").fetchone()[0]
+                if total >= max_total:
+                    raise ClusterJobLimit(total, max_total)
+            cur = db.execute(
+                f"INSERT INTO jobs ({', '.join(JOB_COLUMNS)}) VALUES ({_qs(len(JOB_COLUMNS))})",
+                values,
+            )
+            row.seq = cur.lastrowid
+            if idempotency is not None:
+                db.execute(
+                    "INSERT INTO idempotency VALUES (?, ?, ?, ?, ?)",
+                    (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
                 )
-                row.seq = cur.lastrowid
-                if idempotency is not None:
-                    self._db.execute(
-                        "INSERT INTO idempotency VALUES (?, ?, ?, ?, ?)",
-                        (row.owner, idempotency[0], idempotency[1], row.id, time.time()),
-                    )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
         return row
-
-    def get_job(self, job_id: str, *, light: bool = False) -> JobRow | None:
-        cols = ", ".join(LIGHT_COLUMNS) if light else "*"
-        rows = self._tx(f"SELECT {cols} FROM jobs WHERE id = ?", (job_id,))
-        return self._job(rows[0]) if rows else None
-
-    def update_job(self, job_id: str, *, fence: Fence | None = None, **fields: Any) -> bool:
-        unknown = set(fields) - set(UPDATABLE_COLUMNS)
-        if unknown:
-            raise KeyError(f"unknown job columns {sorted(unknown)}")
-        fields.setdefault("updated_at", time.time())
-        cols = list(fields)
-        args = tuple(_dumps(fields[c]) if c in JSON_COLUMNS else fields[c] for c in cols)
-        sql = f"UPDATE jobs SET {', '.join(f'{c} = ?' for c in cols)} WHERE id = ?"
-        if fence is not None:
-            sql += " AND lease_owner = ? AND lease_epoch = ?"
-            args += (job_id, *fence)
-        else:
-            args += (job_id,)
-        with self._lock:
-            return self._db.execute(sql, args).rowcount == 1
-
-    def list_jobs(
-        self, owner: str, *, limit: int, before: int | None = None, status: str | None = None
-    ) -> list[JobRow]:
-        sql = f"SELECT {', '.join(LIGHT_COLUMNS)} FROM jobs WHERE owner = ?"
-        args: list[Any] = [owner]
-        if before is not None:
-            sql += " AND seq < ?"
-            args.append(before)
-        if status is not None:
-            sql += " AND status = ?"
-            args.append(status)
-        sql += " ORDER BY seq DESC LIMIT ?"
-        args.append(limit)
-        return [self._job(r) for r in self._tx(sql, tuple(args))]
-
-    def jobs_with_status(self, statuses: Iterable[str]) -> list[JobRow]:
-        st = list(statuses)
-        rows = self._tx(
-            f"SELECT * FROM jobs WHERE status IN ({_qs(len(st))}) ORDER BY seq", tuple(st)
-        )
-        return [self._job(r) for r in rows]
-
-    def count_jobs_by_status(self) -> dict[str, int]:
-        return {
-            r["status"]: r["n"]
-            for r in self._tx("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
-        }
-
-    def count_active_jobs(self, owner: str) -> int:
-        return self._tx(f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {_ACTIVE}", (owner,))[0][0]
 
     # ------------------------------------------------------------- leases
     def now(self) -> float:
@@ -343,54 +222,25 @@ class SQLiteStore(Store):
             )
         )
         args: tuple[Any, ...] = () if steal else (now, owner) if include_own else (now,)
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                ids = [
-                    r[0]
-                    for r in self._db.execute(
-                        f"SELECT id FROM jobs WHERE {_ACTIVE} AND {free} ORDER BY seq LIMIT ?",
-                        (*args, limit),
-                    )
-                ]
-                rows = []
-                for job_id in ids:
-                    self._db.execute(
-                        "UPDATE jobs SET lease_owner = ?, lease_expires = ?, "
-                        "lease_epoch = lease_epoch + 1 WHERE id = ?",
-                        (owner, now + ttl_s, job_id),
-                    )
-                    rows.append(
-                        self._job(
-                            self._db.execute(
-                                "SELECT * FROM jobs WHERE id = ?", (job_id,)
-                            ).fetchone()
-                        )
-                    )
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._rollback()
-                raise
+        rows = []
+        with self._lock, self._immediate() as db:
+            ids = [
+                r[0]
+                for r in db.execute(
+                    f"SELECT id FROM jobs WHERE {ACTIVE_SQL} AND {free} ORDER BY seq LIMIT ?",
+                    (*args, limit),
+                )
+            ]
+            for job_id in ids:
+                db.execute(
+                    "UPDATE jobs SET lease_owner = ?, lease_expires = ?, "
+                    "lease_epoch = lease_epoch + 1 WHERE id = ?",
+                    (owner, now + ttl_s, job_id),
+                )
+                rows.append(
+                    self._job(db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
+                )
         return rows
-
-    def renew_leases(self, owner: str, ttl_s: float) -> set[str]:
-        with self._lock:
-            rows = self._db.execute(
-                f"UPDATE jobs SET lease_expires = ? WHERE lease_owner = ? AND {_ACTIVE} "
-                "RETURNING id",
-                (time.time() + ttl_s, owner),
-            ).fetchall()
-        return {r[0] for r in rows}
-
-    def release_leases(self, owner: str, job_ids: Iterable[str] | None = None) -> int:
-        sql = "UPDATE jobs SET lease_owner = NULL, lease_expires = NULL WHERE lease_owner = ?"
-        args: tuple[Any, ...] = (owner,)
-        if job_ids is not None:
-            ids = list(job_ids)
-            sql += f" AND id IN ({_qs(len(ids))})"
-            args += tuple(ids)
-        with self._lock:
-            return self._db.execute(sql, args).rowcount
 
     def close(self) -> None:
         with self._lock:
