@@ -35,7 +35,10 @@ neglected part of ``K`` has norm at most ``N ε``. Compared with the
 measurement noise ``D`` this is a relative perturbation of ``N ε / min(D)``
 (:attr:`LowRankBasis.relative_perturbation`); :func:`lowrank_basis` refuses
 (returns ``None``) when it exceeds ``max_perturbation`` so the caller uses
-the exact route.
+the exact route. The grid's tolerance holds on the grid; where the training
+points between its nodes keep more and the tightest basis would be refused,
+its pivoted Cholesky continues on the training points themselves
+(:func:`_refine_on_training`).
 
 The line basis also drops, from ``W``, the directions the data barely inform:
 in the whitened weights ``w = L_B⁻¹ f(B)`` (prior ``N(0, I)``) the posterior
