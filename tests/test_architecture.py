@@ -94,3 +94,19 @@ def test_the_checker_sees_a_forbidden_import(tmp_path: Path) -> None:
     rel = tmp_path / "r.py"
     rel.write_text("from ...service import jobs\n")
     assert _room(_imports(rel, "graspbandit.workers.pool")[0][1]) == "graspbandit.service"
+
+
+MAX_MODULE_LINES = 700
+
+
+def test_no_module_is_a_grab_bag() -> None:
+    """Modules stay small and named for what they hold (docs/architecture.md): none of
+    the package's modules, benchmarks included, is over MAX_MODULE_LINES lines."""
+    folders = [*ROOMS, "bench"]
+    long = {
+        str(p.relative_to(ROOT)): n
+        for folder in folders
+        for p in (ROOT / folder).rglob("*.py")
+        if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
+    }
+    assert not long, f"over {MAX_MODULE_LINES} lines: {long}"
