@@ -224,7 +224,11 @@ def test_betting_cs_covers_every_arm_at_every_time(log_inv_alpha: float) -> None
 
 
 def _certificate_miss_rate(
-    union: str, scale_lo: float = 1.0, scale_hi: float = 1.0, lo_union: bool = True
+    union: str,
+    scale_lo: float = 1.0,
+    scale_hi: float = 1.0,
+    lo_union: bool = True,
+    runs: int = 60,
 ) -> float:
     """Fraction of runs in which the certificate's event fails, through :class:`BettingCS`.
 
@@ -234,7 +238,7 @@ def _certificate_miss_rate(
     arm (``"both"``). ``scale_*`` multiply the thresholds (a quarter halves the
     width); ``lo_union=False`` drops the union over arms from the lower bounds.
     """
-    runs, K, T, step = 60, K_ARMS, 300, 5
+    K, T, step = K_ARMS, 300, 5
     rng = np.random.default_rng(12)
     arms = ZeroInflatedArms(rng.uniform(0.15, 0.45, K), rng.uniform(0.2, 0.8, K), B, 6.0)
     mu = np.tile(arms.means, runs)
@@ -262,8 +266,10 @@ _WEAK = pytest.mark.xfail(strict=True, reason="weakened bound must miss")
     ("union", "kwargs"),
     [
         pytest.param("lower", {}, id="certificate"),  # ("both" is checked per bound above)
-        pytest.param("lower", {"lo_union": False}, id="no-union-on-lower", marks=_WEAK),
-        pytest.param("lower", {"scale_lo": 0.25}, id="lower-halved", marks=_WEAK),
+        # These two miss in 97 % and 100 % of 60 runs: 12 runs show it at a fifth of the
+        # time. The upper bound's halving misses in 22 %, so it keeps all 60.
+        pytest.param("lower", {"lo_union": False, "runs": 12}, id="no-union-on-lower", marks=_WEAK),
+        pytest.param("lower", {"scale_lo": 0.25, "runs": 12}, id="lower-halved", marks=_WEAK),
         pytest.param("lower", {"scale_hi": 0.25}, id="upper-halved", marks=_WEAK),
     ],
 )
