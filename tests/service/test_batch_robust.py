@@ -79,11 +79,18 @@ def test_a_batch_does_not_pile_onto_the_leader() -> None:
     first = p.actions(1024)
     second = p.actions(1024)  # a second batch in flight, nothing back yet
     assert int(first[:, 1].sum()) == 1024 and int(second[:, 1].sum()) == 1024
-    # Past its cap (in flight <= max(1, completed pulls)) an arm only gets the even
-    # water-filled remainder, so no arm takes more than a few pulls of the 2,048, not ~half.
-    over = p.in_flight_ - np.maximum(1, p.pulls_)
+    # Past its cap (in flight <= max(1, batch_share · completed pulls), batch_share = 16)
+    # an arm only gets the even water-filled remainder, so no arm takes more than a few
+    # dozen pulls of the 2,048, not ~half.
+    over = p.in_flight_ - _cap(p)
     assert int(over.max()) <= 2048 // K + 1
-    assert int(p.in_flight_.max()) <= 16
+    assert int(p.in_flight_.max()) <= 16 + 2048 // K + 1
+
+
+def _cap(p: Policy) -> np.ndarray:
+    """Each arm's in-flight cap: max(1, share · completed pulls)."""
+    share = getattr(p, "batch_share", None) or p.in_flight_share or 1.0
+    return np.maximum(1, np.floor(share * p.pulls_).astype(np.int64))
 
 
 BATCHES = (256, 1024, 4096, 65536)  # local, Ray plans, and the largest Ray long-job size
@@ -92,8 +99,9 @@ BATCHES = (256, 1024, 4096, 65536)  # local, Ray plans, and the largest Ray long
 @pytest.mark.parametrize("name", policy_names())
 def test_no_policy_piles_a_frozen_batch_onto_one_arm(name: str) -> None:
     """Two 1,024-pull batches out and nothing back: no arm gets more in flight than its cap
-    (max(1, completed pulls)) plus an even share of the active set's top half. Before the
-    generalised cap, eb_tc gave its leader (2 pulls) about 1,000 of them."""
+    (max(1, share · completed pulls): share 1, top_two_thompson's batch_share 16) plus an
+    even share of the active set's top half. Before the generalised cap, eb_tc gave its
+    leader (2 pulls) about 1,000 of them."""
     arms = _instance(0)
     rng = np.random.default_rng(0)
     p = make_policy(name, K, arms.reward_bound, seed=0)
@@ -103,7 +111,7 @@ def test_no_policy_piles_a_frozen_batch_onto_one_arm(name: str) -> None:
     assert int(first[:, 1].sum()) + int(second[:, 1].sum()) == 2048, name
     # Elimination and halving may have shrunk the active set, and halving speculates on its
     # top half: an even share of the top half of the active set is no pile.
-    over = p.in_flight_ - np.maximum(1, p.pulls_)
+    over = p.in_flight_ - _cap(p)
     limit = 2048 // max(1, p.num_active // 2) + 1
     assert int(over.max()) <= limit, (name, int(p.in_flight_.max()))
 
@@ -217,3 +225,50 @@ def test_force_closure_count_is_the_brute_force_count_and_survives_restore() -> 
     assert force_closure(0, 0) == (None, None)
     p, (lo, hi) = force_closure(2, 3)
     assert p == 2 / 3 and lo < p < hi
+
+
+class SendLog(InlineSampler):
+    """Records each batch as it is sent, with the policy's state at that moment."""
+
+    def __init__(self, arms: ZeroInflatedArms) -> None:
+        super().__init__(arms)
+        self.policy: Policy | None = None
+        self.sent: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]] = []
+
+    async def sample(self, arms: np.ndarray, pulls: np.ndarray, seed: int) -> list[np.ndarray]:
+        p = self.policy
+        assert p is not None
+        state = (p.pulls_.copy(), p.means_.copy(), bool(getattr(p, "initialised_", True)))
+        self.sent.append((np.asarray(arms).copy(), np.asarray(pulls).copy(), *state))
+        # Every other batch is slow, so a batch is sent while the one before is still out.
+        await asyncio.sleep(0.02 if len(self.sent) % 2 == 0 else 0.002)
+        return self.arms.pull(arms, pulls, np.random.default_rng(seed))
+
+
+def _logged_job(name: str, batch: int, budget: int, seed: int = 0, **params) -> SendLog:
+    arms = _instance(seed)
+    log = SendLog(arms)
+    cfg = JobConfig(seed=seed, budget=budget, batch_size=batch, max_in_flight=2)
+    log.policy = make_job_policy(name, log, cfg, **params)
+    asyncio.run(run_job(log.policy, log, cfg))
+    return log
+
+
+@pytest.mark.parametrize("share, concentrated", [(1.0, False), (None, True)])
+def test_the_first_informed_batch_follows_the_posterior(share, concentrated) -> None:
+    """The batch sent when the first results are back (the third: two leave blind) is the
+    first that can use them. With the old cap (batch_share = 1: in flight ≤ completed
+    pulls) the second, blind, batch had already used every arm's room, so the third was
+    water-filled evenly and batch 1,024 needed 5.4× batch 1's samples in the Fig. 8 table;
+    the default share lets it follow the posterior."""
+    params = {} if share is None else {"batch_share": share}
+    log = _logged_job("top_two_thompson", 600, 1800, **params)
+    arms, pulls, done, means, _ = log.sent[2]
+    assert int(done.sum()) == 600  # sent on the first batch's results, the second still out
+    top = np.argsort(means)[::-1][:30]  # the arms leading on what came back
+    counts = np.zeros(K, dtype=np.int64)
+    counts[arms] = pulls
+    share_top = counts[top].sum() / counts.sum()
+    # An even batch gives the 10 % leading arms 10 % of it.
+    assert bool(share_top >= 0.25) is concentrated, share_top
+
