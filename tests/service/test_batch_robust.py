@@ -271,4 +271,3 @@ def test_the_first_informed_batch_follows_the_posterior(share, concentrated) -> 
     share_top = counts[top].sum() / counts.sum()
     # An even batch gives the 10 % leading arms 10 % of it.
     assert bool(share_top >= 0.25) is concentrated, share_top
-
