@@ -25,7 +25,7 @@ PRIORS = ("bound", "max_reward")
 _Z = 6.0  # candidate-set margin, in posterior standard deviations
 _DRAW_ROWS = 4096  # posterior draws per round of a capped batch
 _CAP_ROUNDS = 64  # rounds of capped draws before the rest is water-filled
-_FANTASY_ROUNDS = 16  # a batch is drawn in this many parts, each seeing the ones before
+_FANTASY_ROUNDS = 64  # a batch is drawn in this many parts, each seeing the ones before
 
 
 @register
