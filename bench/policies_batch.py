@@ -89,13 +89,13 @@ BATCH_CONFIGS: dict[str, Config] = {
         Config("lucb_betting", "lucb_betting", horizon=40_000),
         Config("eb_tc", "eb_tc", horizon=100_000),
         Config("top_two_thompson", "top_two_thompson", horizon=200_000),
-        # A looser in-flight cap for the default (not run unless named in --policies).
+        # The default's in-flight cap before #15 item 1 (batch_share 1; not run unless named).
         Config(
-            "top_two_thompson_share4", "top_two_thompson", {"batch_share": 4.0}, horizon=200_000
+            "top_two_thompson_share1", "top_two_thompson", {"batch_share": 1.0}, horizon=200_000
         ),
     )
 }
-DEFAULT_LABELS = tuple(lb for lb in BATCH_CONFIGS if not lb.endswith("_share4"))
+DEFAULT_LABELS = tuple(lb for lb in BATCH_CONFIGS if not lb.endswith("_share1"))
 OBJECTS = ("measuring_cup", "water_bottle", "stapler")
 STOP_RULES = ("mean", "shrunk")
 CAP_SHARE = Policy.in_flight_share
