@@ -271,3 +271,21 @@ def test_the_first_informed_batch_follows_the_posterior(share, concentrated) -> 
     share_top = counts[top].sum() / counts.sum()
     # An even batch gives the 10 % leading arms 10 % of it.
     assert bool(share_top >= 0.25) is concentrated, share_top
+
+
+def test_a_batch_drawn_in_parts_spreads_over_more_arms(monkeypatch) -> None:
+    """The first informed batch drawn in 64 parts, each counting the parts before it as
+    virtual pulls, reaches more arms than one draw set from the frozen posterior, which
+    sends an uncertain arm's repeated wins to the same arm (stapler, batch 1,024: 5,120
+    samples to P(1 %-good) ≥ 0.95 against 6,144 with 16 parts and 11,264 before)."""
+    from graspbandit.service.policies import top_two
+
+    default, reached = top_two._FANTASY_ROUNDS, {}
+    for parts in (1, default):
+        monkeypatch.setattr(top_two, "_FANTASY_ROUNDS", parts)
+        total = 0
+        for seed in range(3):
+            pulls = _logged_job("top_two_thompson", 600, 1800, seed=seed).sent[2][1]
+            total += int(np.count_nonzero(pulls))
+        reached[parts] = total
+    assert reached[default] >= 1.1 * reached[1], reached
