@@ -20,8 +20,11 @@ class StagedSampler:
     Records each batch (and whether every arm of it was ready when it was sent) and
     counts the pulls it served per arm, independently of the policy."""
 
-    def __init__(self, inner: LocalSampler, chunk: int, step: float, fail: bool = False):
+    def __init__(
+        self, inner: LocalSampler, chunk: int, step: float, fail: bool = False, pull_s=0.002
+    ):
         self.inner, self.chunk, self.step, self.fail = inner, chunk, step, fail
+        self.pull_s = pull_s  # each batch's time
         self.ready_arms = np.zeros(inner.num_arms, dtype=bool)
         self.served = np.zeros(inner.num_arms, dtype=np.int64)
         self.batches: list[tuple[np.ndarray, bool, bool]] = []  # arms, all ready, set-up done
@@ -46,7 +49,7 @@ class StagedSampler:
     async def sample(self, arms, counts, seed):
         arms = np.asarray(arms)
         self.batches.append((arms.copy(), bool(self.ready_arms[arms].all()), self.setup_done))
-        await asyncio.sleep(0.002)
+        await asyncio.sleep(self.pull_s)
         out = self.inner.pull_now(arms, counts, seed)
         np.add.at(self.served, arms, np.asarray(counts))
         return out
@@ -72,7 +75,9 @@ def job(sampler, policy: str = "top_two_thompson", interface: bool = True, **cfg
     "policy", ["top_two_thompson", "uniform", "lucb", "successive_elimination"]
 )
 async def test_pulls_wait_for_their_arms_and_none_is_lost(arms40, policy, interface) -> None:
-    s = StagedSampler(LocalSampler(arms40), chunk=8, step=0.02)
+    # The budget must outlast the 0.1-s set-up: 63 batches of 0.01 s, 3 in flight, take
+    # 0.2 s at least (with 0.002-s batches a fast host spent it before the set-up ended).
+    s = StagedSampler(LocalSampler(arms40), chunk=8, step=0.02, pull_s=0.01)
     coord = job(s, policy, interface, budget=2000, stop_on_confidence=False)
     final = await coord.run()
     assert final.stop_reason in (StopReason.BUDGET, StopReason.SINGLE_ARM)
