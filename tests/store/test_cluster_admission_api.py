@@ -25,6 +25,7 @@ from graspbandit.service.auth import hash_key
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 CAP = 3
+SLOW_BUDGET = 150_000  # samples: 1-3 s of one local worker on 8 arms
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +99,11 @@ def _cancel_all(servers: tuple[Server, ...], url: str) -> None:
     while _active_in_store(url):
         assert time.monotonic() < end, "jobs still active after their cancel"
         time.sleep(0.2)
+    # The store says cancelled before a replica has let go of the job's running slot,
+    # which its deadline admission counts: wait for both replicas to hold none.
+    while any(_gauge(s, "graspbandit_active_jobs", "replica") for s in servers[:2]):
+        assert time.monotonic() < end, "a replica still holds a cancelled job"
+        time.sleep(0.2)
 
 
 def test_concurrent_submits_to_both_replicas_admit_exactly_the_cap(cluster: tuple) -> None:
@@ -147,9 +153,10 @@ def test_admission_reopens_when_a_job_finishes_on_the_other_replica(cluster: tup
     for server, body in (
         (a, _body(shape_id, 201)),
         (a, _body(shape_id, 202)),
-        # b's job finishes on its deadline: a sample budget could be spent before the
-        # fourth submit below (it was, on a fast CI host).
-        (b, _body(shape_id, 203, deadline_s=4.0)),
+        # b's job finishes on its budget, one large enough to outlast the fourth submit
+        # below by a second or more (3,000 samples were spent before it on a fast CI
+        # host); a deadline would bring b's deadline admission into the test.
+        (b, _body(shape_id, 203, samples=SLOW_BUDGET)),
     ):
         r = httpx.post(f"{server.url}/v1/jobs", json=body, headers=auth(key), timeout=30)
         assert r.status_code == 202, r.text
@@ -163,7 +170,7 @@ def test_admission_reopens_when_a_job_finishes_on_the_other_replica(cluster: tup
             break
         assert time.monotonic() < end, got
         time.sleep(0.2)
-    assert got["stop_reason"] == "deadline" and got["samples"] > 0, got
+    assert got["stop_reason"] == "budget" and got["samples"] == SLOW_BUDGET, got
     r = httpx.post(f"{a.url}/v1/jobs", json=_body(shape_id, 204), headers=auth(key), timeout=30)
     assert r.status_code == 202, r.text  # the place b's job held is a's now
     assert _active_in_store(url) == CAP
