@@ -70,6 +70,7 @@ __all__ = [
     "DEFAULT_GRID",
     "TRUNCATION",
     "UNIONS",
+    "BatchCS",
     "BettingCS",
     "grapa_bets",
     "log_capital",
@@ -152,7 +153,32 @@ def log_capital(
     return np.log1p(lp * d).sum(axis=0), np.log1p(-lm * d).sum(axis=0)
 
 
-class BettingCS:
+class BatchCS:
+    """What every per-arm CS of this package shares: one arm's rewards are a batch of
+    one arm (:meth:`add`), and a batch's arrays are flattened once (:meth:`_batch`).
+    Subclasses implement :meth:`add_many`."""
+
+    def add(self, arm: int, rewards: ArrayLike) -> None:
+        """The rewards (k,) of one arm, in their order (one-arm :meth:`add_many`)."""
+        r = np.asarray(rewards, dtype=np.float64).ravel()
+        self.add_many(np.array([arm], dtype=np.int64), np.array([r.size]), r)
+
+    def add_many(self, arms: ArrayLike, lengths: ArrayLike, flat: ArrayLike) -> None:
+        raise NotImplementedError
+
+    @staticmethod
+    def _batch(
+        arms: ArrayLike, lengths: ArrayLike, flat: ArrayLike
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+        """``(arms, lengths, flat)`` as flat int64 / int64 / float64 arrays."""
+        return (
+            np.asarray(arms, dtype=np.int64).ravel(),
+            np.asarray(lengths, dtype=np.int64).ravel(),
+            np.asarray(flat, dtype=np.float64).ravel(),
+        )
+
+
+class BettingCS(BatchCS):
     """Betting confidence sequences of K arms on a grid of means (module docstring).
 
     Parameters
@@ -205,20 +231,13 @@ class BettingCS:
         self.lower_ = np.zeros(K)
         self.upper_ = np.full(K, self.reward_bound)
 
-    def add(self, arm: int, rewards: ArrayLike) -> None:
-        """Bet on the rewards (k,) of one arm, in their order, and refresh its interval."""
-        r = np.asarray(rewards, dtype=np.float64).ravel()
-        self.add_many(np.array([arm], dtype=np.int64), np.array([r.size]), r)
-
     def add_many(self, arms: ArrayLike, lengths: ArrayLike, flat: ArrayLike) -> None:
         """Bet on a batch: ``flat`` holds ``lengths[i]`` rewards of ``arms[i]`` in turn.
 
         Arms may repeat; each arm's rewards are bet on in the order given.
         Refreshes the intervals of the arms touched.
         """
-        arms = np.asarray(arms, dtype=np.int64).ravel()
-        lengths = np.asarray(lengths, dtype=np.int64).ravel()
-        flat = np.asarray(flat, dtype=np.float64).ravel()
+        arms, lengths, flat = self._batch(arms, lengths, flat)
         if flat.size == 0:
             return
         owner = np.repeat(arms, lengths)

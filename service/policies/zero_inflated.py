@@ -36,14 +36,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from graspbandit.service.policies.betting import DEFAULT_GRID, BettingCS
+from graspbandit.service.policies.betting import DEFAULT_GRID, BatchCS, BettingCS
 
 __all__ = ["ZeroInflatedCS"]
 
 FloatArray = NDArray[np.float64]
 
 
-class ZeroInflatedCS:
+class ZeroInflatedCS(BatchCS):
     """``P(X > 0)`` and ``E[X | X > 0]`` CSs of K arms, combined (module docstring).
 
     Parameters
@@ -82,16 +82,9 @@ class ZeroInflatedCS:
         self.lower_ = np.zeros(K)
         self.upper_ = np.full(K, self.reward_bound)
 
-    def add(self, arm: int, rewards: ArrayLike) -> None:
-        """The rewards (k,) of one arm, in their order."""
-        r = np.asarray(rewards, dtype=np.float64).ravel()
-        self.add_many(np.array([arm], dtype=np.int64), np.array([r.size]), r)
-
     def add_many(self, arms: ArrayLike, lengths: ArrayLike, flat: ArrayLike) -> None:
         """A batch: ``flat`` holds ``lengths[i]`` rewards of ``arms[i]`` in turn."""
-        arms = np.asarray(arms, dtype=np.int64).ravel()
-        lengths = np.asarray(lengths, dtype=np.int64).ravel()
-        flat = np.asarray(flat, dtype=np.float64).ravel()
+        arms, lengths, flat = self._batch(arms, lengths, flat)
         if flat.size == 0:
             return
         owner = np.repeat(arms, lengths)
