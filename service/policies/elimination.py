@@ -20,7 +20,8 @@ __all__ = ["AnytimeElimination", "SuccessiveElimination"]
 class SuccessiveElimination(Policy):
     """The paper's successive elimination, kept faithful on purpose (SPEC §6).
 
-    ``n_init`` pulls per arm, then uniform over the active set; after every
+    ``n_init`` pulls per arm, then uniform over the active set (pulls in flight
+    count; while the last initial pulls are out it asks for nothing more); after every
     update, once every arm has ``n_init`` completed pulls, drop each active arm
     i with ``μ̂_i + C_i < μ̂_b - C_b`` where b is the active arm with the highest
     mean and ``C = z·σ̂/√n`` (σ̂ with ddof = 1). These normal intervals are not
@@ -61,7 +62,14 @@ class SuccessiveElimination(Policy):
         self.initialised_ = False
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
-        return self._spread(self._pullable(), max_pulls)
+        act = self._pullable()
+        if self.initialised_ or not self.available_.all():
+            return self._spread(act, max_pulls)
+        # Before the first elimination only the n_init pulls: one pull at a time the paper
+        # pulls no arm past them until it has eliminated, and pulls sent past them while the
+        # last initial results are in flight go mostly to arms that elimination then drops.
+        # Arms still withheld (set-up not done) keep the workers on the available ones.
+        return self._initial_pulls(act, max_pulls)
 
     def _after_update(self, arms: IntArray) -> None:
         if not self.initialised_:

@@ -24,9 +24,12 @@ class SequentialHalving(Policy):
     ``initial_budget · 2^p``, each restarting from all arms and reusing every
     sample, so it has an answer at any time.
 
-    While a round waits for pulls in flight, further requests go to the
-    current top half (likely survivors, whose samples are reused), so parallel
-    workers never idle; with a fixed budget, never beyond it (results nobody
+    While a round waits for pulls in flight, further requests go to the rounds
+    ahead: by current mean, the top half to the next round's target, the top
+    quarter to the one after, and so on (likely survivors, whose samples are
+    reused; spread evenly before any result is back), so parallel workers
+    never idle and a large batch closes several rounds; with a fixed budget,
+    never beyond it (results nobody
     asked for, e.g. prior data, still count towards it). May return no pulls
     when the budget is spent.
 
@@ -93,21 +96,48 @@ class SequentialHalving(Policy):
             rest = max_pulls - int(counts.sum())
             if rest == 0:
                 return arms, counts
-            more_arms, more = self._speculate(act, rest)
-            merged = np.zeros(self.num_arms, dtype=np.int64)
-            merged[arms] += counts
-            merged[more_arms] += more
-            nz = np.flatnonzero(merged)
-            return nz.astype(np.int64), merged[nz]
-        return self._speculate(act, max_pulls)
+            granted = np.zeros(self.num_arms, dtype=np.int64)
+            granted[arms] += counts
+            more_arms, more = self._speculate(act, rest, granted)
+            granted[more_arms] += more
+            nz = np.flatnonzero(granted)
+            return nz.astype(np.int64), granted[nz]
+        return self._speculate(act, max_pulls, np.zeros(self.num_arms, dtype=np.int64))
 
-    def _speculate(self, act: IntArray, total: int) -> tuple[IntArray, IntArray]:
-        keep = max(1, math.ceil(act.size / 2))
-        if keep < act.size:
-            top = act[np.argpartition(-self.means_[act], keep - 1)[:keep]]
-        else:
-            top = act
-        return self._spread(np.sort(top), total)
+    def _speculate(
+        self, act: IntArray, total: int, granted: IntArray
+    ) -> tuple[IntArray, IntArray]:
+        """Pulls past the current round (``granted``: pulls already given in this request,
+        shape (K,)): the rounds ahead, on the arms likely to reach them.
+
+        Ranked by current mean (ties at random), the top half is brought to the next
+        round's target, the top quarter to the one after, and so on to the last arm; what
+        is left goes to the top two. A round is then often closed with its survivors' pulls
+        already back, and several rounds close on one batch. Before any result is back the
+        means rank nothing, so the pulls are spread evenly over the active set.
+        """
+        if int(self.pulls_[act].max()) == 0:
+            return self._spread(act, total, virtual=self._virtual(act) + granted[act])
+        order = act[np.lexsort((self.rng_.random(act.size), -self.means_[act]))]
+        extra = np.zeros(self.num_arms, dtype=np.int64)
+        size, target, left = act.size, self.target_, total
+        while left > 0 and size > 1:
+            size = math.ceil(size / 2)
+            target += self._increment(size)
+            top = order[:size]
+            v = self._virtual(top) + granted[top] + extra[top]
+            need = int(np.clip(target - v, 0, None).sum())
+            if need:
+                arms, counts = self._spread(top, min(left, need), virtual=v)
+                extra[arms] += counts
+                left -= int(counts.sum())
+        if left > 0:
+            top = order[:2]
+            v = self._virtual(top) + granted[top] + extra[top]
+            arms, counts = self._spread(top, left, virtual=v)
+            extra[arms] += counts
+        nz = np.flatnonzero(extra)
+        return nz.astype(np.int64), extra[nz]
 
     def _after_update(self, arms: IntArray) -> None:
         while True:

@@ -96,12 +96,13 @@ def _cap(p: Policy) -> np.ndarray:
 BATCHES = (256, 1024, 4096, 65536)  # local, Ray plans, and the largest Ray long-job size
 
 
-@pytest.mark.parametrize("name", policy_names())
+@pytest.mark.parametrize("name", [n for n in policy_names() if n != "sequential_halving"])
 def test_no_policy_piles_a_frozen_batch_onto_one_arm(name: str) -> None:
     """Two 1,024-pull batches out and nothing back: no arm gets more in flight than its cap
     (max(1, share · completed pulls): share 1, top_two_thompson's batch_share 16) plus an
     even share of the active set's top half. Before the generalised cap, eb_tc gave its
-    leader (2 pulls) about 1,000 of them."""
+    leader (2 pulls) about 1,000 of them. (sequential_halving follows its own schedule:
+    the next test.)"""
     arms = _instance(0)
     rng = np.random.default_rng(0)
     p = make_policy(name, K, arms.reward_bound, seed=0)
@@ -114,6 +115,56 @@ def test_no_policy_piles_a_frozen_batch_onto_one_arm(name: str) -> None:
     over = p.in_flight_ - _cap(p)
     limit = 2048 // max(1, p.num_active // 2) + 1
     assert int(over.max()) <= limit, (name, int(p.in_flight_.max()))
+
+
+def _halving_schedule(p: Policy, means: np.ndarray) -> np.ndarray:
+    """Each active arm's target if the ranking by ``means`` held for the rest of the phase:
+    the top half to the next round's target, the top quarter to the one after, ..."""
+    act = np.flatnonzero(p.active_)
+    order = act[np.argsort(-means[act], kind="stable")]
+    target = np.zeros(p.num_arms, dtype=np.int64)
+    size, t = act.size, p.target_
+    target[act] = t
+    while size > 1:
+        size = -(-size // 2)
+        t += p._increment(size)
+        target[order[:size]] = t
+    return target
+
+
+@pytest.mark.parametrize("batch", [1024, 4096])
+def test_halving_speculates_its_own_schedule_on_the_likely_survivors(batch: int) -> None:
+    """Sequential halving, two batches out past a closed round: the pulls go to the rounds
+    ahead, by current mean (the top half to the next round's target, the top quarter to the
+    one after, ...), so no arm is pulled past the target its rank would reach and a better
+    ranked arm never gets fewer. Before #15 it spread them evenly over the top half, so a
+    round closed only one batch cycle after the last, and stapler needed 2.1x the samples
+    at 4,096 (docs/benchmarks.md)."""
+    arms = _instance(0)
+    rng = np.random.default_rng(0)
+    p = make_policy("sequential_halving", K, arms.reward_bound, seed=0)
+    every = np.arange(K)
+    p.update_many(every, arms.pull(every, np.full(K, 2), rng))  # round 0 closed
+    means = p.means_.copy()
+    first, second = p.actions(batch), p.actions(batch)
+    assert int(first[:, 1].sum()) + int(second[:, 1].sum()) == 2 * batch
+    virtual = p.pulls_ + p.in_flight_
+    cap = _halving_schedule(p, means)
+    act = np.flatnonzero(p.active_)
+    # Ties in the mean are broken at random, so the cap is checked against the best arm
+    # of each tie: no arm past the deepest target any arm of its mean may reach.
+    tie_cap = {m: int(cap[act][means[act] == m].max()) for m in np.unique(means[act])}
+    deep = np.array([tie_cap[m] for m in means[act]])
+    spare = 2 * batch - int(np.clip(cap - p.pulls_, 0, None)[act].sum())
+    if spare <= 0:  # the schedule takes the whole request: nothing past it
+        assert (virtual[act] <= deep).all()
+    assert int(np.flatnonzero(~p.active_).size) == 0 or int(p.in_flight_[~p.active_].sum()) == 0
+    # Better ranked, never fewer (up to one pull of water-filling and random tie-breaks).
+    top = act[np.argsort(-means[act], kind="stable")]
+    strict = np.diff(means[top]) < 0  # a strictly lower mean follows
+    assert (virtual[top][:-1][strict] + 1 >= virtual[top][1:][strict]).all()
+    # And deeper than an even spread over the top half: the leaders reach later rounds.
+    assert int(virtual.max()) > 2 * batch // (act.size // 2) + 2
 
 
 def _budget(batch: int) -> int:
@@ -289,3 +340,26 @@ def test_a_batch_drawn_in_parts_spreads_over_more_arms(monkeypatch) -> None:
             total += int(np.count_nonzero(pulls))
         reached[parts] = total
     assert reached[default] >= 1.1 * reached[1], reached
+
+
+def test_paper_elimination_sends_nothing_past_its_initial_pulls_before_eliminating() -> None:
+    """successive_elimination with the initial pulls in flight asks for nothing more (one
+    pull at a time the paper pulls no arm past n_init before it eliminates; the batch sent
+    past them went mostly to arms that elimination drops, and cost it a batch at 1,024 on
+    water_bottle), then eliminates and pulls only the survivors. While arms are withheld
+    (set-up not done) it keeps the workers on the available ones instead."""
+    arms = _instance(0)
+    rng = np.random.default_rng(0)
+    p = make_policy("successive_elimination", K, arms.reward_bound, seed=0)
+    first = p.actions(1024)
+    assert int(first[:, 1].sum()) == 2 * K  # the n_init = 2 pulls, no more
+    assert p.actions(1024).shape[0] == 0  # waiting for them
+    p.update_many(first[:, 0], arms.pull(first[:, 0], first[:, 1], rng))
+    assert p.initialised_ and 1 < p.num_active < K
+    after = p.actions(1024)
+    assert int(after[:, 1].sum()) == 1024 and p.active_[after[:, 0]].all()
+
+    q = make_policy("successive_elimination", K, arms.reward_bound, seed=0)
+    q.withhold(np.arange(K // 2, K))
+    asked = q.actions(1024)
+    assert int(asked[:, 1].sum()) == 1024 and (asked[:, 0] < K // 2).all()

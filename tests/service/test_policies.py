@@ -45,15 +45,16 @@ def _drive(
         asked.append(acts)
         for arm, count in acts.tolist():
             outstanding.append((arm, arms.pull([arm], [count], rng)[0]))
+        if acts.shape[0] == 0 and not outstanding:
+            break  # nothing asked and nothing to wait for
         if shuffle:
             rng.shuffle(outstanding)
-        keep = int(rng.integers(0, 3)) if shuffle else 0
+        # A policy that asks for nothing is waiting for results: deliver them all.
+        keep = int(rng.integers(0, 3)) if shuffle and acts.shape[0] else 0
         while len(outstanding) > keep:
             arm, r = outstanding.pop()
             policy.update(arm, r) if len(r) == 1 else policy.update_many([arm], [r])
             done += len(r)
-        if acts.shape[0] == 0 and not outstanding:
-            break
     for arm, r in outstanding:
         policy.update(arm, r)
     return asked
