@@ -401,8 +401,16 @@ V1_CHECKPOINTS = json.loads(
 
 
 NEW_PARAMS = {"batch_share"}  # policy parameters added since (#15), absent from v1 checkpoints
-# Batch allocations changed in #15: the in-flight caps (its own, and Policy.in_flight_share).
-CHANGED_RULES = {"top_two_thompson", "lucb", "lucb_betting", "eb_tc"}
+# Batch allocations changed in #15: the in-flight caps (its own, and Policy.in_flight_share),
+# halving's speculation on the rounds ahead, the paper elimination's wait for its n_init pulls.
+CHANGED_RULES = {
+    "top_two_thompson",
+    "lucb",
+    "lucb_betting",
+    "eb_tc",
+    "sequential_halving",
+    "successive_elimination",
+}
 
 
 @pytest.mark.parametrize("name", sorted(V1_CHECKPOINTS))
