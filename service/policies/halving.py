@@ -104,9 +104,7 @@ class SequentialHalving(Policy):
             return nz.astype(np.int64), granted[nz]
         return self._speculate(act, max_pulls, np.zeros(self.num_arms, dtype=np.int64))
 
-    def _speculate(
-        self, act: IntArray, total: int, granted: IntArray
-    ) -> tuple[IntArray, IntArray]:
+    def _speculate(self, act: IntArray, total: int, granted: IntArray) -> tuple[IntArray, IntArray]:
         """Pulls past the current round (``granted``: pulls already given in this request,
         shape (K,)): the rounds ahead, on the arms likely to reach them.
 
