@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -79,8 +80,30 @@ class SequentialHalving(Policy):
             return self.budget
         return self.initial_budget * 2**self.phase_
 
-    def _increment(self, size: int) -> int:
-        return max(1, self.phase_budget // (size * self.rounds))
+    def _increment(self, size: int, budget: int | None = None) -> int:
+        T = self.phase_budget if budget is None else budget
+        return max(1, T // (size * self.rounds))
+
+    def _levels(self, act: IntArray, order: IntArray) -> Iterator[tuple[IntArray, int]]:
+        """The rounds ahead as ``(arms, target)``, on the active arms ranked by ``order``:
+        the current phase's from the round after this one; without a budget, then the later
+        phases of the doubling trick with their doubled budgets (each restarts from every
+        arm, and the arms active now are its likely survivors)."""
+        size, target = act.size, self.target_
+        while size > 1:
+            size = math.ceil(size / 2)
+            target += self._increment(size)
+            yield order[:size], target
+        if self.budget is None:
+            budget = self.phase_budget
+            while True:
+                budget *= 2
+                size, target = self.num_arms, self._increment(self.num_arms, budget)
+                yield order, target
+                while size > 1:
+                    size = math.ceil(size / 2)
+                    target += self._increment(size, budget)
+                    yield order[:size], target
 
     def _select(self, max_pulls: int) -> tuple[IntArray, IntArray]:
         if self.budget is not None:  # speculative pulls must not overspend either
@@ -109,8 +132,10 @@ class SequentialHalving(Policy):
         shape (K,)): the rounds ahead, on the arms likely to reach them.
 
         Ranked by current mean (ties at random), the top half is brought to the next
-        round's target, the top quarter to the one after, and so on to the last arm; what
-        is left goes to the top two. A round is then often closed with its survivors' pulls
+        round's target, the top quarter to the one after, and so on to the last arm; without
+        a budget, on into the doubling trick's next phases (the active arms to the next
+        phase's first target, then halving again); with one, what is left goes to the top
+        two. A round is then often closed with its survivors' pulls
         already back, and several rounds close on one batch. Before any result is back the
         means rank nothing, so the pulls are spread evenly over the active set.
         """
@@ -118,18 +143,18 @@ class SequentialHalving(Policy):
             return self._spread(act, total, virtual=self._virtual(act) + granted[act])
         order = act[np.lexsort((self.rng_.random(act.size), -self.means_[act]))]
         extra = np.zeros(self.num_arms, dtype=np.int64)
-        size, target, left = act.size, self.target_, total
-        while left > 0 and size > 1:
-            size = math.ceil(size / 2)
-            target += self._increment(size)
-            top = order[:size]
+        left = total
+        for top, target in self._levels(act, order):
+            if left <= 0:
+                break
+            top = top[self.available_[top]]
             v = self._virtual(top) + granted[top] + extra[top]
             need = int(np.clip(target - v, 0, None).sum())
             if need:
                 arms, counts = self._spread(top, min(left, need), virtual=v)
                 extra[arms] += counts
                 left -= int(counts.sum())
-        if left > 0:
+        if left > 0:  # a fixed budget's last round: the rest to its likely survivors
             top = order[:2]
             v = self._virtual(top) + granted[top] + extra[top]
             arms, counts = self._spread(top, left, virtual=v)
