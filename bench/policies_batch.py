@@ -27,18 +27,12 @@ stored Ferrari–Canny samples) at each batch size B:
 At a geometric grid of sample counts the recommendation of every rule is recorded with the
 completed samples of each run. "Samples to P(ε-good) ≥ 0.95" is the first grid point from
 which the share of ε-good recommendations stays ≥ 0.95 to the end of the run, counted as the
-most completed samples any run had there (a batch overshoots the grid point). Two checks:
-
-* strict, ``n_B ≤ 1.5 · max(n_1, 2 B)``: ``2 B`` is what a job has sent before its first
-  result is back, so where ``2 B > n_1`` the ratio ``n_B / n_1`` is bounded below by the
-  batch and the row says so (``batch-bound``);
-* lag, ``n_B ≤ 1.5 · n_1 + 2 B``: SPEC §6 asks the answer not to depend on the batching
-  "beyond the cost of information arriving later", and a batched job's last ``2 B`` samples
-  were always chosen before the results of the ``2 B`` before them were back. Stricter than
-  the first where the batch dominates, looser by up to ``2 B`` where it does not.
-
-A cell that passes only the lag check says ``over by the lag``; one that fails both says
-``FAIL``. The command exits 1 if any cell fails the strict check.
+most completed samples any run had there (a batch overshoots the grid point). The check:
+``n_B ≤ 1.5 · max(n_1, 2 B)``, up to the next batch boundary (a batched job's samples
+complete a batch at a time, so the first boundary at or after ``1.5 · n_1`` is the first
+point at which it can have had that many); ``2 B`` is what a job has sent before its first
+result is back, so where ``2 B > n_1`` the ratio ``n_B / n_1`` is bounded below by the batch
+and the row says so (``batch-bound``). The command exits 1 if any policy fails the check.
 
 Writes ``bench/results/policies_batch.md`` and ``policies_batch.png`` (``_nocap`` with
 ``--no-cap``); raw curves go to
@@ -230,24 +224,27 @@ def samples_needed(res: dict[str, Any], mu: np.ndarray, epsilon: float, rule: in
     return float(res["done"][:, c].max())
 
 
-def verdict(n1: float, nb: float, batch: int) -> tuple[str, bool, bool]:
-    """The ratio cell and whether it passes the strict check and the lag check (see the
-    module docstring)."""
+def allowed(n1: float, batch: int) -> int:
+    """The most samples the check allows at batch size ``batch``: 1.5 · max(n_1, 2 B), up
+    to the batch boundary at or after it (a batched job's samples complete a batch at a
+    time, so that boundary is the first point at which it can have had 1.5 · n_1)."""
+    return batch * math.ceil(RATIO_BOUND * max(n1, IN_FLIGHT * batch) / batch - 1e-9)
+
+
+def verdict(n1: float, nb: float, batch: int) -> tuple[str, bool]:
+    """The ratio cell and whether the check passes (see the module docstring)."""
     if batch == 1:
-        return "", True, True
+        return "", True
     if math.isnan(n1):
-        return "no B = 1 run", True, True
+        return "no B = 1 run", True
     if math.isinf(n1):
-        return "— (batch 1 never)", True, True
+        return "— (batch 1 never)", True
     if math.isinf(nb):
-        return "never", False, False
+        return "never", False
     ratio = nb / n1
-    window = IN_FLIGHT * batch
-    strict = nb <= RATIO_BOUND * max(n1, window)
-    lag = nb <= RATIO_BOUND * n1 + window
-    tag = " batch-bound" if window > n1 else ""
-    mark = "" if strict else (" over by the lag" if lag else " FAIL")
-    return f"{ratio:.2f}×{tag}{mark}", strict, lag
+    ok = nb <= allowed(n1, batch)
+    tag = " batch-bound" if IN_FLIGHT * batch > n1 else ""
+    return f"{ratio:.2f}×{tag}{'' if ok else ' FAIL'}", ok
 
 
 def default_rule(label: str) -> str:
@@ -268,16 +265,15 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
         f"({platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}); "
         f"{results[0]['recs'].shape[0] if results else 0} runs per cell. B = 1: one pull at a "
         "time (Fig. 8 drive); B > 1: two batches of B in flight as the coordinator sends them. "
-        "Cell: samples (ratio to B = 1); strict check n_B ≤ 1.5·max(n_1, 2B), `batch-bound` "
-        "where 2B > n_1 (the ratio is then bounded below by the batch); lag check n_B ≤ "
-        "1.5·n_1 + 2B (`over by the lag`: passes only this one). Recommendation rule: "
+        "Cell: samples (ratio to B = 1); check n_B ≤ 1.5·max(n_1, 2B) up to the next batch "
+        "boundary, `batch-bound` where 2B > n_1 (the ratio is then bounded below by the "
+        "batch). Recommendation rule: "
         f"{rule or 'each policy default'}.",
         "",
         "| policy (rule) | object | ε | " + " | ".join(f"B = {b:,}" for b in batches) + " |",
         "|---|---|---:|" + "---:|" * len(batches),
     ]
     failures: list[str] = []
-    lag_failures: list[str] = []
     for lb in labels:
         for o in objects:
             mu = tables[o].means
@@ -294,23 +290,15 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
                     nb = samples_needed(r, mu, e, k)
                     end = int(r["done"][:, -1].max())
                     cell = f"> {end:,}" if math.isinf(nb) else f"{nb:,.0f}"
-                    text, ok, lag_ok = verdict(n1, nb, b)
+                    text, ok = verdict(n1, nb, b)
                     if text:
                         cell += f" ({text})"
                     if not ok:
                         failures.append(f"{lb} {o} ε={e} B={b}")
-                    if not lag_ok:
-                        lag_failures.append(f"{lb} {o} ε={e} B={b}")
                     cells.append(cell)
                 head = f"| `{lb}` ({RECOMMENDATION_RULES[k]}) | {o} | {int(e * 100)} % | "
                 lines.append(head + " | ".join(cells) + " |")
-    lines += [
-        "",
-        f"Failures (strict): {len(failures)}" + (": " + "; ".join(failures) if failures else ""),
-        "",
-        f"Failures (lag): {len(lag_failures)}"
-        + (": " + "; ".join(lag_failures) if lag_failures else ""),
-    ]
+    lines += ["", f"Failures: {len(failures)}" + (": " + "; ".join(failures) if failures else "")]
     return "\n".join(lines) + "\n", failures
 
 

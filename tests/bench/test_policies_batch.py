@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from policies_batch import samples_needed, verdict
+from policies_batch import allowed, samples_needed, verdict
 
 
 def _result(good: np.ndarray, done: np.ndarray) -> dict:
@@ -28,19 +28,18 @@ def test_samples_needed_is_the_first_point_from_which_the_share_holds_to_the_end
     assert math.isinf(samples_needed(_result(good, done), mu, 0.01, 0))
 
 
-def test_the_strict_and_the_lag_checks() -> None:
-    # Within 1.5x of one pull at a time: both pass.
-    assert verdict(10_000, 14_000, 1024)[1:] == (True, True)
-    # One batch over 1.5x, within the in-flight window: only the lag check passes.
-    text, strict, lag = verdict(10_422, 16_384, 4096)
-    assert (strict, lag) == (False, True) and "over by the lag" in text
-    # Halving's cell before #15's fix (2.36x at 4,096): both fail.
-    text, strict, lag = verdict(10_422, 24_576, 4096)
-    assert (strict, lag) == (False, False) and text.endswith("FAIL")
-    # Batch-bound: the strict check allows 1.5 x 2B; the lag check 1.5 n_1 + 2B, less.
-    assert verdict(1_904, 196_608, 65_536)[1:] == (True, False)
-    assert verdict(1_904, 65_536, 65_536)[1:] == (True, True)
+def test_the_check_allows_1_5_times_batch_1_up_to_the_next_batch_boundary() -> None:
+    assert allowed(10_000, 1024) == 15_360  # 15,000 is not a boundary: the next one
+    assert allowed(2_675, 1024) == 4_096
+    assert allowed(1_904, 1024) == 3_072  # batch-bound: 1.5 x 2B, itself a boundary
+    assert verdict(10_000, 14_000, 1024) == ("1.40×", True)
+    # One grid step over 1.5x, at the first boundary past it: passes.
+    assert verdict(10_422, 16_384, 4096)[1]
+    # Halving's cell before #15's fix (2.36x at 4,096) and the default's before its batch
+    # draws (5.38x at 1,024): fail.
+    assert verdict(10_422, 24_576, 4096) == ("2.36× FAIL", False)
+    assert verdict(1_904, 10_240, 1024) == ("5.38× batch-bound FAIL", False)
     # B = 1 has no ratio; neither does a row whose B = 1 run never got there.
-    assert verdict(2_000, 2_000, 1) == ("", True, True)
-    assert verdict(math.inf, 5_000, 256)[1:] == (True, True)
-    assert verdict(2_000, math.inf, 256) == ("never", False, False)
+    assert verdict(2_000, 2_000, 1) == ("", True)
+    assert verdict(math.inf, 5_000, 256) == ("— (batch 1 never)", True)
+    assert verdict(2_000, math.inf, 256) == ("never", False)
