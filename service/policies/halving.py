@@ -30,9 +30,8 @@ class SequentialHalving(Policy):
     quarter to the one after, and so on (likely survivors, whose samples are
     reused; spread evenly before any result is back), so parallel workers
     never idle and a large batch closes several rounds; with a fixed budget,
-    never beyond it (results nobody
-    asked for, e.g. prior data, still count towards it). May return no pulls
-    when the budget is spent.
+    never beyond it (results nobody asked for, e.g. prior data, still count
+    towards it). May return no pulls when the budget is spent.
 
     Recommendation: highest mean in the active set (the last survivor at the
     end of a fixed budget).
@@ -135,9 +134,9 @@ class SequentialHalving(Policy):
         round's target, the top quarter to the one after, and so on to the last arm; without
         a budget, on into the doubling trick's next phases (the active arms to the next
         phase's first target, then halving again); with one, what is left goes to the top
-        two. A round is then often closed with its survivors' pulls
-        already back, and several rounds close on one batch. Before any result is back the
-        means rank nothing, so the pulls are spread evenly over the active set.
+        two. A round is then often closed with its survivors' pulls already back, and
+        several rounds close on one batch. Before any result is back the means rank
+        nothing, so the pulls are spread evenly over the active set.
         """
         if int(self.pulls_[act].max()) == 0:
             return self._spread(act, total, virtual=self._virtual(act) + granted[act])
