@@ -158,6 +158,13 @@ class BatchCS:
     one arm (:meth:`add`), and a batch's arrays are flattened once (:meth:`_batch`).
     Subclasses implement :meth:`add_many`."""
 
+    def __init__(self, num_arms: int, reward_bound: float, delta: float) -> None:
+        if not 0.0 < delta < 1.0:
+            raise ValueError(f"delta must lie in (0, 1), got {delta}")
+        self.num_arms = int(num_arms)
+        self.reward_bound = float(reward_bound)
+        self.delta = float(delta)
+
     def add(self, arm: int, rewards: ArrayLike) -> None:
         """The rewards (k,) of one arm, in their order (one-arm :meth:`add_many`)."""
         r = np.asarray(rewards, dtype=np.float64).ravel()
@@ -211,13 +218,10 @@ class BettingCS(BatchCS):
         bets: str = "hybrid",
         union: str = "lower",
     ) -> None:
-        if not 0.0 < delta < 1.0:
-            raise ValueError(f"delta must lie in (0, 1), got {delta}")
+        super().__init__(num_arms, reward_bound, delta)
         if bets not in BETS or union not in UNIONS:
             raise ValueError(f"bets must be one of {BETS} and union one of {UNIONS}")
-        self.num_arms = K = int(num_arms)
-        self.reward_bound = float(reward_bound)
-        self.delta = float(delta)
+        K = self.num_arms
         self.bets = bets
         self.union = union
         self.threshold = math.log(2.0 * K / delta)  # lower bounds: α = δ / (2K)

@@ -72,11 +72,8 @@ class ZeroInflatedCS(BatchCS):
         bets: str = "hybrid",
         union: str = "lower",
     ) -> None:
-        if not 0.0 < delta < 1.0:
-            raise ValueError(f"delta must lie in (0, 1), got {delta}")
-        self.num_arms = K = int(num_arms)
-        self.reward_bound = float(reward_bound)
-        self.delta = float(delta)
+        super().__init__(num_arms, reward_bound, delta)
+        K = self.num_arms
         self.success = BettingCS(K, 1.0, delta / 2, grid, bets=bets, union=union)
         self.positive = BettingCS(K, reward_bound, delta / 2, grid, bets=bets, union=union)
         self.lower_ = np.zeros(K)
