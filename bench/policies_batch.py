@@ -23,16 +23,22 @@ stored Ferrari–Canny samples) at each batch size B:
   (``pool_batch_size``, Ray plans shorter than ``pool_auto_batch_deadline_s``), and for
   long Ray jobs the pool's preferred size (one full call per actor) clamped to
   ``[1,024, pool_max_batch_size = 65,536]``, represented by 4,096, 16,384 and 65,536.
+  Those long-job batches grow with the samples completed as the service sends them
+  (``pool_batch_growth`` = 0.25, :attr:`JobConfig.batch_growth`): each at most
+  ``max(1,024, ceil(0.25 · completed))`` pulls, up to B. ``--growth 0`` drives them at B
+  from the first batch (the table before the growth limit).
 
 At a geometric grid of sample counts the recommendation of every rule is recorded with the
 completed samples of each run. "Samples to P(ε-good) ≥ 0.95" is the first grid point from
 which the share of ε-good recommendations stays ≥ 0.95 to the end of the run, counted as the
 most completed samples any run had there (a batch overshoots the grid point). The check:
-``n_B ≤ 1.5 · max(n_1, 2 B)``, up to the next batch boundary (a batched job's samples
+``n_B ≤ 1.5 · max(n_1, 2 B_0)``, up to the next batch boundary (a batched job's samples
 complete a batch at a time, so the first boundary at or after ``1.5 · n_1`` is the first
-point at which it can have had that many); ``2 B`` is what a job has sent before its first
-result is back, so where ``2 B > n_1`` the ratio ``n_B / n_1`` is bounded below by the batch
-and the row says so (``batch-bound``). The command exits 1 if any policy fails the check.
+point at which it can have had that many; with growing batches the boundaries are those of
+the growth schedule, :func:`boundaries`); ``2 B_0`` (``B_0`` the first batch: B, or 1,024
+where the batches grow) is what a job has sent before its first result is back, so where
+``2 B_0 > n_1`` the ratio ``n_B / n_1`` is bounded below by the batch and the row says so
+(``batch-bound``). The command exits 1 if any policy fails the check.
 
 Writes ``bench/results/policies_batch.md`` and ``policies_batch.png`` (``_nocap`` with
 ``--no-cap``); raw curves go to
@@ -72,6 +78,7 @@ from bench_policies import (
 
 from graspbandit.service.policies import RECOMMENDATION_RULES, Policy, make_policy
 from graspbandit.service.rewards import RewardTable
+from graspbandit.service.settings import Settings
 
 log = logging.getLogger("policies_batch")
 
@@ -101,6 +108,37 @@ DEFAULT_LABELS = tuple(lb for lb in BATCH_CONFIGS if not lb.endswith("_share1"))
 OBJECTS = ("measuring_cup", "water_bottle", "stapler")
 STOP_RULES = ("mean", "shrunk")
 CAP_SHARE = Policy.in_flight_share
+POOL_FLOOR = Settings.model_fields["pool_batch_size"].default
+"""The least batch of a long Ray job, where its batches start when they grow."""
+GROWTH = Settings.model_fields["pool_batch_growth"].default
+"""The service's ``pool_batch_growth``: a long job's batch ≤ this × the samples completed."""
+
+
+def first_batch(batch: int, growth: float) -> int:
+    """Pulls of a job's first batches: B, or the pool's floor where the batches grow."""
+    return min(batch, POOL_FLOOR) if growth > 0 else batch
+
+
+def next_size(batch: int, growth: float, completed: int) -> int:
+    """The next batch's pulls after ``completed`` samples (the coordinator's
+    ``_batch_size`` with the pool preferring ``batch``): B for fixed batches (and for B up
+    to the floor, the plans' and local sizes), else ``max(floor, ceil(g · completed))``
+    up to B."""
+    if growth <= 0 or batch <= POOL_FLOOR:
+        return batch
+    return min(batch, max(POOL_FLOOR, math.ceil(growth * completed)))
+
+
+def boundaries(batch: int, growth: float, upto: float) -> list[int]:
+    """Completed-sample counts at which a job that always fills its batches finishes one,
+    ``IN_FLIGHT`` out at a time, first sent first back, up to the first one ≥ ``upto``."""
+    out = deque([first_batch(batch, growth)] * IN_FLIGHT)
+    done, points = 0, []
+    while done < upto:
+        done += out.popleft()
+        points.append(done)
+        out.append(next_size(batch, growth, done))
+    return points
 
 
 class InFlightRun:
@@ -108,7 +146,12 @@ class InFlightRun:
     ``actions(batch)`` out, each applied (``update_many``) when it is back, oldest first."""
 
     def __init__(
-        self, cfg: Config, table: RewardTable, seed: np.random.SeedSequence, batch: int
+        self,
+        cfg: Config,
+        table: RewardTable,
+        seed: np.random.SeedSequence,
+        batch: int,
+        growth: float = 0.0,
     ) -> None:
         pseed, dseed = seed.spawn(2)
         self.p = make_policy(
@@ -117,6 +160,7 @@ class InFlightRun:
         self.rng = np.random.default_rng(dseed)
         self.S = table.samples
         self.batch = batch
+        self.growth = growth
         self.t = 0
         self.stalled = False
         self.out: deque[tuple[np.ndarray, list[np.ndarray]]] = deque()
@@ -124,7 +168,8 @@ class InFlightRun:
 
     def _fill(self) -> None:
         while len(self.out) < IN_FLIGHT:
-            acts = self.p.actions(self.batch)
+            size = first_batch(self.batch, self.growth) if self.t == 0 else None
+            acts = self.p.actions(size or next_size(self.batch, self.growth, self.t))
             if acts.shape[0] == 0:
                 return
             owner = np.repeat(acts[:, 0], acts[:, 1])
@@ -150,11 +195,19 @@ class InFlightRun:
 
 
 def run_batch(
-    obj: str, label: str, runs: int, seed: int, batch: int, horizon_scale: float, cap: bool = True
+    obj: str,
+    label: str,
+    runs: int,
+    seed: int,
+    batch: int,
+    horizon_scale: float,
+    cap: bool = True,
+    growth: float = 0.0,
 ) -> dict[str, Any]:
     """All runs of one policy at one batch size on one object, in lockstep; ``cap=False``
     runs the code from before the in-flight cap of :mod:`~graspbandit.service.policies.inflight`
-    (``Policy.in_flight_share = None``)."""
+    (``Policy.in_flight_share = None``); ``growth`` as the service's ``pool_batch_growth``
+    (0: every batch B)."""
     Policy.in_flight_share = CAP_SHARE if cap else None
     cfg = BATCH_CONFIGS[label]
     table = load_table(obj)
@@ -167,7 +220,7 @@ def run_batch(
     if batch == 1:
         all_runs: list[Any] = [Run(cfg, table, s, 1, 1) for s in seeds]
     else:
-        all_runs = [InFlightRun(cfg, table, s, batch) for s in seeds]
+        all_runs = [InFlightRun(cfg, table, s, batch, growth) for s in seeds]
     R = len(RECOMMENDATION_RULES)
     recs = np.zeros((runs, checks.size, R), dtype=np.int32)
     done = np.zeros((runs, checks.size), dtype=np.int64)
@@ -194,6 +247,7 @@ def run_batch(
         "object": obj,
         "label": label,
         "batch": batch,
+        "growth": growth if batch > POOL_FLOOR else 0.0,
         "checks": checks[:last],
         "done": done[:, :last],
         "recs": recs[:, :last],
@@ -224,14 +278,15 @@ def samples_needed(res: dict[str, Any], mu: np.ndarray, epsilon: float, rule: in
     return float(res["done"][:, c].max())
 
 
-def allowed(n1: float, batch: int) -> int:
-    """The most samples the check allows at batch size ``batch``: 1.5 · max(n_1, 2 B), up
+def allowed(n1: float, batch: int, growth: float = 0.0) -> int:
+    """The most samples the check allows at batch size ``batch``: 1.5 · max(n_1, 2 B_0), up
     to the batch boundary at or after it (a batched job's samples complete a batch at a
     time, so that boundary is the first point at which it can have had 1.5 · n_1)."""
-    return batch * math.ceil(RATIO_BOUND * max(n1, IN_FLIGHT * batch) / batch - 1e-9)
+    need = RATIO_BOUND * max(n1, IN_FLIGHT * first_batch(batch, growth))
+    return boundaries(batch, growth, need - 1e-9)[-1]
 
 
-def verdict(n1: float, nb: float, batch: int) -> tuple[str, bool]:
+def verdict(n1: float, nb: float, batch: int, growth: float = 0.0) -> tuple[str, bool]:
     """The ratio cell and whether the check passes (see the module docstring)."""
     if batch == 1:
         return "", True
@@ -242,8 +297,8 @@ def verdict(n1: float, nb: float, batch: int) -> tuple[str, bool]:
     if math.isinf(nb):
         return "never", False
     ratio = nb / n1
-    ok = nb <= allowed(n1, batch)
-    tag = " batch-bound" if IN_FLIGHT * batch > n1 else ""
+    ok = nb <= allowed(n1, batch, growth)
+    tag = " batch-bound" if IN_FLIGHT * first_batch(batch, growth) > n1 else ""
     return f"{ratio:.2f}×{tag}{'' if ok else ' FAIL'}", ok
 
 
@@ -264,10 +319,11 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
         f"Generated by `bench/policies_batch.py` on {datetime.date.today()} "
         f"({platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}); "
         f"{results[0]['recs'].shape[0] if results else 0} runs per cell. B = 1: one pull at a "
-        "time (Fig. 8 drive); B > 1: two batches of B in flight as the coordinator sends them. "
-        "Cell: samples (ratio to B = 1); check n_B ≤ 1.5·max(n_1, 2B) up to the next batch "
-        "boundary, `batch-bound` where 2B > n_1 (the ratio is then bounded below by the "
-        "batch). Recommendation rule: "
+        "time (Fig. 8 drive); B > 1: two batches in flight as the coordinator sends them, "
+        f"of B pulls{_growth_note(results)}. Cell: samples (ratio to B = 1); check "
+        "n_B ≤ 1.5·max(n_1, 2B_0) up to the next batch boundary (B_0: the first batch), "
+        "`batch-bound` where 2B_0 > n_1 (the ratio is then bounded below by the batch). "
+        "Recommendation rule: "
         f"{rule or 'each policy default'}.",
         "",
         "| policy (rule) | object | ε | " + " | ".join(f"B = {b:,}" for b in batches) + " |",
@@ -290,7 +346,7 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
                     nb = samples_needed(r, mu, e, k)
                     end = int(r["done"][:, -1].max())
                     cell = f"> {end:,}" if math.isinf(nb) else f"{nb:,.0f}"
-                    text, ok = verdict(n1, nb, b)
+                    text, ok = verdict(n1, nb, b, float(r.get("growth", 0.0)))
                     if text:
                         cell += f" ({text})"
                     if not ok:
@@ -300,6 +356,17 @@ def report(results: list[dict[str, Any]], tables: dict[str, RewardTable], rule: 
                 lines.append(head + " | ".join(cells) + " |")
     lines += ["", f"Failures: {len(failures)}" + (": " + "; ".join(failures) if failures else "")]
     return "\n".join(lines) + "\n", failures
+
+
+def _growth_note(results: list[dict[str, Any]]) -> str:
+    grown = sorted({float(r.get("growth", 0.0)) for r in results} - {0.0})
+    if not grown:
+        return ""
+    g = ", ".join(f"{x:g}" for x in grown)
+    return (
+        f"; for B > {POOL_FLOOR:,} (long jobs) growing from {POOL_FLOOR:,} with the samples "
+        f"completed, each at most {g} × them, up to B (`pool_batch_growth`)"
+    )
 
 
 def plot(results: list[dict[str, Any]], tables: dict[str, RewardTable], out: Path) -> None:
@@ -322,8 +389,10 @@ def plot(results: list[dict[str, Any]], tables: dict[str, RewardTable], out: Pat
             )
             xs = [b for b, n in rows if math.isfinite(n)]
             ax[0, j].loglog(xs, [n for _, n in rows if math.isfinite(n)], "o-", label=lb)
-        bs = np.array(sorted({int(r["batch"]) for r in results}))
-        ax[0, j].loglog(bs, IN_FLIGHT * bs, "k:", lw=0.8, label="2B (sent before a result)")
+        grow = {int(r["batch"]): float(r.get("growth", 0.0)) for r in results}
+        bs = sorted(grow)
+        blind = [IN_FLIGHT * first_batch(b, grow[b]) for b in bs]
+        ax[0, j].loglog(bs, blind, "k:", lw=0.8, label="2B_0 (sent before a result)")
         ax[0, j].set(title=o, xlabel="batch size B", ylabel="samples to P(1 %-good) ≥ 0.95")
         ax[0, j].legend(fontsize=7)
     fig.tight_layout()
@@ -339,6 +408,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--seed", type=int, default=8)
     p.add_argument("--horizon-scale", type=float, default=1.0)
+    p.add_argument(
+        "--growth",
+        type=float,
+        default=GROWTH,
+        help=f"long-job batch growth (the service's pool_batch_growth, {GROWTH:g}; 0: fixed)",
+    )
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--tag", default="", help="names the cached runs (e.g. 'before' a fix)")
     p.add_argument("--rule", default=None, choices=RECOMMENDATION_RULES, help="report this rule")
@@ -364,7 +439,8 @@ def main(argv: list[str] | None = None) -> int:
     nocap = "_nocap" if args.no_cap else ""
 
     def path(o: str, lb: str, b: int) -> Path:
-        return cache / f"batch__{o}__{lb}__B{b}__{tag}{nocap if b > 1 else ''}.npz"
+        grown = f"_g{args.growth:g}" if b > POOL_FLOOR and args.growth > 0 else ""
+        return cache / f"batch__{o}__{lb}__B{b}__{tag}{nocap if b > 1 else ''}{grown}.npz"
 
     if not args.report_only:
         todo = [j for j in jobs if args.force or not path(*j).exists()]
@@ -373,7 +449,15 @@ def main(argv: list[str] | None = None) -> int:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             futs = {
                 pool.submit(
-                    run_batch, o, lb, args.runs, args.seed, b, args.horizon_scale, not args.no_cap
+                    run_batch,
+                    o,
+                    lb,
+                    args.runs,
+                    args.seed,
+                    b,
+                    args.horizon_scale,
+                    not args.no_cap,
+                    args.growth,
                 ): (
                     o,
                     lb,
@@ -392,6 +476,7 @@ def main(argv: list[str] | None = None) -> int:
     tables = {o: load_table(o) for o in {r["object"] for r in results}}
     text, failures = report(results, tables, args.rule)
     name = f"policies_batch{args.tag and '_' + args.tag}{'_nocap' if args.no_cap else ''}"
+    name += "_fixed" if args.growth <= 0 else ""
     name += f"{'_' + args.rule if args.rule else ''}.md"
     (args.out / name).write_text(text)
     plot(results, tables, (args.out / name).with_suffix(".png"))

@@ -69,6 +69,7 @@ from graspbandit.workers.uncertainty import FrictionDist, Perturbation
 
 __all__ = [
     "WaitEstimator",
+    "batch_growth",
     "check_capacity",
     "check_exact_memory",
     "check_in_time",
@@ -366,6 +367,14 @@ def max_batch_size(settings: Settings, backend: str, deadline_s: float) -> int |
     return st.pool_max_batch_size
 
 
+def batch_growth(settings: Settings, backend: str, deadline_s: float) -> float | None:
+    """``JobConfig.batch_growth`` of a job with this deadline: ``pool_batch_growth`` for
+    the jobs whose batches follow the pool's size (:func:`max_batch_size`), else None."""
+    if max_batch_size(settings, backend, deadline_s) is None or settings.pool_batch_growth <= 0:
+        return None
+    return settings.pool_batch_growth
+
+
 def job_settings(
     settings: Settings,
     body: JobCreate,
@@ -398,6 +407,7 @@ def job_settings(
         "generate": None if body.generate is None else body.generate.model_dump(),
         "batch_size": settings.batch_size if backend == "local" else settings.pool_batch_size,
         "max_batch_size": max_batch_size(settings, backend, deadline),
+        "batch_growth": batch_growth(settings, backend, deadline),
         "max_in_flight": settings.max_in_flight,
         "sampler": backend,
         "reward_bound": quality_upper_bound(friction.upper),

@@ -2,7 +2,8 @@
 
 :class:`Coordinator` keeps up to ``max_in_flight`` batches of at most
 ``batch_size`` pulls (or, with ``max_batch_size`` set, the sampler's
-``preferred_batch_size`` between the two) running against a
+``preferred_batch_size`` between the two, and with ``batch_growth`` no more than that
+multiple of the samples completed) running against a
 :class:`~graspbandit.service.sampling.Sampler`,
 feeds every batch that comes back (in whatever order) to the policy, asks the
 policy for the next batch, and stops on the first of (checked in this order
@@ -387,14 +388,19 @@ class Coordinator:
             self._launch(batch)
 
     def _batch_size(self) -> int:
-        """Pulls of the next batch (``batch_size``, or the sampler's preferred size)."""
+        """Pulls of the next batch: ``batch_size``, or the sampler's preferred size clamped
+        to ``[batch_size, max_batch_size]`` and, with ``batch_growth``, to
+        ``batch_growth`` times the samples completed (never below ``batch_size``)."""
         cfg = self.config
         if cfg.max_batch_size is None:
             return cfg.batch_size
         preferred = self.sampler.preferred_batch_size
         if preferred is None:
             return cfg.batch_size
-        return min(cfg.max_batch_size, max(cfg.batch_size, int(preferred)))
+        size = min(cfg.max_batch_size, max(cfg.batch_size, int(preferred)))
+        if cfg.batch_growth is not None:
+            size = min(size, max(cfg.batch_size, math.ceil(cfg.batch_growth * self._samples)))
+        return size
 
     def _launch(self, batch: _Batch) -> None:
         if self.first_batch_s is None:

@@ -38,6 +38,15 @@ class JobConfig:
         clamped to ``[batch_size, max_batch_size]``. The Ray pool's preferred
         size follows its measured sample cost, so batch sizes — and with them
         the policy's later choices — then depend on timing as well as the seed.
+    batch_growth : float or None
+        With ``max_batch_size`` set: a new batch holds at most
+        ``max(batch_size, ceil(batch_growth · samples completed))`` pulls, so the
+        batches grow geometrically with what the policy has seen instead of jumping
+        to the largest size on the job's first call (None, the default: no such
+        limit). A batch larger than the information it is chosen from is spent
+        half-blind; with two batches in flight a growth of 0.25 keeps every policy's
+        samples to an ε-good answer within 1.5× of one pull at a time
+        (docs/policies.md "Batching", issue #15).
     max_in_flight : int
         Most batches out at once (default 4).
     max_retries : int
@@ -64,6 +73,7 @@ class JobConfig:
     stop_on_single_arm: bool = True
     batch_size: int = 16
     max_batch_size: int | None = None
+    batch_growth: float | None = None
     max_in_flight: int = 4
     max_retries: int = 2
     snapshot_interval_s: float = 0.1
@@ -86,6 +96,15 @@ class JobConfig:
             positive_int("budget", 1)
         if self.max_batch_size is not None:
             positive_int("max_batch_size", self.batch_size)
+        if self.batch_growth is not None and not (
+            isinstance(self.batch_growth, int | float)
+            and not isinstance(self.batch_growth, bool)
+            and math.isfinite(self.batch_growth)
+            and self.batch_growth > 0
+        ):
+            raise ValidationError(
+                "job.batch_growth", f"must be a positive number or None, got {self.batch_growth!r}"
+            )
         if self.deadline_s is not None and not (
             math.isfinite(self.deadline_s) and self.deadline_s > 0
         ):

@@ -436,6 +436,7 @@ class JobManager:
             deadline_s=s["budget"]["deadline_s"],
             batch_size=s["batch_size"],
             max_batch_size=s.get("max_batch_size"),
+            batch_growth=s.get("batch_growth"),  # absent in jobs stored before #15
             max_in_flight=s["max_in_flight"],
             snapshot_interval_s=self.settings.snapshot_interval_s,
             top_k=body.top_k,

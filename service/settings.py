@@ -124,6 +124,13 @@ class Settings(BaseSettings):
         description="most pulls per batch of a long job on the Ray pool, which follows the "
         "pool's preferred batch size (0 or <= pool_batch_size: fixed batches)",
     )
+    pool_batch_growth: float = Field(
+        default=0.25,
+        ge=0,
+        description="a long job's batches grow with its completed samples: each at most "
+        "this multiple of them (never below pool_batch_size), so a policy does not send "
+        "65,536 pulls chosen from 2,048 results (#15; 0: no limit)",
+    )
     pool_auto_batch_deadline_s: float = Field(
         default=4.0,
         ge=0,

@@ -166,6 +166,9 @@ def test_ray_pool_backend(tmp_path: Path) -> None:
             ).json()
             assert budget["samples"] == 200_000 and budget["stop_reason"] == "budget"
             assert budget["settings"]["max_batch_size"] == 65_536
+            # ... growing with the samples completed (0.25 ×) from 1,024: 25 batches.
+            assert budget["settings"]["batch_growth"] == 0.25
+            assert out["settings"]["batch_growth"] is None
             assert budget["batches"] <= 50, budget["batches"]  # 196 at 1,024 pulls
             assert "graspbandit_pool_size 2.0" in c.get("/metrics").text
     finally:

@@ -6,7 +6,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from policies_batch import allowed, samples_needed, verdict
+from bench_policies import Config
+from policies_batch import InFlightRun, allowed, boundaries, samples_needed, verdict
+
+from graspbandit.service.rewards import RewardTable
 
 
 def _result(good: np.ndarray, done: np.ndarray) -> dict:
@@ -43,3 +46,33 @@ def test_the_check_allows_1_5_times_batch_1_up_to_the_next_batch_boundary() -> N
     assert verdict(2_000, 2_000, 1) == ("", True)
     assert verdict(math.inf, 5_000, 256) == ("— (batch 1 never)", True)
     assert verdict(2_000, math.inf, 256) == ("never", False)
+
+
+def test_long_job_batches_grow_as_the_service_sends_them() -> None:
+    """B > 1,024 (long Ray jobs): 1,024-pull batches first, then each at most 0.25 x the
+    samples completed, up to B; the check's boundaries are that schedule's."""
+    pts = boundaries(65_536, 0.25, 130_000)
+    assert pts[:6] == [1024, 2048, 3072, 4096, 5120, 6144]  # two 1,024s out, then 0.25 x
+    assert pts[6] - pts[5] == 1280 and pts[-1] >= 130_000
+    steps = np.diff([0, *pts])
+    assert steps.max() <= 65_536 and np.all(np.diff(steps) >= 0)
+    # Fixed batches (growth 0, and the plans' 1,024 and the local 256 at any growth).
+    assert boundaries(4096, 0.0, 10_000) == [4096, 8192, 12_288]
+    assert boundaries(1024, 0.25, 3000) == boundaries(1024, 0.0, 3000) == [1024, 2048, 3072]
+    # The default's 1 %-cell on measuring_cup: 1.5 x 80,143 = 120,215, up to the growth
+    # schedule's next boundary (124,961), not three 65,536-pull batches (196,608).
+    assert allowed(80_143, 65_536, 0.25) == 124_961
+    assert allowed(80_143, 65_536, 0.0) == 196_608
+    # batch-bound is judged by the first batch sent, 1,024 here.
+    assert verdict(5_914, 8_960, 4096, 0.25) == ("1.52×", True)
+    assert verdict(5_914, 16_384, 4096, 0.0) == ("2.77× batch-bound FAIL", False)
+
+    # A policy that always fills its batches completes them at exactly those boundaries.
+    rng = np.random.default_rng(3)
+    table = RewardTable(rng.random((50, 200)), 1.0)
+    run = InFlightRun(Config("uniform", "uniform"), table, np.random.SeedSequence(1), 16_384, 0.25)
+    seen = []
+    while run.t < 100_000:
+        run.advance(run.t + 1)
+        seen.append(run.t)
+    assert seen == boundaries(16_384, 0.25, 100_000)

@@ -92,6 +92,39 @@ async def test_batches_follow_the_samplers_preferred_size_within_bounds(
     assert final.batches == 10
 
 
+async def test_batches_grow_with_the_samples_completed(arms20: ZeroInflatedArms) -> None:
+    """With ``batch_growth`` g a batch holds at most max(batch_size, ceil(g · samples
+    completed when it is made)) pulls: the sizes ramp geometrically up to max_batch_size."""
+    cfg = JobConfig(
+        seed=1, budget=20_000, batch_size=50, max_batch_size=2000, batch_growth=0.5,
+        max_in_flight=2,
+    )  # fmt: skip
+    sampler = SizingSampler(LocalSampler(arms20), preferred=10_000)
+    sampler.sample = SlowSampler.sample.__get__(sampler)  # keep the preference fixed
+    sizes: list[int] = []
+    completed = [0]
+
+    async def sample(arms, counts, seed):
+        sizes.append((int(np.sum(counts)), completed[0]))
+        out = sampler.inner.pull_now(arms, counts, seed)
+        await asyncio.sleep(0)
+        completed[0] += int(np.sum(counts))
+        return out
+
+    sampler.sample = sample
+    final = await run_job(make_job_policy("uniform", sampler, cfg), sampler, cfg)
+    assert final.samples == 20_000
+    for size, done in sizes[:-1]:  # the last batch is what the budget leaves
+        assert size == min(2000, max(50, -(-done // 2))), (size, done)
+    got = [s for s, _ in sizes]
+    assert got[:2] == [50, 50] and 2000 in got and got.index(2000) > 4  # a ramp, not a jump
+    assert np.all(np.diff(got[:-1]) >= 0)  # the last batch is what the budget leaves
+    # A growth is a positive factor (None: no limit).
+    with pytest.raises(ValidationError) as err:
+        JobConfig(batch_growth=0.0)
+    assert err.value.field == "job.batch_growth"
+
+
 def test_max_batch_size_below_batch_size_is_refused() -> None:
     with pytest.raises(ValidationError) as err:
         JobConfig(batch_size=64, max_batch_size=32)
