@@ -5,7 +5,10 @@ Run from the repository root::
     .venv/bin/python bench/bench_long_jobs.py          # about 3 minutes on 2 cores
 
 For each ``POOL_MAX_BATCH_SIZE`` (0: fixed 1,024-pull batches, as before long
-jobs followed the pool's batch size; 65,536, the default; 262,144) starts the
+jobs followed the pool's batch size; 65,536, the default; 262,144) and
+``POOL_BATCH_GROWTH`` (0: the first batches are the pool's size already, as
+before #15; 0.25, the default: they grow from 1,024 with the samples
+completed) starts the
 real server with ``GRASPBANDIT_SAMPLER=ray`` (2 actors on this machine), fits
 the bundled ``measuring_cup`` (25×25) through ``POST /v1/shapes`` and measures
 over HTTP:
@@ -48,7 +51,8 @@ from benchlib import RunInfo, command_line, write_results
 from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.objects import make_object
 
-MODES = (0, 65_536, 262_144)
+MODES = ((0, 0.0), (65_536, 0.0), (65_536, 0.25), (262_144, 0.25))
+"""(POOL_MAX_BATCH_SIZE, POOL_BATCH_GROWTH) of each server."""
 LONG_SAMPLES = 1_000_000
 PLANS = 16
 PLANS_ALONE = 8
@@ -66,11 +70,12 @@ def _plans(c: httpx.Client, body: dict[str, Any], n: int, gap_s: float) -> list[
     return out
 
 
-def _one_mode(mode: int, shape_body: dict[str, Any], tmp: Path) -> dict[str, Any]:
+def _one_mode(mode: tuple[int, float], shape_body: dict[str, Any], tmp: Path) -> dict[str, Any]:
     env = {
         "GRASPBANDIT_SAMPLER": "ray",
-        "GRASPBANDIT_POOL_MAX_BATCH_SIZE": str(mode),
-        "GRASPBANDIT_DB": str(tmp / f"{mode}.db"),
+        "GRASPBANDIT_POOL_MAX_BATCH_SIZE": str(mode[0]),
+        "GRASPBANDIT_POOL_BATCH_GROWTH": str(mode[1]),
+        "GRASPBANDIT_DB": str(tmp / f"{mode[0]}_{mode[1]:g}.db"),
     }
     with server(env, tmp / "server.log") as url, httpx.Client(base_url=url, timeout=600) as c:
         shape = c.post("/v1/shapes", json=shape_body).json()
@@ -98,7 +103,7 @@ def _one_mode(mode: int, shape_body: dict[str, Any], tmp: Path) -> dict[str, Any
         c.post(f"/v1/jobs/{job['id']}/cancel")
     return {
         "mode": mode,
-        "settings": alone["settings"]["max_batch_size"],
+        "settings": (alone["settings"]["max_batch_size"], alone["settings"]["batch_growth"]),
         "alone_rate": alone["samples"] / alone["elapsed_s"],
         "alone_batches": alone["batches"],
         "plans_alone": plans_alone,
@@ -128,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for mode in MODES:
         rows.append(_one_mode(mode, shape_body, tmp))
-        print(f"POOL_MAX_BATCH_SIZE={mode}: alone {rows[-1]['alone_rate']:,.0f}/s", flush=True)
+        print(f"{mode}: alone {rows[-1]['alone_rate']:,.0f}/s", flush=True)
     lines = [
         "# Long jobs on the Ray backend",
         "",
@@ -143,32 +148,39 @@ def main(argv: list[str] | None = None) -> int:
         f"apart); *plans alone*: {PLANS_ALONE} such plans on an idle pool. Late: wall time "
         f"over {LATE_S:.2f} s.",
         "",
-        "| POOL_MAX_BATCH_SIZE | long job alone (samples/s) | batches | plans alone: "
-        "samples (median) | plans beside: samples (median) | plans beside: wall p50 / max "
-        "(s) | late | long job beside plans (samples/s) |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| POOL_MAX_BATCH_SIZE | POOL_BATCH_GROWTH | long job alone (samples/s) | batches | "
+        "plans alone: samples (median) | plans beside: samples (median) | plans beside: "
+        "wall p50 / max (s) | late | long job beside plans (samples/s) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         _, _, _, s_alone = _summary(r["plans_alone"])
         p50, pmax, late, s_beside = _summary(r["plans_beside"])
-        label = "0 (fixed 1,024)" if r["mode"] == 0 else f"{r['mode']:,}"
+        label = "0 (fixed 1,024)" if r["mode"][0] == 0 else f"{r['mode'][0]:,}"
         lines.append(
-            f"| {label} | {r['alone_rate']:,.0f} | {r['alone_batches']} | "
+            f"| {label} | {r['mode'][1]:g} | {r['alone_rate']:,.0f} | {r['alone_batches']} | "
             f"{s_alone:,.0f} | {s_beside:,.0f} | {p50:.3f} / {pmax:.3f} | "
             f"{late}/{len(r['plans_beside'])} | {r['beside_rate']:,.0f} |"
         )
     base = rows[0]["alone_rate"]
+    ramp = rows[2]["alone_rate"] / rows[1]["alone_rate"]
     lines += [
         "",
         "Long job alone against fixed batches: "
-        + ", ".join(f"{r['mode']:,}: {r['alone_rate'] / base:.1f}×" for r in rows[1:])
-        + ".",
+        + ", ".join(
+            f"{r['mode'][0]:,} (growth {r['mode'][1]:g}): {r['alone_rate'] / base:.1f}×"
+            for r in rows[1:]
+        )
+        + f". Growth 0.25 against none at 65,536: {ramp:.2f}×.",
     ]
     report = "\n".join(lines) + "\n"
 
     def draw(path: Path) -> None:
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.6))
-        labels = ["fixed\n1,024" if r["mode"] == 0 else f"{r['mode']:,}" for r in rows]
+        labels = [
+            "fixed\n1,024" if r["mode"][0] == 0 else f"{r['mode'][0]:,}\ng {r['mode'][1]:g}"
+            for r in rows
+        ]
         x = np.arange(len(rows))
         ax1.bar(x - 0.2, [r["alone_rate"] / 1e3 for r in rows], 0.4, label="alone")
         ax1.bar(x + 0.2, [r["beside_rate"] / 1e3 for r in rows], 0.4, label="beside plans")
