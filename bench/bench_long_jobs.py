@@ -45,8 +45,8 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-from bench_api import plans_body, server
-from benchlib import RunInfo, command_line, write_results
+from bench_api import plans_body
+from benchlib import RunInfo, api_server, command_line, write_results
 
 from graspbandit.api.grasps import random_grasps
 from graspbandit.workers.objects import make_object
@@ -77,7 +77,7 @@ def _one_mode(mode: tuple[int, float], shape_body: dict[str, Any], tmp: Path) ->
         "GRASPBANDIT_POOL_BATCH_GROWTH": str(mode[1]),
         "GRASPBANDIT_DB": str(tmp / f"{mode[0]}_{mode[1]:g}.db"),
     }
-    with server(env, tmp / "server.log") as url, httpx.Client(base_url=url, timeout=600) as c:
+    with api_server(env, tmp / "server.log") as url, httpx.Client(base_url=url, timeout=600) as c:
         shape = c.post("/v1/shapes", json=shape_body).json()
         com, rho = np.asarray(shape["center_of_mass"]), float(shape["torque_scale"])
         long_grasps = plans_body(random_grasps(com, rho, 100, np.random.default_rng(1)))
