@@ -44,9 +44,9 @@ class JobConfig:
         batches grow geometrically with what the policy has seen instead of jumping
         to the largest size on the job's first call (None, the default: no such
         limit). A batch larger than the information it is chosen from is spent
-        half-blind; with two batches in flight a growth of 0.25 keeps every policy's
-        samples to an ε-good answer within 1.5× of one pull at a time
-        (docs/policies.md "Batching", issue #15).
+        half-blind; with two batches in flight and a growth of 0.25 the default
+        policy's samples to an ε-good answer stay within 1.5× of one pull at a time
+        at every batch size in the benchmark (docs/policies.md "Batching", #15).
     max_in_flight : int
         Most batches out at once (default 4).
     max_retries : int
