@@ -114,11 +114,6 @@ GROWTH = Settings.model_fields["pool_batch_growth"].default
 """The service's ``pool_batch_growth``: a long job's batch ≤ this × the samples completed."""
 
 
-def first_batch(batch: int, growth: float) -> int:
-    """Pulls of a job's first batches: B, or the pool's floor where the batches grow."""
-    return min(batch, POOL_FLOOR) if growth > 0 else batch
-
-
 def next_size(batch: int, growth: float, completed: int) -> int:
     """The next batch's pulls after ``completed`` samples (the coordinator's
     ``_batch_size`` with the pool preferring ``batch``): B for fixed batches (and for B up
@@ -127,6 +122,12 @@ def next_size(batch: int, growth: float, completed: int) -> int:
     if growth <= 0 or batch <= POOL_FLOOR:
         return batch
     return min(batch, max(POOL_FLOOR, math.ceil(growth * completed)))
+
+
+def first_batch(batch: int, growth: float) -> int:
+    """Pulls of a job's first batches (nothing completed yet): B, or the pool's floor
+    where the batches grow."""
+    return next_size(batch, growth, 0)
 
 
 def boundaries(batch: int, growth: float, upto: float) -> list[int]:
@@ -168,8 +169,7 @@ class InFlightRun:
 
     def _fill(self) -> None:
         while len(self.out) < IN_FLIGHT:
-            size = first_batch(self.batch, self.growth) if self.t == 0 else None
-            acts = self.p.actions(size or next_size(self.batch, self.growth, self.t))
+            acts = self.p.actions(next_size(self.batch, self.growth, self.t))
             if acts.shape[0] == 0:
                 return
             owner = np.repeat(acts[:, 0], acts[:, 1])
